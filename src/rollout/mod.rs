@@ -1,0 +1,177 @@
+//! The closed-loop rollout and its cost columns (SPEC §3, paper eq. (12)–(14)).
+//!
+//! From a batch of initial states, RK4 integrates ż = −∇ₚH(s, z, ∇ₓΦ) together with the running
+//! cost ℓ, the HJB residual c_HJt = ∫|∂ₜΦ − H| and, for reporting, ∫Q and ∫W. At the final time
+//! the terminal penalties c_HJfin and c_HJgrad compare Φ and ∇ₓΦ with G and ∇G. The whole loop
+//! is unrolled in the tensor graph, so autodiff differentiates the loss with respect to θ.
+
+mod costs;
+mod rk4;
+
+pub use costs::{CostColumns, CostSummary};
+pub use rk4::{Derivative, rk4, rk4_step};
+
+use burn::tensor::Tensor;
+
+use crate::problem::{Mode, Problem};
+use crate::value_fn::ValueFn;
+
+/// What to integrate: the time span, the number of RK4 steps and the problem's mode.
+#[derive(Debug, Clone, Copy)]
+pub struct RolloutOptions {
+    pub t0: f32,
+    pub t1: f32,
+    pub nt: usize,
+    pub mode: Mode,
+    /// Keep the states and controls at every grid point.
+    pub record: bool,
+}
+
+impl RolloutOptions {
+    /// `nt` steps over [0, 1].
+    pub fn new(nt: usize, mode: Mode) -> Self {
+        RolloutOptions {
+            t0: 0.0,
+            t1: 1.0,
+            nt,
+            mode,
+            record: false,
+        }
+    }
+
+    /// Over [t0, t1] instead.
+    pub fn span(mut self, t0: f32, t1: f32) -> Self {
+        self.t0 = t0;
+        self.t1 = t1;
+        self
+    }
+
+    /// Also keep the trajectory.
+    pub fn recording(mut self) -> Self {
+        self.record = true;
+        self
+    }
+
+    /// The step size h = (t1 − t0)/nt.
+    pub fn step(&self) -> f32 {
+        (self.t1 - self.t0) / self.nt as f32
+    }
+}
+
+/// The states and controls at the grid points t_k = t0 + k h, k = 0 … nt.
+pub struct Trajectory {
+    /// t_0 … t_nt.
+    pub times: Vec<f32>,
+    /// z(t_k), each `[n, d]`.
+    pub states: Vec<Tensor<2>>,
+    /// u*(t_k, z(t_k)), each `[n, control_dim]`; the last one is at t_nt.
+    pub controls: Vec<Tensor<2>>,
+}
+
+/// The result of a rollout.
+pub struct Rollout {
+    pub costs: CostColumns,
+    /// z(t1), `[n, d]`.
+    pub final_state: Tensor<2>,
+    pub trajectory: Option<Trajectory>,
+}
+
+/// s = (z, t) as `[n, d+1]`.
+pub fn space_time(z: Tensor<2>, t: f32) -> Tensor<2> {
+    let n = z.dims()[0];
+    let tcol = Tensor::full([n, 1], t, &z.device());
+    Tensor::cat(vec![z, tcol], 1)
+}
+
+/// ∇ₓΦ `[n, d]` and ∂ₜΦ `[n, 1]` from ∇ₛΦ `[n, d+1]`.
+pub fn split_gradient(grad: Tensor<2>, d: usize) -> (Tensor<2>, Tensor<2>) {
+    (grad.clone().narrow(1, 0, d), grad.narrow(1, d, 1))
+}
+
+/// The feedback control u*(t, z, ∇ₓΦ(z, t)), `[n, d]` → `[n, control_dim]`.
+pub fn feedback_control(value_fn: &ValueFn, problem: &dyn Problem, t: f32, z: Tensor<2>) -> Tensor<2> {
+    let d = problem.state_dim();
+    let (p, _) = split_gradient(value_fn.gradient(space_time(z.clone(), t)), d);
+    problem.feedback_control(t, z, p)
+}
+
+/// Rolls the closed loop out from the states `x` and returns the cost columns.
+///
+/// # Shapes
+/// - `x`: `[n, d]`
+pub fn rollout(value_fn: &ValueFn, problem: &dyn Problem, x: Tensor<2>, opts: RolloutOptions) -> Rollout {
+    let d = problem.state_dim();
+    let h = opts.step();
+    let (n, device) = (x.dims()[0], x.device());
+    // Which of Q and W the problem has; the integrands are [L, HJt, Q?, W?].
+    let mut has = (false, false);
+    let mut stage = |t: f32, z: Tensor<2>| {
+        let (p, dt_phi) = split_gradient(value_fn.gradient(space_time(z.clone(), t)), d);
+        let cl = problem.closed_loop(t, z, p, opts.mode);
+        has = (cl.obstacle.is_some(), cl.interaction.is_some());
+        let mut integrands = vec![cl.running_cost, (dt_phi - cl.hamiltonian).abs()];
+        integrands.extend(cl.obstacle);
+        integrands.extend(cl.interaction);
+        Derivative {
+            dz: cl.velocity,
+            integrands,
+        }
+    };
+
+    let mut states = Vec::with_capacity(if opts.record { opts.nt + 1 } else { 0 });
+    let mut z = x;
+    let mut totals: Option<Vec<Tensor<2>>> = None;
+    for k in 0..opts.nt {
+        let t = opts.t0 + k as f32 * h;
+        if opts.record {
+            states.push(z.clone());
+        }
+        let (z_next, integrals, _) = rk4_step(&mut stage, t, z, h);
+        z = z_next;
+        totals = Some(match totals {
+            None => integrals,
+            Some(acc) => acc.into_iter().zip(integrals).map(|(a, b)| a + b).collect(),
+        });
+    }
+
+    let (phi, grad) = value_fn.value_and_gradient(space_time(z.clone(), opts.t1));
+    let (p, _) = split_gradient(grad, d);
+    let g = problem.terminal_cost(z.clone());
+    let hjfin = (phi - g.clone()).abs();
+    let hjgrad = (p - problem.terminal_gradient(z.clone())).abs().sum_dim(1);
+
+    let zeros = || Tensor::<2>::zeros([n, 1], &device);
+    let mut totals = totals.unwrap_or_default().into_iter();
+    let l = totals.next().unwrap_or_else(zeros);
+    let hjt = totals.next().unwrap_or_else(zeros);
+    let q = if has.0 { totals.next() } else { None }.unwrap_or_else(zeros);
+    let w = if has.1 { totals.next() } else { None }.unwrap_or_else(zeros);
+
+    let trajectory = opts.record.then(|| {
+        states.push(z.clone());
+        let times: Vec<f32> = (0..=opts.nt).map(|k| opts.t0 + k as f32 * h).collect();
+        let controls = times
+            .iter()
+            .zip(&states)
+            .map(|(&t, z)| feedback_control(value_fn, problem, t, z.clone()))
+            .collect();
+        Trajectory {
+            times,
+            states,
+            controls,
+        }
+    });
+    Rollout {
+        costs: CostColumns {
+            l,
+            g,
+            hjt,
+            hjfin,
+            hjgrad,
+            q,
+            w,
+        },
+        final_state: z,
+        trajectory,
+    }
+}

@@ -1,0 +1,70 @@
+//! Classical fourth-order Runge–Kutta with quadrature of running integrands.
+//!
+//! The augmented state of SPEC §3 is (z, ℓ, c_HJt, ∫Q, ∫W); only z feeds back into the
+//! derivative, so the other components are RK4 quadratures of integrands evaluated at the
+//! stages: exactly what RK4 on the augmented state computes, without carrying the augmented
+//! state through every stage.
+
+use burn::tensor::Tensor;
+
+/// The derivative at one stage: ż and the integrands to accumulate.
+pub struct Derivative {
+    /// ż, `[n, d]`.
+    pub dz: Tensor<2>,
+    /// Integrands, each `[n, k]` (the same shapes at every stage).
+    pub integrands: Vec<Tensor<2>>,
+}
+
+/// One RK4 step of size `h` from (t, z). Returns z(t + h), the integrals of the integrands over
+/// the step, and the derivative at the first stage (t, z).
+///
+/// # Shapes
+/// - `z`: `[n, d]`; the integrals have the shapes of the integrands.
+pub fn rk4_step<F>(f: &mut F, t: f32, z: Tensor<2>, h: f32) -> (Tensor<2>, Vec<Tensor<2>>, Derivative)
+where
+    F: FnMut(f32, Tensor<2>) -> Derivative,
+{
+    let k1 = f(t, z.clone());
+    let k2 = f(t + 0.5 * h, z.clone() + k1.dz.clone().mul_scalar(0.5 * h));
+    let k3 = f(t + 0.5 * h, z.clone() + k2.dz.clone().mul_scalar(0.5 * h));
+    let k4 = f(t + h, z.clone() + k3.dz.clone().mul_scalar(h));
+    let sixth = h / 6.0;
+    let combine = |a: Tensor<2>, b: Tensor<2>, c: Tensor<2>, d: Tensor<2>| {
+        (a + (b + c).mul_scalar(2.0) + d).mul_scalar(sixth)
+    };
+    let z_next = z + combine(k1.dz.clone(), k2.dz, k3.dz, k4.dz);
+    let integrals = k1
+        .integrands
+        .iter()
+        .zip(k2.integrands)
+        .zip(k3.integrands)
+        .zip(k4.integrands)
+        .map(|(((a, b), c), d)| combine(a.clone(), b, c, d))
+        .collect();
+    (z_next, integrals, k1)
+}
+
+/// Integrates ż = f(t, z) with `nt` equal RK4 steps over [t0, t1]; returns z(t1).
+///
+/// # Shapes
+/// - `z0`: `[n, d]`; returns `[n, d]`
+pub fn rk4<F>(mut f: F, z0: Tensor<2>, t0: f32, t1: f32, nt: usize) -> Tensor<2>
+where
+    F: FnMut(f32, Tensor<2>) -> Tensor<2>,
+{
+    let h = (t1 - t0) / nt as f32;
+    let mut derivative = |t: f32, z: Tensor<2>| Derivative {
+        dz: f(t, z),
+        integrands: Vec::new(),
+    };
+    let mut z = z0;
+    for k in 0..nt {
+        let t = t0 + k as f32 * h;
+        z = rk4_step(&mut derivative, t, z, h).0;
+    }
+    z
+}
+
+#[cfg(test)]
+#[path = "rk4_tests.rs"]
+mod tests;

@@ -1,0 +1,143 @@
+//! The value function Φ(s; θ) of SPEC §1 (paper eq. (9)–(11)) and its hand-coded gradient.
+//!
+//!     Φ(s) = wᵀ N(s) + ½ sᵀ(AᵀA)s + bᵀs + c,   s = (x, t) ∈ R^{d+1}
+//!
+//! N is a ResNet of depth `n_th` and width m with the activation σ(x) = log(eˣ + e⁻ˣ).
+//! burn's autodiff is first order only, and the training loss contains ∇Φ, so
+//! [`ValueFn::gradient`] builds ∇ₛΦ from tensor operations that autodiff can differentiate with
+//! respect to θ.
+
+mod activation;
+mod init;
+
+pub use activation::{sigma, sigma_prime};
+pub use init::ValueFnConfig;
+
+use burn::module::{Module, Param};
+use burn::tensor::Tensor;
+
+/// Φ(s; θ) as a burn module.
+///
+/// Matrices multiply rows of samples from the right, so a layer's weight is stored `[in, out]`
+/// (burn's `Linear` layout; the reference stores the transpose).
+#[derive(Module, Debug)]
+pub struct ValueFn {
+    /// K₀ `[d+1, m]`, then K_i `[m, m]` for i = 1 … n_th−1.
+    pub k: Vec<Param<Tensor<2>>>,
+    /// b₀ … b_{n_th−1}, each `[1, m]`.
+    pub k_bias: Vec<Param<Tensor<2>>>,
+    /// w `[1, m]`.
+    pub w: Param<Tensor<2>>,
+    /// A stored as Aᵀ `[d+1, r]`.
+    pub a: Param<Tensor<2>>,
+    /// b `[1, d+1]`.
+    pub b: Param<Tensor<2>>,
+    /// c `[1, 1]`.
+    pub c: Param<Tensor<2>>,
+    /// The state dimension d.
+    #[module(skip)]
+    pub d: usize,
+    /// The width m.
+    #[module(skip)]
+    pub m: usize,
+    /// The ResNet depth n_th.
+    #[module(skip)]
+    pub n_th: usize,
+}
+
+/// The ResNet's pre-activations u_i = K_i a_{i−1} + b_i and last state, kept from a forward pass
+/// so that Φ and ∇Φ at the same points share it.
+pub struct ForwardPass {
+    /// u₀ … u_{n_th−1}, each `[n, m]`.
+    pre: Vec<Tensor<2>>,
+    /// a_{n_th−1} `[n, m]`.
+    last: Tensor<2>,
+    /// sA, `[n, r]`.
+    quad: Tensor<2>,
+}
+
+impl ValueFn {
+    /// The ResNet step size h = 1/(n_th − 1).
+    pub fn step(&self) -> f32 {
+        1.0 / (self.n_th as f32 - 1.0)
+    }
+
+    /// The rank r of the quadratic term.
+    pub fn rank(&self) -> usize {
+        self.a.dims()[1]
+    }
+
+    /// Runs the ResNet forward.
+    ///
+    /// # Shapes
+    /// - `s`: `[n, d+1]`
+    pub fn forward_pass(&self, s: Tensor<2>) -> ForwardPass {
+        let h = self.step();
+        let u0 = s.clone().matmul(self.k[0].val()) + self.k_bias[0].val(); // [n, m]
+        let mut a = sigma(u0.clone());
+        let mut pre = Vec::with_capacity(self.n_th);
+        pre.push(u0);
+        for i in 1..self.n_th {
+            let u = a.clone().matmul(self.k[i].val()) + self.k_bias[i].val();
+            a = a + sigma(u.clone()).mul_scalar(h);
+            pre.push(u);
+        }
+        let quad = s.matmul(self.a.val()); // [n, r]
+        ForwardPass {
+            pre,
+            last: a,
+            quad,
+        }
+    }
+
+    /// Φ(s) from a forward pass at `s`.
+    ///
+    /// # Shapes
+    /// - `s`: `[n, d+1]`, the points of `pass`
+    /// - returns `[n, 1]`
+    pub fn value_from(&self, pass: &ForwardPass, s: Tensor<2>) -> Tensor<2> {
+        let net = (pass.last.clone() * self.w.val()).sum_dim(1); // [n, 1]
+        let quad = (pass.quad.clone() * pass.quad.clone()).sum_dim(1).mul_scalar(0.5);
+        let lin = (s * self.b.val()).sum_dim(1);
+        net + quad + lin + self.c.val()
+    }
+
+    /// ∇ₛΦ(s) from a forward pass at `s` (SPEC §1, backwards through the ResNet).
+    ///
+    /// # Shapes
+    /// - `s`: `[n, d+1]`, the points of `pass`
+    /// - returns `[n, d+1]`: ∇ₓΦ in the first d columns, ∂ₜΦ in the last
+    pub fn gradient_from(&self, pass: &ForwardPass) -> Tensor<2> {
+        let h = self.step();
+        let mut z = self.w.val(); // [1, m], broadcast over the batch
+        for i in (1..self.n_th).rev() {
+            let back = (pass.pre[i].clone().tanh() * z.clone()).matmul(self.k[i].val().transpose());
+            z = z + back.mul_scalar(h); // [n, m]
+        }
+        let net = (pass.pre[0].clone().tanh() * z).matmul(self.k[0].val().transpose()); // [n, d+1]
+        let quad = pass.quad.clone().matmul(self.a.val().transpose()); // [n, d+1]
+        net + quad + self.b.val()
+    }
+
+    /// Φ(s), `[n, d+1]` → `[n, 1]`.
+    pub fn value(&self, s: Tensor<2>) -> Tensor<2> {
+        let pass = self.forward_pass(s.clone());
+        self.value_from(&pass, s)
+    }
+
+    /// ∇ₛΦ(s), `[n, d+1]` → `[n, d+1]`.
+    pub fn gradient(&self, s: Tensor<2>) -> Tensor<2> {
+        let pass = self.forward_pass(s);
+        self.gradient_from(&pass)
+    }
+
+    /// Φ(s) and ∇ₛΦ(s) sharing one forward pass: `[n, d+1]` → (`[n, 1]`, `[n, d+1]`).
+    pub fn value_and_gradient(&self, s: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
+        let pass = self.forward_pass(s.clone());
+        let grad = self.gradient_from(&pass);
+        (self.value_from(&pass, s), grad)
+    }
+}
+
+#[cfg(test)]
+mod tests;
