@@ -1,1 +1,253 @@
-//! todo
+//! Run configurations: the TOML files in `configs/` (`[problem]`, `[model]`, `[train]`).
+//!
+//! User-written TOML is read with `deny_unknown_fields`, so a misspelt key is an error that names
+//! the file, the key and the allowed keys; values are then range-checked. The resolved config
+//! (every default filled in) is saved in the run directory, and evaluation rebuilds from it.
+
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+use crate::problem::{PROBLEM_NAMES, ProblemSpec, registry};
+use crate::value_fn::ValueFnConfig;
+
+/// The shipped corridor config, embedded so that `neural-oc train` works from any directory.
+pub const DEFAULT_CONFIG: &str = include_str!("../configs/corridor.toml");
+/// The name the embedded default runs under.
+pub const DEFAULT_CONFIG_NAME: &str = "corridor";
+
+/// A whole run configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunConfig {
+    pub problem: ProblemSection,
+    pub model: ModelSection,
+    pub train: TrainSection,
+}
+
+/// `[problem]`: which problem, and its multipliers (the problem's defaults when left out).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ProblemSection {
+    pub name: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub alpha: Option<[f32; 3]>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub beta: Option<[f32; 3]>,
+    /// State dimension, for problems whose dimension is free (`lq`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dim: Option<usize>,
+}
+
+/// `[model]`: the shape of Φ.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelSection {
+    /// Width m.
+    pub width: usize,
+    /// ResNet depth n_th (≥ 2).
+    #[serde(default = "defaults::depth")]
+    pub depth: usize,
+}
+
+/// `[train]`: the schedule of SPEC §4.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainSection {
+    pub iters: usize,
+    pub n_train: usize,
+    /// RK4 steps in training.
+    pub nt: usize,
+    /// RK4 steps in validation.
+    pub nt_val: usize,
+    pub lr: f64,
+    #[serde(default = "defaults::lr_decay")]
+    pub lr_decay: f64,
+    /// Iterations between learning-rate decays.
+    pub lr_freq: usize,
+    /// Reset to the best validated parameters at each decay (the reference means to; see SPEC §4).
+    #[serde(default = "defaults::yes")]
+    pub reset_to_best: bool,
+    /// Iterations between redraws of the training batch.
+    pub sample_freq: usize,
+    /// Iterations between validations.
+    pub val_freq: usize,
+    /// Iterations between log lines.
+    #[serde(default = "defaults::log_freq")]
+    pub log_freq: usize,
+    /// Iterations between checkpoints (one is always written at the end).
+    #[serde(default = "defaults::checkpoint_freq")]
+    pub checkpoint_freq: usize,
+    #[serde(default)]
+    pub weight_decay: f64,
+    #[serde(default)]
+    pub seed: u64,
+    /// Optional switch of all six multipliers at an iteration.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub switch: Option<SwitchSection>,
+}
+
+/// `[train.switch]`: from iteration `iter` on, train with these multipliers.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SwitchSection {
+    pub iter: usize,
+    pub alpha: [f32; 3],
+    pub beta: [f32; 3],
+}
+
+mod defaults {
+    pub fn depth() -> usize {
+        2
+    }
+    pub fn lr_decay() -> f64 {
+        0.1
+    }
+    pub fn yes() -> bool {
+        true
+    }
+    pub fn log_freq() -> usize {
+        25
+    }
+    pub fn checkpoint_freq() -> usize {
+        100
+    }
+}
+
+impl RunConfig {
+    /// Reads, resolves and checks the config at `path`.
+    pub fn from_file(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    /// Parses, resolves and checks TOML `text`; `origin` names it in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let mut config: RunConfig = toml::from_str(text).map_err(|e| Error::Config {
+            path: origin.to_string(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        config.resolve(origin)?;
+        Ok(config)
+    }
+
+    /// The embedded default (the corridor).
+    pub fn default_corridor() -> Self {
+        Self::from_toml(DEFAULT_CONFIG, "<embedded configs/corridor.toml>")
+            .expect("the embedded default config is valid")
+    }
+
+    /// The config as TOML, every default written out.
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("a config serialises")
+    }
+
+    /// Fills in the problem's default multipliers and checks every value's range.
+    pub fn resolve(&mut self, origin: &str) -> Result<()> {
+        let key_error = |key: &str, message: String| Error::ConfigKey {
+            path: origin.to_string(),
+            key: key.to_string(),
+            message,
+        };
+        let canonical = registry::canonical_name(&self.problem.name).ok_or_else(|| {
+            key_error(
+                "problem.name",
+                format!(
+                    "unknown problem `{}`; allowed: {}",
+                    self.problem.name,
+                    PROBLEM_NAMES.join(", ")
+                ),
+            )
+        })?;
+        self.problem.name = canonical.to_string();
+        let defaults = registry::default_multipliers(canonical)?;
+        self.problem.alpha.get_or_insert(defaults.alpha);
+        self.problem.beta.get_or_insert(defaults.beta);
+
+        let t = &self.train;
+        let positive = [
+            ("model.width", self.model.width),
+            ("train.iters", t.iters),
+            ("train.n_train", t.n_train),
+            ("train.nt", t.nt),
+            ("train.nt_val", t.nt_val),
+            ("train.lr_freq", t.lr_freq),
+            ("train.sample_freq", t.sample_freq),
+            ("train.val_freq", t.val_freq),
+            ("train.log_freq", t.log_freq),
+            ("train.checkpoint_freq", t.checkpoint_freq),
+        ];
+        for (key, value) in positive {
+            if value == 0 {
+                return Err(key_error(key, "must be a whole number ≥ 1, got 0".into()));
+            }
+        }
+        if self.model.depth < 2 {
+            return Err(key_error(
+                "model.depth",
+                format!("must be ≥ 2 (n_th), got {}", self.model.depth),
+            ));
+        }
+        if !(t.lr.is_finite() && t.lr > 0.0) {
+            return Err(key_error("train.lr", format!("must be > 0, got {}", t.lr)));
+        }
+        if !(t.lr_decay.is_finite() && t.lr_decay > 0.0 && t.lr_decay <= 1.0) {
+            return Err(key_error(
+                "train.lr_decay",
+                format!("must be in (0, 1], got {}", t.lr_decay),
+            ));
+        }
+        if !(t.weight_decay.is_finite() && t.weight_decay >= 0.0) {
+            return Err(key_error(
+                "train.weight_decay",
+                format!("must be ≥ 0, got {}", t.weight_decay),
+            ));
+        }
+        if self.problem.name == "lq" && self.problem.dim == Some(0) {
+            return Err(key_error("problem.dim", "must be ≥ 1, got 0".into()));
+        }
+        let check_multipliers = |key: &str, v: [f32; 3]| {
+            if v.iter().all(|x| x.is_finite() && *x >= 0.0) {
+                Ok(())
+            } else {
+                Err(key_error(
+                    key,
+                    format!("must be three numbers ≥ 0, got {v:?}"),
+                ))
+            }
+        };
+        check_multipliers("problem.alpha", self.problem.alpha.unwrap_or_default())?;
+        check_multipliers("problem.beta", self.problem.beta.unwrap_or_default())?;
+        if let Some(s) = &t.switch {
+            check_multipliers("train.switch.alpha", s.alpha)?;
+            check_multipliers("train.switch.beta", s.beta)?;
+            if s.iter == 0 {
+                return Err(key_error("train.switch.iter", "must be ≥ 1, got 0".into()));
+            }
+        }
+        Ok(())
+    }
+
+    /// The problem spec (multipliers resolved).
+    pub fn problem_spec(&self) -> ProblemSpec {
+        ProblemSpec {
+            name: self.problem.name.clone(),
+            alpha: self.problem.alpha.unwrap_or_default(),
+            beta: self.problem.beta.unwrap_or_default(),
+            dim: self.problem.dim,
+        }
+    }
+
+    /// The shape of Φ for a problem of dimension `d`.
+    pub fn value_fn_config(&self, d: usize) -> ValueFnConfig {
+        ValueFnConfig {
+            d,
+            m: self.model.width,
+            n_th: self.model.depth,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -8,7 +8,7 @@
 mod corridor;
 mod lq;
 mod multipliers;
-mod registry;
+pub mod registry;
 
 pub use corridor::Corridor;
 pub use lq::LinearQuadratic;
@@ -153,12 +153,15 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     /// G(z) = (α₁/2)|z − y|², `[n, d]` → `[n, 1]`.
     fn terminal_cost(&self, z: Tensor<2>) -> Tensor<2> {
         let r = self.terminal_residual(z);
-        (r.clone() * r).sum_dim(1).mul_scalar(0.5 * self.multipliers().alpha[0])
+        (r.clone() * r)
+            .sum_dim(1)
+            .mul_scalar(0.5 * self.multipliers().alpha[0])
     }
 
     /// ∇G(z) = α₁(z − y), `[n, d]` → `[n, d]`.
     fn terminal_gradient(&self, z: Tensor<2>) -> Tensor<2> {
-        self.terminal_residual(z).mul_scalar(self.multipliers().alpha[0])
+        self.terminal_residual(z)
+            .mul_scalar(self.multipliers().alpha[0])
     }
 
     /// z − y, `[n, d]` → `[n, d]`.

@@ -89,7 +89,12 @@ pub fn split_gradient(grad: Tensor<2>, d: usize) -> (Tensor<2>, Tensor<2>) {
 }
 
 /// The feedback control u*(t, z, ∇ₓΦ(z, t)), `[n, d]` → `[n, control_dim]`.
-pub fn feedback_control(value_fn: &ValueFn, problem: &dyn Problem, t: f32, z: Tensor<2>) -> Tensor<2> {
+pub fn feedback_control(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    t: f32,
+    z: Tensor<2>,
+) -> Tensor<2> {
     let d = problem.state_dim();
     let (p, _) = split_gradient(value_fn.gradient(space_time(z.clone(), t)), d);
     problem.feedback_control(t, z, p)
@@ -99,7 +104,12 @@ pub fn feedback_control(value_fn: &ValueFn, problem: &dyn Problem, t: f32, z: Te
 ///
 /// # Shapes
 /// - `x`: `[n, d]`
-pub fn rollout(value_fn: &ValueFn, problem: &dyn Problem, x: Tensor<2>, opts: RolloutOptions) -> Rollout {
+pub fn rollout(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    x: Tensor<2>,
+    opts: RolloutOptions,
+) -> Rollout {
     let d = problem.state_dim();
     let h = opts.step();
     let (n, device) = (x.dims()[0], x.device());

@@ -20,7 +20,12 @@ pub struct Derivative {
 ///
 /// # Shapes
 /// - `z`: `[n, d]`; the integrals have the shapes of the integrands.
-pub fn rk4_step<F>(f: &mut F, t: f32, z: Tensor<2>, h: f32) -> (Tensor<2>, Vec<Tensor<2>>, Derivative)
+pub fn rk4_step<F>(
+    f: &mut F,
+    t: f32,
+    z: Tensor<2>,
+    h: f32,
+) -> (Tensor<2>, Vec<Tensor<2>>, Derivative)
 where
     F: FnMut(f32, Tensor<2>) -> Derivative,
 {

@@ -1,1 +1,325 @@
-//! todo
+//! Training Φ (SPEC §4, paper Sec. IV): Adam on the rollout loss J over a cloud of initial
+//! states, a step-decayed learning rate with a reset to the best validated parameters at each
+//! decay, periodic redraws of the training batch, validation in evaluation mode, an optional
+//! switch of the multipliers, and checkpoints from which a run resumes exactly.
+
+mod batches;
+pub mod checkpoint;
+mod observer;
+
+pub use batches::{batch_index, training_batch, validation_set};
+pub use checkpoint::{RunDir, RunState};
+pub use observer::{Checkpointer, ConsoleLog, IterationReport, LOG_HEADER, MetricsFile, Observer};
+
+use std::path::Path;
+use std::time::Instant;
+
+use burn::lr_scheduler::LrSchedulerRecord;
+use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
+use burn::lr_scheduler::step::StepLrSchedulerConfig;
+use burn::module::Module;
+use burn::optim::decay::WeightDecayConfig;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, OptimizerRecord};
+use burn::tensor::{Device, Tensor};
+
+use crate::config::RunConfig;
+use crate::error::{Error, Result};
+use crate::problem::{Mode, Multipliers, Problem, build_problem};
+use crate::rollout::{CostSummary, RolloutOptions, rollout};
+use crate::value_fn::ValueFn;
+use checkpoint::{checkpoint_name, commit_state, create_dir, read_bytes, save_model, write_atomic};
+
+/// A training run in progress.
+pub struct Trainer {
+    config: RunConfig,
+    problem: Box<dyn Problem>,
+    /// The autodiff device training runs on.
+    device: Device,
+    /// The parameters being trained (on the autodiff device).
+    model: ValueFn,
+    /// The best validated parameters (on the plain device).
+    best: ValueFn,
+    best_val: f64,
+    best_iteration: usize,
+    optimizer: ModuleOptimizer,
+    scheduler: ModuleLrScheduler,
+    /// Iterations completed.
+    iteration: usize,
+    /// The validation set, on the plain device.
+    val_set: Tensor<2>,
+    /// The current training batch and its index.
+    batch: Option<(u64, Tensor<2>)>,
+    origin: String,
+    started: Instant,
+}
+
+impl Trainer {
+    /// A fresh run of `config` on `device` (a plain device; autodiff is added here).
+    pub fn new(config: RunConfig, device: &Device) -> Result<Self> {
+        let problem = build_problem(&config.problem_spec())?;
+        let plain = device.clone().without_autodiff();
+        let ad = plain.clone().autodiff();
+        let model = config
+            .value_fn_config(problem.state_dim())
+            .init(config.train.seed, &ad);
+        Self::assemble(config, problem, model, plain, ad)
+    }
+
+    /// Starts training from given parameters (an imported model, say), with a fresh optimizer.
+    pub fn from_model(config: RunConfig, model: ValueFn, device: &Device) -> Result<Self> {
+        let problem = build_problem(&config.problem_spec())?;
+        let plain = device.clone().without_autodiff();
+        let ad = plain.clone().autodiff();
+        let model = model.valid().to_device(&plain).train();
+        let model = model.fork(&ad);
+        Self::assemble(config, problem, model, plain, ad)
+    }
+
+    fn assemble(
+        config: RunConfig,
+        problem: Box<dyn Problem>,
+        model: ValueFn,
+        plain: Device,
+        ad: Device,
+    ) -> Result<Self> {
+        let t = &config.train;
+        let mut adam = AdamConfig::new().with_epsilon(1e-8);
+        if t.weight_decay > 0.0 {
+            adam = adam.with_weight_decay(Some(WeightDecayConfig::new(t.weight_decay as f32)));
+        }
+        let scheduler = StepLrSchedulerConfig::new(t.lr, t.lr_freq)
+            .with_gamma(t.lr_decay)
+            .init()
+            .map_err(Error::Invalid)?;
+        let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, &plain);
+        let best = model.valid();
+        Ok(Trainer {
+            problem,
+            device: ad,
+            best,
+            best_val: f64::INFINITY,
+            best_iteration: 0,
+            model,
+            optimizer: adam.init(),
+            scheduler,
+            iteration: 0,
+            val_set,
+            batch: None,
+            origin: "trained".into(),
+            started: Instant::now(),
+            config,
+        })
+    }
+
+    /// Reopens the run in `dir` where its last checkpoint left it. `iters`, if given, replaces
+    /// the total iteration count (so a finished run can be extended).
+    pub fn resume(dir: &Path, iters: Option<usize>, device: &Device) -> Result<Self> {
+        let run = RunDir::open(dir)?;
+        let mut config = run.config.clone();
+        if let Some(n) = iters {
+            config.train.iters = n;
+        }
+        let mut trainer = Self::new(config, device)?;
+        let plain = trainer.device.clone().without_autodiff();
+        trainer.model = run.last_model(&plain)?.train().fork(&trainer.device);
+        trainer.best = run.best_model(&plain)?;
+        trainer.best_val = run.state.best_val.unwrap_or(f64::INFINITY);
+        trainer.best_iteration = run.state.best_iteration;
+        trainer.iteration = run.state.iteration;
+        trainer.origin = run.state.origin.clone();
+        let optim_path = run.file("optimizer.bpk");
+        if optim_path.is_file() {
+            let record = OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
+                .map_err(|e| Error::checkpoint(&optim_path, e))?;
+            trainer.optimizer = trainer.optimizer.load_record(record);
+        }
+        let sched_path = run.file("scheduler.bpk");
+        if sched_path.is_file() {
+            let record = LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?)
+                .map_err(|e| Error::checkpoint(&sched_path, e))?;
+            trainer.scheduler = trainer.scheduler.load_record(record);
+        } else {
+            for _ in 0..trainer.iteration {
+                trainer.scheduler.step();
+            }
+        }
+        Ok(trainer)
+    }
+
+    pub fn config(&self) -> &RunConfig {
+        &self.config
+    }
+
+    pub fn problem(&self) -> &dyn Problem {
+        self.problem.as_ref()
+    }
+
+    /// Iterations completed.
+    pub fn iteration(&self) -> usize {
+        self.iteration
+    }
+
+    /// The best validation loss so far.
+    pub fn best_val(&self) -> f64 {
+        self.best_val
+    }
+
+    /// The parameters being trained, on the plain device.
+    pub fn model(&self) -> ValueFn {
+        self.model.valid()
+    }
+
+    /// The best validated parameters, on the plain device.
+    pub fn best_model(&self) -> &ValueFn {
+        &self.best
+    }
+
+    /// Marks where the parameters came from (recorded in `state.json`).
+    pub fn set_origin(&mut self, origin: impl Into<String>) {
+        self.origin = origin.into();
+    }
+
+    /// The multipliers in force at iteration `iteration` (1-based).
+    pub fn multipliers_at(&self, iteration: usize) -> Multipliers {
+        match &self.config.train.switch {
+            Some(s) if iteration >= s.iter => Multipliers {
+                alpha: s.alpha,
+                beta: s.beta,
+            },
+            _ => self.config.problem_spec().multipliers(),
+        }
+    }
+
+    /// Runs until the configured number of iterations, reporting to `observers`.
+    pub fn run(&mut self, observers: &mut [Box<dyn Observer>]) -> Result<()> {
+        while self.iteration < self.config.train.iters {
+            let report = self.step()?;
+            for obs in observers.iter_mut() {
+                obs.on_iteration(self, &report)?;
+            }
+        }
+        for obs in observers.iter_mut() {
+            obs.on_finish(self)?;
+        }
+        Ok(())
+    }
+
+    /// One training iteration: rollout, loss, backward, Adam step; then validation, the decay
+    /// reset and the batch redraw as the schedule says.
+    pub fn step(&mut self) -> Result<IterationReport> {
+        let itr = self.iteration + 1;
+        let t = self.config.train.clone();
+        let multipliers = self.multipliers_at(itr);
+        if t.switch.as_ref().is_some_and(|s| s.iter == itr) {
+            // The loss changes scale with the multipliers: earlier bests are not comparable.
+            self.best_val = f64::INFINITY;
+        }
+        self.problem.set_multipliers(multipliers);
+
+        let index = batch_index(itr, t.sample_freq);
+        if self.batch.as_ref().is_none_or(|(i, _)| *i != index) {
+            let x = training_batch(
+                self.problem.as_ref(),
+                t.n_train,
+                t.seed,
+                index,
+                &self.device,
+            );
+            self.batch = Some((index, x));
+        }
+        let x = self.batch.as_ref().expect("batch drawn").1.clone();
+
+        let lr = self.scheduler.step();
+        let out = rollout(
+            &self.model,
+            self.problem.as_ref(),
+            x,
+            RolloutOptions::new(t.nt, Mode::Train),
+        );
+        let loss = out.costs.loss(&multipliers);
+        let train = out.costs.summary(&multipliers);
+        if !train.loss.is_finite() {
+            return Err(Error::Diverged {
+                iteration: itr,
+                value: train.loss,
+                run_dir: Default::default(),
+            });
+        }
+        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
+        self.model = self.optimizer.step(lr.clone(), self.model.clone(), grads);
+        self.iteration = itr;
+
+        let mut val = None;
+        let mut new_best = false;
+        if itr % t.val_freq == 0 || itr == t.iters {
+            let summary = self.validate(t.nt_val);
+            if summary.loss.is_finite() && summary.loss < self.best_val {
+                self.best_val = summary.loss;
+                self.best_iteration = itr;
+                self.best = self.model.valid();
+                new_best = true;
+            }
+            val = Some(summary);
+        }
+        if t.reset_to_best && itr % t.lr_freq == 0 && itr < t.iters && self.best_val.is_finite() {
+            self.model = self.best.clone().train().fork(&self.device);
+        }
+        Ok(IterationReport {
+            iteration: itr,
+            iters: t.iters,
+            lr: lr.base(),
+            elapsed_s: self.started.elapsed().as_secs_f64(),
+            train,
+            val,
+            new_best,
+        })
+    }
+
+    /// The validation columns of the current parameters: `nt` steps, evaluation mode.
+    pub fn validate(&self, nt: usize) -> CostSummary {
+        let model = self.model.valid();
+        let multipliers = self.problem.multipliers();
+        let out = rollout(
+            &model,
+            self.problem.as_ref(),
+            self.val_set.clone(),
+            RolloutOptions::new(nt, Mode::Eval),
+        );
+        out.costs.summary(&multipliers)
+    }
+
+    /// Writes a checkpoint of the whole training state to the run directory `dir`.
+    pub fn save_checkpoint(&self, dir: &Path) -> Result<()> {
+        create_dir(dir)?;
+        let name = checkpoint_name(self.iteration);
+        let folder = dir.join(&name);
+        create_dir(&folder)?;
+        save_model(&self.model.valid(), &folder.join("model.bpk"))?;
+        save_model(&self.best, &folder.join("best.bpk"))?;
+        let path = folder.join("optimizer.bpk");
+        let bytes = self
+            .optimizer
+            .to_record()
+            .into_bytes()
+            .map_err(|e| Error::checkpoint(&path, e))?;
+        write_atomic(&path, &bytes)?;
+        let path = folder.join("scheduler.bpk");
+        let bytes = self
+            .scheduler
+            .to_record()
+            .into_bytes()
+            .map_err(|e| Error::checkpoint(&path, e))?;
+        write_atomic(&path, &bytes)?;
+        commit_state(
+            dir,
+            &RunState {
+                format: checkpoint::FORMAT,
+                iteration: self.iteration,
+                checkpoint: name,
+                best_val: self.best_val.is_finite().then_some(self.best_val),
+                best_iteration: self.best_iteration,
+                origin: self.origin.clone(),
+            },
+        )
+    }
+}

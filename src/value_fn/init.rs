@@ -37,7 +37,12 @@ impl ValueFnConfig {
         for i in 0..self.n_th {
             let fan_in = if i == 0 { d1 } else { m };
             let bound = 1.0 / (fan_in as f32).sqrt();
-            k.push(Param::from_tensor(matrix(uniform(fan_in * m, bound), fan_in, m, device)));
+            k.push(Param::from_tensor(matrix(
+                uniform(fan_in * m, bound),
+                fan_in,
+                m,
+                device,
+            )));
             k_bias.push(Param::from_tensor(matrix(uniform(m, bound), 1, m, device)));
         }
         let xavier = (6.0 / (r + d1) as f32).sqrt();

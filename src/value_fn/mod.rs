@@ -83,11 +83,7 @@ impl ValueFn {
             pre.push(u);
         }
         let quad = s.matmul(self.a.val()); // [n, r]
-        ForwardPass {
-            pre,
-            last: a,
-            quad,
-        }
+        ForwardPass { pre, last: a, quad }
     }
 
     /// Φ(s) from a forward pass at `s`.
@@ -97,7 +93,9 @@ impl ValueFn {
     /// - returns `[n, 1]`
     pub fn value_from(&self, pass: &ForwardPass, s: Tensor<2>) -> Tensor<2> {
         let net = (pass.last.clone() * self.w.val()).sum_dim(1); // [n, 1]
-        let quad = (pass.quad.clone() * pass.quad.clone()).sum_dim(1).mul_scalar(0.5);
+        let quad = (pass.quad.clone() * pass.quad.clone())
+            .sum_dim(1)
+            .mul_scalar(0.5);
         let lin = (s * self.b.val()).sum_dim(1);
         net + quad + lin + self.c.val()
     }

@@ -1,0 +1,145 @@
+//! Turning reference weights into a native run directory, and a run back into reference weights.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use burn::tensor::Device;
+
+use super::{ReferenceModel, write_safetensors};
+use crate::config::{ModelSection, ProblemSection, RunConfig};
+use crate::error::{Error, Result};
+use crate::problem::registry::canonical_name;
+use crate::problem::{Multipliers, PROBLEM_NAMES, build_problem};
+use crate::train::checkpoint::{create_dir, save_config};
+use crate::train::{RunDir, Trainer};
+
+/// What the user may pass where the file's settings are missing or to be overridden.
+#[derive(Debug, Clone, Default)]
+pub struct ImportOptions {
+    /// `--problem`: the problem name (native or reference).
+    pub problem: Option<String>,
+    /// `--alph`: α₁ α₂ α₃ β₁ β₂ β₃.
+    pub multipliers: Option<Multipliers>,
+}
+
+/// The resolved config of an imported model: problem and multipliers from the file's settings
+/// (or the options), shape from the tensors, training settings from the file where present and
+/// otherwise from the shipped corridor schedule, so that `train --resume` can fine-tune it.
+pub fn imported_config(model: &ReferenceModel, options: &ImportOptions) -> Result<RunConfig> {
+    let name = options
+        .problem
+        .clone()
+        .or_else(|| model.problem_name().map(str::to_string))
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "{}: the file names no problem; pass --problem NAME (one of: {})",
+                model.source,
+                PROBLEM_NAMES.join(", ")
+            ))
+        })?;
+    let canonical = canonical_name(&name).ok_or_else(|| Error::UnknownProblem {
+        name: name.clone(),
+        allowed: PROBLEM_NAMES.join(", "),
+    })?;
+    let multipliers = match options.multipliers {
+        Some(m) => m,
+        None => model.multipliers()?.ok_or_else(|| {
+            Error::Invalid(format!(
+                "{}: the file carries no multipliers; pass --alph a1,a2,a3,b1,b2,b3",
+                model.source
+            ))
+        })?,
+    };
+    let shape = model.value_fn_config()?;
+    let mut train = RunConfig::default_corridor().train;
+    if let Some(nt) = model.setting::<usize>("nt")? {
+        train.nt = nt;
+    }
+    if let Some(nt) = model.setting::<usize>("nt_val")? {
+        train.nt_val = nt;
+    }
+    if let Some(n) = model.setting::<usize>("n_train")? {
+        train.n_train = n;
+    }
+    let mut config = RunConfig {
+        problem: ProblemSection {
+            name: canonical.to_string(),
+            alpha: Some(multipliers.alpha),
+            beta: Some(multipliers.beta),
+            dim: (canonical == "lq").then_some(shape.d),
+        },
+        model: ModelSection {
+            width: shape.m,
+            depth: shape.n_th,
+        },
+        train,
+    };
+    config.resolve(&model.source)?;
+    let problem = build_problem(&config.problem_spec())?;
+    if problem.state_dim() != shape.d {
+        return Err(Error::Invalid(format!(
+            "{}: the weights are for d = {}, but problem `{}` has d = {}",
+            model.source,
+            shape.d,
+            canonical,
+            problem.state_dim()
+        )));
+    }
+    Ok(config)
+}
+
+/// Writes a run directory at `out` holding `model`'s weights as its best and last parameters.
+pub fn import_run(
+    model: &ReferenceModel,
+    options: &ImportOptions,
+    out: &Path,
+    device: &Device,
+) -> Result<RunDir> {
+    let config = imported_config(model, options)?;
+    let value_fn = model.to_value_fn(config.value_fn_config(model.value_fn_config()?.d), device)?;
+    create_dir(out)?;
+    save_config(&config, out)?;
+    let mut trainer = Trainer::from_model(config, value_fn, device)?;
+    trainer.set_origin(model.source.clone());
+    trainer.save_checkpoint(out)?;
+    RunDir::open(out)
+}
+
+/// The reference's name of a native problem (for the `data` setting of an export).
+pub fn reference_name(name: &str) -> &str {
+    match name {
+        "corridor" => "softcorridor",
+        other => other,
+    }
+}
+
+/// Writes the best parameters of the run in `run` as a reference safetensors file.
+pub fn export_run(run: &RunDir, out: &Path, device: &Device) -> Result<()> {
+    let value_fn = run.best_model(device)?;
+    let tensors = ReferenceModel::from_value_fn(&value_fn);
+    let c = &run.config;
+    let alph = c.problem_spec().multipliers().to_array();
+    let problem = build_problem(&c.problem_spec())?;
+    let mut settings = BTreeMap::new();
+    settings.insert(
+        "data".to_string(),
+        reference_name(&c.problem.name).to_string(),
+    );
+    settings.insert("m".to_string(), c.model.width.to_string());
+    settings.insert("nTh".to_string(), c.model.depth.to_string());
+    settings.insert(
+        "alph".to_string(),
+        format!(
+            "[{}]",
+            alph.iter()
+                .map(|a| format!("{a:?}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        ),
+    );
+    settings.insert("nt".to_string(), c.train.nt.to_string());
+    settings.insert("nt_val".to_string(), c.train.nt_val.to_string());
+    settings.insert("var0".to_string(), format!("{:?}", problem.initial_std()));
+    settings.insert("n_train".to_string(), c.train.n_train.to_string());
+    write_safetensors(out, &tensors, &settings)
+}

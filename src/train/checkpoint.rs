@@ -1,0 +1,198 @@
+//! Run directories and checkpoints.
+//!
+//! A run directory holds
+//! - `config.toml`, the resolved config the run was started with;
+//! - `state.json`, the commit point: the iteration, the best validation loss and the name of the
+//!   checkpoint folder that holds the matching files;
+//! - `ckpt-NNNNNN/` with `model.bpk` (the last parameters), `best.bpk` (the best validated ones),
+//!   `optimizer.bpk` and `scheduler.bpk`, all through burn's record system (burnpack);
+//! - `metrics.jsonl`, the training log for plots.
+//!
+//! Every file is written to a temporary name and renamed; `state.json` is renamed last and only
+//! then are older checkpoint folders removed. A kill at any moment leaves the previous
+//! `state.json` and the files it names intact.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::module::Module;
+use burn::store::ModuleRecord;
+use burn::tensor::{Bytes, Device};
+use serde::{Deserialize, Serialize};
+
+use crate::config::RunConfig;
+use crate::error::{Error, Result};
+use crate::problem::build_problem;
+use crate::value_fn::ValueFn;
+
+/// The version of the run-directory layout.
+pub const FORMAT: u32 = 1;
+
+/// The contents of `state.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunState {
+    pub format: u32,
+    /// Iterations completed.
+    pub iteration: usize,
+    /// The folder holding this state's files.
+    pub checkpoint: String,
+    /// The best validation loss so far (∞ before the first validation).
+    pub best_val: Option<f64>,
+    pub best_iteration: usize,
+    /// Where the parameters came from (`trained`, or the file they were imported from).
+    #[serde(default = "trained")]
+    pub origin: String,
+}
+
+fn trained() -> String {
+    "trained".to_string()
+}
+
+/// The name of the checkpoint folder for `iteration`.
+pub fn checkpoint_name(iteration: usize) -> String {
+    format!("ckpt-{iteration:06}")
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, synced, renamed.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let write = || -> std::io::Result<()> {
+        let mut file = std::fs::File::create(&tmp)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        std::fs::rename(&tmp, path)
+    };
+    write().map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        Error::io(path, e)
+    })
+}
+
+/// Creates `dir` and its parents, with a clear error.
+pub fn create_dir(dir: &Path) -> Result<()> {
+    std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// Saves a module's parameters as burnpack bytes at `path`, atomically.
+pub fn save_model(model: &ValueFn, path: &Path) -> Result<()> {
+    let bytes = model
+        .clone()
+        .into_record()
+        .into_bytes()
+        .map_err(|e| Error::checkpoint(path, e))?;
+    write_atomic(path, &bytes)
+}
+
+/// Reads a whole file.
+pub fn read_bytes(path: &Path) -> Result<Bytes> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    Ok(Bytes::from_bytes_vec(bytes))
+}
+
+/// Loads parameters saved by [`save_model`] into `model` (which fixes d, m and n_th); a file that
+/// is corrupt or of another shape is an error naming it.
+pub fn load_model(model: ValueFn, path: &Path) -> Result<ValueFn> {
+    let bytes = read_bytes(path)?;
+    let record = ModuleRecord::from_bytes(bytes)
+        .map_err(|e| Error::checkpoint(path, format!("not a readable model checkpoint: {e}")))?;
+    model.try_load_record(record).map_err(|e| {
+        Error::checkpoint(
+            path,
+            format!("the parameters do not fit the run's config (d, m, n_th): {e}"),
+        )
+    })
+}
+
+/// Writes the resolved config to `dir/config.toml`.
+pub fn save_config(config: &RunConfig, dir: &Path) -> Result<()> {
+    write_atomic(&dir.join("config.toml"), config.to_toml().as_bytes())
+}
+
+/// Writes `state` as the run's commit point, then removes the checkpoint folders it no longer
+/// names.
+pub fn commit_state(dir: &Path, state: &RunState) -> Result<()> {
+    let json = serde_json::to_string_pretty(state).expect("state serialises");
+    write_atomic(&dir.join("state.json"), json.as_bytes())?;
+    if let Ok(entries) = std::fs::read_dir(dir) {
+        for entry in entries.flatten() {
+            let name = entry.file_name().to_string_lossy().to_string();
+            if name.starts_with("ckpt-") && name != state.checkpoint {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A run directory that has been read back: its config, its state, and where its files are.
+#[derive(Debug, Clone)]
+pub struct RunDir {
+    pub dir: PathBuf,
+    pub config: RunConfig,
+    pub state: RunState,
+}
+
+impl RunDir {
+    /// Reads `dir/config.toml` and `dir/state.json`.
+    pub fn open(dir: &Path) -> Result<Self> {
+        if !dir.is_dir() {
+            return Err(Error::checkpoint(dir, "no such run directory"));
+        }
+        let config_path = dir.join("config.toml");
+        if !config_path.is_file() {
+            return Err(Error::checkpoint(
+                dir,
+                "not a run directory: config.toml is missing",
+            ));
+        }
+        let config = RunConfig::from_file(&config_path)?;
+        let state_path = dir.join("state.json");
+        let text = std::fs::read_to_string(&state_path).map_err(|e| Error::io(&state_path, e))?;
+        let state: RunState = serde_json::from_str(&text)
+            .map_err(|e| Error::checkpoint(&state_path, format!("unreadable run state: {e}")))?;
+        if state.format != FORMAT {
+            return Err(Error::checkpoint(
+                &state_path,
+                format!(
+                    "run-directory format {} (this build reads {FORMAT})",
+                    state.format
+                ),
+            ));
+        }
+        Ok(RunDir {
+            dir: dir.to_path_buf(),
+            config,
+            state,
+        })
+    }
+
+    /// The path of file `name` in the current checkpoint folder.
+    pub fn file(&self, name: &str) -> PathBuf {
+        self.dir.join(&self.state.checkpoint).join(name)
+    }
+
+    /// An untrained Φ of the run's shape on `device`.
+    pub fn blank_model(&self, device: &Device) -> Result<ValueFn> {
+        let problem = build_problem(&self.config.problem_spec())?;
+        Ok(self
+            .config
+            .value_fn_config(problem.state_dim())
+            .init(self.config.train.seed, device))
+    }
+
+    /// The best validated Φ (the one evaluation uses), on `device`.
+    pub fn best_model(&self, device: &Device) -> Result<ValueFn> {
+        load_model(self.blank_model(device)?, &self.file("best.bpk"))
+    }
+
+    /// The last trained Φ, on `device`.
+    pub fn last_model(&self, device: &Device) -> Result<ValueFn> {
+        load_model(self.blank_model(device)?, &self.file("model.bpk"))
+    }
+}
