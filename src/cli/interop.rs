@@ -1,0 +1,65 @@
+//! `neural-oc import` and `neural-oc export`.
+
+use std::path::Path;
+
+use super::{ExportArgs, ImportArgs};
+use crate::device::device_by_name;
+use crate::error::{Error, Result};
+use crate::eval::parse_vector;
+use crate::interop::{ImportOptions, ReferenceModel, export_run, import_run, read_safetensors};
+use crate::problem::Multipliers;
+use crate::train::RunDir;
+
+pub fn import(args: ImportArgs) -> Result<()> {
+    let device = device_by_name(&args.device)?;
+    if args.out.join("state.json").exists() {
+        return Err(Error::Invalid(format!(
+            "{} already holds a run; choose another --out",
+            args.out.display()
+        )));
+    }
+    let model = read_reference(&args.weights)?;
+    let multipliers = match &args.alph {
+        Some(text) => {
+            let v = parse_vector(text, 6, "--alph")?;
+            Some(Multipliers::from_array([
+                v[0], v[1], v[2], v[3], v[4], v[5],
+            ]))
+        }
+        None => None,
+    };
+    let options = ImportOptions {
+        problem: args.problem.clone(),
+        multipliers,
+    };
+    let run = import_run(&model, &options, &args.out, &device)?;
+    eprintln!(
+        "imported {} ({}, d = {}, m = {}, n_th = {}) into {}",
+        args.weights.display(),
+        run.config.problem.name,
+        model.value_fn_config()?.d,
+        run.config.model.width,
+        run.config.model.depth,
+        args.out.display()
+    );
+    Ok(())
+}
+
+/// Reads reference weights by their file's extension.
+fn read_reference(path: &Path) -> Result<ReferenceModel> {
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("safetensors") => read_safetensors(path),
+        _ => Err(Error::Invalid(format!(
+            "{}: unsupported weights file; expected .safetensors",
+            path.display()
+        ))),
+    }
+}
+
+pub fn export(args: ExportArgs) -> Result<()> {
+    let device = device_by_name(&args.device)?;
+    let run = RunDir::open(&args.checkpoint)?;
+    export_run(&run, &args.out, &device)?;
+    eprintln!("wrote {}", args.out.display());
+    Ok(())
+}

@@ -1,0 +1,126 @@
+//! The `neural-oc` command line: argument structs (parsed in `main.rs`) and the commands.
+
+mod bench;
+mod eval;
+mod interop;
+mod train;
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+
+use crate::device::default_device_name;
+use crate::error::Result;
+
+/// Solve high-dimensional optimal control problems with a neural value function
+/// (Onken et al., ECC 2021).
+#[derive(Debug, Parser)]
+#[command(name = "neural-oc", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Train Φ from a config (default: the corridor), or resume a run.
+    Train(TrainArgs),
+    /// Evaluate a trained Φ from x₀ (or given states) in evaluation mode.
+    Eval(EvalArgs),
+    /// Import weights trained with the reference implementation into a run directory.
+    Import(ImportArgs),
+    /// Export a run's best parameters in the reference's safetensors layout.
+    Export(ExportArgs),
+    /// Time the training iteration and other workloads.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Debug, Args)]
+pub struct ImportArgs {
+    /// The reference's weights: NAME.safetensors (or NAME.pth).
+    #[arg(long)]
+    pub weights: PathBuf,
+    /// The run directory to create.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The problem, when the file does not name it (or to override it).
+    #[arg(long)]
+    pub problem: Option<String>,
+    /// The multipliers α₁,α₂,α₃,β₁,β₂,β₃, when the file does not carry them.
+    #[arg(long, allow_hyphen_values = true)]
+    pub alph: Option<String>,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The run directory.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// The safetensors file to write.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// The TOML config; without it, the embedded corridor config (configs/corridor.toml).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Continue the run in this directory from its last checkpoint.
+    #[arg(long, conflicts_with = "config")]
+    pub resume: Option<PathBuf>,
+    /// Total iteration count (also when resuming: a larger N extends a finished run).
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// Seed of the initialisation and of the sampling.
+    #[arg(long, conflicts_with = "resume")]
+    pub seed: Option<u64>,
+    /// The run directory (default: runs/<config name>/).
+    #[arg(long, conflicts_with = "resume")]
+    pub out: Option<PathBuf>,
+    /// ndarray (default), flex, wgpu or cuda (the last three when compiled in).
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+    /// No progress bar, even on a terminal.
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct EvalArgs {
+    /// A run directory (from `train` or `import`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// RK4 steps on [0, 1].
+    #[arg(long, default_value_t = 50)]
+    pub nt: usize,
+    /// The initial state, v1,…,vd (default: the problem's x₀).
+    #[arg(long, allow_hyphen_values = true, conflicts_with = "states")]
+    pub x0: Option<String>,
+    /// A CSV file of initial states, one per line; the columns are means over them.
+    #[arg(long)]
+    pub states: Option<PathBuf>,
+    /// Evaluate the last parameters instead of the best validated ones.
+    #[arg(long)]
+    pub last: bool,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+/// Runs a parsed command line.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Train(args) => train::run(args),
+        Command::Eval(args) => eval::run(args),
+        Command::Import(args) => interop::import(args),
+        Command::Export(args) => interop::export(args),
+        Command::Bench(args) => bench::run(args),
+    }
+}
