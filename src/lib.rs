@@ -15,6 +15,7 @@ pub mod config;
 pub mod device;
 pub mod error;
 pub mod eval;
+pub mod experiments;
 pub mod interop;
 pub mod problem;
 pub mod rollout;

@@ -407,14 +407,15 @@ fn gradient_matches_central_differences_of_value() {
             let g = &grad[row * d1..(row + 1) * d1];
             let gmax = max_abs(g) as f64;
             // Error budget of the f32 central quotient with δ = 1e-2:
-            // - roundoff: each Φ carries a few ulps of its largest term; |Φ| here is ≲ 50
-            //   (the quadratic term dominates for d = 150), so ≲ 16 · 6e-8 · 50 = 5e-5 per
-            //   value, i.e. ≲ 5e-3 in the quotient (divided by 2δ = 2e-2) — the dominant term;
-            // - truncation: δ²/6 · |∂³Φ| ≲ 2e-5 · O(10) (σ‴ ≤ 0.77, K entries ≤ 1/√fan_in).
-            // So |FD − ∇Φ| ≤ 1e-2 · max(1, |Φ|/10, ‖∇Φ‖_∞)-ish; any real error of the closed form
-            // (a missing b, wrong transpose or sign, a dropped residual layer) is O(‖∇Φ‖).
+            // - roundoff: each f32 Φ is off by a few ulps of its largest term; |Φ| ≲ 25 here
+            //   (the quadratic term dominates for d = 150), so ~2 · 6e-8 · 25 = 3e-6 per value,
+            //   i.e. ~1.5e-4 in the quotient (divided by 2δ = 2e-2) — the dominant term;
+            // - truncation: δ²/6 · |∂³Φ| ≲ 2e-5 · O(1) (σ‴ ≤ 0.77, K entries ≤ 1/√fan_in).
+            // Observed worst errors are 0.3e-4 … 5e-4. The tolerance 2e-3 · max(1, |Φ|/10,
+            // ‖∇Φ‖_∞) leaves a margin of ~5–10; any real error of the closed form (a missing b,
+            // a wrong transpose or sign, a dropped residual step) is O(‖∇Φ‖) ≈ 1–3.
             let phi_scale = (phi0[row] as f64).abs() / 10.0;
-            let tol = 1e-2 * gmax.max(1.0).max(phi_scale);
+            let tol = 2e-3 * gmax.max(1.0).max(phi_scale);
             let mut worst = 0.0f64;
             for j in 0..d1 {
                 let k = (row * d1 + j) * 2;

@@ -1,0 +1,3 @@
+//! The paper's experiments built on the rollout: shocks (Sec. V-C) and the comparisons.
+
+pub mod shock;
