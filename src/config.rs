@@ -249,5 +249,3 @@ impl RunConfig {
     }
 }
 
-#[cfg(test)]
-mod tests;

@@ -1,0 +1,92 @@
+//! Bad configs are errors that name the file, the key and what is allowed; nothing starts.
+
+use neural_oc::config::{DEFAULT_CONFIG, RunConfig};
+
+fn error_of(text: &str) -> String {
+    RunConfig::from_toml(text, "configs/test.toml")
+        .expect_err("the config must be rejected")
+        .to_string()
+}
+
+fn with(old: &str, new: &str) -> String {
+    assert!(DEFAULT_CONFIG.contains(old), "the default config has `{old}`");
+    DEFAULT_CONFIG.replacen(old, new, 1)
+}
+
+#[test]
+fn the_shipped_default_is_valid_and_has_the_reference_schedule() {
+    let c = RunConfig::default_corridor();
+    assert_eq!(c.problem.name, "corridor");
+    assert_eq!(c.problem.alpha, Some([100.0, 10_000.0, 300.0]));
+    assert_eq!(c.problem.beta, Some([0.02, 0.02, 0.02]));
+    assert_eq!((c.model.width, c.model.depth), (32, 2));
+    let t = &c.train;
+    assert_eq!((t.iters, t.n_train, t.nt, t.nt_val), (1800, 1024, 20, 32));
+    assert_eq!((t.lr, t.lr_decay, t.lr_freq), (0.01, 0.1, 600));
+    assert_eq!((t.sample_freq, t.val_freq), (100, 25));
+    // The config in configs/ is the one embedded.
+    let on_disk = std::fs::read_to_string("configs/corridor.toml").unwrap();
+    assert_eq!(on_disk, DEFAULT_CONFIG);
+}
+
+#[test]
+fn an_unknown_key_names_the_file_the_key_and_the_allowed_keys() {
+    let err = error_of(&with("iters = 1800", "itres = 1800"));
+    assert!(err.contains("configs/test.toml"), "{err}");
+    assert!(err.contains("itres"), "{err}");
+    assert!(err.contains("iters") && err.contains("n_train"), "{err}");
+}
+
+#[test]
+fn an_unknown_section_is_rejected() {
+    let err = error_of(&format!("{DEFAULT_CONFIG}\n[optimizer]\nname = \"sgd\"\n"));
+    assert!(err.contains("optimizer") && err.contains("configs/test.toml"), "{err}");
+}
+
+#[test]
+fn a_wrong_type_names_the_key() {
+    let err = error_of(&with("lr = 0.01", "lr = \"fast\""));
+    assert!(err.contains("configs/test.toml") && err.contains("lr"), "{err}");
+}
+
+#[test]
+fn out_of_range_values_name_the_key_and_the_range() {
+    for (old, new, key) in [
+        ("lr = 0.01", "lr = -1.0", "train.lr"),
+        ("lr_decay = 0.1", "lr_decay = 1.5", "train.lr_decay"),
+        ("n_train = 1024", "n_train = 0", "train.n_train"),
+        ("depth = 2", "depth = 1", "model.depth"),
+        ("nt = 20", "nt = 0", "train.nt"),
+        ("weight_decay = 0.0", "weight_decay = -0.1", "train.weight_decay"),
+        (
+            "alpha = [100.0, 10000.0, 300.0]",
+            "alpha = [100.0, -1.0, 300.0]",
+            "problem.alpha",
+        ),
+    ] {
+        let err = error_of(&with(old, new));
+        assert!(
+            err.contains("configs/test.toml") && err.contains(key),
+            "{new}: {err}"
+        );
+    }
+}
+
+#[test]
+fn an_unknown_problem_lists_the_implemented_ones() {
+    let err = error_of(&with("name = \"corridor\"", "name = \"corridoor\""));
+    assert!(err.contains("problem.name") && err.contains("corridoor"), "{err}");
+    assert!(err.contains("corridor") && err.contains("lq"), "{err}");
+}
+
+#[test]
+fn a_missing_key_is_named() {
+    let err = error_of(&with("nt_val = 32\n", ""));
+    assert!(err.contains("nt_val"), "{err}");
+}
+
+#[test]
+fn the_reference_name_is_accepted_and_canonicalised() {
+    let c = RunConfig::from_toml(&with("\"corridor\"", "\"softcorridor\""), "x").unwrap();
+    assert_eq!(c.problem.name, "corridor");
+}

@@ -1,0 +1,155 @@
+//! Training, checkpoints and resume on small configs.
+
+use std::path::PathBuf;
+
+use burn::tensor::Device;
+use neural_oc::config::RunConfig;
+use neural_oc::device::device_by_name;
+use neural_oc::error::Error;
+use neural_oc::interop::ReferenceModel;
+use neural_oc::train::checkpoint::{load_model, save_config, save_model};
+use neural_oc::train::{RunDir, Trainer};
+
+fn device() -> Device {
+    device_by_name("ndarray").unwrap()
+}
+
+/// A fresh, empty temporary directory for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("neural-oc-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small corridor config: fast, but the same code path as the real one.
+fn small_config(iters: usize) -> RunConfig {
+    let mut c = RunConfig::default_corridor();
+    c.model.width = 8;
+    c.train.iters = iters;
+    c.train.n_train = 64;
+    c.train.nt = 4;
+    c.train.nt_val = 4;
+    c.train.lr_freq = 6;
+    c.train.sample_freq = 4;
+    c.train.val_freq = 3;
+    c.train.checkpoint_freq = 5;
+    c.train.seed = 11;
+    c
+}
+
+fn parameters(model: &neural_oc::value_fn::ValueFn) -> Vec<(String, Vec<f32>)> {
+    ReferenceModel::from_value_fn(model)
+        .into_iter()
+        .map(|(k, t)| (k, t.values))
+        .collect()
+}
+
+#[test]
+fn a_short_run_lowers_the_loss() {
+    let mut trainer = Trainer::new(small_config(40), &device()).unwrap();
+    let first = trainer.step().unwrap().train.loss;
+    trainer.run(&mut []).unwrap();
+    let last = trainer.validate(4).loss;
+    assert!(last < 0.7 * first, "loss {first} → {last}");
+}
+
+#[test]
+fn a_checkpoint_round_trip_restores_the_parameters_bit_for_bit() {
+    let dir = temp_dir("roundtrip");
+    let trainer = Trainer::new(small_config(1), &device()).unwrap();
+    let model = trainer.model();
+    let path = dir.join("m.bpk");
+    save_model(&model, &path).unwrap();
+    let blank = small_config(1).value_fn_config(4).init(999, &device());
+    let loaded = load_model(blank, &path).unwrap();
+    assert_eq!(parameters(&model), parameters(&loaded));
+}
+
+#[test]
+fn resuming_continues_exactly_where_the_run_stopped() {
+    // 10 iterations in one go against 5 + resume for 5: the schedule crosses a batch redraw
+    // (every 4), a validation (every 3) and an LR decay with reset to the best (every 6).
+    let whole_dir = temp_dir("whole");
+    let config = small_config(10);
+    save_config(&config, &whole_dir).unwrap();
+    let mut whole = Trainer::new(config.clone(), &device()).unwrap();
+    whole.run(&mut []).unwrap();
+
+    let split_dir = temp_dir("split");
+    let mut half = config.clone();
+    half.train.iters = 5;
+    save_config(&half, &split_dir).unwrap();
+    let mut first = Trainer::new(half, &device()).unwrap();
+    first.run(&mut []).unwrap();
+    first.save_checkpoint(&split_dir).unwrap();
+    drop(first);
+    let mut second = Trainer::resume(&split_dir, Some(10), &device()).unwrap();
+    assert_eq!(second.iteration(), 5);
+    second.run(&mut []).unwrap();
+
+    assert_eq!(parameters(&whole.model()), parameters(&second.model()));
+    assert_eq!(parameters(whole.best_model()), parameters(second.best_model()));
+    assert_eq!(whole.best_val().to_bits(), second.best_val().to_bits());
+}
+
+#[test]
+fn a_checkpoint_of_another_shape_or_a_corrupt_one_is_a_clear_error() {
+    let dir = temp_dir("mismatch");
+    let config = small_config(1);
+    save_config(&config, &dir).unwrap();
+    Trainer::new(config.clone(), &device())
+        .unwrap()
+        .save_checkpoint(&dir)
+        .unwrap();
+    let run = RunDir::open(&dir).unwrap();
+    let wider = RunConfig {
+        model: neural_oc::config::ModelSection {
+            width: 16,
+            depth: 2,
+        },
+        ..config.clone()
+    };
+    let err = load_model(wider.value_fn_config(4).init(0, &device()), &run.file("best.bpk"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("best.bpk") && err.contains("do not fit"), "{err}");
+
+    std::fs::write(run.file("best.bpk"), b"not a checkpoint").unwrap();
+    let err = run.best_model(&device()).unwrap_err().to_string();
+    assert!(err.contains("best.bpk") && err.contains("not a readable"), "{err}");
+}
+
+#[test]
+fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
+    let dir = temp_dir("nan");
+    let config = small_config(20);
+    save_config(&config, &dir).unwrap();
+    let mut trainer = Trainer::new(config.clone(), &device()).unwrap();
+    trainer.step().unwrap();
+    trainer.save_checkpoint(&dir).unwrap();
+    let state_before = std::fs::read_to_string(dir.join("state.json")).unwrap();
+
+    // Poison the parameters: every later loss is NaN.
+    let mut tensors = ReferenceModel::from_value_fn(&trainer.model());
+    for t in tensors.values_mut() {
+        t.values.iter_mut().for_each(|v| *v = f32::NAN);
+    }
+    let poisoned = ReferenceModel {
+        source: "poison".into(),
+        tensors,
+        settings: Default::default(),
+    }
+    .to_value_fn(config.value_fn_config(4), &device())
+    .unwrap();
+    let mut bad = Trainer::from_model(config, poisoned, &device()).unwrap();
+    match bad.step() {
+        Err(Error::Diverged { iteration, value, .. }) => {
+            assert_eq!(iteration, 1);
+            assert!(value.is_nan());
+        }
+        other => panic!("expected Diverged, got {:?}", other.map(|r| r.train.loss)),
+    }
+    assert_eq!(std::fs::read_to_string(dir.join("state.json")).unwrap(), state_before);
+    RunDir::open(&dir).unwrap().best_model(&device()).unwrap();
+}
