@@ -31,6 +31,14 @@ pub struct EvalReport {
     pub q: f64,
     #[serde(rename = "W")]
     pub w: f64,
+    /// The collision certificate ([`crate::experiments::certificate`]): the smallest distance
+    /// between two agents over a fine time grid, divided by 2r (worst over the states).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_pair_distance_over_2r: Option<f64>,
+    /// The deepest penetration of an agent's centre into a hard obstacle over the fine grid
+    /// (0 when none, and for the corridor, which has no hard obstacle).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_obstacle_penetration: Option<f64>,
 }
 
 impl From<CostSummary> for EvalReport {
@@ -44,6 +52,8 @@ impl From<CostSummary> for EvalReport {
             hjgrad: s.hjgrad,
             q: s.q,
             w: s.w,
+            min_pair_distance_over_2r: None,
+            max_obstacle_penetration: None,
         }
     }
 }

@@ -10,6 +10,7 @@
 //! Tensors are burn's `Tensor<D>` on a runtime [`burn::tensor::Device`]; nothing here carries a
 //! backend type parameter, so the same code runs on ndarray, flex, wgpu or CUDA ([`device`]).
 
+pub mod baseline;
 pub mod cli;
 pub mod config;
 pub mod device;
@@ -17,6 +18,7 @@ pub mod error;
 pub mod eval;
 pub mod experiments;
 pub mod interop;
+pub mod plot;
 pub mod problem;
 pub mod rollout;
 pub mod tensor_io;

@@ -2,8 +2,10 @@
 
 use clap::Parser;
 
-fn main() -> anyhow::Result<()> {
+fn main() {
     let cli = neural_oc::cli::Cli::parse();
-    neural_oc::cli::run(cli)?;
-    Ok(())
+    if let Err(e) = neural_oc::cli::run(cli).map_err(anyhow::Error::from) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
 }

@@ -90,3 +90,16 @@ fn the_reference_name_is_accepted_and_canonicalised() {
     let c = RunConfig::from_toml(&with("\"corridor\"", "\"softcorridor\""), "x").unwrap();
     assert_eq!(c.problem.name, "corridor");
 }
+
+#[test]
+fn every_shipped_config_is_valid() {
+    let mut seen = 0;
+    for entry in std::fs::read_dir("configs").unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            RunConfig::from_file(&path).unwrap_or_else(|e| panic!("{e}"));
+            seen += 1;
+        }
+    }
+    assert!(seen >= 2, "configs/ holds the corridor and the swarm configs");
+}

@@ -6,7 +6,9 @@ use super::{ExportArgs, ImportArgs};
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::parse_vector;
-use crate::interop::{ImportOptions, ReferenceModel, export_run, import_run, read_safetensors};
+use crate::interop::{
+    ImportOptions, ReferenceModel, export_run, import_run, read_pth, read_safetensors,
+};
 use crate::problem::Multipliers;
 use crate::train::RunDir;
 
@@ -49,8 +51,9 @@ pub fn import(args: ImportArgs) -> Result<()> {
 fn read_reference(path: &Path) -> Result<ReferenceModel> {
     match path.extension().and_then(|e| e.to_str()) {
         Some("safetensors") => read_safetensors(path),
+        Some("pth" | "pt") => read_pth(path),
         _ => Err(Error::Invalid(format!(
-            "{}: unsupported weights file; expected .safetensors",
+            "{}: unsupported weights file; expected .safetensors, .pth or .pt",
             path.display()
         ))),
     }

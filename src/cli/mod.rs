@@ -1,8 +1,11 @@
 //! The `neural-oc` command line: argument structs (parsed in `main.rs`) and the commands.
 
+mod baseline;
+mod ablation;
 mod bench;
 mod eval;
 mod interop;
+mod plot;
 mod train;
 
 use std::path::PathBuf;
@@ -31,8 +34,14 @@ pub enum Command {
     Import(ImportArgs),
     /// Export a run's best parameters in the reference's safetensors layout.
     Export(ExportArgs),
+    /// The penalizer study (paper Fig. 3): train six variants × seeds and plot their curves.
+    Ablation(AblationArgs),
     /// Time the training iteration and other workloads.
     Bench(bench::BenchArgs),
+    /// Solve the discrete problem of one initial state with the paper's baseline (L-BFGS).
+    Baseline(baseline::BaselineArgs),
+    /// Draw one rollout (SVG, PNG, or a GIF animation), or Fig. 2 from `compare --out`.
+    Plot(plot::PlotArgs),
 }
 
 #[derive(Debug, Args)]
@@ -114,6 +123,33 @@ pub struct EvalArgs {
     pub device: String,
 }
 
+#[derive(Debug, Args)]
+pub struct AblationArgs {
+    /// The base config (default: the embedded corridor config).
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Seeds per variant (the config's seed, seed + 1, …).
+    #[arg(long, default_value_t = 3)]
+    pub seeds: usize,
+    /// The study's directory; finished runs in it are skipped, unfinished ones resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Iterations per run (default: the config's).
+    #[arg(long)]
+    pub iters: Option<usize>,
+    /// Runs trained at the same time.
+    #[arg(long, default_value_t = 1)]
+    pub jobs: usize,
+    /// A subset of the variants, comma-separated: none, hjt, hjfin, hjgrad, all, none-wd.
+    #[arg(long)]
+    pub variants: Option<String>,
+    /// The weight decay of the `none-wd` variant (the paper does not state its value).
+    #[arg(long, default_value_t = 1e-4)]
+    pub weight_decay: f64,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
@@ -121,6 +157,9 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Eval(args) => eval::run(args),
         Command::Import(args) => interop::import(args),
         Command::Export(args) => interop::export(args),
+        Command::Ablation(args) => ablation::run(args),
         Command::Bench(args) => bench::run(args),
+        Command::Baseline(args) => baseline::run(args),
+        Command::Plot(args) => plot::run(args),
     }
 }

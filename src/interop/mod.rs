@@ -17,3 +17,6 @@ pub use safetensors_file::{read_safetensors, write_safetensors};
 mod import;
 
 pub use import::{ImportOptions, export_run, import_run, imported_config, reference_name};
+mod pth_file;
+
+pub use pth_file::{SETTING_KEYS, read_pth, read_pth_settings, settings_from_pickle};

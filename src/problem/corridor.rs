@@ -3,7 +3,7 @@
 
 use burn::tensor::Tensor;
 
-use super::{Mode, Multipliers, Problem, half_square_norm};
+use super::{Geometry, Mode, Multipliers, Problem, half_square_norm};
 
 /// Agent radius r.
 pub const RADIUS: f32 = 0.5;
@@ -78,6 +78,10 @@ impl Problem for Corridor {
         self.multipliers = multipliers;
     }
 
+    fn is_autonomous(&self) -> bool {
+        true
+    }
+
     fn dynamics(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
         u
     }
@@ -111,6 +115,16 @@ impl Problem for Corridor {
         let far = d2.clone().greater_equal_elem(cutoff * cutoff);
         let w = d2.mul_scalar(-0.5 / (RADIUS * RADIUS)).exp();
         Some(w.mask_fill(far, 0.0))
+    }
+
+    /// Two agents in R² of radius r; no hard obstacle (Q is a soft Gaussian cost), so the
+    /// certificate's obstacle penetration is 0 by definition.
+    fn geometry(&self) -> Option<Geometry> {
+        Some(Geometry {
+            agent_dim: 2,
+            radius: RADIUS,
+            boxes: Vec::new(),
+        })
     }
 }
 

@@ -74,6 +74,9 @@ impl Problem for LinearQuadratic {
     fn set_multipliers(&mut self, multipliers: Multipliers) {
         self.multipliers = multipliers;
     }
+    fn is_autonomous(&self) -> bool {
+        true
+    }
     fn dynamics(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
         u
     }

@@ -6,11 +6,15 @@
 //! neural rollout and the baseline share one copy of the dynamics and costs.
 
 mod corridor;
+mod geometry;
 mod lq;
 mod multipliers;
 pub mod registry;
+pub mod swarm;
 
 pub use corridor::Corridor;
+pub use geometry::{AxisBox, Geometry};
+pub use swarm::Swarm;
 pub use lq::LinearQuadratic;
 pub use multipliers::Multipliers;
 pub use registry::{PROBLEM_NAMES, ProblemSpec, build_problem};
@@ -82,6 +86,12 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     /// - `z`: `[n, d]`, `u`: `[n, control_dim]`; returns `[n, d]`
     fn dynamics(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2>;
 
+    /// Whether f and L do not depend on t. Then the baseline evaluates L on its whole time
+    /// grid in one call (rows of different times), which is several times faster.
+    fn is_autonomous(&self) -> bool {
+        false
+    }
+
     /// The control-dependent part of L (½|u|² for the multi-agent problems).
     ///
     /// # Shapes
@@ -103,6 +113,12 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     /// The interaction term W(z), `[n, d]` → `[n, 1]`, or `None` when there is none.
     fn interaction(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
         let _ = (z, mode);
+        None
+    }
+
+    /// The agents' layout, radius and hard obstacles, for the collision certificate; `None`
+    /// for problems whose state is not a stack of agent positions.
+    fn geometry(&self) -> Option<Geometry> {
         None
     }
 

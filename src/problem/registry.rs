@@ -2,11 +2,11 @@
 
 use serde::{Deserialize, Serialize};
 
-use super::{Corridor, LinearQuadratic, Multipliers, Problem};
+use super::{Corridor, LinearQuadratic, Multipliers, Problem, Swarm};
 use crate::error::{Error, Result};
 
 /// The problem names that are implemented.
-pub const PROBLEM_NAMES: [&str; 2] = ["corridor", "lq"];
+pub const PROBLEM_NAMES: [&str; 3] = ["corridor", "lq", "swarm50"];
 
 /// A resolved problem specification: the name, the multipliers and any problem option.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -36,6 +36,7 @@ pub fn canonical_name(name: &str) -> Option<&'static str> {
     match name {
         "corridor" | "softcorridor" => Some("corridor"),
         "lq" => Some("lq"),
+        "swarm50" => Some("swarm50"),
         _ => None,
     }
 }
@@ -45,6 +46,7 @@ pub fn default_multipliers(name: &str) -> Result<Multipliers> {
     match canonical_name(name) {
         Some("corridor") => Ok(Corridor::default_multipliers()),
         Some("lq") => Ok(LinearQuadratic::default_multipliers()),
+        Some("swarm50") => Ok(Swarm::default_multipliers()),
         _ => Err(unknown(name)),
     }
 }
@@ -65,6 +67,7 @@ pub fn build_problem(spec: &ProblemSpec) -> Result<Box<dyn Problem>> {
             spec.dim.unwrap_or(2),
             multipliers,
         ))),
+        Some("swarm50") => Ok(Box::new(Swarm::new(multipliers))),
         _ => Err(unknown(&spec.name)),
     }
 }

@@ -185,3 +185,7 @@ pub fn rollout(
         trajectory,
     }
 }
+
+#[cfg(test)]
+#[path = "pinning_tests.rs"]
+mod pinning_tests;

@@ -1,6 +1,8 @@
 //! The value function Φ(s; θ) of SPEC §1 (paper eq. (9)–(11)) and its hand-coded gradient.
 //!
-//!     Φ(s) = wᵀ N(s) + ½ sᵀ(AᵀA)s + bᵀs + c,   s = (x, t) ∈ R^{d+1}
+//! ```text
+//! Φ(s) = wᵀ N(s) + ½ sᵀ(AᵀA)s + bᵀs + c,   s = (x, t) ∈ R^{d+1}
+//! ```
 //!
 //! N is a ResNet of depth `n_th` and width m with the activation σ(x) = log(eˣ + e⁻ˣ).
 //! burn's autodiff is first order only, and the training loss contains ∇Φ, so

@@ -1,0 +1,169 @@
+//! `neural-oc baseline`: the paper's trajectory optimiser (SPEC §6) for one initial state.
+
+use std::path::PathBuf;
+
+use clap::Args;
+
+use crate::baseline::{Baseline, BaselineReport, DiscreteProblem};
+use crate::config::RunConfig;
+use crate::device::{default_device_name, device_by_name};
+use crate::error::{Error, Result};
+use crate::eval::parse_vector;
+use crate::experiments::shock::{Shock, shocked_rollout};
+use crate::problem::{Mode, Problem, build_problem};
+use crate::tensor_io::{matrix, values};
+use crate::train::RunDir;
+use crate::value_fn::ValueFn;
+
+#[derive(Debug, Args)]
+pub struct BaselineArgs {
+    /// A TOML run config that names the problem.
+    #[arg(long, conflicts_with = "checkpoint", required_unless_present = "checkpoint")]
+    pub config: Option<PathBuf>,
+    /// A run directory: its problem, and its network for --shock and --warm-start.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// The initial state v1,…,vd (default: the problem's x₀); with --t0, the state at t0.
+    #[arg(long, allow_hyphen_values = true)]
+    pub x0: Option<String>,
+    /// The start time t₀ of the problem on [t₀, 1].
+    #[arg(long, conflicts_with = "shock")]
+    pub t0: Option<f32>,
+    /// Euler steps on [t₀, 1]. With --shock, the steps of the whole [0, 1] grid, as in
+    /// `eval --shock`: the re-solve on [t_s, 1] takes the network's post-shock count
+    /// 1 + n_t − ⌊t_s n_t⌋.
+    #[arg(long, default_value_t = 50)]
+    pub nt: usize,
+    /// T:ξ1,…,ξd — roll the network out from x₀ to T, add ξ, and re-solve from there to 1
+    /// (needs --checkpoint).
+    #[arg(long, allow_hyphen_values = true)]
+    pub shock: Option<String>,
+    /// Start from the network's own controls along its Euler closed loop instead of the
+    /// straight line (needs --checkpoint).
+    #[arg(long)]
+    pub warm_start: bool,
+    /// The most L-BFGS iterations.
+    #[arg(long, default_value_t = 1000)]
+    pub max_iters: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+pub fn run(args: BaselineArgs) -> Result<()> {
+    if args.nt == 0 {
+        return Err(Error::Invalid("--nt must be at least 1".into()));
+    }
+    let device = device_by_name(&args.device)?;
+    let (problem, run) = match (&args.config, &args.checkpoint) {
+        (_, Some(dir)) => {
+            let run = RunDir::open(dir)?;
+            (build_problem(&run.config.problem_spec())?, Some(run))
+        }
+        (Some(path), None) => {
+            let config = RunConfig::from_file(path)?;
+            (build_problem(&config.problem_spec())?, None)
+        }
+        (None, None) => {
+            return Err(Error::Invalid(
+                "baseline: give --config FILE or --checkpoint DIR".into(),
+            ));
+        }
+    };
+    let d = problem.state_dim();
+    let model = match &run {
+        Some(run) if args.warm_start || args.shock.is_some() => Some(run.best_model(&device)?),
+        _ => None,
+    };
+    let needs_network = |what: &str| {
+        Error::Invalid(format!(
+            "baseline {what} needs --checkpoint DIR (the network's rollout); \
+             without a network give the state explicitly with --t0 T --x0 …"
+        ))
+    };
+    let x0 = match &args.x0 {
+        Some(text) => parse_vector(text, d, "--x0")?,
+        None => problem.initial_state().to_vec(),
+    };
+    let (t0, start, nt) = match &args.shock {
+        Some(text) => {
+            let shock = Shock::parse(text, d)?;
+            let model = model.as_ref().ok_or_else(|| needs_network("--shock"))?;
+            let z = shocked_state(model, problem.as_ref(), &x0, args.nt, &shock, &device);
+            (shock.start_time(args.nt), z, shock.steps_after(args.nt))
+        }
+        None => (args.t0.unwrap_or(0.0), x0, args.nt),
+    };
+    let mut discrete = DiscreteProblem::new(problem.as_ref(), &start, t0, nt, &device)?;
+    if std::env::var("BL_TRAIN").is_ok() { discrete = discrete.with_mode(Mode::Train); }
+    let initial = if args.warm_start {
+        let model = model.as_ref().ok_or_else(|| needs_network("--warm-start"))?;
+        Some(discrete.feedback_controls(model))
+    } else if let Ok(e) = std::env::var("BL_PERTURB") {
+        let e: f32 = e.parse().unwrap();
+        let mut u = discrete.straight_line_controls();
+        for (j, v) in u.iter_mut().enumerate() { *v += e * (1.7 * j as f32 + 0.3).sin(); }
+        Some(u)
+    } else {
+        None
+    };
+    let report = Baseline::new()
+        .with_max_iterations(args.max_iters)
+        .solve(&discrete, initial.as_deref())?;
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&report.summary()).expect("summary serialises")
+        );
+    } else {
+        print_table(problem.as_ref(), &discrete, &report);
+    }
+    Ok(())
+}
+
+/// z(t_s) + ξ of the network's rollout from `x0` on the `nt`-step grid (SPEC §5.1).
+fn shocked_state(
+    model: &ValueFn,
+    problem: &dyn Problem,
+    x0: &[f32],
+    nt: usize,
+    shock: &Shock,
+    device: &burn::tensor::Device,
+) -> Vec<f32> {
+    let d = x0.len();
+    let x = matrix(x0.to_vec(), 1, d, device);
+    let legs = shocked_rollout(model, problem, x, nt, shock, Mode::Eval, false);
+    let before = values(legs.before.final_state);
+    before.iter().zip(&shock.xi).map(|(z, xi)| z + xi).collect()
+}
+
+fn print_table(problem: &dyn Problem, discrete: &DiscreteProblem, report: &BaselineReport) {
+    let x0: Vec<String> = discrete
+        .initial_state()
+        .iter()
+        .map(|v| format!("{v:.4}"))
+        .collect();
+    println!(
+        "baseline: {} from ({}) on [{}, 1], {} Euler steps, L-BFGS",
+        problem.name(),
+        x0.join(", "),
+        discrete.start_time(),
+        discrete.steps()
+    );
+    println!(
+        "{:>10} {:>10} {:>10} {:>10} {:>10} {:>10}  status",
+        "l+G", "l", "G", "iterations", "evals", "seconds"
+    );
+    println!(
+        "{:>10.4} {:>10.4} {:>10.4} {:>10} {:>10} {:>10.3}  {}",
+        report.l_plus_g,
+        report.l,
+        report.g,
+        report.iterations,
+        report.evaluations,
+        report.seconds,
+        report.status
+    );
+}

@@ -1,0 +1,154 @@
+//! `neural-oc plot`: one rollout of a trained Φ as a figure (SVG, PNG) or an animation (GIF),
+//! or the paper's Fig. 2 from the trajectories `compare --out` saved.
+
+use std::path::{Path, PathBuf};
+
+use clap::Args;
+
+use crate::device::{default_device_name, device_by_name};
+use crate::error::{Error, Result};
+use crate::eval::parse_vector;
+use crate::experiments::shock::Shock;
+use crate::plot::{
+    Scene, Size, TrajectoryRecord, add_record, read_trajectories, rollout_scene,
+    table_one_figures_sized,
+};
+use crate::problem::build_problem;
+use crate::train::RunDir;
+
+#[derive(Debug, Args)]
+pub struct PlotArgs {
+    /// A run directory (from `train` or `import`): draws one rollout of its Φ.
+    #[arg(long, required_unless_present = "from_compare")]
+    pub checkpoint: Option<PathBuf>,
+    /// A `compare --out` folder (or its trajectories.json): writes fig2-<scenario>.svg and .png
+    /// for each scenario into the folder --out.
+    #[arg(long, conflicts_with_all = ["checkpoint", "x0", "shock", "baseline", "last"])]
+    pub from_compare: Option<PathBuf>,
+    /// The initial state, v1,…,vd (default: the problem's x₀).
+    #[arg(long, allow_hyphen_values = true)]
+    pub x0: Option<String>,
+    /// A shock TIME:ξ1,…,ξd, e.g. 0.1:-0.2,-0.7,0,-0.6, drawn as red arrows.
+    #[arg(long, allow_hyphen_values = true)]
+    pub shock: Option<String>,
+    /// RK4 steps on [0, 1] (the dots on the paths; the frames of a GIF).
+    #[arg(long, default_value_t = 50)]
+    pub nt: usize,
+    /// A baseline trajectory to draw in grey: {"times", "states"} or compare's
+    /// trajectories.json (its "baseline" rows with the same shock).
+    #[arg(long)]
+    pub baseline: Option<PathBuf>,
+    /// The figure: FILE.svg, FILE.png or FILE.gif (an animation); with --from-compare, a folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Width x height in pixels.
+    #[arg(long, default_value = "800x800")]
+    pub size: String,
+    /// Draw the last parameters instead of the best validated ones.
+    #[arg(long)]
+    pub last: bool,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+pub fn run(args: PlotArgs) -> Result<()> {
+    let size = Size::parse(&args.size)?;
+    if let Some(dir) = &args.from_compare {
+        let json = if dir.is_dir() {
+            dir.join("trajectories.json")
+        } else {
+            dir.clone()
+        };
+        for path in table_one_figures_sized(&json, &args.out, size)? {
+            println!("wrote {}", path.display());
+        }
+        return Ok(());
+    }
+    let checkpoint = args.checkpoint.as_ref().ok_or_else(|| {
+        Error::Invalid("plot needs --checkpoint DIR or --from-compare DIR".into())
+    })?;
+    crate::plot::Format::of(&args.out)?;
+    let device = device_by_name(&args.device)?;
+    let run = RunDir::open(checkpoint)?;
+    let problem = build_problem(&run.config.problem_spec())?;
+    let d = problem.state_dim();
+    let model = if args.last {
+        run.last_model(&device)?
+    } else {
+        run.best_model(&device)?
+    };
+    let x0 = match &args.x0 {
+        Some(text) => parse_vector(text, d, "--x0")?,
+        None => problem.initial_state().to_vec(),
+    };
+    let shock = args
+        .shock
+        .as_deref()
+        .map(|s| Shock::parse(s, d))
+        .transpose()?;
+    let mut scene = rollout_scene(
+        &model,
+        problem.as_ref(),
+        &x0,
+        args.nt,
+        shock.as_ref(),
+        &device,
+    )?;
+    if let Some(path) = &args.baseline {
+        add_baseline(&mut scene, path, shock.as_ref())?;
+    }
+    scene.sample_obstacle(problem.as_ref(), &device);
+    crate::plot::write_figure(&scene, &args.out, size)?;
+    println!("wrote {} ({})", args.out.display(), scene.title);
+    Ok(())
+}
+
+/// Adds the baseline of `path` to the scene: the one trajectory of a {"times", "states"} file,
+/// or the "baseline" rows of a trajectories.json whose shock is `shock` (none for none).
+fn add_baseline(scene: &mut Scene, path: &Path, shock: Option<&Shock>) -> Result<()> {
+    let records = read_trajectories(path)?;
+    let single = records.len() == 1 && records[0].method.is_empty();
+    let matches = |r: &TrajectoryRecord| match (&r.shock, shock) {
+        (None, None) => true,
+        (Some(a), Some(b)) => {
+            a.xi.len() == b.xi.len()
+                && a.xi
+                    .iter()
+                    .zip(&b.xi)
+                    .all(|(p, &q)| (p - q as f64).abs() < 1e-4)
+        }
+        _ => false,
+    };
+    let chosen: Vec<TrajectoryRecord> = records
+        .iter()
+        .filter(|r| single || (r.is_baseline() && matches(r)))
+        .map(|r| TrajectoryRecord {
+            method: "baseline".into(),
+            ..r.clone()
+        })
+        .collect();
+    if chosen.is_empty() {
+        let scenarios: Vec<String> = records
+            .iter()
+            .filter(|r| r.is_baseline())
+            .map(|r| format!("`{}`", r.scenario))
+            .collect();
+        return Err(Error::Invalid(format!(
+            "{}: no baseline trajectory for {}; its baseline rows: {}",
+            path.display(),
+            match shock {
+                None => "the unshocked rollout".to_string(),
+                Some(s) => format!("the shock {:?}", s.xi),
+            },
+            if scenarios.is_empty() {
+                "none".to_string()
+            } else {
+                scenarios.join(", ")
+            }
+        )));
+    }
+    for (i, r) in chosen.iter().enumerate() {
+        add_record(scene, r, &format!("{} row {}", path.display(), i + 1))?;
+    }
+    Ok(())
+}

@@ -1,0 +1,192 @@
+//! A collision certificate for the feedback rollout (paper Sec. V-D: "∫Q and ∫W are exactly 0").
+//!
+//! ∫Q = ∫W = 0 on the RK4 grid only says that no RK4 stage saw a collision; an agent could still
+//! cross a thin obstacle corner, or two agents brush past each other, between grid points. The
+//! certificate looks between them: over a fine time grid it reports the smallest distance
+//! between any two agents divided by 2r (below 1 means two agents of radius r overlapped) and
+//! the deepest penetration of an agent's centre into a hard obstacle (0 when none).
+//!
+//! The fine grid is dense output of the rollout: on each RK4 step [t_k, t_k + h] the path is the
+//! cubic Hermite interpolant of the grid states z_k, z_{k+1} and the closed-loop velocities
+//! ż_k = f(t_k, z_k, u*(t_k, z_k, ∇ₓΦ)) at both ends, sampled at t_k + (j/10) h, j = 0 … 9, plus
+//! the final state: 10 points per step. It passes through the states the rollout computed
+//! (and that ∫Q, ∫W were accumulated along), is exact for straight-line motion and has an
+//! O(h⁴) error like RK4 itself; it costs one extra evaluation of ∇Φ per grid point.
+//!
+//! Penetration is measured for the agent's centre, as the evaluation-mode Q is (an agent is
+//! inside an obstacle when its centre is inside the box), as the distance to the nearest face.
+//! The corridor has no hard obstacle (its Q is a sum of soft Gaussians), so its penetration is
+//! 0 by definition; its pair distance is measured like the swarm's.
+
+use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+use crate::problem::{Geometry, Mode, Problem};
+use crate::rollout::{RolloutOptions, Trajectory, rollout};
+use crate::tensor_io::values;
+use crate::value_fn::ValueFn;
+
+/// Fine-grid points per RK4 step.
+pub const POINTS_PER_STEP: usize = 10;
+
+/// The certificate's two numbers, worst case over the initial states and the fine grid.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Certificate {
+    /// min over fine times, samples and pairs i < j of |p_i − p_j| / (2r); `None` with fewer
+    /// than two agents.
+    pub min_pair_distance_over_2r: Option<f64>,
+    /// max over fine times, samples and agents of the depth of the agent's centre inside an
+    /// obstacle box (distance to the nearest face), 0 when no agent is inside any.
+    pub max_obstacle_penetration: f64,
+}
+
+/// The grid states and velocities of a rollout, on the host.
+#[derive(Debug, Clone)]
+pub struct GridPath {
+    /// Samples n and state dimension d.
+    pub n: usize,
+    pub d: usize,
+    /// t_0 … t_nt.
+    pub times: Vec<f32>,
+    /// z(t_k), each row-major `[n, d]`.
+    pub states: Vec<Vec<f32>>,
+    /// ż(t_k), each row-major `[n, d]`.
+    pub velocities: Vec<Vec<f32>>,
+}
+
+impl GridPath {
+    /// The grid states and closed-loop velocities ż = f(t, z, u*) of a recorded trajectory.
+    pub fn from_trajectory(problem: &dyn Problem, trajectory: &Trajectory) -> Self {
+        let [n, d] = trajectory
+            .states
+            .first()
+            .map(|z| z.dims())
+            .unwrap_or([0, problem.state_dim()]);
+        let states = trajectory.states.iter().cloned().map(values).collect();
+        let velocities = trajectory
+            .times
+            .iter()
+            .zip(trajectory.states.iter().zip(&trajectory.controls))
+            .map(|(&t, (z, u))| values(problem.dynamics(t, z.clone(), u.clone())))
+            .collect();
+        GridPath {
+            n,
+            d,
+            times: trajectory.times.clone(),
+            states,
+            velocities,
+        }
+    }
+
+    /// The cubic Hermite interpolant on step k at fraction s ∈ [0, 1], sample `row`, written
+    /// into `out` (length d).
+    fn interpolate(&self, k: usize, s: f64, row: usize, out: &mut [f64]) {
+        let h = (self.times[k + 1] - self.times[k]) as f64;
+        let (s2, s3) = (s * s, s * s * s);
+        let h00 = 2.0 * s3 - 3.0 * s2 + 1.0;
+        let h10 = s3 - 2.0 * s2 + s;
+        let h01 = -2.0 * s3 + 3.0 * s2;
+        let h11 = s3 - s2;
+        let range = row * self.d..(row + 1) * self.d;
+        let (z0, z1) = (
+            &self.states[k][range.clone()],
+            &self.states[k + 1][range.clone()],
+        );
+        let (v0, v1) = (
+            &self.velocities[k][range.clone()],
+            &self.velocities[k + 1][range],
+        );
+        for j in 0..self.d {
+            out[j] = h00 * z0[j] as f64
+                + h10 * h * v0[j] as f64
+                + h01 * z1[j] as f64
+                + h11 * h * v1[j] as f64;
+        }
+    }
+}
+
+/// Checks one state vector (length d) against the geometry: the smallest pair distance and
+/// the deepest penetration.
+fn check_state(geometry: &Geometry, z: &[f64]) -> (f64, f64) {
+    let k = geometry.agent_dim;
+    let agents = geometry.agents(z.len());
+    let mut min_d2 = f64::INFINITY;
+    for i in 0..agents {
+        let pi = &z[i * k..(i + 1) * k];
+        for j in i + 1..agents {
+            let pj = &z[j * k..(j + 1) * k];
+            let d2: f64 = pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum();
+            min_d2 = min_d2.min(d2);
+        }
+    }
+    let mut depth = 0.0f64;
+    if k == 3 {
+        for i in 0..agents {
+            let p = &z[i * 3..(i + 1) * 3];
+            for b in &geometry.boxes {
+                depth = depth.max(b.penetration(p));
+            }
+        }
+    }
+    (min_d2.sqrt(), depth)
+}
+
+/// The certificate of a grid path, sampled with `points_per_step` points per RK4 step.
+pub fn certify_path(geometry: &Geometry, path: &GridPath, points_per_step: usize) -> Certificate {
+    let points = points_per_step.max(1);
+    let mut min_dist = f64::INFINITY;
+    let mut max_depth = 0.0f64;
+    let mut z = vec![0.0f64; path.d];
+    let mut visit = |z: &[f64]| {
+        let (dist, depth) = check_state(geometry, z);
+        min_dist = min_dist.min(dist);
+        max_depth = max_depth.max(depth);
+    };
+    let steps = path.times.len().saturating_sub(1);
+    for row in 0..path.n {
+        for k in 0..steps {
+            for j in 0..points {
+                path.interpolate(k, j as f64 / points as f64, row, &mut z);
+                visit(&z);
+            }
+        }
+        if let Some(last) = path.states.last() {
+            let end: Vec<f64> = last[row * path.d..(row + 1) * path.d]
+                .iter()
+                .map(|&v| v as f64)
+                .collect();
+            visit(&end);
+        }
+    }
+    Certificate {
+        min_pair_distance_over_2r: min_dist
+            .is_finite()
+            .then(|| min_dist / (2.0 * geometry.radius as f64)),
+        max_obstacle_penetration: max_depth,
+    }
+}
+
+/// Rolls the feedback law out from `states` over [t0, 1] with `nt` RK4 steps in evaluation mode
+/// and certifies the path on the fine grid; `None` when the problem has no agent geometry.
+///
+/// # Shapes
+/// - `states`: `[n, d]`
+pub fn certify(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    states: Tensor<2>,
+    nt: usize,
+    t0: f32,
+) -> Option<Certificate> {
+    let geometry = problem.geometry()?;
+    let opts = RolloutOptions::new(nt, Mode::Eval)
+        .span(t0, 1.0)
+        .recording();
+    let trajectory = rollout(value_fn, problem, states, opts).trajectory?;
+    let path = GridPath::from_trajectory(problem, &trajectory);
+    Some(certify_path(&geometry, &path, POINTS_PER_STEP))
+}
+
+#[cfg(test)]
+#[path = "certificate_tests.rs"]
+mod tests;

@@ -1,0 +1,178 @@
+//! The certificate against straight-line motions whose closest approach (or obstacle crossing)
+//! falls between RK4 grid points, worked out by hand.
+
+use super::*;
+
+use burn::module::Param;
+use burn::tensor::Device;
+
+use crate::problem::{AxisBox, Corridor, Geometry};
+use crate::tensor_io::matrix;
+use crate::value_fn::ValueFnConfig;
+
+fn device() -> Device {
+    #[allow(deprecated)]
+    Device::ndarray()
+}
+
+/// A grid path of constant velocities: z(t) = z0 + t v, sampled at the `nt + 1` grid times of
+/// [0, 1].
+fn straight_path(z0: &[f32], v: &[f32], nt: usize) -> GridPath {
+    let times: Vec<f32> = (0..=nt).map(|k| k as f32 / nt as f32).collect();
+    let states = times
+        .iter()
+        .map(|&t| z0.iter().zip(v).map(|(a, b)| a + t * b).collect())
+        .collect();
+    GridPath {
+        n: 1,
+        d: z0.len(),
+        times,
+        states,
+        velocities: vec![v.to_vec(); nt + 1],
+    }
+}
+
+fn corridor_geometry() -> Geometry {
+    Geometry {
+        agent_dim: 2,
+        radius: 0.5,
+        boxes: Vec::new(),
+    }
+}
+
+/// Agent 1 at (−1 + 4t, 0), agent 2 at (1 − 4t, 0.3): 2 steps (t = 0, ½, 1), at the grid points
+/// both are |Δ| = √(2² + 0.3²) ≈ 2.02 apart, but at t = ¼ (mid-step) they pass 0.3 apart.
+#[test]
+fn closest_approach_between_grid_points_is_caught() {
+    let g = corridor_geometry();
+    let path = straight_path(&[-1.0, 0.0, 1.0, 0.3], &[4.0, 0.0, -4.0, 0.0], 2);
+    // The grid points alone (one point per step) miss it.
+    let coarse = certify_path(&g, &path, 1);
+    let grid_only = (4.0f64 + 0.09).sqrt() / 1.0;
+    let got = coarse.min_pair_distance_over_2r.expect("two agents");
+    assert!((got - grid_only).abs() < 1e-6, "grid only: {got}");
+    // The fine grid has t = 0.25 among its points: the true minimum 0.3 / (2r) = 0.3.
+    let fine = certify_path(&g, &path, POINTS_PER_STEP);
+    let got = fine.min_pair_distance_over_2r.expect("two agents");
+    assert!((got - 0.3).abs() < 1e-6, "fine grid: {got}");
+    assert_eq!(fine.max_obstacle_penetration, 0.0);
+}
+
+/// A closest approach off the fine grid: agent 2 at (1.2 − 4t, 0.3) meets agent 1 closest at
+/// t = 0.275, 0.3 apart (Δx = 2.2 − 8t); the nearest fine points t = 0.25 and 0.3 see
+/// |Δx| = 0.2, so the certificate reports √(0.2² + 0.3²) — within O(h/10) of the truth.
+#[test]
+fn closest_approach_off_the_fine_grid_is_bounded() {
+    let g = corridor_geometry();
+    let path = straight_path(&[-1.0, 0.0, 1.2, 0.3], &[4.0, 0.0, -4.0, 0.0], 2);
+    let got = certify_path(&g, &path, POINTS_PER_STEP)
+        .min_pair_distance_over_2r
+        .unwrap();
+    assert!((got - 0.2f64.hypot(0.3)).abs() < 1e-6, "fine grid: {got}");
+}
+
+/// The Hermite interpolant is exact for a curved (cubic) path too: z(t) = t³ has z(0) = 0,
+/// z(1) = 1, ż(0) = 0, ż(1) = 3, and z(½) = ⅛.
+#[test]
+fn hermite_interpolant_reproduces_cubics() {
+    let path = GridPath {
+        n: 1,
+        d: 1,
+        times: vec![0.0, 1.0],
+        states: vec![vec![0.0], vec![1.0]],
+        velocities: vec![vec![0.0], vec![3.0]],
+    };
+    let mut z = [0.0];
+    for s in [0.1, 0.5, 0.9] {
+        path.interpolate(0, s, 0, &mut z);
+        assert!((z[0] - s * s * s).abs() < 1e-12, "z({s}) = {}", z[0]);
+    }
+}
+
+/// One agent in R³ crosses the slab −0.1 < x < 0.1 between two grid points: outside at both,
+/// 0.1 deep (the slab's half-width) at the crossing; the fine grid catches it.
+#[test]
+fn obstacle_crossing_between_grid_points_is_caught() {
+    let g = Geometry {
+        agent_dim: 3,
+        radius: 0.1,
+        boxes: vec![AxisBox {
+            lo: [-0.1, -5.0, f32::NEG_INFINITY],
+            hi: [0.1, 5.0, 5.0],
+        }],
+    };
+    // x from −1 to 1 in one step; a second agent far away.
+    let path = straight_path(
+        &[-1.0, 0.0, 0.0, 10.0, 10.0, 10.0],
+        &[2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        1,
+    );
+    assert_eq!(certify_path(&g, &path, 1).max_obstacle_penetration, 0.0);
+    let fine = certify_path(&g, &path, POINTS_PER_STEP);
+    assert!(
+        (fine.max_obstacle_penetration - 0.1).abs() < 1e-6,
+        "depth {}",
+        fine.max_obstacle_penetration
+    );
+    // The box has no floor: the depth below is limited by the x faces, not by z.
+    let low = straight_path(
+        &[-1.0, 0.0, -100.0, 10.0, 10.0, 10.0],
+        &[2.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+        1,
+    );
+    let depth = certify_path(&g, &low, POINTS_PER_STEP).max_obstacle_penetration;
+    assert!((depth - 0.1).abs() < 1e-6, "depth {depth}");
+}
+
+/// The worst case over several samples: the second sample comes closer.
+#[test]
+fn worst_case_over_samples() {
+    let g = corridor_geometry();
+    let a = straight_path(&[-1.0, 0.0, 1.0, 0.8], &[4.0, 0.0, -4.0, 0.0], 2);
+    let b = straight_path(&[-1.0, 0.0, 1.0, 0.4], &[4.0, 0.0, -4.0, 0.0], 2);
+    let both = GridPath {
+        n: 2,
+        d: 4,
+        times: a.times.clone(),
+        states: a
+            .states
+            .iter()
+            .zip(&b.states)
+            .map(|(x, y)| [x.as_slice(), y.as_slice()].concat())
+            .collect(),
+        velocities: a
+            .velocities
+            .iter()
+            .zip(&b.velocities)
+            .map(|(x, y)| [x.as_slice(), y.as_slice()].concat())
+            .collect(),
+    };
+    let got = certify_path(&g, &both, POINTS_PER_STEP)
+        .min_pair_distance_over_2r
+        .unwrap();
+    assert!((got - 0.4).abs() < 1e-6, "{got}");
+}
+
+/// End to end through the rollout: a Φ whose gradient is the constant b = (−v, 0) (w = 0, A = 0)
+/// gives u* = −∇ₓΦ = v, straight lines from x; the corridor's certificate finds the mid-step
+/// approach of the first test with n_t = 2.
+#[test]
+fn certify_rolls_out_the_feedback_law() {
+    let device = device();
+    let problem = Corridor::default();
+    let mut phi = ValueFnConfig {
+        d: 4,
+        m: 3,
+        n_th: 2,
+    }
+    .init(7, &device);
+    phi.w = Param::from_tensor(matrix(vec![0.0; 3], 1, 3, &device));
+    let r = phi.rank();
+    phi.a = Param::from_tensor(matrix(vec![0.0; 5 * r], 5, r, &device));
+    phi.b = Param::from_tensor(matrix(vec![-4.0, 0.0, 4.0, 0.0, 0.0], 1, 5, &device));
+    let x = matrix(vec![-1.0, 0.0, 1.0, 0.3], 1, 4, &device);
+    let cert = certify(&phi, &problem, x, 2, 0.0).expect("the corridor has agents");
+    let got = cert.min_pair_distance_over_2r.unwrap();
+    assert!((got - 0.3).abs() < 1e-5, "min distance / 2r = {got}");
+    assert_eq!(cert.max_obstacle_penetration, 0.0);
+}

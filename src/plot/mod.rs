@@ -1,0 +1,320 @@
+//! Figures (paper Fig. 2 for the corridor, Fig. 4 for the swarm, and the reference's videos as
+//! GIFs): the feedback law's trajectories from saved results or from one rollout of a trained Φ.
+//!
+//! A figure is a [`Scene`] (what is shown) drawn by [`write_figure`] as SVG, PNG or an animated
+//! GIF, chosen by the file's extension. Agents in the plane (the corridor) are drawn over a heat
+//! map of the obstacle term Q, which is the problem's own `obstacle` evaluated with agent 1 at
+//! each point and the other agents far away (their Gaussian terms underflow to exactly 0, so what
+//! is drawn is the one-agent density Σ_k N(p; μ_k, Σ)). Agents in space (the swarm) get a 3-D
+//! view and three orthographic views with the obstacle boxes.
+//!
+//! Text uses a font embedded in the binary ([`font`]); nothing depends on system fonts. In SVG
+//! files the heat map is an embedded PNG image (plotters' `evcxr_bitmap` feature is what turns
+//! on its SVG image support).
+
+pub mod ablation;
+mod font;
+mod plane;
+mod scene;
+mod space;
+mod style;
+mod trajectories;
+
+#[cfg(test)]
+mod tests;
+
+use std::path::{Path, PathBuf};
+
+use plotters::coord::Shift;
+use plotters::prelude::*;
+
+pub use scene::{
+    Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, rollout_scene, shock_text,
+    vector_text,
+};
+pub use trajectories::{
+    ShockRecord, TrajectoryRecord, add_record, read_trajectories, write_trajectories,
+};
+
+use crate::device::{default_device_name, device_by_name};
+use crate::error::{Error, Result};
+use crate::problem::{ProblemSpec, build_problem, registry};
+use crate::train::checkpoint::create_dir;
+
+/// The file formats, by extension.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Svg,
+    Png,
+    /// An animation over the grid times.
+    Gif,
+}
+
+impl Format {
+    /// The format of `path` from its extension.
+    pub fn of(path: &Path) -> Result<Self> {
+        match path
+            .extension()
+            .and_then(|e| e.to_str())
+            .map(|e| e.to_ascii_lowercase())
+            .as_deref()
+        {
+            Some("svg") => Ok(Format::Svg),
+            Some("png") => Ok(Format::Png),
+            Some("gif") => Ok(Format::Gif),
+            _ => Err(Error::Invalid(format!(
+                "{}: unsupported figure format; the file must end in .svg, .png or .gif",
+                path.display()
+            ))),
+        }
+    }
+}
+
+/// A figure's size in pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Size {
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Size {
+    pub const DEFAULT: Size = Size {
+        width: 800,
+        height: 800,
+    };
+
+    /// Parses `WxH`, e.g. `800x800`; each side from 100 to 8000 pixels.
+    pub fn parse(text: &str) -> Result<Self> {
+        let bad = || {
+            Error::Invalid(format!(
+                "--size `{text}`: expected WIDTHxHEIGHT in pixels, each 100 to 8000, e.g. 800x800"
+            ))
+        };
+        let (w, h) = text.trim().split_once(['x', 'X', '×']).ok_or_else(bad)?;
+        let side = |s: &str| {
+            s.trim()
+                .parse::<u32>()
+                .ok()
+                .filter(|v| (100..=8000).contains(v))
+                .ok_or_else(bad)
+        };
+        Ok(Size {
+            width: side(w)?,
+            height: side(h)?,
+        })
+    }
+}
+
+/// Animation timing: each grid time is shown for this long.
+const FRAME_MS: u32 = 100;
+/// Frames the animation holds at its end.
+const HOLD_FRAMES: usize = 10;
+
+/// Draws `scene` to `path` (`.svg`, `.png`, or `.gif` for an animation over the network's grid
+/// times), creating the parent folder; the file appears complete or not at all.
+pub fn write_figure(scene: &Scene, path: &Path, size: Size) -> Result<()> {
+    font::register()?;
+    let format = Format::of(path)?;
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        create_dir(dir)?;
+    }
+    let dims = (size.width, size.height);
+    let fail = |e: &dyn std::fmt::Display| {
+        Error::Invalid(format!(
+            "{}: drawing the figure failed: {e}",
+            path.display()
+        ))
+    };
+    match format {
+        Format::Svg => {
+            let mut svg = String::new();
+            {
+                let root = SVGBackend::with_string(&mut svg, dims).into_drawing_area();
+                draw_static(&root, scene, false).map_err(|e| fail(&e))?;
+                root.present().map_err(|e| fail(&e))?;
+            }
+            // plotters writes `data:png`; viewers want the media type `image/png`.
+            let svg = svg.replace("href=\"data:png;base64,", "href=\"data:image/png;base64,");
+            crate::train::checkpoint::write_atomic(path, svg.as_bytes())
+        }
+        Format::Png => with_temporary(path, |tmp| {
+            let root = BitMapBackend::new(tmp, dims).into_drawing_area();
+            draw_static(&root, scene, true).map_err(|e| fail(&e))?;
+            root.present().map_err(|e| fail(&e))
+        }),
+        Format::Gif => {
+            let frames = scene.frames();
+            if frames.is_empty() {
+                return Err(Error::Invalid(format!(
+                    "{}: an animation needs the network's trajectory",
+                    path.display()
+                )));
+            }
+            with_temporary(path, |tmp| {
+                let root = BitMapBackend::gif(tmp, dims, FRAME_MS)
+                    .map_err(|e| fail(&e))?
+                    .into_drawing_area();
+                let last = frames[frames.len() - 1];
+                let held = std::iter::repeat_n(last, HOLD_FRAMES);
+                for frame in frames.iter().copied().chain(held) {
+                    draw_frame(&root, scene, frame).map_err(|e| fail(&e))?;
+                    root.present().map_err(|e| fail(&e))?;
+                }
+                Ok(())
+            })
+        }
+    }
+}
+
+/// Runs `write` on a temporary file beside `path` (same extension, so the encoder picks the
+/// same format), then renames it to `path`; removes it on failure.
+fn with_temporary(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    let tmp = dir.join(format!(".{name}.tmp-{}.{ext}", std::process::id()));
+    let result =
+        write(&tmp).and_then(|()| std::fs::rename(&tmp, path).map_err(|e| Error::io(path, e)));
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result
+}
+
+fn draw_static<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    scene: &Scene,
+    raster: bool,
+) -> style::Drawn<DB> {
+    match scene.agents.dim {
+        3 => space::draw(root, scene, None, raster),
+        _ => plane::draw(root, scene, None, raster),
+    }
+}
+
+fn draw_frame<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    scene: &Scene,
+    frame: (usize, usize),
+) -> style::Drawn<DB> {
+    match scene.agents.dim {
+        3 => space::draw(root, scene, Some(frame), true),
+        _ => plane::draw(root, scene, Some(frame), true),
+    }
+}
+
+/// The file-name form of a scenario: `no shock` → `no-shock`, `minor shock |ξ| = 0.94` →
+/// `minor-shock-0-94`.
+pub fn slug(scenario: &str) -> String {
+    let mut out = String::new();
+    for c in scenario.chars() {
+        if c.is_ascii_alphanumeric() {
+            out.push(c.to_ascii_lowercase());
+        } else if !out.ends_with('-') && !out.is_empty() {
+            out.push('-');
+        }
+    }
+    let out = out.trim_end_matches('-').to_string();
+    if out.is_empty() {
+        "trajectory".into()
+    } else {
+        out
+    }
+}
+
+/// The problem a saved trajectory belongs to, with its default multipliers (the figures only
+/// use its layout, targets and Q).
+fn problem_named(name: &str) -> Result<Box<dyn crate::problem::Problem>> {
+    let m = registry::default_multipliers(name)?;
+    build_problem(&ProblemSpec {
+        name: name.to_string(),
+        alpha: m.alpha,
+        beta: m.beta,
+        dim: None,
+    })
+}
+
+/// The scenes of a `trajectories.json` written by `compare --out`: one per scenario, in the
+/// file's order, with the network's paths, the baseline in grey and the shock arrows.
+pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>> {
+    let records = read_trajectories(trajectories_json)?;
+    let device = device_by_name(default_device_name())?;
+    let mut scenarios: Vec<String> = Vec::new();
+    for r in &records {
+        if !scenarios.contains(&r.scenario) {
+            scenarios.push(r.scenario.clone());
+        }
+    }
+    let mut scenes = Vec::new();
+    for scenario in scenarios {
+        let rows: Vec<&TrajectoryRecord> =
+            records.iter().filter(|r| r.scenario == scenario).collect();
+        let name = rows
+            .iter()
+            .find_map(|r| r.problem.clone())
+            .unwrap_or_else(|| "corridor".to_string());
+        let problem = problem_named(&name)?;
+        let mut scene = Scene::new(problem.as_ref(), "")?;
+        for (i, r) in rows.iter().enumerate() {
+            let what = format!(
+                "{}: scenario `{scenario}`, row {} ({})",
+                trajectories_json.display(),
+                i + 1,
+                r.method
+            );
+            add_record(&mut scene, r, &what)?;
+        }
+        let label = if scenario.is_empty() {
+            "trajectory"
+        } else {
+            &scenario
+        };
+        scene.title = format!("{name} — {label}");
+        let cost = |baseline: bool| {
+            rows.iter()
+                .find(|r| r.is_baseline() == baseline)
+                .and_then(|r| r.l_plus_g)
+        };
+        let mut parts = Vec::new();
+        if let Some(v) = cost(false) {
+            parts.push(format!("NN ℓ+G = {v:.2}"));
+        }
+        if let Some(v) = cost(true) {
+            parts.push(format!("baseline ℓ+G = {v:.2}"));
+        }
+        if let Some(s) = rows.iter().find_map(|r| r.shock.as_ref()) {
+            parts.push(shock_text(s.time, &s.xi));
+        }
+        scene.subtitle = (!parts.is_empty()).then(|| parts.join("; "));
+        scene.sample_obstacle(problem.as_ref(), &device);
+        scenes.push((scenario, scene));
+    }
+    Ok(scenes)
+}
+
+/// The paper's Fig. 2 from `compare --out`'s `trajectories.json`: for each scenario
+/// `out_dir/fig2-<scenario>.svg` and `.png` (800×800). Returns the files written.
+pub fn table_one_figures(trajectories_json: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
+    table_one_figures_sized(trajectories_json, out_dir, Size::DEFAULT)
+}
+
+/// [`table_one_figures`] at another size.
+pub fn table_one_figures_sized(
+    trajectories_json: &Path,
+    out_dir: &Path,
+    size: Size,
+) -> Result<Vec<PathBuf>> {
+    create_dir(out_dir)?;
+    let mut written = Vec::new();
+    for (scenario, scene) in table_one_scenes(trajectories_json)? {
+        for ext in ["svg", "png"] {
+            let path = out_dir.join(format!("fig2-{}.{ext}", slug(&scenario)));
+            write_figure(&scene, &path, size)?;
+            written.push(path);
+        }
+    }
+    Ok(written)
+}

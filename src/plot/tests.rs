@@ -1,0 +1,595 @@
+//! Tests of the figures: every format is written, non-empty, and decodes as an image of the
+//! requested size; the heat map is the corridor's Q; text renders from the embedded font; saved
+//! trajectories split into their legs at a shock.
+
+use std::path::{Path, PathBuf};
+
+use burn::tensor::Device;
+use clap::Parser;
+
+use super::*;
+use crate::config::RunConfig;
+use crate::experiments::shock::Shock;
+use crate::problem::{Corridor, Mode, Problem, Swarm};
+use crate::rollout::{RolloutOptions, rollout};
+use crate::tensor_io::matrix;
+use crate::train::{RunDir, Trainer, checkpoint};
+use crate::value_fn::ValueFn;
+
+fn device() -> Device {
+    crate::device::device_by_name("ndarray").expect("ndarray is compiled in")
+}
+
+/// A fresh, empty temporary directory for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("neural-oc-plot-{}-{name}", std::process::id()));
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).expect("clear the old temp dir");
+    }
+    std::fs::create_dir_all(&dir).expect("create the temp dir");
+    dir
+}
+
+/// A run directory holding a freshly initialised corridor Φ (no shared files needed).
+fn fresh_corridor_run(name: &str) -> PathBuf {
+    let dir = temp_dir(name);
+    let config = RunConfig::default_corridor();
+    checkpoint::save_config(&config, &dir).expect("save the config");
+    Trainer::new(config, &device())
+        .expect("trainer")
+        .save_checkpoint(&dir)
+        .expect("save the checkpoint");
+    dir
+}
+
+fn fresh_corridor_model(name: &str) -> ValueFn {
+    let run = RunDir::open(&fresh_corridor_run(name)).expect("open the run");
+    run.best_model(&device()).expect("load Φ")
+}
+
+/// Width, height and RGB(A) pixels of a PNG, decoded.
+fn decode_png(path: &Path) -> (u32, u32, usize, Vec<u8>) {
+    let file = std::fs::File::open(path).expect("open the PNG");
+    let mut reader = png::Decoder::new(file).read_info().expect("a PNG header");
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).expect("PNG pixels");
+    buf.truncate(info.buffer_size());
+    (info.width, info.height, info.color_type.samples(), buf)
+}
+
+/// Width, height and frame count of a GIF, every frame decoded.
+fn decode_gif(path: &Path) -> (u32, u32, usize) {
+    let file = std::fs::File::open(path).expect("open the GIF");
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::RGBA);
+    let mut decoder = options.read_info(file).expect("a GIF header");
+    let (w, h) = (decoder.width() as u32, decoder.height() as u32);
+    let mut frames = 0;
+    while let Some(frame) = decoder.read_next_frame().expect("a GIF frame") {
+        assert_eq!(
+            frame.buffer.len(),
+            frame.width as usize * frame.height as usize * 4
+        );
+        frames += 1;
+    }
+    (w, h, frames)
+}
+
+/// The `width` and `height` attributes of the root `<svg>` element.
+fn svg_size(text: &str) -> (u32, u32) {
+    let open = &text[text.find("<svg").expect("an <svg> element")..];
+    let open = &open[..open.find('>').expect("the <svg> tag closes")];
+    let attr = |name: &str| -> u32 {
+        let key = format!("{name}=\"");
+        let start = open.find(&key).expect("the attribute") + key.len();
+        let len = open[start..].find('"').expect("closing quote");
+        open[start..start + len].parse().expect("a number")
+    };
+    (attr("width"), attr("height"))
+}
+
+fn count_near(pixels: &[u8], samples: usize, colour: [u8; 3], tol: i32) -> usize {
+    pixels
+        .chunks(samples)
+        .filter(|p| (0..3).all(|k| (p[k] as i32 - colour[k] as i32).abs() <= tol))
+        .count()
+}
+
+#[test]
+fn size_and_format_parse() {
+    assert_eq!(
+        Size::parse("640x480").expect("valid"),
+        Size {
+            width: 640,
+            height: 480
+        }
+    );
+    assert!(Size::parse("640").is_err());
+    assert!(Size::parse("0x480").is_err());
+    assert!(Size::parse("axb").is_err());
+    assert!(Size::parse("99999x10").is_err());
+    assert_eq!(Format::of(Path::new("a/b.SVG")).expect("svg"), Format::Svg);
+    assert_eq!(Format::of(Path::new("b.png")).expect("png"), Format::Png);
+    assert_eq!(Format::of(Path::new("b.gif")).expect("gif"), Format::Gif);
+    assert!(Format::of(Path::new("b.jpg")).is_err());
+    assert_eq!(slug("no shock"), "no-shock");
+    assert_eq!(slug("minor shock |ξ| = 0.94"), "minor-shock-0-94");
+}
+
+/// The heat map is the one-agent density Σ_k N(p; μ_k, 0.2 I), computed here by hand.
+#[test]
+fn obstacle_field_is_the_corridor_density() {
+    let problem = Corridor::default();
+    let agents = Agents::of(&problem).expect("corridor layout");
+    assert_eq!((agents.dim, agents.count, agents.radius), (2, 2, 0.5));
+    let field = ObstacleField::sample(&problem, &agents, (-4.0, 4.0), (-3.0, 3.0), 81, &device())
+        .expect("the corridor has an obstacle");
+    let centres = [(-2.5, 0.0), (2.5, 0.0), (-1.5, 0.0), (1.5, 0.0)];
+    let density = |x: f64, y: f64| -> f64 {
+        centres
+            .iter()
+            .map(|(mx, my)| {
+                let r2 = (x - mx).powi(2) + (y - my).powi(2);
+                (-r2 / (2.0 * 0.2)).exp() / (2.0 * std::f64::consts::PI * 0.2)
+            })
+            .sum()
+    };
+    // Grid points (spacing 0.1 in x and 0.075 in y), where bilinear sampling is exact.
+    for (x, y) in [
+        (-1.5, 0.0),
+        (-2.0, 0.0),
+        (0.0, 0.0),
+        (1.6, 0.3),
+        (3.0, -2.25),
+    ] {
+        let want = density(x, y);
+        let got = field.at(x, y);
+        assert!(
+            (got - want).abs() <= 1e-5 * want.max(1.0),
+            "Q({x}, {y}) = {got}, the density is {want}"
+        );
+    }
+    let peak = field.values.iter().copied().fold(0.0, f64::max);
+    assert_eq!(field.max, peak);
+    assert!((peak - density(-2.0, 0.0).max(density(-1.5, 0.0))).abs() < 0.05);
+}
+
+#[test]
+fn a_track_splits_into_legs_at_the_shock() {
+    let xi = [1.0, -1.0];
+    let track = Track {
+        times: vec![0.0, 0.1, 0.1, 0.2, 0.3],
+        states: vec![
+            vec![0.0, 0.0],
+            vec![0.1, 0.1],
+            vec![1.1, -0.9],
+            vec![1.2, -0.8],
+            vec![1.3, -0.7],
+        ],
+    };
+    let legs = track.legs(None);
+    assert_eq!(legs.len(), 2);
+    assert_eq!(legs[0].states.len(), 2);
+    assert_eq!(legs[1].times, vec![0.1, 0.2, 0.3]);
+    // Without the repeated time, the jump by ξ still splits.
+    let mut jumped = track.clone();
+    jumped.times = vec![0.0, 0.1, 0.12, 0.2, 0.3];
+    assert_eq!(jumped.legs(Some(&xi)).len(), 2);
+    assert_eq!(jumped.legs(None).len(), 1);
+}
+
+/// Each format is written, non-empty, of the requested size; the GIF has one frame per grid
+/// time plus the held end.
+#[test]
+fn every_format_decodes_at_the_requested_size() {
+    let model = fresh_corridor_model("formats");
+    let problem = Corridor::default();
+    let (dev, nt) = (device(), 6);
+    let shock = Shock::parse("0.5:0.3,-0.2,0,0.4", 4).expect("a shock");
+    let mut scene = rollout_scene(
+        &model,
+        &problem,
+        problem.initial_state(),
+        nt,
+        Some(&shock),
+        &dev,
+    )
+    .expect("the scene");
+    scene.sample_obstacle(&problem, &dev);
+    let dir = temp_dir("formats-out");
+    let size = Size {
+        width: 420,
+        height: 300,
+    };
+
+    let png = dir.join("nested/fig.png");
+    write_figure(&scene, &png, size).expect("write the PNG");
+    let (w, h, samples, pixels) = decode_png(&png);
+    assert_eq!((w, h), (420, 300));
+    assert!(std::fs::metadata(&png).expect("png").len() > 1000);
+    // The heat map's dark end and both agents' colours are there.
+    assert!(count_near(&pixels, samples, style::heat_colour(0.9), 12) > 50);
+    for c in &style::AGENT_COLOURS[..2] {
+        assert!(count_near(&pixels, samples, [c.0, c.1, c.2], 10) > 30);
+    }
+    assert!(
+        count_near(&pixels, samples, [213, 0, 0], 20) > 10,
+        "the shock arrows"
+    );
+
+    let svg = dir.join("fig.svg");
+    write_figure(&scene, &svg, size).expect("write the SVG");
+    let text = std::fs::read_to_string(&svg).expect("read the SVG");
+    assert_eq!(svg_size(&text), (420, 300));
+    assert!(
+        text.contains("href=\"data:image/png;base64,"),
+        "the heat map image"
+    );
+    assert!(text.contains("<text") && text.contains("corridor"));
+    assert!(text.trim_end().ends_with("</svg>"));
+
+    let gif = dir.join("fig.gif");
+    write_figure(&scene, &gif, size).expect("write the GIF");
+    let (w, h, frames) = decode_gif(&gif);
+    assert_eq!((w, h), (420, 300));
+    let grid = shock.steps_before(nt) + 1 + shock.steps_after(nt) + 1;
+    assert_eq!(scene.frames().len(), grid);
+    assert_eq!(frames, grid + HOLD_FRAMES);
+
+    // No temporary file is left beside the figures.
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .expect("list")
+        .map(|e| e.expect("entry").file_name().to_string_lossy().to_string())
+        .collect();
+    assert!(names.iter().all(|n| !n.contains(".tmp-")), "{names:?}");
+    assert!(write_figure(&scene, &dir.join("fig.jpg"), size).is_err());
+}
+
+/// Titles are drawn by the embedded font: pixels in the title strip turn dark, with no system
+/// font anywhere (plotters is built without font-kit; its ab_glyph backend knows only the
+/// fonts registered in `font`).
+#[test]
+fn text_renders_from_the_embedded_font() {
+    font::register().expect("the embedded font");
+    let problem = Corridor::default();
+    let mut scene = Scene::new(&problem, "ℓ+G ξ corridor title").expect("scene");
+    scene.nn.push(Track {
+        times: vec![0.0, 1.0],
+        states: vec![vec![-2.0, -2.0, 2.0, -2.0], vec![2.0, 2.0, -2.0, 2.0]],
+    });
+    let (w, h) = (400u32, 300u32);
+    let mut buf = vec![0u8; (w * h * 3) as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut buf, (w, h)).into_drawing_area();
+        draw_static(&root, &scene, true).expect("draw");
+        root.present().expect("present");
+    }
+    // The title strip (top 30 px) holds no line or marker, only the title's glyphs.
+    let strip = &buf[..(30 * w * 3) as usize];
+    let dark = strip
+        .chunks(3)
+        .filter(|p| p.iter().all(|&c| c < 100))
+        .count();
+    assert!(dark > 40, "only {dark} dark pixels in the title strip");
+}
+
+/// The shocked scene: the first leg is the plain rollout up to the shock grid point, the arrow
+/// adds ξ, and the second leg starts where the arrow ends.
+#[test]
+fn the_shocked_scene_follows_the_shock_protocol() {
+    let model = fresh_corridor_model("shock");
+    let problem = Corridor::default();
+    let dev = device();
+    let nt = 20;
+    let xi = [-0.2f32, -0.7, 0.0, -0.6];
+    let shock = Shock {
+        time: 0.1,
+        xi: xi.to_vec(),
+    };
+    let x0 = problem.initial_state().to_vec();
+    let scene = rollout_scene(&model, &problem, &x0, nt, Some(&shock), &dev).expect("scene");
+    assert_eq!(scene.nn.len(), 2);
+    assert_eq!(scene.shocks.len(), 1);
+    let plain = rollout(
+        &model,
+        &problem,
+        matrix(x0.clone(), 1, 4, &dev),
+        RolloutOptions::new(nt, Mode::Eval).recording(),
+    );
+    let plain = Track::from_trajectory(plain.trajectory.as_ref().expect("recorded"), 0);
+    let k = shock.steps_before(nt);
+    assert_eq!(scene.nn[0].states, plain.states[..=k].to_vec());
+    let arrow = &scene.shocks[0];
+    assert_eq!(arrow.from, scene.nn[0].last().to_vec());
+    for (got, want) in arrow.xi().iter().zip(xi) {
+        assert!((got - want as f64).abs() < 1e-6);
+    }
+    assert_eq!(arrow.to, scene.nn[1].first().to_vec());
+    assert!((scene.nn[1].times[0] - 0.1).abs() < 1e-6);
+    assert!((scene.nn[1].last().len() == 4) && (scene.nn[1].times.last() == Some(&1.0)));
+    assert!(
+        scene.title.contains("ℓ+G = ")
+            && scene
+                .subtitle
+                .as_deref()
+                .is_some_and(|s| s.contains("|ξ| = 0.94"))
+    );
+}
+
+/// `trajectories.json` as `compare --out` writes it gives one Fig. 2 per scenario, SVG and PNG
+/// at 800×800, through the library function and through `plot --from-compare`.
+#[test]
+fn table_one_figures_from_saved_trajectories() {
+    let model = fresh_corridor_model("table");
+    let problem = Corridor::default();
+    let dev = device();
+    let nt = 10;
+    let x0 = problem.initial_state().to_vec();
+    let plain = rollout_scene(&model, &problem, &x0, nt, None, &dev).expect("scene");
+    let shock = Shock::parse("0.1:-0.2,-0.7,0,-0.6", 4).expect("shock");
+    let shocked = rollout_scene(&model, &problem, &x0, nt, Some(&shock), &dev).expect("scene");
+    let both: Track = Track {
+        times: [shocked.nn[0].times.clone(), shocked.nn[1].times.clone()].concat(),
+        states: [shocked.nn[0].states.clone(), shocked.nn[1].states.clone()].concat(),
+    };
+    // A straight-line "baseline" from the shocked state (only the leg after the shock).
+    let start = shocked.shocks[0].to.clone();
+    let y: Vec<f64> = problem.target().iter().map(|&v| v as f64).collect();
+    let line = |t0: f64, from: &[f64]| TrajectoryRecord {
+        scenario: String::new(),
+        method: "baseline".into(),
+        times: (0..=4).map(|k| t0 + (1.0 - t0) * k as f64 / 4.0).collect(),
+        states: (0..=4)
+            .map(|k| {
+                let s = k as f64 / 4.0;
+                from.iter().zip(&y).map(|(a, b)| a + s * (b - a)).collect()
+            })
+            .collect(),
+        shock: None,
+        l_plus_g: Some(61.33),
+        problem: None,
+    };
+    let shock_record = ShockRecord {
+        time: 0.1,
+        xi: shock.xi.iter().map(|&v| v as f64).collect(),
+    };
+    let records = vec![
+        TrajectoryRecord {
+            scenario: "no shock".into(),
+            method: "NN".into(),
+            times: plain.nn[0].times.clone(),
+            states: plain.nn[0].states.clone(),
+            shock: None,
+            l_plus_g: Some(62.19),
+            problem: Some("corridor".into()),
+        },
+        TrajectoryRecord {
+            scenario: "no shock".into(),
+            ..line(0.0, &plain.nn[0].states[0])
+        },
+        TrajectoryRecord {
+            scenario: "minor shock |ξ| = 0.94".into(),
+            method: "NN".into(),
+            times: both.times.clone(),
+            states: both.states.clone(),
+            shock: Some(shock_record.clone()),
+            l_plus_g: None,
+            problem: None,
+        },
+        TrajectoryRecord {
+            scenario: "minor shock |ξ| = 0.94".into(),
+            shock: Some(shock_record),
+            ..line(0.1, &start)
+        },
+    ];
+    let dir = temp_dir("table");
+    let json = dir.join("trajectories.json");
+    write_trajectories(&json, &records).expect("write the trajectories");
+    // serde_json's float parsing may differ from the written value in the last bit.
+    let back = read_trajectories(&json).expect("read them back");
+    assert_eq!(back.len(), records.len());
+    for (a, b) in back.iter().zip(&records) {
+        assert_eq!(
+            (&a.scenario, &a.method, a.l_plus_g),
+            (&b.scenario, &b.method, b.l_plus_g)
+        );
+        assert_eq!(a.shock.is_some(), b.shock.is_some());
+        let close = |p: &f64, q: &f64| (p - q).abs() <= 1e-12 * q.abs().max(1.0);
+        assert!(a.times.iter().zip(&b.times).all(|(p, q)| close(p, q)));
+        assert!(
+            a.states
+                .iter()
+                .flatten()
+                .zip(b.states.iter().flatten())
+                .all(|(p, q)| close(p, q))
+        );
+    }
+
+    let scenes = table_one_scenes(&json).expect("scenes");
+    assert_eq!(scenes.len(), 2);
+    let (_, minor) = &scenes[1];
+    assert_eq!((minor.nn.len(), minor.baseline.len()), (2, 1));
+    assert_eq!(
+        minor.shocks.len(),
+        1,
+        "the NN's and the baseline's arrow are the same"
+    );
+    assert!(minor.field.is_some());
+    assert!(
+        scenes[0]
+            .1
+            .subtitle
+            .as_deref()
+            .is_some_and(|s| s.contains("baseline ℓ+G = 61.33"))
+    );
+
+    let out = dir.join("figs");
+    let written = table_one_figures(&json, &out).expect("the figures");
+    let names: Vec<String> = written
+        .iter()
+        .map(|p| p.file_name().expect("name").to_string_lossy().to_string())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "fig2-no-shock.svg",
+            "fig2-no-shock.png",
+            "fig2-minor-shock-0-94.svg",
+            "fig2-minor-shock-0-94.png"
+        ]
+    );
+    let (w, h, samples, pixels) = decode_png(&out.join("fig2-minor-shock-0-94.png"));
+    assert_eq!((w, h), (800, 800));
+    let grey = [style::BASELINE.0, style::BASELINE.1, style::BASELINE.2];
+    assert!(
+        count_near(&pixels, samples, grey, 12) > 100,
+        "the grey baseline"
+    );
+    let svg = std::fs::read_to_string(out.join("fig2-no-shock.svg")).expect("svg");
+    assert_eq!(svg_size(&svg), (800, 800));
+
+    // The same through the command line, at another size, and a baseline file for one plot.
+    let out2 = dir.join("cli");
+    let cli = crate::cli::Cli::try_parse_from([
+        "neural-oc",
+        "plot",
+        "--from-compare",
+        dir.to_str().expect("utf-8"),
+        "--out",
+        out2.to_str().expect("utf-8"),
+        "--size",
+        "300x200",
+    ])
+    .expect("the arguments parse");
+    crate::cli::run(cli).expect("plot --from-compare");
+    assert_eq!(decode_png(&out2.join("fig2-no-shock.png")).0, 300);
+
+    let run = fresh_corridor_run("table-cli");
+    let fig = dir.join("one.png");
+    let cli = crate::cli::Cli::try_parse_from([
+        "neural-oc",
+        "plot",
+        "--checkpoint",
+        run.to_str().expect("utf-8"),
+        "--shock",
+        "0.1:-0.2,-0.7,0,-0.6",
+        "--nt",
+        "10",
+        "--baseline",
+        json.to_str().expect("utf-8"),
+        "--out",
+        fig.to_str().expect("utf-8"),
+        "--size",
+        "320x320",
+    ])
+    .expect("the arguments parse");
+    crate::cli::run(cli).expect("plot --checkpoint --baseline");
+    let (w, h, samples, pixels) = decode_png(&fig);
+    assert_eq!((w, h), (320, 320));
+    assert!(
+        count_near(&pixels, samples, grey, 12) > 20,
+        "the grey baseline"
+    );
+    // A baseline file without a row for the plotted scenario is an error that says so.
+    let wrong = crate::cli::Cli::try_parse_from([
+        "neural-oc",
+        "plot",
+        "--checkpoint",
+        run.to_str().expect("utf-8"),
+        "--shock",
+        "0.1:1,1,1,1",
+        "--baseline",
+        json.to_str().expect("utf-8"),
+        "--out",
+        fig.to_str().expect("utf-8"),
+    ])
+    .expect("the arguments parse");
+    let err = crate::cli::run(wrong).expect_err("no baseline row for that shock");
+    assert!(err.to_string().contains("no baseline trajectory"), "{err}");
+}
+
+/// The swarm: four panels with the boxes, in PNG, SVG and GIF, from a freshly initialised Φ.
+#[test]
+fn swarm_figures_decode_at_the_requested_size() {
+    let problem = Swarm::default();
+    let dev = device();
+    let agents = Agents::of(&problem).expect("swarm layout");
+    assert_eq!((agents.dim, agents.count, agents.boxes.len()), (3, 50, 2));
+    let config = RunConfig::default_corridor();
+    let model = config.value_fn_config(problem.state_dim()).init(3, &dev);
+    let mut scene =
+        rollout_scene(&model, &problem, problem.initial_state(), 3, None, &dev).expect("scene");
+    scene.sample_obstacle(&problem, &dev);
+    assert!(scene.field.is_none(), "no heat map in space");
+    let dir = temp_dir("swarm");
+    let size = Size {
+        width: 500,
+        height: 460,
+    };
+    for name in ["swarm.png", "swarm.svg", "swarm.gif"] {
+        write_figure(&scene, &dir.join(name), size).expect("write");
+    }
+    let (w, h, samples, pixels) = decode_png(&dir.join("swarm.png"));
+    assert_eq!((w, h), (500, 460));
+    let face = style::OBSTACLE_FACE;
+    assert!(
+        count_near(&pixels, samples, [face.0, face.1, face.2], 60) > 100,
+        "the obstacle boxes"
+    );
+    let svg = std::fs::read_to_string(dir.join("swarm.svg")).expect("svg");
+    assert_eq!(svg_size(&svg), (500, 460));
+    assert_eq!(
+        decode_gif(&dir.join("swarm.gif")),
+        (500, 460, 4 + HOLD_FRAMES)
+    );
+}
+
+/// The reference's corridor weights: the figure's title carries ℓ+G = 62.19 of the published
+/// model (skipped with a notice without `../shared`, a failure under CI).
+#[test]
+fn reference_corridor_figure() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/reference/neuraloc-pretrained/softcorridor.safetensors");
+    if !path.is_file() {
+        if std::env::var("CI").as_deref() == Ok("true") {
+            panic!(
+                "CI=true but the reference file {} is absent",
+                path.display()
+            );
+        }
+        eprintln!(
+            "skipped: the reference file is absent (looked for {})",
+            path.display()
+        );
+        return;
+    }
+    let dev = device();
+    let reference = crate::interop::read_safetensors(&path).expect("read the reference");
+    let dir = temp_dir("reference");
+    let options = crate::interop::ImportOptions {
+        problem: None,
+        multipliers: None,
+    };
+    let run =
+        crate::interop::import_run(&reference, &options, &dir.join("run"), &dev).expect("import");
+    let problem = crate::problem::build_problem(&run.config.problem_spec()).expect("problem");
+    let model = run.best_model(&dev).expect("Φ");
+    let mut scene = rollout_scene(
+        &model,
+        problem.as_ref(),
+        problem.initial_state(),
+        50,
+        None,
+        &dev,
+    )
+    .expect("scene");
+    assert!(scene.title.contains("ℓ+G = 62.19"), "{}", scene.title);
+    // The agents end within 0.1 of their targets (G = 0.21 = 50 |z − y|²).
+    for (z, y) in scene.nn[0].last().iter().zip(&scene.targets) {
+        assert!((z - y).abs() < 0.1, "final {z} vs target {y}");
+    }
+    scene.sample_obstacle(problem.as_ref(), &dev);
+    let png = dir.join("fig2.png");
+    write_figure(&scene, &png, Size::DEFAULT).expect("write");
+    assert_eq!(decode_png(&png).0, 800);
+}

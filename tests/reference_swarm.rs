@@ -1,0 +1,143 @@
+//! The reference check of the swarm (issue 5, SPEC §5.2): the authors' published `swarm50`
+//! weights, imported and evaluated from x₀ with n_t = 80 in evaluation mode, give
+//! ℓ + G = 1596.88 (within 1e-3 relative) with ∫Q = ∫W = 0, and the collision certificate of
+//! that rollout finds no agents closer than 2r and no agent inside an obstacle.
+//!
+//! Tests that read `../shared/reference/neuraloc-pretrained/` skip (and say where they looked)
+//! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+/// ℓ + G of the published swarm model from x₀, n_t = 80.
+const PUBLISHED_L_PLUS_G: f64 = 1596.88;
+
+/// The path of a file in the reference material, or `None` (after saying so) when it is absent
+/// outside CI.
+fn reference_file(name: &str) -> Option<PathBuf> {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../shared/reference/neuraloc-pretrained")
+        .join(name);
+    if path.is_file() {
+        return Some(path);
+    }
+    if std::env::var("CI").as_deref() == Ok("true") {
+        panic!(
+            "CI=true but the reference file {} is absent; the swarm check cannot be skipped",
+            path.display()
+        );
+    }
+    eprintln!(
+        "skipped: the reference file is absent (looked for {})",
+        path.display()
+    );
+    None
+}
+
+/// A fresh, empty temporary directory for one test.
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "neural-oc-reference-swarm-{}-{name}",
+        std::process::id()
+    ));
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).expect("clear the old temp dir");
+    }
+    std::fs::create_dir_all(&dir).expect("create the temp dir");
+    dir
+}
+
+/// Runs the built `neural-oc` with `args` and returns its stdout, failing with its stderr.
+fn neural_oc_ok(args: &[&str]) -> String {
+    let out = Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+        .args(args)
+        .output()
+        .expect("run neural-oc");
+    assert!(
+        out.status.success(),
+        "neural-oc {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).expect("utf-8 output")
+}
+
+fn path_str(path: &Path) -> &str {
+    path.to_str().expect("a UTF-8 temp path")
+}
+
+fn number(report: &serde_json::Value, key: &str) -> f64 {
+    report[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("no number `{key}` in {report}"))
+}
+
+#[test]
+fn imported_swarm_reproduces_the_published_cost_without_collisions() {
+    let Some(weights) = reference_file("swarm50.safetensors") else {
+        return;
+    };
+    let dir = temp_dir("accept");
+    let run = dir.join("ref-swarm");
+    neural_oc_ok(&[
+        "import",
+        "--weights",
+        path_str(&weights),
+        "--out",
+        path_str(&run),
+    ]);
+    let stdout = neural_oc_ok(&[
+        "eval",
+        "--checkpoint",
+        path_str(&run),
+        "--nt",
+        "80",
+        "--json",
+    ]);
+    let report: serde_json::Value =
+        serde_json::from_str(stdout.trim()).expect("eval --json prints one JSON object");
+
+    let lg = number(&report, "l_plus_G");
+    let rel = (lg - PUBLISHED_L_PLUS_G).abs() / PUBLISHED_L_PLUS_G;
+    assert!(
+        rel <= 1e-3,
+        "ℓ + G = {lg}, published {PUBLISHED_L_PLUS_G} (relative gap {rel:e})"
+    );
+    let (l, g) = (number(&report, "l"), number(&report, "G"));
+    assert!((lg - (l + g)).abs() <= 1e-6 * lg, "ℓ + G ≠ ℓ + G: {report}");
+    // The paper's claim: no agent in an obstacle and no two agents within 2r at any evaluated
+    // time (every RK4 stage), exactly.
+    assert_eq!(number(&report, "Q"), 0.0, "∫Q: {report}");
+    assert_eq!(number(&report, "W"), 0.0, "∫W: {report}");
+    // Between the grid points too (the certificate's fine grid).
+    let closest = number(&report, "min_pair_distance_over_2r");
+    assert!(
+        (1.0..10.0).contains(&closest),
+        "min pair distance / 2r = {closest}"
+    );
+    assert_eq!(number(&report, "max_obstacle_penetration"), 0.0, "{report}");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn imported_swarm_has_the_reference_settings() {
+    let Some(weights) = reference_file("swarm50.safetensors") else {
+        return;
+    };
+    let dir = temp_dir("settings");
+    let run = dir.join("ref-swarm");
+    neural_oc_ok(&[
+        "import",
+        "--weights",
+        path_str(&weights),
+        "--out",
+        path_str(&run),
+    ]);
+    let run = neural_oc::train::RunDir::open(&run).expect("the imported run opens");
+    let c = &run.config;
+    assert_eq!(c.problem.name, "swarm50");
+    // The fine-tuned model's multipliers (SPEC §4), from the file's metadata.
+    assert_eq!(c.problem.alpha, Some([900.0, 1e7, 25_000.0]));
+    assert_eq!(c.problem.beta, Some([0.0, 0.0, 0.0]));
+    assert_eq!((c.model.width, c.model.depth), (512, 2));
+    std::fs::remove_dir_all(&dir).ok();
+}
