@@ -65,11 +65,17 @@ fn a_tiny_study_writes_its_table_and_figure_and_skips_finished_runs() {
     let curves = read_study(&out, &options, base.train.seed).unwrap();
     assert_eq!(curves.len(), 2);
     assert_eq!(
-        curves[0].1[0].iter().map(|p| p.iteration).collect::<Vec<_>>(),
+        curves[0].1[0]
+            .iter()
+            .map(|p| p.iteration)
+            .collect::<Vec<_>>(),
         vec![2, 4, 6]
     );
     let table = study_table(&curves);
-    assert!(table.contains("| no penalizer |") && table.contains("| all three |"), "{table}");
+    assert!(
+        table.contains("| no penalizer |") && table.contains("| all three |"),
+        "{table}"
+    );
 
     // A second run finds everything finished and trains nothing.
     let seen = std::sync::Mutex::new(Vec::new());
@@ -78,8 +84,15 @@ fn a_tiny_study_writes_its_table_and_figure_and_skips_finished_runs() {
     })
     .unwrap();
     let seen = seen.into_inner().unwrap();
-    assert!(seen.iter().all(|l| l.ends_with("finished, skipped")), "{seen:?}");
-    assert!(run_dir(&out, &options.variants[0], 0).join("state.json").is_file());
+    assert!(
+        seen.iter().all(|l| l.ends_with("finished, skipped")),
+        "{seen:?}"
+    );
+    assert!(
+        run_dir(&out, &options.variants[0], 0)
+            .join("state.json")
+            .is_file()
+    );
 
     write_study_figure(&curves, &out.join("ablation"), 700, 300).unwrap();
     let png = std::fs::read(out.join("ablation.png")).unwrap();

@@ -9,7 +9,10 @@ fn error_of(text: &str) -> String {
 }
 
 fn with(old: &str, new: &str) -> String {
-    assert!(DEFAULT_CONFIG.contains(old), "the default config has `{old}`");
+    assert!(
+        DEFAULT_CONFIG.contains(old),
+        "the default config has `{old}`"
+    );
     DEFAULT_CONFIG.replacen(old, new, 1)
 }
 
@@ -40,13 +43,19 @@ fn an_unknown_key_names_the_file_the_key_and_the_allowed_keys() {
 #[test]
 fn an_unknown_section_is_rejected() {
     let err = error_of(&format!("{DEFAULT_CONFIG}\n[optimizer]\nname = \"sgd\"\n"));
-    assert!(err.contains("optimizer") && err.contains("configs/test.toml"), "{err}");
+    assert!(
+        err.contains("optimizer") && err.contains("configs/test.toml"),
+        "{err}"
+    );
 }
 
 #[test]
 fn a_wrong_type_names_the_key() {
     let err = error_of(&with("lr = 0.01", "lr = \"fast\""));
-    assert!(err.contains("configs/test.toml") && err.contains("lr"), "{err}");
+    assert!(
+        err.contains("configs/test.toml") && err.contains("lr"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -57,7 +66,11 @@ fn out_of_range_values_name_the_key_and_the_range() {
         ("n_train = 1024", "n_train = 0", "train.n_train"),
         ("depth = 2", "depth = 1", "model.depth"),
         ("nt = 20", "nt = 0", "train.nt"),
-        ("weight_decay = 0.0", "weight_decay = -0.1", "train.weight_decay"),
+        (
+            "weight_decay = 0.0",
+            "weight_decay = -0.1",
+            "train.weight_decay",
+        ),
         (
             "alpha = [100.0, 10000.0, 300.0]",
             "alpha = [100.0, -1.0, 300.0]",
@@ -75,7 +88,10 @@ fn out_of_range_values_name_the_key_and_the_range() {
 #[test]
 fn an_unknown_problem_lists_the_implemented_ones() {
     let err = error_of(&with("name = \"corridor\"", "name = \"corridoor\""));
-    assert!(err.contains("problem.name") && err.contains("corridoor"), "{err}");
+    assert!(
+        err.contains("problem.name") && err.contains("corridoor"),
+        "{err}"
+    );
     assert!(err.contains("corridor") && err.contains("lq"), "{err}");
 }
 
@@ -101,5 +117,8 @@ fn every_shipped_config_is_valid() {
             seen += 1;
         }
     }
-    assert!(seen >= 2, "configs/ holds the corridor and the swarm configs");
+    assert!(
+        seen >= 2,
+        "configs/ holds the corridor and the swarm configs"
+    );
 }

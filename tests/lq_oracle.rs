@@ -55,14 +55,23 @@ fn training_on_lq_reaches_the_closed_form_optimum() {
             report.l_plus_g,
             100.0 * gap
         );
-        assert!(report.l_plus_g >= optimum * (1.0 - 1e-3), "below the optimum: impossible");
+        assert!(
+            report.l_plus_g >= optimum * (1.0 - 1e-3),
+            "below the optimum: impossible"
+        );
 
         // Φ along the trajectory against the closed form.
-        let out = rollout(&model, &problem, states, RolloutOptions::new(10, Mode::Eval).recording());
+        let out = rollout(
+            &model,
+            &problem,
+            states,
+            RolloutOptions::new(10, Mode::Eval).recording(),
+        );
         let tr = out.trajectory.unwrap();
         for (&t, z) in tr.times.iter().zip(&tr.states) {
             let z = values(z.clone());
-            let phi = values(model.value(space_time(matrix(z.clone(), 1, 2, &device), t)))[0] as f64;
+            let phi =
+                values(model.value(space_time(matrix(z.clone(), 1, 2, &device), t)))[0] as f64;
             let exact = problem.exact_value(&z, t);
             let scale = exact.max(alpha * 0.05);
             assert!(

@@ -89,7 +89,10 @@ fn resuming_continues_exactly_where_the_run_stopped() {
     second.run(&mut []).unwrap();
 
     assert_eq!(parameters(&whole.model()), parameters(&second.model()));
-    assert_eq!(parameters(whole.best_model()), parameters(second.best_model()));
+    assert_eq!(
+        parameters(whole.best_model()),
+        parameters(second.best_model())
+    );
     assert_eq!(whole.best_val().to_bits(), second.best_val().to_bits());
 }
 
@@ -110,14 +113,23 @@ fn a_checkpoint_of_another_shape_or_a_corrupt_one_is_a_clear_error() {
         },
         ..config.clone()
     };
-    let err = load_model(wider.value_fn_config(4).init(0, &device()), &run.file("best.bpk"))
-        .unwrap_err()
-        .to_string();
-    assert!(err.contains("best.bpk") && err.contains("do not fit"), "{err}");
+    let err = load_model(
+        wider.value_fn_config(4).init(0, &device()),
+        &run.file("best.bpk"),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(
+        err.contains("best.bpk") && err.contains("do not fit"),
+        "{err}"
+    );
 
     std::fs::write(run.file("best.bpk"), b"not a checkpoint").unwrap();
     let err = run.best_model(&device()).unwrap_err().to_string();
-    assert!(err.contains("best.bpk") && err.contains("not a readable"), "{err}");
+    assert!(
+        err.contains("best.bpk") && err.contains("not a readable"),
+        "{err}"
+    );
 }
 
 #[test]
@@ -144,12 +156,17 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
     .unwrap();
     let mut bad = Trainer::from_model(config, poisoned, &device()).unwrap();
     match bad.step() {
-        Err(Error::Diverged { iteration, value, .. }) => {
+        Err(Error::Diverged {
+            iteration, value, ..
+        }) => {
             assert_eq!(iteration, 1);
             assert!(value.is_nan());
         }
         other => panic!("expected Diverged, got {:?}", other.map(|r| r.train.loss)),
     }
-    assert_eq!(std::fs::read_to_string(dir.join("state.json")).unwrap(), state_before);
+    assert_eq!(
+        std::fs::read_to_string(dir.join("state.json")).unwrap(),
+        state_before
+    );
     RunDir::open(&dir).unwrap().best_model(&device()).unwrap();
 }

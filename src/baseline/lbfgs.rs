@@ -10,15 +10,18 @@
 
 use crate::error::Result;
 
-/// The solver settings. `Default` gives memory 10, c₁ = 1e-4, c₂ = 0.9, a bundle of 10.
+/// The solver settings. `Default` gives memory 10, c₁ = 1e-4, c₂ = 0.9, up to 10 walls.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LbfgsSettings {
     /// The most iterations (accepted steps).
     pub max_iterations: usize,
     /// Stop when ‖∇f‖∞ ≤ this.
     pub gradient_tolerance: f64,
-    /// Stop when a step lowers f by at most this · max(|f|, 1).
+    /// Stop when the last `function_window` steps together lowered f by at most this ·
+    /// max(|f|, 1).
     pub function_tolerance: f64,
+    /// The number of steps the function tolerance looks back over.
+    pub function_window: usize,
     /// The number of (s, y) pairs kept.
     pub memory: usize,
     /// Sufficient-decrease constant c₁ of the Wolfe conditions.
@@ -27,9 +30,10 @@ pub struct LbfgsSettings {
     pub c2: f64,
     /// The most function evaluations in one line search.
     pub max_line_search_evaluations: usize,
-    /// The most gradients from across a jump of f kept for the direction (0: plain L-BFGS).
+    /// The most walls (gradients of jumps of f, see [`minimize`]) kept for the direction
+    /// (0: plain L-BFGS).
     pub bundle_size: usize,
-    /// Iterations a gradient from across a jump stays in the bundle.
+    /// Iterations a wall is kept.
     pub bundle_age: usize,
     /// The rounding of f relative to max(|f|, 1) (the baseline evaluates in f32): rises
     /// below it are not jumps.
@@ -42,6 +46,7 @@ impl Default for LbfgsSettings {
             max_iterations: 500,
             gradient_tolerance: 1e-5,
             function_tolerance: 1e-9,
+            function_window: 1,
             memory: 10,
             c1: 1e-4,
             c2: 0.9,
@@ -58,7 +63,7 @@ impl Default for LbfgsSettings {
 pub enum Termination {
     /// ‖∇f‖∞ reached the gradient tolerance.
     Gradient,
-    /// A step lowered f by less than the function tolerance (relative).
+    /// The last steps lowered f by less than the function tolerance (relative).
     Function,
     /// The iteration limit was reached.
     IterationLimit,
@@ -125,7 +130,7 @@ impl Memory {
     fn push(&mut self, s: Vec<f64>, y: Vec<f64>) {
         let sy = dot(&s, &y);
         let scale = (dot(&s, &s) * dot(&y, &y)).sqrt();
-        if !(sy > 1e-12 * scale) || self.capacity == 0 {
+        if sy.is_nan() || sy <= 1e-12 * scale || self.capacity == 0 {
             return;
         }
         if self.s.len() == self.capacity {
@@ -152,9 +157,9 @@ impl Memory {
             let gamma = 1.0 / (self.rho[k - 1] * dot(&self.y[k - 1], &self.y[k - 1]));
             q.iter_mut().for_each(|v| *v *= gamma);
         }
-        for i in 0..k {
+        for (i, a) in alpha.iter().enumerate() {
             let beta = self.rho[i] * dot(&self.y[i], &q);
-            q = axpy(&q, alpha[i] - beta, &self.s[i]);
+            q = axpy(&q, a - beta, &self.s[i]);
         }
         q
     }
@@ -191,13 +196,19 @@ enum Step {
 fn cubic_minimizer(a: &Sample, b: &Sample) -> Option<f64> {
     let d1 = a.slope + b.slope - 3.0 * (a.f - b.f) / (a.a - b.a);
     let disc = d1 * d1 - a.slope * b.slope;
-    if !(disc >= 0.0) {
+    if disc.is_nan() || disc < 0.0 {
         return None;
     }
     let d2 = (b.a - a.a).signum() * disc.sqrt();
     let t = b.a - (b.a - a.a) * (b.slope + d2 - d1) / (b.slope - a.slope + 2.0 * d2);
     t.is_finite().then_some(t)
 }
+
+/// The zoom stops at a jump once its bracket is this small relative to the step: a trade of
+/// line-search evaluations against the accuracy of the jump's gradient (on the corridor 1 is
+/// fastest, 0.2 costs 1.5 times the evaluations and keeps the normals sharp enough for the
+/// solver to stop at the true constrained minimum of the wall test below).
+const WALL_BRACKET: f64 = 0.2;
 
 /// The search line x + a·d, with f = `f0`, ∇f = `g0` and slope ∇f·d = `slope0` < 0 at a = 0.
 struct Ray<'a> {
@@ -235,11 +246,7 @@ where
         *evaluations += 1;
         let (f, g) = eval(&axpy(x, a, d))?;
         let f = if f.is_finite() { f } else { f64::INFINITY };
-        let slope = if f.is_finite() {
-            dot(&g, d)
-        } else {
-            f64::NAN
-        };
+        let slope = if f.is_finite() { dot(&g, d) } else { f64::NAN };
         Ok(Sample { a, f, g, slope })
     };
     let armijo = |s: &Sample| s.f <= f0 + c1 * s.a * slope0;
@@ -296,9 +303,11 @@ where
     while used < budget {
         let (left, right) = (lo.a.min(hi.a), lo.a.max(hi.a));
         let width = right - left;
-        // With a jump ahead, any point of sufficient decrease will do: the next direction
-        // runs along the jump (see `minimize`).
-        if wall.is_some() && lo.a > 0.0 || width <= 1e-14 * right.max(1e-300) {
+        // With a jump ahead, a point of sufficient decrease close to it will do: the next
+        // direction runs along the jump (see `minimize`). Close, so that the jump's gradient,
+        // taken across [lo, hi], is not blurred much by the curvature of f.
+        let near_wall = wall.is_some() && lo.a > 0.0 && width <= WALL_BRACKET * right;
+        if near_wall || width <= 1e-14 * right.max(1e-300) {
             break;
         }
         // Cubic interpolation when both ends are finite, kept 10 % inside the interval;
@@ -327,9 +336,6 @@ where
             lo = cur;
         }
     }
-    if std::env::var("LBFGS_DEBUG").is_ok() {
-        eprintln!("  zoom end: lo a={:.6e} f={:.7} slope={:.3e} | hi a={:.6e} f={:.7} slope={:.3e} | slope0 {:.3e} used {used} wall {:?}", lo.a, lo.f, lo.slope, hi.a, hi.f, hi.slope, slope0, wall.as_ref().map(|w| norm_inf(w)));
-    }
     let step = if lo.a > 0.0 {
         Step::Decrease(lo)
     } else {
@@ -356,7 +362,7 @@ fn wall_multipliers(a: &[Vec<f64>], b: &[f64]) -> Vec<f64> {
         .iter()
         .map(|r| r.iter().map(|v| v.abs()).sum::<f64>())
         .fold(0.0, f64::max);
-    if n == 0 || !(l > 0.0) || !l.is_finite() {
+    if n == 0 || !l.is_finite() || l <= 0.0 {
         return mu;
     }
     let mut y = mu.clone();
@@ -396,7 +402,8 @@ struct WallGradient {
 /// v = ∇f + Σ μ_i r_i, μ ≥ 0 of least H-norm: the quasi-Newton step projected onto the
 /// directions that enter none of the walls to first order (a gradient projection for the
 /// linearised constraints "stay outside"). |v|∞ is the stationarity measure. Without jumps
-/// there are no walls and this is plain L-BFGS.
+/// there are no walls and this is plain L-BFGS. A jump whose two sides have the same gradient
+/// (a constant step) gives no normal; the jump of W does, since W grows inwards.
 ///
 /// An error of the closure is returned as is (the baseline returns `Err(NotFinite)` for a
 /// non-finite value at the initial guess); inside the line search a non-finite value only
@@ -412,6 +419,9 @@ where
     let mut bundle: Vec<WallGradient> = Vec::new();
     let mut iterations = 0;
     let mut failures = 0;
+    let mut at_wall = false;
+    // f before each of the last `function_window` steps.
+    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
     let termination = loop {
         bundle.retain(|w| iterations <= w.iteration + settings.bundle_age);
         // Each jump seen recently acts as a wall with normal r_i (its gradient, pointing into
@@ -435,13 +445,19 @@ where
         }
         let mut d: Vec<f64> = hv.iter().map(|x| -x).collect();
         if norm_inf(&v) <= settings.gradient_tolerance {
-            break Termination::Gradient;
+            // Stationary against the walls counts only at a wall: the last line search ran
+            // into one. Otherwise forget the walls and look again.
+            if bundle.is_empty() || at_wall {
+                break Termination::Gradient;
+            }
+            bundle.clear();
+            continue;
         }
         if iterations >= settings.max_iterations {
             break Termination::IterationLimit;
         }
         let mut slope = dot(&g, &d);
-        if !(slope < 0.0) {
+        if slope.is_nan() || slope >= 0.0 {
             memory.clear();
             bundle.clear();
             d = g.iter().map(|v| -v).collect();
@@ -461,6 +477,7 @@ where
             slope0: slope,
         };
         let search = line_search(&mut eval, &mut evaluations, &ray, a1, settings)?;
+        at_wall = search.wall.is_some();
         if let Some(wall) = search.wall
             && settings.bundle_size > 0
         {
@@ -471,9 +488,6 @@ where
                 iteration: iterations,
                 jump: wall,
             });
-        }
-        if std::env::var("LBFGS_DEBUG").is_ok() {
-            eprintln!("it {iterations} f {f:.6} |g| {:.3e} |v| {:.3e} bundle {} step {}", norm_inf(&g), norm_inf(&v), bundle.len(), match &search.step { Step::Wolfe(s) => format!("wolfe a={:.3e} f={:.6}", s.a, s.f), Step::Decrease(s) => format!("decrease a={:.3e} f={:.6}", s.a, s.f), Step::Failed => "failed".into() });
         }
         let accepted = match search.step {
             Step::Wolfe(s) | Step::Decrease(s) => s,
@@ -496,13 +510,19 @@ where
         let s: Vec<f64> = x_new.iter().zip(&x).map(|(a, b)| a - b).collect();
         let y: Vec<f64> = accepted.g.iter().zip(&g).map(|(a, b)| a - b).collect();
         memory.push(s, y);
-        let decrease = f - accepted.f;
-        let scale = f.abs().max(accepted.f.abs()).max(1.0);
+        recent.push_back(f);
+        if recent.len() > settings.function_window.max(1) {
+            recent.pop_front();
+        }
         x = x_new;
         f = accepted.f;
         g = accepted.g;
-        if decrease <= settings.function_tolerance * scale {
-            break Termination::Function;
+        if recent.len() == settings.function_window.max(1) {
+            let before = recent[0];
+            let scale = before.abs().max(f.abs()).max(1.0);
+            if before - f <= settings.function_tolerance * scale {
+                break Termination::Function;
+            }
         }
     };
     Ok(LbfgsOutcome {
@@ -598,7 +618,43 @@ mod tests {
         assert!(fa <= f0 + settings.c1 * s.a * slope0);
         assert!(dot(&ga, &d).abs() <= -settings.c2 * slope0);
     }
+
+    /// f = |x − (2, 2)|² outside the half-plane x₁ + x₂ > 2, and that plus a jump
+    /// 10 + 5(x₁ + x₂ − 2) (growing inwards) inside it: the minimum is (1, 1), f = 2, on the
+    /// boundary, which is outside.
+    fn with_wall(x: &[f64]) -> (f64, Vec<f64>) {
+        let mut f = (x[0] - 2.0).powi(2) + (x[1] - 2.0).powi(2);
+        let mut g = vec![2.0 * (x[0] - 2.0), 2.0 * (x[1] - 2.0)];
+        let s = x[0] + x[1] - 2.0;
+        if s > 0.0 {
+            f += 10.0 + 5.0 * s;
+            g[0] += 5.0;
+            g[1] += 5.0;
+        }
+        (f, g)
+    }
+
+    #[test]
+    fn walls_let_the_solver_slide_along_a_jump() {
+        let x0 = vec![-1.0, 0.0];
+        let plain = LbfgsSettings {
+            bundle_size: 0,
+            ..LbfgsSettings::default()
+        };
+        let stuck = minimize(|x| Ok(with_wall(x)), x0.clone(), &plain).expect("finite");
+        // Plain L-BFGS stops where its first direction, towards (2, 2), meets the jump:
+        // (0.8, 1.2), f = 2.08.
+        assert!(stuck.f > 2.05, "{stuck:?}");
+        let out = minimize(|x| Ok(with_wall(x)), x0, &LbfgsSettings::default()).expect("finite");
+        assert!(out.f < 2.0 + 1e-4, "{out:?}");
+        assert!(
+            (out.x[0] - 1.0).abs() < 1e-3 && (out.x[1] - 1.0).abs() < 1e-3,
+            "{out:?}"
+        );
+        assert!(
+            out.x[0] + out.x[1] <= 2.0,
+            "ended inside the wall: {:?}",
+            out.x
+        );
+    }
 }
-
-
-

@@ -14,6 +14,13 @@
 //! [`Problem::running_cost`] and [`Problem::terminal_cost`], the code the neural rollout uses.
 //! The gradient with respect to the controls comes from burn's autodiff; the solver is L-BFGS
 //! with a strong-Wolfe line search ([`lbfgs`]).
+//!
+//! In evaluation mode the corridor's W is cut off at 2r, so the objective jumps up where two
+//! agents come closer than 2r, and its minimum lies on that jump (the agents pass at exactly
+//! 2r). Plain L-BFGS stalls soon after the first touch (at 71.65 from the straight line);
+//! [`lbfgs::minimize`] treats each jump it meets as a wall and slides along it, which reaches
+//! 61.03 from the straight line (the paper's baseline: 61.33).
+//! The objective is evaluated in f32, so it resolves about 1e-7 relative.
 
 pub mod lbfgs;
 
@@ -255,7 +262,9 @@ impl<'a> DiscreteProblem<'a> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BaselineStatus {
-    /// The gradient or the decrease of the objective fell below its tolerance.
+    /// The stationarity measure (the gradient, projected along the walls at a jump of the
+    /// objective) or the decrease of the objective over the last steps fell below its
+    /// tolerance.
     Converged,
     /// The iteration limit was reached first.
     IterationLimit,
@@ -285,7 +294,8 @@ pub struct BaselineReport {
     pub iterations: usize,
     /// Evaluations of the objective and its gradient.
     pub evaluations: usize,
-    /// Wall time of the solve (from the initial guess to the report), seconds.
+    /// Wall time of the solve, from the initial guess (given, or the straight line) to the
+    /// report, seconds.
     pub seconds: f64,
     pub status: BaselineStatus,
     /// ‖∇‖∞ at the returned controls.
@@ -339,11 +349,15 @@ impl Default for Baseline {
 }
 
 impl Baseline {
-    /// Up to 1000 iterations, ‖∇‖∞ ≤ 1e-5, relative decrease ≤ 1e-9, memory 10.
+    /// Up to 1000 iterations; converged when the stationarity measure is ≤ 1e-5 or when ten
+    /// steps together lowered the objective by ≤ 1e-5 relative (its f32 evaluation resolves
+    /// about 1e-7); memory 10.
     pub fn new() -> Self {
         Baseline {
             settings: LbfgsSettings {
                 max_iterations: 1000,
+                function_tolerance: 1e-5,
+                function_window: 10,
                 ..LbfgsSettings::default()
             },
         }
@@ -360,9 +374,11 @@ impl Baseline {
         self
     }
 
-    /// Converged when a step lowers the objective by at most `tol` · max(|f|, 1).
-    pub fn with_function_tolerance(mut self, tol: f64) -> Self {
+    /// Converged when the last `window` steps together lowered the objective by at most
+    /// `tol` · max(|f|, 1) (0 turns the test off).
+    pub fn with_function_tolerance(mut self, tol: f64, window: usize) -> Self {
         self.settings.function_tolerance = tol;
+        self.settings.function_window = window.max(1);
         self
     }
 

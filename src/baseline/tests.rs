@@ -46,7 +46,10 @@ fn gradient_matches_central_differences_on_the_corridor() {
     // |∂³J| ≲ h · α₂ · |∂³Q| · h³ ~ 0.2 · 1e4 · 30 · 8e-3 ~ 500 gives ~1e-2. So 5e-2 absolute
     // (the gradient is O(10–100) here): a dropped term, a wrong sign or a missing h is O(|∇|).
     let (worst, gmax) = worst_fd_ratio(&discrete, &u, 1e-2, 5e-2);
-    assert!(gmax > 1.0, "the test point is not informative: |∇|∞ = {gmax}");
+    assert!(
+        gmax > 1.0,
+        "the test point is not informative: |∇|∞ = {gmax}"
+    );
     assert!(worst <= 1.0, "autodiff vs FD: worst error / tol = {worst}");
 }
 
@@ -100,7 +103,7 @@ fn lq_discrete_optimum_matches_the_closed_form() {
     let start = wiggly(discrete.unknowns(), 0.5);
     let report = Baseline::new()
         .with_gradient_tolerance(1e-7)
-        .with_function_tolerance(0.0)
+        .with_function_tolerance(0.0, 1)
         .solve(&discrete, Some(&start))
         .expect("finite");
 
@@ -130,15 +133,31 @@ fn lq_discrete_optimum_matches_the_closed_form() {
         }
     }
     let rel = |got: f64, want: f64| (got - want).abs() / want.abs();
-    assert!(rel(report.l, l_exact) <= 1e-6, "ℓ {} vs {l_exact}", report.l);
-    assert!(rel(report.g, g_exact) <= 1e-6, "G {} vs {g_exact}", report.g);
+    assert!(
+        rel(report.l, l_exact) <= 1e-6,
+        "ℓ {} vs {l_exact}",
+        report.l
+    );
+    assert!(
+        rel(report.g, g_exact) <= 1e-6,
+        "G {} vs {g_exact}",
+        report.g
+    );
     let value = problem.exact_value(&x0, t0);
-    assert!(rel(report.l_plus_g, value) <= 1e-6, "ℓ+G {} vs Φ {value}", report.l_plus_g);
+    assert!(
+        rel(report.l_plus_g, value) <= 1e-6,
+        "ℓ+G {} vs Φ {value}",
+        report.l_plus_g
+    );
     // The last Euler state is the closed form's z⁽ⁿ⁾.
     let last = report.states.last().expect("n_t + 1 states");
     for j in 0..3 {
         let want = y[j] as f64 + (x0[j] - y[j]) as f64 / denom;
-        assert!((last[j] as f64 - want).abs() <= 1e-6, "z_n[{j}] {} vs {want}", last[j]);
+        assert!(
+            (last[j] as f64 - want).abs() <= 1e-6,
+            "z_n[{j}] {} vs {want}",
+            last[j]
+        );
     }
     assert_eq!(report.states.len(), nt + 1);
     assert_eq!(report.controls.len(), nt);
@@ -193,115 +212,169 @@ fn bad_problem_settings_are_errors() {
     assert!(DiscreteProblem::new(&problem, &[0.0; 3], 0.0, 5, &dev).is_err());
 }
 
-#[test]
-#[ignore]
-fn timing_value_and_gradient() {
-    let problem = Corridor::default();
-    let discrete =
-        DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 50, &device()).expect("ok");
-    let u = discrete.straight_line_controls();
-    for _ in 0..5 {
-        discrete.value_and_gradient(&u).unwrap();
-    }
-    let t = Instant::now();
-    for _ in 0..100 {
-        discrete.value_and_gradient(&u).unwrap();
-    }
-    eprintln!("value_and_gradient: {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
-    let t = Instant::now();
-    for _ in 0..100 {
-        discrete.costs(&u).unwrap();
-    }
-    eprintln!("costs: {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
-}
-
-#[test]
-#[ignore]
-fn timing_batched_variant() {
-    let problem = Corridor::default();
-    let dev = device().autodiff();
-    let nt = 50;
-    let h = 0.02f32;
-    let discrete =
-        DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 50, &device()).expect("ok");
-    let uv = discrete.straight_line_controls();
-    let run = || {
-        let u = matrix(uv.clone(), nt, 4, &dev).require_grad();
-        let mut z = row(problem.initial_state(), &dev);
-        let mut states = Vec::new();
-        for k in 0..nt {
-            states.push(z.clone());
-            let uk = u.clone().narrow(0, k, 1);
-            z = z.clone() + problem.dynamics(k as f32 * h, z, uk).mul_scalar(h);
-        }
-        let zs = Tensor::cat(states, 0);
-        let (l, _, _) = problem.running_cost(0.0, zs, u.clone(), Mode::Eval);
-        let total = l.sum().mul_scalar(h) + problem.terminal_cost(z).reshape([1]);
-        let grads = total.backward();
-        values(u.grad(&grads).unwrap())
-    };
-    for _ in 0..5 {
-        run();
-    }
-    let t = Instant::now();
-    for _ in 0..100 {
-        run();
-    }
-    eprintln!("batched L: {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
-    // f = u: states by a cumulative sum as a matrix product with a lower-triangular matrix.
-    let run2 = || {
-        let u = matrix(uv.clone(), nt, 4, &dev).require_grad();
-        let mut tri = vec![0.0f32; (nt + 1) * nt];
-        for i in 0..=nt { for j in 0..i.min(nt) { tri[i * nt + j] = h; } }
-        let tri = matrix(tri, nt + 1, nt, &dev);
-        let zs = tri.matmul(u.clone()) + row(problem.initial_state(), &dev);
-        let (l, _, _) = problem.running_cost(0.0, zs.clone().narrow(0, 0, nt), u.clone(), Mode::Eval);
-        let total = l.sum().mul_scalar(h) + problem.terminal_cost(zs.narrow(0, nt, 1)).reshape([1]);
-        let grads = total.backward();
-        values(u.grad(&grads).unwrap())
-    };
-    let t = Instant::now();
-    for _ in 0..100 {
-        run2();
-    }
-    eprintln!("batched L + matmul states: {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
-}
-
-#[test]
-#[ignore]
-fn timing_leaves_variant() {
-    let problem = Corridor::default();
-    let dev = device().autodiff();
-    let nt = 50;
-    let h = 0.02f32;
-    let discrete =
-        DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 50, &device()).expect("ok");
-    let uv = discrete.straight_line_controls();
-    let run = |batched: bool| {
-        let leaves: Vec<Tensor<2>> = (0..nt).map(|k| row(&uv[k*4..k*4+4], &dev).require_grad()).collect();
-        let mut z = row(problem.initial_state(), &dev);
-        let mut states = Vec::new();
-        let mut ls = Vec::new();
-        for k in 0..nt {
-            states.push(z.clone());
-            let uk = leaves[k].clone();
-            if !batched {
-                ls.push(problem.running_cost(k as f32 * h, z.clone(), uk.clone(), Mode::Eval).0);
+/// SPEC §5.1's corridor L and G in f64, written out here as the oracle of the discrete
+/// objective's convention: L at the left point z⁽ᵏ⁾ with u⁽ᵏ⁾, W cut off at 2r (evaluation
+/// mode), forward Euler.
+fn corridor_objective_f64(x0: &[f32], t0: f64, controls: &[f32], nt: usize) -> (f64, f64) {
+    let (a1, a2, a3, r) = (100.0, 10_000.0, 300.0, 0.5f64);
+    let centres = [(-2.5, 0.0), (2.5, 0.0), (-1.5, 0.0), (1.5, 0.0)];
+    let var = 0.2f64;
+    let y = [2.0, 2.0, -2.0, 2.0];
+    let h = (1.0 - t0) / nt as f64;
+    let mut z: Vec<f64> = x0.iter().map(|&v| v as f64).collect();
+    let mut l = 0.0;
+    for k in 0..nt {
+        let u: Vec<f64> = controls[4 * k..4 * k + 4]
+            .iter()
+            .map(|&v| v as f64)
+            .collect();
+        let mut q = 0.0;
+        for agent in 0..2 {
+            for (cx, cy) in centres {
+                let d2 = (z[2 * agent] - cx).powi(2) + (z[2 * agent + 1] - cy).powi(2);
+                q += (-0.5 * d2 / var).exp() / (2.0 * std::f64::consts::PI * var);
             }
-            z = z.clone() + problem.dynamics(k as f32 * h, z, uk).mul_scalar(h);
         }
-        let l = if batched {
-            let zs = Tensor::cat(states, 0);
-            problem.running_cost(0.0, zs, Tensor::cat(leaves.clone(), 0), Mode::Eval).0
-        } else { Tensor::cat(ls, 0) };
-        let total = l.sum().mul_scalar(h) + problem.terminal_cost(z).reshape([1]);
-        let grads = total.backward();
-        leaves.iter().map(|u| values(u.grad(&grads).unwrap())).count()
-    };
-    for b in [false, true] {
-        for _ in 0..5 { run(b); }
-        let t = Instant::now();
-        for _ in 0..100 { run(b); }
-        eprintln!("leaves batched={b}: {:.3} ms", t.elapsed().as_secs_f64() * 10.0);
+        let d2 = (z[0] - z[2]).powi(2) + (z[1] - z[3]).powi(2);
+        let w = if d2 < (2.0 * r).powi(2) {
+            (-d2 / (2.0 * r * r)).exp()
+        } else {
+            0.0
+        };
+        let control: f64 = 0.5 * u.iter().map(|v| v * v).sum::<f64>();
+        l += h * (control + a2 * q + a3 * w);
+        for j in 0..4 {
+            z[j] += h * u[j];
+        }
     }
+    let g = 0.5 * a1 * z.iter().zip(y).map(|(a, b)| (a - b).powi(2)).sum::<f64>();
+    (l, g)
+}
+
+#[test]
+fn the_corridor_objective_uses_left_points_and_evaluation_mode() {
+    // The agents start 1.05 apart, inside the training cut-off 2.2r = 1.1 but outside the
+    // evaluation one 2r = 1, and then approach to 0.46: the first step tells the modes apart,
+    // the others the left point from the right one.
+    let problem = Corridor::default();
+    let x0 = [-0.5, 0.5, 0.55, 0.5];
+    let (t0, nt) = (0.4, 6);
+    let u = wiggly(4 * nt, 0.8);
+    let eval = DiscreteProblem::new(&problem, &x0, t0, nt, &device()).expect("valid");
+    let costs = eval.costs(&u).expect("right length");
+    let (l, g) = corridor_objective_f64(&x0, t0 as f64, &u, nt);
+    let rel = |a: f64, b: f64| (a - b).abs() / b.abs().max(1.0);
+    assert!(rel(costs.l, l) < 1e-5, "ℓ {} vs f64 {l}", costs.l);
+    assert!(rel(costs.g, g) < 1e-5, "G {} vs f64 {g}", costs.g);
+    let (value, _) = eval.value_and_gradient(&u).expect("finite");
+    assert!(
+        rel(value, l + g) < 1e-5,
+        "objective {value} vs f64 {}",
+        l + g
+    );
+    // In training mode the first step's W counts too, so the value differs.
+    let train = eval.clone().with_mode(Mode::Train);
+    let w0 = (-(1.05f64.powi(2)) / 0.5).exp() * 300.0 * 0.1;
+    let shift = train.costs(&u).expect("ok").l - costs.l;
+    assert!(
+        (shift - w0).abs() < 1e-3 * w0,
+        "train − eval = {shift}, expected {w0}"
+    );
+}
+
+#[test]
+fn the_corridor_baseline_beats_the_papers_value_from_x0() {
+    // Table I: the paper's baseline reaches 61.33 (n_t = 50, evaluation convention).
+    let problem = Corridor::default();
+    let discrete =
+        DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 50, &device()).expect("ok");
+    let report = Baseline::new().solve(&discrete, None).expect("finite");
+    assert!(
+        report.l_plus_g <= 61.33,
+        "ℓ + G = {} ({})",
+        report.l_plus_g,
+        report.status
+    );
+    assert_eq!(report.status, BaselineStatus::Converged);
+    // The solution is a real one: the agents never come closer than 2r at a grid point (so
+    // W = 0), and the reported value is the objective of the returned controls.
+    let flat: Vec<f32> = report.controls.concat();
+    let (l, g) = corridor_objective_f64(problem.initial_state(), 0.0, &flat, 50);
+    assert!(
+        (l + g - report.l_plus_g).abs() < 1e-4 * l,
+        "{} vs f64 {}",
+        report.l_plus_g,
+        l + g
+    );
+    for z in &report.states {
+        let d = ((z[0] - z[2]).powi(2) + (z[1] - z[3]).powi(2)).sqrt();
+        assert!(d >= 1.0 - 1e-6, "agents {d} apart");
+    }
+}
+
+/// The corridor, but claiming to depend on t: the baseline then takes L step by step.
+#[derive(Debug)]
+struct StepByStep(Corridor);
+
+impl Problem for StepByStep {
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn state_dim(&self) -> usize {
+        self.0.state_dim()
+    }
+    fn control_dim(&self) -> usize {
+        self.0.control_dim()
+    }
+    fn initial_state(&self) -> &[f32] {
+        self.0.initial_state()
+    }
+    fn target(&self) -> &[f32] {
+        self.0.target()
+    }
+    fn initial_std(&self) -> f32 {
+        self.0.initial_std()
+    }
+    fn multipliers(&self) -> Multipliers {
+        self.0.multipliers()
+    }
+    fn set_multipliers(&mut self, multipliers: Multipliers) {
+        self.0.set_multipliers(multipliers)
+    }
+    fn dynamics(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        self.0.dynamics(t, z, u)
+    }
+    fn control_cost(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        self.0.control_cost(t, z, u)
+    }
+    fn feedback_control(&self, t: f32, z: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+        self.0.feedback_control(t, z, p)
+    }
+    fn obstacle(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
+        self.0.obstacle(z, mode)
+    }
+    fn interaction(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
+        self.0.interaction(z, mode)
+    }
+}
+
+#[test]
+fn batched_and_step_by_step_running_costs_agree() {
+    let batched = Corridor::default();
+    let stepwise = StepByStep(Corridor::default());
+    assert!(batched.is_autonomous() && !stepwise.is_autonomous());
+    let x0 = [-0.5, 0.5, 0.55, 0.5];
+    let u = wiggly(4 * 6, 0.8);
+    let a = DiscreteProblem::new(&batched, &x0, 0.4, 6, &device()).expect("ok");
+    let b = DiscreteProblem::new(&stepwise, &x0, 0.4, 6, &device()).expect("ok");
+    let (fa, ga) = a.value_and_gradient(&u).expect("finite");
+    let (fb, gb) = b.value_and_gradient(&u).expect("finite");
+    assert!((fa - fb).abs() < 1e-5 * fa.abs(), "{fa} vs {fb}");
+    for (x, y) in ga.iter().zip(&gb) {
+        assert!((x - y).abs() < 1e-4 * (1.0 + x.abs()), "{x} vs {y}");
+    }
+    assert_eq!(
+        a.costs(&u).expect("ok").states,
+        b.costs(&u).expect("ok").states
+    );
 }

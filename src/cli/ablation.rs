@@ -4,7 +4,9 @@ use super::AblationArgs;
 use crate::config::RunConfig;
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
-use crate::experiments::ablation::{StudyOptions, VARIANTS, read_study, run_study, study_table, variant};
+use crate::experiments::ablation::{
+    StudyOptions, VARIANTS, read_study, run_study, study_table, variant,
+};
 use crate::plot::ablation::write_study_figure;
 use crate::train::checkpoint::{create_dir, write_atomic};
 
@@ -19,7 +21,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
     }
     base.resolve("command line")?;
     if args.seeds == 0 || args.jobs == 0 {
-        return Err(Error::Invalid("--seeds and --jobs must be at least 1".into()));
+        return Err(Error::Invalid(
+            "--seeds and --jobs must be at least 1".into(),
+        ));
     }
     if !(args.weight_decay.is_finite() && args.weight_decay > 0.0) {
         return Err(Error::Invalid(format!(
@@ -28,7 +32,10 @@ pub fn run(args: AblationArgs) -> Result<()> {
         )));
     }
     let variants = match &args.variants {
-        Some(list) => list.split(',').map(|v| variant(v.trim())).collect::<Result<Vec<_>>>()?,
+        Some(list) => list
+            .split(',')
+            .map(|v| variant(v.trim()))
+            .collect::<Result<Vec<_>>>()?,
         None => VARIANTS.to_vec(),
     };
     let options = StudyOptions {
@@ -46,7 +53,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
         options.jobs,
         args.out.display()
     );
-    run_study(&base, &args.out, &options, &device, &|line| eprintln!("{line}"))?;
+    run_study(&base, &args.out, &options, &device, &|line| {
+        eprintln!("{line}")
+    })?;
     let curves = read_study(&args.out, &options, base.train.seed)?;
     let table = study_table(&curves);
     write_atomic(&args.out.join("ablation.md"), table.as_bytes())?;

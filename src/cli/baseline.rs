@@ -3,8 +3,9 @@
 use std::path::PathBuf;
 
 use clap::Args;
+use serde::Serialize;
 
-use crate::baseline::{Baseline, BaselineReport, DiscreteProblem};
+use crate::baseline::{Baseline, BaselineReport, BaselineSummary, DiscreteProblem};
 use crate::config::RunConfig;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
@@ -13,17 +14,23 @@ use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem, build_problem};
 use crate::tensor_io::{matrix, values};
 use crate::train::RunDir;
+use crate::train::checkpoint::write_atomic;
 use crate::value_fn::ValueFn;
 
 #[derive(Debug, Args)]
 pub struct BaselineArgs {
     /// A TOML run config that names the problem.
-    #[arg(long, conflicts_with = "checkpoint", required_unless_present = "checkpoint")]
+    #[arg(
+        long,
+        conflicts_with = "checkpoint",
+        required_unless_present = "checkpoint"
+    )]
     pub config: Option<PathBuf>,
     /// A run directory: its problem, and its network for --shock and --warm-start.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
-    /// The initial state v1,…,vd (default: the problem's x₀); with --t0, the state at t0.
+    /// The initial state v1,…,vd (default: the problem's x₀); with --t0 the state at t0, with
+    /// --shock where the network's rollout starts.
     #[arg(long, allow_hyphen_values = true)]
     pub x0: Option<String>,
     /// The start time t₀ of the problem on [t₀, 1].
@@ -48,6 +55,10 @@ pub struct BaselineArgs {
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Also write the solution to this JSON file: the summary and `times` (n_t + 1),
+    /// `states` (n_t + 1 rows of d) and `controls` (n_t rows).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
     #[arg(long, default_value_t = default_device_name().to_string())]
     pub device: String,
 }
@@ -96,22 +107,28 @@ pub fn run(args: BaselineArgs) -> Result<()> {
         }
         None => (args.t0.unwrap_or(0.0), x0, args.nt),
     };
-    let mut discrete = DiscreteProblem::new(problem.as_ref(), &start, t0, nt, &device)?;
-    if std::env::var("BL_TRAIN").is_ok() { discrete = discrete.with_mode(Mode::Train); }
+    let discrete = DiscreteProblem::new(problem.as_ref(), &start, t0, nt, &device)?;
     let initial = if args.warm_start {
-        let model = model.as_ref().ok_or_else(|| needs_network("--warm-start"))?;
+        let model = model
+            .as_ref()
+            .ok_or_else(|| needs_network("--warm-start"))?;
         Some(discrete.feedback_controls(model))
-    } else if let Ok(e) = std::env::var("BL_PERTURB") {
-        let e: f32 = e.parse().unwrap();
-        let mut u = discrete.straight_line_controls();
-        for (j, v) in u.iter_mut().enumerate() { *v += e * (1.7 * j as f32 + 0.3).sin(); }
-        Some(u)
     } else {
         None
     };
     let report = Baseline::new()
         .with_max_iterations(args.max_iters)
         .solve(&discrete, initial.as_deref())?;
+    if let Some(path) = &args.out {
+        let solution = Solution {
+            summary: report.summary(),
+            times: &report.times,
+            states: &report.states,
+            controls: &report.controls,
+        };
+        let json = serde_json::to_string_pretty(&solution).expect("solution serialises");
+        write_atomic(path, json.as_bytes())?;
+    }
     if args.json {
         println!(
             "{}",
@@ -121,6 +138,16 @@ pub fn run(args: BaselineArgs) -> Result<()> {
         print_table(problem.as_ref(), &discrete, &report);
     }
     Ok(())
+}
+
+/// The file `--out` writes.
+#[derive(Serialize)]
+struct Solution<'a> {
+    #[serde(flatten)]
+    summary: BaselineSummary,
+    times: &'a [f32],
+    states: &'a [Vec<f32>],
+    controls: &'a [Vec<f32>],
 }
 
 /// z(t_s) + ξ of the network's rollout from `x0` on the `nt`-step grid (SPEC §5.1).

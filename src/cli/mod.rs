@@ -1,8 +1,9 @@
 //! The `neural-oc` command line: argument structs (parsed in `main.rs`) and the commands.
 
-mod baseline;
 mod ablation;
+mod baseline;
 mod bench;
+mod compare;
 mod eval;
 mod interop;
 mod plot;
@@ -40,6 +41,8 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Solve the discrete problem of one initial state with the paper's baseline (L-BFGS).
     Baseline(baseline::BaselineArgs),
+    /// Table I: the network against the baseline on the corridor, without and after shocks.
+    Compare(compare::CompareArgs),
     /// Draw one rollout (SVG, PNG, or a GIF animation), or Fig. 2 from `compare --out`.
     Plot(plot::PlotArgs),
 }
@@ -116,6 +119,10 @@ pub struct EvalArgs {
     /// Evaluate the last parameters instead of the best validated ones.
     #[arg(long)]
     pub last: bool,
+    /// T:ξ1,…,ξd — roll out to T on the n_t grid, add ξ, continue to 1 with the feedback law,
+    /// and report the columns of [T, 1] (SPEC §5.1).
+    #[arg(long, allow_hyphen_values = true)]
+    pub shock: Option<String>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,
@@ -160,6 +167,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Ablation(args) => ablation::run(args),
         Command::Bench(args) => bench::run(args),
         Command::Baseline(args) => baseline::run(args),
+        Command::Compare(args) => compare::run(args),
         Command::Plot(args) => plot::run(args),
     }
 }

@@ -73,12 +73,16 @@ pub const VARIANTS: [Variant; 6] = [
 
 /// The variant called `name`.
 pub fn variant(name: &str) -> Result<Variant> {
-    VARIANTS.iter().copied().find(|v| v.name == name).ok_or_else(|| {
-        Error::Invalid(format!(
-            "unknown variant `{name}`; allowed: {}",
-            VARIANTS.map(|v| v.name).join(", ")
-        ))
-    })
+    VARIANTS
+        .iter()
+        .copied()
+        .find(|v| v.name == name)
+        .ok_or_else(|| {
+            Error::Invalid(format!(
+                "unknown variant `{name}`; allowed: {}",
+                VARIANTS.map(|v| v.name).join(", ")
+            ))
+        })
 }
 
 /// `base` with the variant's multipliers and weight decay and the given seed; nothing else
@@ -151,7 +155,12 @@ pub fn run_study(
     }
 }
 
-fn train_one(config: &RunConfig, dir: &Path, device: &Device, report: &(dyn Fn(&str) + Sync)) -> Result<()> {
+fn train_one(
+    config: &RunConfig,
+    dir: &Path,
+    device: &Device,
+    report: &(dyn Fn(&str) + Sync),
+) -> Result<()> {
     let iters = config.train.iters;
     let mut trainer = if dir.join("state.json").is_file() {
         let run = RunDir::open(dir)?;
@@ -165,7 +174,11 @@ fn train_one(config: &RunConfig, dir: &Path, device: &Device, report: &(dyn Fn(&
             report(&format!("{}: finished, skipped", dir.display()));
             return Ok(());
         }
-        report(&format!("{}: resuming at iteration {}", dir.display(), run.state.iteration));
+        report(&format!(
+            "{}: resuming at iteration {}",
+            dir.display(),
+            run.state.iteration
+        ));
         Trainer::resume(dir, Some(iters), device)?
     } else {
         create_dir(dir)?;
@@ -210,9 +223,8 @@ pub fn read_curve(dir: &Path) -> Result<Vec<CurvePoint>> {
         if line.trim().is_empty() {
             continue;
         }
-        let v: serde_json::Value = serde_json::from_str(line).map_err(|e| {
-            Error::Invalid(format!("{} line {}: {e}", path.display(), i + 1))
-        })?;
+        let v: serde_json::Value = serde_json::from_str(line)
+            .map_err(|e| Error::Invalid(format!("{} line {}: {e}", path.display(), i + 1)))?;
         let (Some(it), Some(val)) = (v["iteration"].as_u64(), v.get("val")) else {
             continue;
         };
@@ -253,7 +265,10 @@ pub fn read_study(out: &Path, options: &StudyOptions, first_seed: u64) -> Result
 
 /// The mean, minimum and maximum over seeds of a value at each validation iteration the seeds
 /// share: (iteration, mean, min, max).
-pub fn band(curves: &[Vec<CurvePoint>], value: impl Fn(&CurvePoint) -> f64) -> Vec<(usize, f64, f64, f64)> {
+pub fn band(
+    curves: &[Vec<CurvePoint>],
+    value: impl Fn(&CurvePoint) -> f64,
+) -> Vec<(usize, f64, f64, f64)> {
     let Some(first) = curves.first() else {
         return Vec::new();
     };

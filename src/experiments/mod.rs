@@ -1,5 +1,6 @@
 //! The paper's experiments built on the rollout: shocks (Sec. V-C) and the comparisons.
 
-pub mod certificate;
 pub mod ablation;
+pub mod certificate;
+pub mod compare;
 pub mod shock;

@@ -34,7 +34,9 @@ impl Shock {
             .ok()
             .filter(|t: &f32| t.is_finite() && *t > 0.0 && *t < 1.0)
             .ok_or_else(|| {
-                Error::Invalid(format!("--shock: the time `{time}` must be a number in (0, 1)"))
+                Error::Invalid(format!(
+                    "--shock: the time `{time}` must be a number in (0, 1)"
+                ))
             })?;
         let xi = crate::eval::parse_vector(xi, d, "--shock ξ")?;
         Ok(Shock { time, xi })

@@ -45,6 +45,9 @@ pub fn write_study_figure(
     std::fs::rename(&tmp, &png).map_err(|e| Error::io(&png, e))
 }
 
+/// Which value of a validation point a panel shows.
+type Metric = fn(&CurvePoint) -> f64;
+
 fn draw<DB: DrawingBackend>(
     root: &DrawingArea<DB, Shift>,
     curves: &StudyCurves,
@@ -53,7 +56,7 @@ fn draw<DB: DrawingBackend>(
     let (w, _) = root.dim_in_pixel();
     let unit = (w as f64 / 1400.0).clamp(0.5, 3.0);
     let panels = root.split_evenly((1, 2));
-    let series: [(&str, fn(&CurvePoint) -> f64); 2] = [
+    let series: [(&str, Metric); 2] = [
         ("validation ℓ + G", |p| p.l_plus_g),
         ("validation G", |p| p.g),
     ];

@@ -14,10 +14,10 @@ pub mod swarm;
 
 pub use corridor::Corridor;
 pub use geometry::{AxisBox, Geometry};
-pub use swarm::Swarm;
 pub use lq::LinearQuadratic;
 pub use multipliers::Multipliers;
 pub use registry::{PROBLEM_NAMES, ProblemSpec, build_problem};
+pub use swarm::Swarm;
 
 use burn::tensor::Tensor;
 use rand::Rng;

@@ -251,7 +251,7 @@ impl Trainer {
 
         let mut val = None;
         let mut new_best = false;
-        if itr % t.val_freq == 0 || itr == t.iters {
+        if itr.is_multiple_of(t.val_freq) || itr == t.iters {
             let summary = self.validate(t.nt_val);
             if summary.loss.is_finite() && summary.loss < self.best_val {
                 self.best_val = summary.loss;
@@ -261,7 +261,11 @@ impl Trainer {
             }
             val = Some(summary);
         }
-        if t.reset_to_best && itr % t.lr_freq == 0 && itr < t.iters && self.best_val.is_finite() {
+        if t.reset_to_best
+            && itr.is_multiple_of(t.lr_freq)
+            && itr < t.iters
+            && self.best_val.is_finite()
+        {
             self.model = self.best.clone().train().fork(&self.device);
         }
         Ok(IterationReport {

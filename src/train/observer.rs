@@ -85,7 +85,7 @@ impl Observer for ConsoleLog {
             bar.set_position(r.iteration as u64);
             bar.set_message(format!("loss {:.3}", r.train.loss));
         }
-        if r.iteration % self.freq == 0 || r.val.is_some() || r.iteration == r.iters {
+        if r.iteration.is_multiple_of(self.freq) || r.val.is_some() || r.iteration == r.iters {
             if !self.header_done {
                 self.print(LOG_HEADER);
                 self.header_done = true;
@@ -154,7 +154,7 @@ impl MetricsFile {
 
 impl Observer for MetricsFile {
     fn on_iteration(&mut self, _trainer: &Trainer, r: &IterationReport) -> Result<()> {
-        if r.iteration % self.freq == 0 || r.val.is_some() || r.iteration == r.iters {
+        if r.iteration.is_multiple_of(self.freq) || r.val.is_some() || r.iteration == r.iters {
             let line = serde_json::to_string(r).expect("report serialises");
             writeln!(self.out, "{line}")
                 .and_then(|_| self.out.flush())
@@ -172,7 +172,7 @@ pub struct Checkpointer {
 
 impl Observer for Checkpointer {
     fn on_iteration(&mut self, trainer: &Trainer, r: &IterationReport) -> Result<()> {
-        if r.iteration % self.freq == 0 || r.iteration == r.iters {
+        if r.iteration.is_multiple_of(self.freq) || r.iteration == r.iters {
             trainer.save_checkpoint(&self.dir)?;
         }
         Ok(())

@@ -1,0 +1,99 @@
+//! `neural-oc compare`: Table I of the paper (NN against the baseline, without and after shocks).
+
+use std::path::PathBuf;
+
+use clap::Args;
+use serde::Serialize;
+
+use crate::baseline::Baseline;
+use crate::device::{default_device_name, device_by_name};
+use crate::error::{Error, Result};
+use crate::experiments::compare::{CompareOptions, CompareRow, compare, corridor_scenarios};
+use crate::problem::build_problem;
+use crate::train::RunDir;
+use crate::train::checkpoint::{create_dir, write_atomic};
+
+#[derive(Debug, Args)]
+pub struct CompareArgs {
+    /// A corridor run directory (from `train` or `import`).
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// RK4 steps of the network on [0, 1] (and Euler steps of the baseline from x₀).
+    #[arg(long, default_value_t = 50)]
+    pub nt: usize,
+    /// Start the baseline from the network's own controls instead of the straight line.
+    #[arg(long)]
+    pub warm_start: bool,
+    /// Use the last parameters instead of the best validated ones.
+    #[arg(long)]
+    pub last: bool,
+    /// Print `{"rows": […]}` as JSON instead of the Markdown table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also write table.md, results.json and trajectories.json (for the figures) here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    #[arg(long, default_value_t = default_device_name().to_string())]
+    pub device: String,
+}
+
+/// `results.json` and the `--json` output.
+#[derive(Serialize)]
+struct Results<'a> {
+    problem: &'a str,
+    nt: usize,
+    rows: &'a [CompareRow],
+}
+
+pub fn run(args: CompareArgs) -> Result<()> {
+    if args.nt < 2 {
+        return Err(Error::Invalid("--nt must be at least 2".into()));
+    }
+    let device = device_by_name(&args.device)?;
+    let run = RunDir::open(&args.checkpoint)?;
+    let problem = build_problem(&run.config.problem_spec())?;
+    let model = if args.last {
+        run.last_model(&device)?
+    } else {
+        run.best_model(&device)?
+    };
+    let options = CompareOptions {
+        nt: args.nt,
+        baseline: Baseline::new(),
+        warm_start: args.warm_start,
+    };
+    let comparison = compare(&model, problem.as_ref(), &corridor_scenarios(), &options)?;
+    let results = Results {
+        problem: &comparison.problem,
+        nt: comparison.nt,
+        rows: &comparison.rows,
+    };
+    let table = comparison.markdown();
+    if let Some(dir) = &args.out {
+        create_dir(dir)?;
+        write_atomic(&dir.join("table.md"), table.as_bytes())?;
+        let json = serde_json::to_string_pretty(&results).expect("results serialise");
+        write_atomic(&dir.join("results.json"), json.as_bytes())?;
+        let json =
+            serde_json::to_string(&comparison.trajectory_file()).expect("trajectories serialise");
+        write_atomic(&dir.join("trajectories.json"), json.as_bytes())?;
+    }
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string(&results).expect("results serialise")
+        );
+    } else {
+        print!("{table}");
+        println!(
+            "\nNN seconds: the feedback rollout of the reported trajectory (after a shock, from \
+             the shocked state); baseline seconds: its L-BFGS (re-)solve, {}.",
+            if args.warm_start {
+                "warm-started from the network's controls"
+            } else {
+                "from the straight line"
+            }
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,511 @@
+//! Table I of the paper (Sec. V-B, V-C): the network against the baseline on the corridor, from
+//! x₀ without a shock and after a minor and a major shock at t = 0.1.
+//!
+//! For each scenario the NN row is the feedback rollout (RK4, n_t steps on [0, 1], evaluation
+//! mode; with a shock the protocol of [`super::shock`] and the columns of [t_s, 1]); the
+//! baseline row is [`crate::baseline`] solved from the same state: x₀ on [0, 1] with n_t Euler
+//! steps, or the network's shocked state z(t_s) + ξ on [t_s, 1] with the network's post-shock
+//! step count 1 + n_t − ⌊t_s n_t⌋ (so both rows share the grid). Both report ℓ + G, ℓ, G, and
+//! how long each took: the NN to roll out its post-shock trajectory (the whole one without a
+//! shock), the baseline to solve (re-solve) its problem.
+//!
+//! # `trajectories.json`
+//!
+//! `compare --out DIR` writes the paths for the figures as one JSON object
+//!
+//! ```text
+//! { "problem": "corridor", "nt": 50,
+//!   "trajectories": [ { "scenario": "no shock" | "minor shock |ξ| = 0.94" | …,
+//!                       "method": "NN" | "baseline",
+//!                       "times":  [t_0, …, t_K],
+//!                       "states": [[z_1, …, z_d] at t_0, …, at t_K],
+//!                       "shock":  { "time": 0.1, "xi": [ξ_1, …, ξ_d] } | null,
+//!                       "pre_shock": { "times": […], "states": [[…], …] } | null }, … ] }
+//! ```
+//!
+//! `times`/`states` cover the interval the table reports: [0, 1], or [t_s, 1] after a shock,
+//! where `states[0]` is the shocked state. `pre_shock` is the network's path on [0, t_s] before
+//! the jump (NN rows of shocked scenarios only; its last state plus ξ is `states[0]`). For the
+//! corridor a state is (x₁, y₁, x₂, y₂): agent 1, then agent 2.
+
+use std::time::Instant;
+
+use serde::{Deserialize, Serialize};
+
+use crate::baseline::{Baseline, BaselineStatus, DiscreteProblem};
+use crate::error::{Error, Result};
+use crate::experiments::shock::{Shock, shocked_rollout};
+use crate::problem::{Mode, Problem};
+use crate::rollout::{CostColumns, RolloutOptions, Trajectory, rollout};
+use crate::tensor_io::{matrix, row, values};
+use crate::value_fn::ValueFn;
+
+/// The shock time of the paper's experiments.
+pub const SHOCK_TIME: f32 = 0.1;
+/// The minor shock, |ξ| = 0.94 (inside the training cloud).
+pub const MINOR_SHOCK: [f32; 4] = [-0.2, -0.7, 0.0, -0.6];
+/// The major shock, |ξ| = 6.2 (outside it).
+pub const MAJOR_SHOCK: [f32; 4] = [-1.4, -1.0, -5.2, -2.8];
+
+/// One scenario of Table I.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    /// The row label, e.g. `minor shock |ξ| = 0.94`.
+    pub name: String,
+    pub shock: Option<Shock>,
+}
+
+/// The three scenarios of Table I (corridor, d = 4).
+pub fn corridor_scenarios() -> Vec<Scenario> {
+    let shock = |xi: [f32; 4]| {
+        Some(Shock {
+            time: SHOCK_TIME,
+            xi: xi.to_vec(),
+        })
+    };
+    vec![
+        Scenario {
+            name: "no shock".into(),
+            shock: None,
+        },
+        Scenario {
+            name: "minor shock |ξ| = 0.94".into(),
+            shock: shock(MINOR_SHOCK),
+        },
+        Scenario {
+            name: "major shock |ξ| = 6.2".into(),
+            shock: shock(MAJOR_SHOCK),
+        },
+    ]
+}
+
+/// One row of the table (the JSON keys of `compare --json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CompareRow {
+    pub scenario: String,
+    /// `NN` or `baseline`.
+    pub method: String,
+    /// The time span of the columns, e.g. `[0.1, 1]`.
+    pub interval: String,
+    #[serde(rename = "l_plus_G")]
+    pub l_plus_g: f64,
+    pub l: f64,
+    #[serde(rename = "G")]
+    pub g: f64,
+    /// NN: the rollout of the (post-shock) trajectory; baseline: the (re-)solve. Seconds.
+    pub seconds: f64,
+    /// The baseline's L-BFGS iterations.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iterations: Option<usize>,
+    /// The baseline's exit status.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub status: Option<BaselineStatus>,
+}
+
+/// A path on a time grid: `times` (K + 1) and `states` (K + 1 rows of d).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Path {
+    pub times: Vec<f32>,
+    pub states: Vec<Vec<f32>>,
+}
+
+/// A shock as recorded in `trajectories.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ShockRecord {
+    pub time: f32,
+    pub xi: Vec<f32>,
+}
+
+/// One entry of `trajectories.json` (see the module docs).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryRecord {
+    pub scenario: String,
+    pub method: String,
+    #[serde(flatten)]
+    pub path: Path,
+    pub shock: Option<ShockRecord>,
+    pub pre_shock: Option<Path>,
+}
+
+/// The whole comparison.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Comparison {
+    pub problem: String,
+    pub nt: usize,
+    pub rows: Vec<CompareRow>,
+    #[serde(skip)]
+    pub trajectories: Vec<TrajectoryRecord>,
+}
+
+/// The JSON object of `trajectories.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrajectoryFile {
+    pub problem: String,
+    pub nt: usize,
+    pub trajectories: Vec<TrajectoryRecord>,
+}
+
+/// The settings of [`compare`].
+#[derive(Debug, Clone)]
+pub struct CompareOptions {
+    /// RK4 steps of the NN on [0, 1] (and Euler steps of the baseline without a shock).
+    pub nt: usize,
+    pub baseline: Baseline,
+    /// Start the baseline from the network's own controls instead of the straight line.
+    pub warm_start: bool,
+}
+
+impl Default for CompareOptions {
+    fn default() -> Self {
+        CompareOptions {
+            nt: 50,
+            baseline: Baseline::new(),
+            warm_start: false,
+        }
+    }
+}
+
+/// The states of a single-sample trajectory as rows.
+fn path_of(trajectory: &Trajectory) -> Path {
+    Path {
+        times: trajectory.times.clone(),
+        states: trajectory.states.iter().cloned().map(values).collect(),
+    }
+}
+
+fn interval(t0: f32) -> String {
+    format!(
+        "[{}, 1]",
+        if t0 == 0.0 {
+            "0".into()
+        } else {
+            t0.to_string()
+        }
+    )
+}
+
+/// The network's reported leg of one scenario.
+struct NnLeg {
+    costs: CostColumns,
+    path: Option<Path>,
+    pre_shock: Option<Path>,
+    /// The state the baseline starts from, at `t0`, and its step count.
+    start: Vec<f32>,
+    t0: f32,
+    steps: usize,
+    seconds: f64,
+}
+
+/// Rolls the network out from `x0` on the `nt`-step grid (with the shock, if any) and times
+/// the rollout of the reported leg.
+fn nn_leg(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    x0: &[f32],
+    nt: usize,
+    shock: Option<&Shock>,
+) -> NnLeg {
+    let device = value_fn.w.val().device();
+    let x = matrix(x0.to_vec(), 1, x0.len(), &device);
+    match shock {
+        None => {
+            let opts = RolloutOptions::new(nt, Mode::Eval).recording();
+            let clock = Instant::now();
+            let out = rollout(value_fn, problem, x, opts);
+            let seconds = clock.elapsed().as_secs_f64();
+            NnLeg {
+                path: out.trajectory.as_ref().map(path_of),
+                costs: out.costs,
+                pre_shock: None,
+                start: x0.to_vec(),
+                t0: 0.0,
+                steps: nt,
+                seconds,
+            }
+        }
+        Some(shock) => {
+            let legs = shocked_rollout(value_fn, problem, x, nt, shock, Mode::Eval, true);
+            let ts = shock.start_time(nt);
+            let shocked = legs.before.final_state.clone() + row(&shock.xi, &device);
+            // The timed part: the feedback law's trajectory from the shocked state, the same
+            // rollout as the protocol's second leg.
+            let opts = RolloutOptions::new(shock.steps_after(nt), Mode::Eval)
+                .span(ts, 1.0)
+                .recording();
+            let clock = Instant::now();
+            rollout(value_fn, problem, shocked.clone(), opts);
+            let seconds = clock.elapsed().as_secs_f64();
+            NnLeg {
+                path: legs.after.trajectory.as_ref().map(path_of),
+                pre_shock: legs.before.trajectory.as_ref().map(path_of),
+                costs: legs.after.costs,
+                start: values(shocked),
+                t0: ts,
+                steps: shock.steps_after(nt),
+                seconds,
+            }
+        }
+    }
+}
+
+/// Runs the scenarios of Table I for `value_fn` on the corridor.
+pub fn compare(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    scenarios: &[Scenario],
+    options: &CompareOptions,
+) -> Result<Comparison> {
+    if problem.name() != "corridor" {
+        return Err(Error::Invalid(format!(
+            "compare: the scenarios of Table I (shocks of the corridor, d = 4) are defined for \
+             the corridor only; this run's problem is `{}`",
+            problem.name()
+        )));
+    }
+    let nt = options.nt;
+    if nt < 2 {
+        return Err(Error::Invalid("compare: --nt must be at least 2".into()));
+    }
+    let device = value_fn.w.val().device();
+    let d = problem.state_dim();
+    let x0 = problem.initial_state().to_vec();
+    let multipliers = problem.multipliers();
+    // One untimed rollout first, so that no timing includes the backend's first-use set-up.
+    let warm_up = RolloutOptions::new(nt, Mode::Eval);
+    rollout(
+        value_fn,
+        problem,
+        matrix(x0.clone(), 1, d, &device),
+        warm_up,
+    );
+
+    let mut rows = Vec::new();
+    let mut trajectories = Vec::new();
+    for scenario in scenarios {
+        if let Some(shock) = &scenario.shock
+            && shock.xi.len() != d
+        {
+            return Err(Error::Dimension {
+                what: format!("scenario `{}`: ξ", scenario.name),
+                expected: d,
+                found: shock.xi.len(),
+            });
+        }
+        let nn = nn_leg(value_fn, problem, &x0, nt, scenario.shock.as_ref());
+        let (start, t0, steps) = (nn.start, nn.t0, nn.steps);
+        let summary = nn.costs.summary(&multipliers);
+        rows.push(CompareRow {
+            scenario: scenario.name.clone(),
+            method: "NN".into(),
+            interval: interval(t0),
+            l_plus_g: summary.l_plus_g,
+            l: summary.l,
+            g: summary.g,
+            seconds: nn.seconds,
+            iterations: None,
+            status: None,
+        });
+        let shock_record = scenario.shock.as_ref().map(|s| ShockRecord {
+            time: s.time,
+            xi: s.xi.clone(),
+        });
+        if let Some(path) = nn.path {
+            trajectories.push(TrajectoryRecord {
+                scenario: scenario.name.clone(),
+                method: "NN".into(),
+                path,
+                shock: shock_record.clone(),
+                pre_shock: nn.pre_shock,
+            });
+        }
+
+        // The baseline from the same state.
+        let discrete = DiscreteProblem::new(problem, &start, t0, steps, &device)?;
+        let initial = options
+            .warm_start
+            .then(|| discrete.feedback_controls(value_fn));
+        let report = options.baseline.solve(&discrete, initial.as_deref())?;
+        rows.push(CompareRow {
+            scenario: scenario.name.clone(),
+            method: "baseline".into(),
+            interval: interval(t0),
+            l_plus_g: report.l_plus_g,
+            l: report.l,
+            g: report.g,
+            seconds: report.seconds,
+            iterations: Some(report.iterations),
+            status: Some(report.status),
+        });
+        trajectories.push(TrajectoryRecord {
+            scenario: scenario.name.clone(),
+            method: "baseline".into(),
+            path: Path {
+                times: report.times,
+                states: report.states,
+            },
+            shock: shock_record,
+            pre_shock: None,
+        });
+    }
+    Ok(Comparison {
+        problem: problem.name().to_string(),
+        nt,
+        rows,
+        trajectories,
+    })
+}
+
+impl Comparison {
+    /// Table I as Markdown: one row per scenario and method.
+    pub fn markdown(&self) -> String {
+        let mut out = String::from(
+            "| scenario | t | method | ℓ + G | ℓ | G | seconds | baseline status |\n\
+             | --- | --- | --- | ---: | ---: | ---: | ---: | --- |\n",
+        );
+        for r in &self.rows {
+            let status = match (&r.status, r.iterations) {
+                (Some(s), Some(i)) => format!("{s}, {i} iterations"),
+                _ => String::new(),
+            };
+            out.push_str(&format!(
+                "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.3} | {} |\n",
+                r.scenario.replace('|', "\\|"),
+                r.interval,
+                r.method,
+                r.l_plus_g,
+                r.l,
+                r.g,
+                r.seconds,
+                status
+            ));
+        }
+        out
+    }
+
+    /// The file `trajectories.json` holds.
+    pub fn trajectory_file(&self) -> TrajectoryFile {
+        TrajectoryFile {
+            problem: self.problem.clone(),
+            nt: self.nt,
+            trajectories: self.trajectories.clone(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::device::device_by_name;
+    use crate::problem::{Corridor, LinearQuadratic};
+    use crate::value_fn::ValueFnConfig;
+
+    fn network(d: usize) -> ValueFn {
+        let device = device_by_name("ndarray").expect("ndarray is compiled in");
+        ValueFnConfig { d, m: 8, n_th: 2 }.init(7, &device)
+    }
+
+    #[test]
+    fn compare_names_the_problem_when_it_is_not_the_corridor() {
+        let problem = LinearQuadratic::new(4, LinearQuadratic::default_multipliers());
+        let err = compare(
+            &network(4),
+            &problem,
+            &corridor_scenarios(),
+            &CompareOptions::default(),
+        )
+        .unwrap_err();
+        let text = err.to_string();
+        assert!(text.contains("`lq`") && text.contains("corridor"), "{text}");
+    }
+
+    #[test]
+    fn compare_fills_the_table_and_the_trajectories() {
+        // An untrained Φ and a coarse grid: this checks the bookkeeping, not the numbers.
+        let problem = Corridor::default();
+        let nt = 10;
+        let options = CompareOptions {
+            nt,
+            baseline: Baseline::new().with_max_iterations(30),
+            warm_start: false,
+        };
+        let scenarios = corridor_scenarios();
+        let out = compare(&network(4), &problem, &scenarios, &options).expect("runs");
+        assert_eq!(out.rows.len(), 6);
+        assert_eq!(out.trajectories.len(), 6);
+        let methods: Vec<&str> = out.rows.iter().map(|r| r.method.as_str()).collect();
+        assert_eq!(
+            methods,
+            ["NN", "baseline", "NN", "baseline", "NN", "baseline"]
+        );
+        for r in &out.rows {
+            assert!(r.l_plus_g.is_finite() && r.seconds >= 0.0, "{r:?}");
+            assert!((r.l + r.g - r.l_plus_g).abs() < 1e-9);
+            assert_eq!(r.status.is_some(), r.method == "baseline");
+        }
+        assert_eq!(out.rows[0].interval, "[0, 1]");
+        assert_eq!(out.rows[2].interval, "[0.1, 1]");
+
+        // ⌊0.1 · 10⌋ = 1 step before the shock, 1 + 10 − 1 = 10 after it.
+        let steps_after = 10;
+        for t in &out.trajectories {
+            assert_eq!(t.path.times.len(), t.path.states.len());
+            assert!(t.path.states.iter().all(|z| z.len() == 4));
+            let last = *t.path.times.last().expect("times");
+            assert!((last - 1.0).abs() < 1e-5, "{}: ends at {last}", t.scenario);
+            match &t.shock {
+                None => {
+                    assert_eq!(t.path.times.len(), nt + 1);
+                    assert_eq!(t.path.states[0], problem.initial_state().to_vec());
+                    assert!(t.pre_shock.is_none());
+                }
+                Some(shock) => {
+                    assert_eq!(t.path.times.len(), steps_after + 1);
+                    assert!((t.path.times[0] - 0.1).abs() < 1e-6);
+                    if t.method == "NN" {
+                        let pre = t.pre_shock.as_ref().expect("the NN's pre-shock leg");
+                        assert_eq!(pre.times.len(), 2);
+                        let before = pre.states.last().expect("states");
+                        let after = &t.path.states[0];
+                        for ((b, xi), a) in before.iter().zip(&shock.xi).zip(after) {
+                            assert!((b + xi - a).abs() < 1e-6);
+                        }
+                    } else {
+                        assert!(t.pre_shock.is_none());
+                    }
+                }
+            }
+        }
+        // The baseline starts where the NN's reported leg starts.
+        for pair in out.trajectories.chunks(2) {
+            assert_eq!(pair[0].path.states[0], pair[1].path.states[0]);
+            assert_eq!(pair[0].path.times.len(), pair[1].path.times.len());
+        }
+
+        // The Markdown table: a header, a rule and six rows of nine cells (the |ξ| escaped).
+        let table = out.markdown();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 8, "{table}");
+        for line in &lines {
+            let cells = line.replace("\\|", "").matches('|').count();
+            assert_eq!(cells, 9, "{line}");
+        }
+        assert!(table.contains("minor shock \\|ξ\\| = 0.94"));
+        // The JSON of trajectories.json round-trips.
+        let file = out.trajectory_file();
+        let json = serde_json::to_string(&file).expect("serialises");
+        let back: TrajectoryFile = serde_json::from_str(&json).expect("parses");
+        assert_eq!(back, file);
+        let value: serde_json::Value = serde_json::from_str(&json).expect("parses");
+        let first = &value["trajectories"][0];
+        for key in [
+            "scenario",
+            "method",
+            "times",
+            "states",
+            "shock",
+            "pre_shock",
+        ] {
+            assert!(first.get(key).is_some(), "missing key {key}");
+        }
+    }
+}
