@@ -4,8 +4,10 @@
 //! Tests that read `../shared/reference/neuraloc-pretrained/` skip (and say where they looked)
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
+mod common;
+use common::{neural_oc_err, neural_oc_ok, temp_dir};
+
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use serde_json::Value;
 
@@ -14,33 +16,6 @@ const PAPER_BASELINE: f64 = 61.33;
 /// ℓ + G of the reference's corridor weights from x₀ with n_t = 50 (its README).
 const REFERENCE_NN: f64 = 62.1864;
 const MINOR: &str = "0.1:-0.2,-0.7,0,-0.6";
-
-fn neural_oc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_neural-oc"))
-        .args(args)
-        .output()
-        .expect("run neural-oc")
-}
-
-fn neural_oc_ok(args: &[&str]) -> String {
-    let out = neural_oc(args);
-    assert!(
-        out.status.success(),
-        "neural-oc {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("utf-8 output")
-}
-
-fn neural_oc_err(args: &[&str]) -> String {
-    let out = neural_oc(args);
-    assert!(
-        !out.status.success(),
-        "neural-oc {args:?} should have failed; stdout: {}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8(out.stderr).expect("utf-8 output")
-}
 
 fn json(args: &[&str]) -> Value {
     let stdout = neural_oc_ok(args);
@@ -52,16 +27,6 @@ fn corridor_config() -> String {
         .join("configs/corridor.toml")
         .to_string_lossy()
         .into_owned()
-}
-
-fn temp_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("neural-oc-baseline-{}-{name}", std::process::id()));
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).expect("clear the old temp dir");
-    }
-    std::fs::create_dir_all(&dir).expect("create the temp dir");
-    dir
 }
 
 /// The reference's corridor weights imported into a fresh run directory, or `None` (after

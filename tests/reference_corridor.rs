@@ -6,9 +6,11 @@
 //! Tests that read `../shared/reference/neuraloc-pretrained/` skip (and say where they looked)
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
+mod common;
+use common::{neural_oc_err, neural_oc_ok, path_str, reference_file, temp_dir};
+
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
 use burn::tensor::Device;
 use neural_oc::device::device_by_name;
@@ -29,77 +31,8 @@ const PUBLISHED: [(&str, f64); 3] = [("l_plus_G", 62.1864), ("l", 61.9812), ("G"
 /// The corridor's multipliers in the reference's metadata.
 const CORRIDOR_ALPH: [f32; 6] = [100.0, 10_000.0, 300.0, 0.02, 0.02, 0.02];
 
-/// The path of a file in the reference material, or `None` (after saying so) when it is absent
-/// outside CI.
-fn reference_file(name: &str) -> Option<PathBuf> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/reference/neuraloc-pretrained")
-        .join(name);
-    if path.is_file() {
-        return Some(path);
-    }
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!(
-            "CI=true but the reference file {} is absent; the interop check cannot be skipped",
-            path.display()
-        );
-    }
-    eprintln!(
-        "skipped: the reference file is absent (looked for {})",
-        path.display()
-    );
-    None
-}
-
-/// A fresh, empty temporary directory for one test.
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "neural-oc-reference-corridor-{}-{name}",
-        std::process::id()
-    ));
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).expect("clear the old temp dir");
-    }
-    std::fs::create_dir_all(&dir).expect("create the temp dir");
-    dir
-}
-
 fn device() -> Device {
     device_by_name("ndarray").expect("ndarray is compiled in")
-}
-
-/// Runs the built `neural-oc` with `args`.
-fn neural_oc(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_neural-oc"))
-        .args(args)
-        .output()
-        .expect("run neural-oc")
-}
-
-/// Runs `neural-oc` and returns its stdout, failing with its stderr if it fails.
-fn neural_oc_ok(args: &[&str]) -> String {
-    let out = neural_oc(args);
-    assert!(
-        out.status.success(),
-        "neural-oc {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("utf-8 output")
-}
-
-/// Runs `neural-oc`, expects it to fail, and returns its stderr.
-fn neural_oc_err(args: &[&str]) -> String {
-    let out = neural_oc(args);
-    assert!(
-        !out.status.success(),
-        "neural-oc {args:?} should have failed; stdout: {}",
-        String::from_utf8_lossy(&out.stdout)
-    );
-    String::from_utf8(out.stderr).expect("utf-8 output")
-}
-
-fn path_str(path: &Path) -> &str {
-    path.to_str().expect("a UTF-8 temp path")
 }
 
 /// `neural-oc eval --checkpoint run --nt 50 --json`, parsed.

@@ -6,64 +6,11 @@
 //! Tests that read `../shared/reference/neuraloc-pretrained/` skip (and say where they looked)
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+use common::{neural_oc_ok, path_str, reference_file, temp_dir};
 
 /// ℓ + G of the published swarm model from x₀, n_t = 80.
 const PUBLISHED_L_PLUS_G: f64 = 1596.88;
-
-/// The path of a file in the reference material, or `None` (after saying so) when it is absent
-/// outside CI.
-fn reference_file(name: &str) -> Option<PathBuf> {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../shared/reference/neuraloc-pretrained")
-        .join(name);
-    if path.is_file() {
-        return Some(path);
-    }
-    if std::env::var("CI").as_deref() == Ok("true") {
-        panic!(
-            "CI=true but the reference file {} is absent; the swarm check cannot be skipped",
-            path.display()
-        );
-    }
-    eprintln!(
-        "skipped: the reference file is absent (looked for {})",
-        path.display()
-    );
-    None
-}
-
-/// A fresh, empty temporary directory for one test.
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!(
-        "neural-oc-reference-swarm-{}-{name}",
-        std::process::id()
-    ));
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).expect("clear the old temp dir");
-    }
-    std::fs::create_dir_all(&dir).expect("create the temp dir");
-    dir
-}
-
-/// Runs the built `neural-oc` with `args` and returns its stdout, failing with its stderr.
-fn neural_oc_ok(args: &[&str]) -> String {
-    let out = Command::new(env!("CARGO_BIN_EXE_neural-oc"))
-        .args(args)
-        .output()
-        .expect("run neural-oc");
-    assert!(
-        out.status.success(),
-        "neural-oc {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8(out.stdout).expect("utf-8 output")
-}
-
-fn path_str(path: &Path) -> &str {
-    path.to_str().expect("a UTF-8 temp path")
-}
 
 fn number(report: &serde_json::Value, key: &str) -> f64 {
     report[key]

@@ -1,6 +1,7 @@
 //! Training, checkpoints and resume on small configs.
 
-use std::path::PathBuf;
+mod common;
+use common::temp_dir;
 
 use burn::tensor::Device;
 use neural_oc::config::RunConfig;
@@ -12,14 +13,6 @@ use neural_oc::train::{RunDir, Trainer};
 
 fn device() -> Device {
     device_by_name("ndarray").unwrap()
-}
-
-/// A fresh, empty temporary directory for one test.
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("neural-oc-test-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
 }
 
 /// A small corridor config: fast, but the same code path as the real one.
