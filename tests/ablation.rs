@@ -89,7 +89,7 @@ fn a_tiny_study_writes_its_table_and_figure_and_skips_finished_runs() {
         "{seen:?}"
     );
     assert!(
-        run_dir(&out, &options.variants[0], 0)
+        run_dir(&out, &options.variants[0], base.train.seed)
             .join("state.json")
             .is_file()
     );
