@@ -22,13 +22,13 @@ width = 16
 depth = 2
 
 [train]
-iters = 400
+iters = 800
 n_train = 256
 nt = 10
 nt_val = 10
 lr = 0.02
 lr_decay = 0.1
-lr_freq = 300
+lr_freq = 500
 sample_freq = 50
 val_freq = 25
 seed = 3

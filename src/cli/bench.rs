@@ -1,45 +1,86 @@
-//! `neural-oc bench`: medians of wall times of the workloads that matter.
+//! `neural-oc bench`: medians of wall times of the workloads of issue 7, with the peak resident
+//! memory of the training workloads.
+//!
+//! Each training workload runs in a fresh child process of the same binary (the hidden
+//! `bench --child WORKLOAD`), because the peak resident set (`VmHWM` in `/proc/self/status`) is
+//! process-wide: measured in one process, the swarm's peak would hide the corridor's. The
+//! controller workloads run in-process; they allocate nothing per call.
 
+use std::path::PathBuf;
+use std::process::Command;
 use std::time::Instant;
 
+use burn::tensor::Device;
 use clap::Args;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
+use crate::controller::Controller;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
+use crate::problem::registry::canonical_name;
+use crate::problem::{Corridor, Problem, build_problem};
 use crate::train::Trainer;
+use crate::value_fn::{ValueFn, ValueFnConfig};
 
-/// The workloads `bench` knows.
-pub const WORKLOADS: [&str; 1] = ["corridor-train"];
+/// The workloads `bench` knows, in the order of the issue's table.
+pub const WORKLOADS: [&str; 5] = [
+    "corridor-train",
+    "swarm-train",
+    "corridor-control",
+    "swarm-control",
+    "corridor-rollout",
+];
+
+/// The swarm's shipped config; the benchmark takes its problem and shape from it.
+const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// One workload (default: all): corridor-train.
+    /// One workload (default: all): corridor-train, swarm-train, corridor-control,
+    /// swarm-control, corridor-rollout.
     #[arg(long)]
     pub workload: Option<String>,
-    /// Devices to measure, comma-separated (default: ndarray).
+    /// Devices for the training workloads, comma-separated (default: ndarray). The controller
+    /// workloads run on the host whatever the device.
     #[arg(long, default_value_t = default_device_name().to_string())]
     pub device: String,
-    /// Timed repetitions (after two warm-up runs).
-    #[arg(long, default_value_t = 10)]
-    pub repeats: usize,
+    /// Timed repetitions (after warm-up); default 10 for the corridor, 3 for the swarm's
+    /// training, 25 batches for the controller workloads.
+    #[arg(long)]
+    pub repeats: Option<usize>,
+    /// A run directory whose best Φ the controller workloads use (default: a freshly
+    /// initialised Φ of the workload's shape; the time does not depend on the weights).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
     /// One JSON object per line.
     #[arg(long)]
     pub json: bool,
+    /// Internal: measure one training workload in this process and print its JSON row.
+    #[arg(long, hide = true)]
+    pub child: Option<String>,
 }
 
-#[derive(Debug, Serialize)]
-struct BenchRow {
-    workload: String,
-    device: String,
-    median_s: f64,
-    min_s: f64,
-    max_s: f64,
-    repeats: usize,
+/// One measured workload.
+#[derive(Debug, Serialize, Deserialize)]
+pub struct BenchRow {
+    pub workload: String,
+    pub device: String,
+    /// Median seconds per unit (one training iteration, one control, one rollout).
+    pub median_s: f64,
+    /// Peak resident memory of the measuring process (training workloads only).
+    pub peak_rss_bytes: Option<u64>,
+    pub min_s: f64,
+    pub max_s: f64,
+    pub repeats: usize,
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    if let Some(workload) = &args.child {
+        let row = train_row(workload, args.device.trim(), args.repeats)?;
+        println!("{}", serde_json::to_string(&row).expect("a row serialises"));
+        return Ok(());
+    }
     let workloads: Vec<&str> = match &args.workload {
         Some(w) if WORKLOADS.contains(&w.as_str()) => vec![w.as_str()],
         Some(w) => {
@@ -50,42 +91,68 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
         None => WORKLOADS.to_vec(),
     };
-    if args.repeats == 0 {
+    if args.repeats == Some(0) {
         return Err(Error::Invalid("--repeats must be at least 1".into()));
+    }
+    let devices: Vec<&str> = args.device.split(',').map(str::trim).collect();
+    for name in &devices {
+        device_by_name(name)?;
     }
     if !args.json {
         println!(
-            "{:<18} {:<8} {:>10} {:>10} {:>10}",
-            "workload", "device", "median_s", "min_s", "max_s"
+            "{:<18} {:<8} {:>11} {:>11} {:>11} {:>9}",
+            "workload", "device", "median_s", "min_s", "max_s", "peak_rss"
         );
     }
-    for device_name in args.device.split(',').map(str::trim) {
-        let device = device_by_name(device_name)?;
-        for &workload in &workloads {
-            let mut times = match workload {
-                "corridor-train" => corridor_train(&device, args.repeats)?,
-                _ => unreachable!("checked above"),
-            };
-            times.sort_by(f64::total_cmp);
-            let row = BenchRow {
-                workload: workload.to_string(),
-                device: device_name.to_string(),
-                median_s: median(&times),
-                min_s: times[0],
-                max_s: times[times.len() - 1],
-                repeats: times.len(),
-            };
-            if args.json {
-                println!("{}", serde_json::to_string(&row).expect("row serialises"));
-            } else {
-                println!(
-                    "{:<18} {:<8} {:>10.4} {:>10.4} {:>10.4}",
-                    row.workload, row.device, row.median_s, row.min_s, row.max_s
-                );
+    for &workload in &workloads {
+        let rows = match workload {
+            "corridor-train" | "swarm-train" => {
+                if workload == "swarm-train" && canonical_name("swarm50").is_none() {
+                    eprintln!("swarm-train: skipped, problem `swarm50` is not in the registry");
+                    continue;
+                }
+                let mut rows = Vec::new();
+                for name in &devices {
+                    rows.push(train_in_child(workload, name, args.repeats)?);
+                }
+                rows
             }
+            _ => vec![control_row(workload, &args)?],
+        };
+        for row in rows {
+            print_row(&row, args.json);
         }
     }
     Ok(())
+}
+
+fn print_row(row: &BenchRow, json: bool) {
+    if json {
+        println!("{}", serde_json::to_string(row).expect("a row serialises"));
+        return;
+    }
+    let rss = row
+        .peak_rss_bytes
+        .map(|b| format!("{:.0} MB", b as f64 / 1e6))
+        .unwrap_or_else(|| "-".into());
+    println!(
+        "{:<18} {:<8} {:>11} {:>11} {:>11} {:>9}",
+        row.workload,
+        row.device,
+        seconds(row.median_s),
+        seconds(row.min_s),
+        seconds(row.max_s),
+        rss
+    );
+}
+
+/// Seconds with four significant digits, in plain notation above 1 ms.
+fn seconds(s: f64) -> String {
+    if s >= 1e-3 {
+        format!("{s:.4}")
+    } else {
+        format!("{s:.3e}")
+    }
 }
 
 fn median(sorted: &[f64]) -> f64 {
@@ -97,20 +164,154 @@ fn median(sorted: &[f64]) -> f64 {
     }
 }
 
-/// One corridor training iteration at the reference scale (d = 4, m = 32, n = 1024, n_t = 20):
-/// rollout, backward and Adam step. Validation is pushed past the timed iterations.
-fn corridor_train(device: &burn::tensor::Device, repeats: usize) -> Result<Vec<f64>> {
-    let mut config = RunConfig::default_corridor();
+fn summarise(workload: &str, device: &str, mut times: Vec<f64>, rss: Option<u64>) -> BenchRow {
+    times.sort_by(f64::total_cmp);
+    BenchRow {
+        workload: workload.to_string(),
+        device: device.to_string(),
+        median_s: median(&times),
+        peak_rss_bytes: rss,
+        min_s: times[0],
+        max_s: times[times.len() - 1],
+        repeats: times.len(),
+    }
+}
+
+/// Runs `bench --child WORKLOAD` in a fresh process and reads its row.
+fn train_in_child(workload: &str, device: &str, repeats: Option<usize>) -> Result<BenchRow> {
+    let exe = std::env::current_exe().map_err(|e| Error::io("the running executable", e))?;
+    let mut cmd = Command::new(&exe);
+    cmd.args(["bench", "--child", workload, "--device", device]);
+    if let Some(r) = repeats {
+        cmd.args(["--repeats", &r.to_string()]);
+    }
+    let out = cmd.output().map_err(|e| Error::io(&exe, e))?;
+    if !out.status.success() {
+        return Err(Error::Invalid(format!(
+            "bench {workload} on {device} failed ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let line = text.lines().last().unwrap_or_default();
+    serde_json::from_str(line).map_err(|e| {
+        Error::Invalid(format!(
+            "bench {workload}: unreadable child output `{line}`: {e}"
+        ))
+    })
+}
+
+/// The peak resident set of this process, from `VmHWM` in `/proc/self/status` (Linux).
+fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+/// The training configs at the issue's scale: the corridor (d = 4, m = 32, n = 1024, n_t = 20)
+/// and the swarm (d = 150, m = 512, n = 1024, n_t = 26). Validation is pushed past the timed
+/// iterations.
+fn train_config(workload: &str) -> Result<RunConfig> {
+    let mut config = match workload {
+        "corridor-train" => RunConfig::default_corridor(),
+        "swarm-train" => {
+            let mut c = RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?;
+            c.model.width = 512;
+            c.train.nt = 26;
+            c
+        }
+        other => {
+            return Err(Error::Invalid(format!(
+                "`{other}` is not a training workload"
+            )));
+        }
+    };
+    config.train.n_train = 1024;
     config.train.iters = 1_000_000;
     config.train.val_freq = 1_000_000;
-    let mut trainer = Trainer::new(config, device)?;
+    config.train.switch = None;
+    Ok(config)
+}
+
+/// Times training iterations (rollout, backward, Adam step) in this process.
+fn train_row(workload: &str, device_name: &str, repeats: Option<usize>) -> Result<BenchRow> {
+    let device = device_by_name(device_name)?;
+    let (warmup, default_repeats) = if workload == "swarm-train" {
+        (1, 3)
+    } else {
+        (2, 10)
+    };
+    let repeats = repeats.unwrap_or(default_repeats).max(1);
+    let mut trainer = Trainer::new(train_config(workload)?, &device)?;
     let mut times = Vec::with_capacity(repeats);
-    for i in 0..repeats + 2 {
+    for i in 0..warmup + repeats {
         let start = Instant::now();
         trainer.step()?;
-        if i >= 2 {
+        if i >= warmup {
             times.push(start.elapsed().as_secs_f64());
         }
     }
-    Ok(times)
+    Ok(summarise(workload, device_name, times, peak_rss_bytes()))
+}
+
+/// The Φ and problem of a controller workload.
+fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
+    #[allow(deprecated)]
+    let device = Device::ndarray();
+    if let Some(dir) = &args.checkpoint {
+        return Controller::from_checkpoint(dir, &device);
+    }
+    let (problem, m): (Box<dyn Problem>, usize) = if workload == "swarm-control" {
+        let spec =
+            RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec();
+        (build_problem(&spec)?, 512)
+    } else {
+        (Box::new(Corridor::default()), 32)
+    };
+    let value_fn: ValueFn = ValueFnConfig {
+        d: problem.state_dim(),
+        m,
+        n_th: 2,
+    }
+    .init(0, &device);
+    Controller::new(&value_fn, problem.as_ref())
+}
+
+/// Times the controller: one feedback control u(t, x) (`*-control`) or one n_t = 50 rollout
+/// of one state through [`Controller::step`] (`corridor-rollout`). Each timed sample runs a
+/// batch of calls, so that the clock's resolution does not matter.
+fn control_row(workload: &str, args: &BenchArgs) -> Result<BenchRow> {
+    let mut ctl = control_setup(workload, args)?;
+    let d = ctl.state_dim();
+    let x0: Vec<f32> = (0..d).map(|i| ((i % 7) as f32 - 3.0) * 0.5).collect();
+    let mut u = vec![0.0f32; d];
+    let mut x = x0.clone();
+    let rollout = workload == "corridor-rollout";
+    // Calls per sample: about 10 ms of work each.
+    let calls = match workload {
+        "corridor-control" => 5000,
+        "swarm-control" => 20,
+        _ => 20,
+    };
+    let mut one_batch = |ctl: &mut Controller| {
+        let start = Instant::now();
+        for k in 0..calls {
+            if rollout {
+                x.copy_from_slice(&x0);
+                ctl.rollout(&mut x, 0.0, 1.0, 50);
+            } else {
+                ctl.control((k % 10) as f32 * 0.1, &x0, &mut u);
+            }
+        }
+        std::hint::black_box((&x, &u));
+        start.elapsed().as_secs_f64() / calls as f64
+    };
+    for _ in 0..3 {
+        one_batch(&mut ctl);
+    }
+    let repeats = args.repeats.unwrap_or(25).max(1);
+    let times = (0..repeats).map(|_| one_batch(&mut ctl)).collect();
+    Ok(summarise(workload, "cpu", times, None))
 }

@@ -4,6 +4,7 @@
 use burn::tensor::Tensor;
 
 use super::{Geometry, Mode, Multipliers, Problem, half_square_norm};
+use crate::tensor_io::{matrix, row};
 
 /// Agent radius r.
 pub const RADIUS: f32 = 0.5;
@@ -96,20 +97,23 @@ impl Problem for Corridor {
 
     /// Q(z) = Σ_agents Σ_k N(z_i; μ_k, diag(0.2, 0.2)); the same in both modes.
     fn obstacle(&self, z: Tensor<2>, _mode: Mode) -> Option<Tensor<2>> {
-        let n = z.dims()[0];
         let device = z.device();
-        let centres: Vec<f32> = OBSTACLE_CENTRES.iter().flatten().copied().collect();
-        let mu = Tensor::<1>::from_floats(centres.as_slice(), &device).reshape([1, 1, 4, 2]);
-        let diff = z.reshape([n, 2, 1, 2]) - mu; // [n, agents, centres, 2]
-        let sq = (diff.clone() * diff).sum_dim(3); // [n, 2, 4, 1]
+        // Two-dimensional operations only (a broadcast over [n, agents, centres, 2] costs far
+        // more on the CPU backends): z·pick repeats each agent's position once per centre, and
+        // with 0/1 weights that product and the pairwise sum below are exact.
+        let (pick, centres, pair_sum) = obstacle_matrices();
+        let diff = z.matmul(matrix(pick, 4, 16, &device)) - row(&centres, &device); // [n, 16]
+        let sq = (diff.clone() * diff).matmul(matrix(pair_sum, 16, 8, &device)); // [n, 8]
         let density = sq.mul_scalar(-0.5 / OBSTACLE_VARIANCE).exp();
         let norm = 1.0 / (2.0 * std::f32::consts::PI * OBSTACLE_VARIANCE);
-        Some(density.reshape([n, 8]).sum_dim(1).mul_scalar(norm))
+        Some(density.sum_dim(1).mul_scalar(norm))
     }
 
     /// W(z) = exp(−|z₁ − z₂|²/(2r²)) when |z₁ − z₂| is below the mode's cut-off, else 0.
     fn interaction(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
-        let diff = z.clone().narrow(1, 0, 2) - z.narrow(1, 2, 2); // [n, 2]
+        // z₁ − z₂ as one exact product with ±1/0 weights instead of two slices and a difference.
+        let minus = [1.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0, -1.0];
+        let diff = z.clone().matmul(matrix(minus.to_vec(), 4, 2, &z.device())); // [n, 2]
         let d2 = (diff.clone() * diff).sum_dim(1); // [n, 1]
         let cutoff = Self::interaction_cutoff(mode);
         let far = d2.clone().greater_equal_elem(cutoff * cutoff);
@@ -126,6 +130,26 @@ impl Problem for Corridor {
             boxes: Vec::new(),
         })
     }
+}
+
+/// The constants of [`Corridor::obstacle`]: `pick` `[4, 16]` with column 2(4a + k) + c equal to
+/// coordinate c of agent a, the matching centres μ_k `[16]`, and `pair_sum` `[16, 8]` adding
+/// the two coordinates of each (agent, centre) pair.
+fn obstacle_matrices() -> (Vec<f32>, Vec<f32>, Vec<f32>) {
+    let mut pick = vec![0.0; 4 * 16];
+    let mut centres = vec![0.0; 16];
+    let mut pair_sum = vec![0.0; 16 * 8];
+    for agent in 0..2 {
+        for (k, mu) in OBSTACLE_CENTRES.iter().enumerate() {
+            let pair = 4 * agent + k;
+            for c in 0..2 {
+                pick[(2 * agent + c) * 16 + 2 * pair + c] = 1.0;
+                centres[2 * pair + c] = mu[c];
+                pair_sum[(2 * pair + c) * 8 + pair] = 1.0;
+            }
+        }
+    }
+    (pick, centres, pair_sum)
 }
 
 #[cfg(test)]

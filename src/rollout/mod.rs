@@ -14,7 +14,7 @@ pub use rk4::{Derivative, rk4, rk4_step};
 use burn::tensor::Tensor;
 
 use crate::problem::{Mode, Problem};
-use crate::value_fn::ValueFn;
+use crate::value_fn::{GradientAt, ValueFn};
 
 /// What to integrate: the time span, the number of RK4 steps and the problem's mode.
 #[derive(Debug, Clone, Copy)]
@@ -96,7 +96,7 @@ pub fn feedback_control(
     z: Tensor<2>,
 ) -> Tensor<2> {
     let d = problem.state_dim();
-    let (p, _) = split_gradient(value_fn.gradient(space_time(z.clone(), t)), d);
+    let (p, _) = split_gradient(value_fn.gradient_at(z.clone(), t), d);
     problem.feedback_control(t, z, p)
 }
 
@@ -113,18 +113,20 @@ pub fn rollout(
     let d = problem.state_dim();
     let h = opts.step();
     let (n, device) = (x.dims()[0], x.device());
-    // Which of Q and W the problem has; the integrands are [L, HJt, Q?, W?].
+    // Which of Q and W the problem has; the integrand is [L, HJt, Q?, W?] as one `[n, k]`
+    // tensor, so that RK4 combines and accumulates all of them in one set of operations.
     let mut has = (false, false);
+    let grad_phi = GradientAt::new(value_fn, &device);
     let mut stage = |t: f32, z: Tensor<2>| {
-        let (p, dt_phi) = split_gradient(value_fn.gradient(space_time(z.clone(), t)), d);
+        let (p, dt_phi) = split_gradient(grad_phi.eval(z.clone(), t), d);
         let cl = problem.closed_loop(t, z, p, opts.mode);
         has = (cl.obstacle.is_some(), cl.interaction.is_some());
-        let mut integrands = vec![cl.running_cost, (dt_phi - cl.hamiltonian).abs()];
-        integrands.extend(cl.obstacle);
-        integrands.extend(cl.interaction);
+        let mut columns = vec![cl.running_cost, (dt_phi - cl.hamiltonian).abs()];
+        columns.extend(cl.obstacle);
+        columns.extend(cl.interaction);
         Derivative {
             dz: cl.velocity,
-            integrands,
+            integrands: columns,
         }
     };
 

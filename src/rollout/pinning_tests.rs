@@ -6,8 +6,8 @@
 //!   (commit 3bc79c9) and are hard-coded here;
 //! - the library's rollout (value, gradient, costs, loss and the loss's gradient with respect
 //!   to every parameter) against a plain re-implementation kept in this module, written from
-//!   SPEC §1–§3 with one tensor operation per formula term, on the corridor and on an LQ
-//!   problem with a deeper ResNet.
+//!   SPEC §1–§3 and §5.1 with one tensor operation per formula term (Φ, ∇Φ, the corridor's Q
+//!   and W, RK4), on the corridor and on an LQ problem with a deeper ResNet.
 
 use burn::module::Param;
 use burn::tensor::{Device, Tensor};
@@ -81,8 +81,36 @@ mod plain {
         Tensor::cat(vec![z, tcol], 1)
     }
 
-    /// The integrands [L, |∂ₜΦ − H|, Q?, W?] and ż at one stage, through the problem's
-    /// generic closed loop.
+    /// The corridor's Q(z) as first written: a broadcast over [n, agents, centres, 2].
+    fn corridor_obstacle(z: Tensor<2>) -> Tensor<2> {
+        // SPEC §5.1: centres (±2.5, 0), (±1.5, 0), variance 0.2.
+        const OBSTACLE_VARIANCE: f32 = 0.2;
+        let n = z.dims()[0];
+        let centres = [-2.5f32, 0.0, 2.5, 0.0, -1.5, 0.0, 1.5, 0.0];
+        let mu = Tensor::<1>::from_floats(centres.as_slice(), &z.device()).reshape([1, 1, 4, 2]);
+        let diff = z.reshape([n, 2, 1, 2]) - mu;
+        let sq = (diff.clone() * diff).sum_dim(3);
+        let density = sq.mul_scalar(-0.5 / OBSTACLE_VARIANCE).exp();
+        let norm = 1.0 / (2.0 * std::f32::consts::PI * OBSTACLE_VARIANCE);
+        density.reshape([n, 8]).sum_dim(1).mul_scalar(norm)
+    }
+
+    /// The corridor's W(z) as first written: two slices and a mask.
+    fn corridor_interaction(z: Tensor<2>, mode: Mode) -> Tensor<2> {
+        const RADIUS: f32 = 0.5; // SPEC §5.1
+        let diff = z.clone().narrow(1, 0, 2) - z.narrow(1, 2, 2);
+        let d2 = (diff.clone() * diff).sum_dim(1);
+        let cutoff = match mode {
+            Mode::Train => 2.2 * RADIUS,
+            Mode::Eval => 2.0 * RADIUS,
+        };
+        let far = d2.clone().greater_equal_elem(cutoff * cutoff);
+        let w = d2.mul_scalar(-0.5 / (RADIUS * RADIUS)).exp();
+        w.mask_fill(far, 0.0)
+    }
+
+    /// The integrands [L, |∂ₜΦ − H|, Q?, W?] and ż at one stage of an f = u problem (the
+    /// corridor or LQ): u = −p, L = ½|u|² + α₂Q + α₃W, H = −p·u − L.
     fn stage(
         f: &ValueFn,
         problem: &dyn Problem,
@@ -94,11 +122,20 @@ mod plain {
         let g = gradient(f, st(z.clone(), t));
         let p = g.clone().narrow(1, 0, d);
         let dt_phi = g.narrow(1, d, 1);
-        let cl = problem.closed_loop(t, z, p, mode);
-        let mut ints = vec![cl.running_cost, (dt_phi - cl.hamiltonian).abs()];
-        ints.extend(cl.obstacle);
-        ints.extend(cl.interaction);
-        (cl.velocity, ints)
+        let u = -p.clone();
+        let alpha = problem.multipliers().alpha;
+        let mut l = (u.clone() * u.clone()).sum_dim(1).mul_scalar(0.5);
+        let mut extra = Vec::new();
+        if problem.name() == "corridor" {
+            let q = corridor_obstacle(z.clone());
+            let w = corridor_interaction(z, mode);
+            l = l + q.clone().mul_scalar(alpha[1]) + w.clone().mul_scalar(alpha[2]);
+            extra = vec![q, w];
+        }
+        let hamiltonian = -(p * u.clone()).sum_dim(1) - l.clone();
+        let mut ints = vec![l, (dt_phi - hamiltonian).abs()];
+        ints.extend(extra);
+        (u, ints)
     }
 
     /// The cost columns (ℓ, G, HJt, HJfin, HJgrad, Q, W), each `[n, 1]`, of an RK4 rollout of
@@ -291,17 +328,32 @@ fn deep_lq_rollout_matches_plain_implementation() {
 // ---------------------------------------------------------------------------------------------
 
 /// A small corridor run: 256 samples, 6 RK4 steps, a redraw every 2 iterations and a
-/// validation every 2 (8 steps, evaluation mode).
+/// validation every 2 (8 steps, evaluation mode). Every setting is written out, so that a change
+/// of the shipped config does not move the pins.
 fn small_corridor() -> RunConfig {
-    let mut c = RunConfig::default_corridor();
-    c.train.n_train = 256;
-    c.train.nt = 6;
-    c.train.nt_val = 8;
-    c.train.sample_freq = 2;
-    c.train.val_freq = 2;
-    c.train.iters = 4;
-    c.train.seed = 5;
-    c
+    let toml = r#"
+        [problem]
+        name = "corridor"
+        alpha = [100.0, 10000.0, 300.0]
+        beta = [0.02, 0.02, 0.02]
+        [model]
+        width = 32
+        depth = 2
+        [train]
+        iters = 4
+        n_train = 256
+        nt = 6
+        nt_val = 8
+        lr = 0.01
+        lr_decay = 0.1
+        lr_freq = 600
+        reset_to_best = true
+        sample_freq = 2
+        val_freq = 2
+        weight_decay = 0.0
+        seed = 5
+    "#;
+    RunConfig::from_toml(toml, "<pinning test>").expect("a valid config")
 }
 
 /// Training loss of iterations 1–4 and validation loss at 2 and 4, recorded on 3bc79c9.

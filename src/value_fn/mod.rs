@@ -10,13 +10,21 @@
 //! respect to θ.
 
 mod activation;
+mod fused;
 mod init;
+pub mod kernel;
+mod pool;
 
 pub use activation::{sigma, sigma_prime};
+pub use fused::supports_fused;
 pub use init::ValueFnConfig;
+
+use std::sync::{Arc, OnceLock};
 
 use burn::module::{Module, Param};
 use burn::tensor::Tensor;
+
+use kernel::Layout;
 
 /// Φ(s; θ) as a burn module.
 ///
@@ -136,6 +144,94 @@ impl ValueFn {
         let pass = self.forward_pass(s.clone());
         let grad = self.gradient_from(&pass);
         (self.value_from(&pass, s), grad)
+    }
+
+    /// Where each parameter sits in [`ValueFn::packed`].
+    pub fn layout(&self) -> Layout {
+        Layout {
+            d: self.d,
+            m: self.m,
+            n_th: self.n_th,
+            r: self.rank(),
+        }
+    }
+
+    /// θ without c in one vector, `[layout().len()]`, in the order of [`Layout`]. Built from
+    /// the parameters with tensor operations, so gradients flow back to them.
+    pub fn packed(&self) -> Tensor<1> {
+        let flat = |t: Tensor<2>| {
+            let [rows, cols] = t.dims();
+            t.reshape([rows * cols])
+        };
+        let mut parts = Vec::with_capacity(2 * self.n_th + 3);
+        for (k, b) in self.k.iter().zip(&self.k_bias) {
+            parts.push(flat(k.val()));
+            parts.push(flat(b.val()));
+        }
+        parts.push(flat(self.w.val()));
+        parts.push(flat(self.a.val()));
+        parts.push(flat(self.b.val()));
+        Tensor::cat(parts, 0)
+    }
+
+    /// ∇ₛΦ at the points (z, t) of one time through the path [`GradientAt`] picks.
+    ///
+    /// # Shapes
+    /// - `z`: `[n, d]`; returns `[n, d+1]`
+    pub fn gradient_at(&self, z: Tensor<2>, t: f32) -> Tensor<2> {
+        GradientAt::new(self, &z.device()).eval(z, t)
+    }
+}
+
+/// Whether the environment asks for the tensor formula of ∇Φ everywhere
+/// (`NEURAL_OC_TENSOR_GRADIENT=1`, for comparisons).
+fn tensor_gradient_forced() -> bool {
+    static FORCED: OnceLock<bool> = OnceLock::new();
+    *FORCED.get_or_init(|| {
+        std::env::var("NEURAL_OC_TENSOR_GRADIENT").is_ok_and(|v| !v.is_empty() && v != "0")
+    })
+}
+
+/// ∇ₛΦ(z, t) at many times for the same parameters, as a rollout needs it: on the CPU devices
+/// one fused operation per call on θ packed once (see [`kernel`]); elsewhere, or with
+/// `NEURAL_OC_TENSOR_GRADIENT=1`, the tensor formula [`ValueFn::gradient`].
+pub struct GradientAt<'a> {
+    value_fn: &'a ValueFn,
+    /// The packing, θ packed (the input gradients flow to) and a host copy of its values.
+    fused: Option<(Layout, Tensor<1>, Arc<[f32]>)>,
+}
+
+impl<'a> GradientAt<'a> {
+    /// Prepares ∇Φ of `value_fn` for states on `device`.
+    pub fn new(value_fn: &'a ValueFn, device: &burn::tensor::Device) -> Self {
+        let fused = (supports_fused(device) && !tensor_gradient_forced()).then(|| {
+            let theta = value_fn.packed();
+            let host: Arc<[f32]> = crate::tensor_io::values(theta.clone().detach()).into();
+            (value_fn.layout(), theta, host)
+        });
+        GradientAt { value_fn, fused }
+    }
+
+    /// Whether the fused operation is used.
+    pub fn is_fused(&self) -> bool {
+        self.fused.is_some()
+    }
+
+    /// ∇ₛΦ(z, t).
+    ///
+    /// # Shapes
+    /// - `z`: `[n, d]`; returns `[n, d+1]`: ∇ₓΦ in the first d columns, ∂ₜΦ in the last
+    pub fn eval(&self, z: Tensor<2>, t: f32) -> Tensor<2> {
+        match &self.fused {
+            Some((layout, theta, host)) => {
+                fused::value_fn_gradient(layout, theta.clone(), host.clone(), z, t)
+            }
+            None => {
+                let n = z.dims()[0];
+                let tcol = Tensor::full([n, 1], t, &z.device());
+                self.value_fn.gradient(Tensor::cat(vec![z, tcol], 1))
+            }
+        }
     }
 }
 

@@ -1,0 +1,314 @@
+//! The real-time feedback controller: u(t, x) = u*(t, x, ∇ₓΦ(x, t)) for one state at a time
+//! (paper Sec. III, "the value function gives the feedback control").
+//!
+//! Built once from a trained Φ and its problem (or from a run directory), the controller copies
+//! the weights into one flat vector and evaluates the gradient layer of SPEC §1 with plain `f32`
+//! loops over preallocated buffers: no tensor, no allocation per call. It covers the problems
+//! whose dynamics are ż = u with optimal control u* = −p (the corridor, the swarm, the LQ
+//! oracle), so u = −∇ₓΦ and the closed loop is ż = −∇ₓΦ(z, t). Its numbers are pinned to the
+//! tensor path ([`crate::rollout::feedback_control`]) by the tests.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+
+use crate::error::{Error, Result};
+use crate::problem::{Problem, build_problem};
+use crate::tensor_io::{matrix, values};
+use crate::train::RunDir;
+use crate::value_fn::ValueFn;
+use crate::value_fn::kernel::{Layout, tanh, tanh_sigma};
+
+/// Feedback control and closed-loop RK4 steps of one state, from a trained Φ.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    layout: Layout,
+    /// θ packed as [`Layout`] orders it.
+    theta: Vec<f32>,
+    work: Workspace,
+}
+
+/// The buffers one evaluation of ∇ₛΦ and one RK4 step need, allocated once.
+#[derive(Debug, Clone)]
+struct Workspace {
+    /// s = (x, t), `[d+1]`.
+    s: Vec<f32>,
+    /// tanh(u_i) for each layer, `[n_th][m]`.
+    tanh: Vec<Vec<f32>>,
+    /// The ResNet states a_0 … a_{n_th−2}, `[n_th−1][m]`.
+    act: Vec<Vec<f32>>,
+    /// The backward sweep z_i, `[m]`, and a scratch row `[m]`.
+    z: Vec<f32>,
+    y: Vec<f32>,
+    /// ∇ₛΦ, `[d+1]`.
+    grad: Vec<f32>,
+    /// The RK4 stage velocities k₁ … k₄ and the stage state, each `[d]`.
+    k: [Vec<f32>; 4],
+    stage: Vec<f32>,
+}
+
+impl Workspace {
+    fn new(lay: &Layout) -> Self {
+        let (d, d1, m) = (lay.d, lay.d1(), lay.m);
+        Workspace {
+            s: vec![0.0; d1],
+            tanh: vec![vec![0.0; m]; lay.n_th],
+            act: vec![vec![0.0; m]; lay.n_th - 1],
+            z: vec![0.0; m],
+            y: vec![0.0; m],
+            grad: vec![0.0; d1],
+            k: std::array::from_fn(|_| vec![0.0; d]),
+            stage: vec![0.0; d],
+        }
+    }
+}
+
+/// How many random probes check that a problem has ż = u and u* = −p.
+const PROBES: usize = 8;
+
+/// Whether `problem` has f(t, z, u) = u and u*(t, z, p) = −p, checked on random points: the
+/// trait exposes the dynamics and the optimal control only as tensor functions, so the
+/// controller asks them rather than trusting a name.
+fn has_unit_dynamics(problem: &dyn Problem, device: &Device) -> bool {
+    let d = problem.state_dim();
+    if problem.control_dim() != d {
+        return false;
+    }
+    let probe = |seed: usize, scale: f32| -> Vec<f32> {
+        (0..PROBES * d)
+            .map(|i| scale * (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.5 - 1.0))
+            .collect()
+    };
+    let (z, p) = (probe(1, 3.0), probe(2, 50.0));
+    let zt = matrix(z, PROBES, d, device);
+    let pt = matrix(p.clone(), PROBES, d, device);
+    [0.0f32, 0.37, 1.0].iter().all(|&t| {
+        let u = problem.feedback_control(t, zt.clone(), pt.clone());
+        let f = problem.dynamics(t, zt.clone(), u.clone());
+        let (u, f) = (values(u), values(f));
+        u.iter().zip(&p).all(|(a, b)| *a == -*b) && f.iter().zip(&u).all(|(a, b)| a == b)
+    })
+}
+
+impl Controller {
+    /// A controller for `value_fn` on `problem`.
+    ///
+    /// # Errors
+    /// [`Error::Invalid`] when the problem is not of the form ż = u with u* = −p, and
+    /// [`Error::Dimension`] when Φ's state dimension is not the problem's.
+    pub fn new(value_fn: &ValueFn, problem: &dyn Problem) -> Result<Self> {
+        let d = problem.state_dim();
+        if value_fn.d != d {
+            return Err(Error::Dimension {
+                what: format!("Φ for problem `{}`", problem.name()),
+                expected: d,
+                found: value_fn.d,
+            });
+        }
+        let device = value_fn.w.val().device().without_autodiff();
+        if !has_unit_dynamics(problem, &device) {
+            return Err(Error::Invalid(format!(
+                "the real-time controller covers problems with ż = u and u* = −∇ₓΦ; \
+                 problem `{}` is not one",
+                problem.name()
+            )));
+        }
+        let layout = value_fn.layout();
+        let theta = values(value_fn.packed().detach());
+        Ok(Controller {
+            work: Workspace::new(&layout),
+            layout,
+            theta,
+        })
+    }
+
+    /// A controller for the best validated Φ of the run in `dir`, on its problem.
+    pub fn from_checkpoint(dir: &Path, device: &Device) -> Result<Self> {
+        let run = RunDir::open(dir)?;
+        let problem = build_problem(&run.config.problem_spec())?;
+        let value_fn = run.best_model(device)?;
+        Self::new(&value_fn, problem.as_ref())
+    }
+
+    /// The state dimension d (also the control dimension).
+    pub fn state_dim(&self) -> usize {
+        self.layout.d
+    }
+
+    /// ∇ₛΦ(x, t) into `grad` `[d+1]` (∇ₓΦ then ∂ₜΦ).
+    ///
+    /// # Panics
+    /// If `x.len()` is not d or `grad.len()` is not d + 1.
+    pub fn gradient(&mut self, t: f32, x: &[f32], grad: &mut [f32]) {
+        self.eval_gradient(t, x);
+        grad.copy_from_slice(&self.work.grad);
+    }
+
+    /// The feedback control u = −∇ₓΦ(x, t) into `u` `[d]`.
+    ///
+    /// # Panics
+    /// If `x.len()` or `u.len()` is not d.
+    pub fn control(&mut self, t: f32, x: &[f32], u: &mut [f32]) {
+        self.eval_gradient(t, x);
+        assert_eq!(u.len(), self.layout.d, "control: u must have d entries");
+        for (ui, g) in u.iter_mut().zip(&self.work.grad) {
+            *ui = -g;
+        }
+    }
+
+    /// One classical RK4 step of the closed loop ż = u(t, z) = −∇ₓΦ(z, t) from (t, x) to
+    /// t + dt, in place.
+    ///
+    /// # Panics
+    /// If `x.len()` is not d.
+    pub fn step(&mut self, t: f32, x: &mut [f32], dt: f32) {
+        let d = self.layout.d;
+        assert_eq!(x.len(), d, "step: x must have d entries");
+        let half = 0.5 * dt;
+        let stage_times = [t, t + half, t + half, t + dt];
+        let stage_weights = [half, half, dt];
+        for j in 0..4 {
+            let mut stage = std::mem::take(&mut self.work.stage);
+            if j == 0 {
+                stage.copy_from_slice(x);
+            } else {
+                let prev = &self.work.k[j - 1];
+                for ((s, xi), k) in stage.iter_mut().zip(x.iter()).zip(prev) {
+                    *s = xi + stage_weights[j - 1] * k;
+                }
+            }
+            self.eval_gradient(stage_times[j], &stage);
+            self.work.stage = stage;
+            for (k, g) in self.work.k[j].iter_mut().zip(&self.work.grad) {
+                *k = -g;
+            }
+        }
+        let sixth = dt / 6.0;
+        let [k1, k2, k3, k4] = &self.work.k;
+        for (i, xi) in x.iter_mut().enumerate() {
+            *xi += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
+        }
+    }
+
+    /// `nt` RK4 steps of the closed loop over [t0, t1] from `x`, in place (the grid of
+    /// [`crate::rollout::rollout`]: t_k = t0 + k (t1 − t0)/nt).
+    pub fn rollout(&mut self, x: &mut [f32], t0: f32, t1: f32, nt: usize) {
+        let h = (t1 - t0) / nt as f32;
+        for k in 0..nt {
+            self.step(t0 + k as f32 * h, x, h);
+        }
+    }
+
+    /// ∇ₛΦ(x, t) into the workspace. The loops are compiled twice, for the x86-64 baseline and
+    /// with AVX2, picked at run time.
+    fn eval_gradient(&mut self, t: f32, x: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked just above).
+            return unsafe { self.eval_gradient_avx2(t, x) };
+        }
+        self.eval_gradient_body(t, x)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn eval_gradient_avx2(&mut self, t: f32, x: &[f32]) {
+        self.eval_gradient_body(t, x)
+    }
+
+    /// ∇ₛΦ(x, t) into the workspace: SPEC §1 with loops, weights stored `[in, out]`.
+    #[inline(always)]
+    fn eval_gradient_body(&mut self, t: f32, x: &[f32]) {
+        let lay = self.layout;
+        let (d, d1, m, l) = (lay.d, lay.d1(), lay.m, lay.n_th - 1);
+        let h = lay.h();
+        assert_eq!(x.len(), d, "x must have d entries");
+        let theta = &self.theta;
+        let w = &mut self.work;
+        w.s[..d].copy_from_slice(x);
+        w.s[d] = t;
+
+        // Forward: u_i = K_iᵀ a_{i−1} + b_i (rows of K_i are inputs), keeping tanh(u_i).
+        for i in 0..=l {
+            let k = &theta[lay.k(i)];
+            let u = &mut w.y;
+            u.copy_from_slice(&theta[lay.bias(i)]);
+            let input: &[f32] = if i == 0 { &w.s } else { &w.act[i - 1] };
+            for (xi, krow) in input.iter().zip(k.chunks_exact(m)) {
+                for (uj, kij) in u.iter_mut().zip(krow) {
+                    *uj += xi * kij;
+                }
+            }
+            if i < l {
+                let (before, rest) = w.act.split_at_mut(i);
+                let a = &mut rest[0];
+                for (j, (&uj, tj)) in u.iter().zip(w.tanh[i].iter_mut()).enumerate() {
+                    let (tv, sv) = tanh_sigma(uj);
+                    *tj = tv;
+                    a[j] = if i == 0 {
+                        sv
+                    } else {
+                        before[i - 1][j] + h * sv
+                    };
+                }
+            } else {
+                for (&uj, tj) in u.iter().zip(w.tanh[i].iter_mut()) {
+                    *tj = tanh(uj);
+                }
+            }
+        }
+
+        // Backward: z_L = w, z_{i−1} = z_i + h K_i (tanh(u_i) ⊙ z_i).
+        w.z.copy_from_slice(&theta[lay.w()]);
+        for i in (1..=l).rev() {
+            let k = &theta[lay.k(i)];
+            for ((yj, tj), zj) in w.y.iter_mut().zip(&w.tanh[i]).zip(&w.z) {
+                *yj = tj * zj;
+            }
+            for (zi, krow) in w.z.iter_mut().zip(k.chunks_exact(m)) {
+                *zi += h * dot(krow, &w.y);
+            }
+        }
+        for ((yj, tj), zj) in w.y.iter_mut().zip(&w.tanh[0]).zip(&w.z) {
+            *yj = tj * zj;
+        }
+
+        // ∇ₛΦ = K₀ (tanh(u₀) ⊙ z₀) + AᵀA s + b.
+        let k0 = &theta[lay.k(0)];
+        let a_t = &theta[lay.a()];
+        let r = lay.r;
+        w.grad.copy_from_slice(&theta[lay.b()]);
+        for (gi, krow) in w.grad.iter_mut().zip(k0.chunks_exact(m)) {
+            *gi += dot(krow, &w.y);
+        }
+        // (A s)_q = Σ_i Aᵀ[i][q] s_i, then ∇ += Aᵀ (A s).
+        for q in 0..r {
+            let sa: f32 = (0..d1).map(|i| a_t[i * r + q] * w.s[i]).sum();
+            for (i, gi) in w.grad.iter_mut().enumerate() {
+                *gi += a_t[i * r + q] * sa;
+            }
+        }
+    }
+}
+
+/// a·b with eight partial sums, so that the loop vectorises.
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (a8, b8) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = a8
+        .remainder()
+        .iter()
+        .zip(b8.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in a8.zip(b8) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+#[cfg(test)]
+mod tests;

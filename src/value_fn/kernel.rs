@@ -1,0 +1,830 @@
+//! ∇ₛΦ of SPEC §1 and its reverse-mode derivative, written as plain `f32` loops and matrix
+//! products on the host, for the CPU devices.
+//!
+//! The tensor formula ([`super::ValueFn::gradient_from`]) spends most of its time in the
+//! overhead of many small element-wise operations and in scalar `tanh`, `exp` and `log1p`
+//! calls, each done once forward and again in the backward pass. Here one pass over a batch
+//! evaluates σ(u) and tanh(u) from a single exponential, the matrix products go to
+//! `matrixmultiply`, the batch is split over the cores, and the backward pass is derived by hand
+//! (below) and reuses what the forward pass kept.
+//!
+//! # Forward (rows are samples, weights stored `[in, out]`)
+//!
+//! ```text
+//!     U₀ = S K₀ + b₀,  T₀ = tanh U₀,  A₀ = σ(U₀)
+//!     U_i = A_{i−1} K_i + b_i,  T_i = tanh U_i,  A_i = A_{i−1} + h σ(U_i)      i = 1 … L
+//!     Z_L = w,  Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ                              i = L … 1
+//!     G = (T₀ ⊙ Z₀) K₀ᵀ + (S A)Aᵀ + b
+//! ```
+//!
+//! with L = n_th − 1 and S = (z, t) the space-time points (A is stored as Aᵀ `[d+1, r]`, so
+//! (S A)Aᵀ = S AᵀA in the SPEC's orientation).
+//!
+//! # Backward, given Ḡ = ∂J/∂G
+//!
+//! ```text
+//!     b̄ = Σ_rows Ḡ;  Ā = Sᵀ(Ḡ A) + Ḡᵀ(S A);  S̄ = (Ḡ A)Aᵀ
+//!     V̄ = Ḡ K₀;  K̄₀ = Ḡᵀ(T₀ ⊙ Z₀);  Z̄₀ = V̄ ⊙ T₀;  Ū₀ = V̄ ⊙ Z₀ ⊙ (1 − T₀²)
+//!     for i = 1 … L:  Ȳ = h Z̄_{i−1} K_i;  K̄_i += h Z̄_{i−1}ᵀ(T_i ⊙ Z_i);
+//!                     Ū_i = Ȳ ⊙ Z_i ⊙ (1 − T_i²);  Z̄_i = Z̄_{i−1} + Ȳ ⊙ T_i
+//!     w̄ = Σ_rows Z̄_L;  Ā_L = 0
+//!     for i = L … 1:  Ū_i += h Ā_i ⊙ T_i;  b̄_i = Σ_rows Ū_i;  K̄_i += A_{i−1}ᵀ Ū_i;
+//!                     Ā_{i−1} = Ā_i + Ū_i K_iᵀ
+//!     Ū₀ += Ā₀ ⊙ T₀;  b̄₀ = Σ_rows Ū₀;  K̄₀ += Sᵀ Ū₀;  S̄ += Ū₀ K₀ᵀ
+//! ```
+//!
+//! and z̄ is the first d columns of S̄ (t is not differentiated).
+
+use std::ops::Range;
+use std::sync::Arc;
+
+use std::sync::Mutex;
+
+use super::pool;
+
+/// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
+/// `[fan_in, m]` then b_i `[m]`; then w `[m]`, Aᵀ `[d+1, r]` and b `[d+1]`, all row-major
+/// (c does not enter ∇Φ).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    pub d: usize,
+    pub m: usize,
+    pub n_th: usize,
+    pub r: usize,
+}
+
+impl Layout {
+    /// d + 1, the width of a space-time point.
+    pub fn d1(&self) -> usize {
+        self.d + 1
+    }
+
+    /// The ResNet step h = 1/(n_th − 1).
+    pub fn h(&self) -> f32 {
+        1.0 / (self.n_th as f32 - 1.0)
+    }
+
+    fn fan_in(&self, i: usize) -> usize {
+        if i == 0 { self.d + 1 } else { self.m }
+    }
+
+    fn layer_start(&self, i: usize) -> usize {
+        if i == 0 {
+            0
+        } else {
+            (self.d1() + 1) * self.m + (i - 1) * (self.m + 1) * self.m
+        }
+    }
+
+    /// K_i, `[fan_in, m]`.
+    pub fn k(&self, i: usize) -> Range<usize> {
+        let s = self.layer_start(i);
+        s..s + self.fan_in(i) * self.m
+    }
+
+    /// b_i, `[m]`.
+    pub fn bias(&self, i: usize) -> Range<usize> {
+        let s = self.k(i).end;
+        s..s + self.m
+    }
+
+    /// w, `[m]`.
+    pub fn w(&self) -> Range<usize> {
+        let s = self.layer_start(self.n_th);
+        s..s + self.m
+    }
+
+    /// Aᵀ, `[d+1, r]`.
+    pub fn a(&self) -> Range<usize> {
+        let s = self.w().end;
+        s..s + self.d1() * self.r
+    }
+
+    /// b, `[d+1]`.
+    pub fn b(&self) -> Range<usize> {
+        let s = self.a().end;
+        s..s + self.d1()
+    }
+
+    /// The length of θ.
+    pub fn len(&self) -> usize {
+        self.b().end
+    }
+
+    /// Whether θ is empty (never, for a valid Φ).
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// σ and tanh from one exponential
+// ---------------------------------------------------------------------------------------------
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+/// 1.5 · 2²³: adding and subtracting it rounds an f32 of magnitude < 2²² to an integer.
+const ROUND: f32 = 12_582_912.0;
+/// ln 2 split in a part exact in few bits and the rest (Cephes).
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+
+/// e^y for y ≤ 0 (clamped at −87, where e^y ≈ 1.6e-38 is still normal); about 1 ulp, the
+/// Cephes `expf` polynomial. Branch-free and without float-to-int conversions, so that loops
+/// over it vectorise: adding 1.5·2²³ rounds y·log₂e to the integer n and leaves n in the low
+/// bits, from which 2ⁿ is assembled directly.
+#[inline(always)]
+fn exp_nonpositive(y: f32) -> f32 {
+    let y = if y < -87.0 { -87.0 } else { y };
+    let shifted = y * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    let r = y - n * LN2_HI - n * LN2_LO;
+    let p = (((((1.987_569_2e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
+        * r
+        + 1.666_666_5e-1)
+        * r
+        + 5e-1)
+        * (r * r)
+        + r
+        + 1.0;
+    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()); // n, two's complement
+    p * f32::from_bits(n_bits.wrapping_add(127) << 23)
+}
+
+/// ln(1 + e) for e ∈ [0, 1]; about 1 ulp, the Cephes `logf` polynomial on the reduced argument
+/// f = e (exact, so tiny e keep their precision) or, above √2 − 1, 1 + e = 2(1 + f) with
+/// f = (e − 1)/2.
+#[inline(always)]
+fn ln_1p_unit(e: f32) -> f32 {
+    let hi = e > std::f32::consts::SQRT_2 - 1.0;
+    let f = if hi { (e - 1.0) * 0.5 } else { e };
+    let k = if hi { 1.0 } else { 0.0 };
+    let z = f * f;
+    let p = ((((((((7.037_683_6e-2 * f - 1.151_461e-1) * f + 1.167_699_9e-1) * f
+        - 1.242_014_1e-1)
+        * f
+        + 1.424_932_3e-1)
+        * f
+        - 1.666_805_8e-1)
+        * f
+        + 2.000_071_4e-1)
+        * f
+        - 2.499_999_4e-1)
+        * f
+        + 3.333_333e-1)
+        * f
+        * z;
+    f + (p + k * LN2_LO - 0.5 * z) + k * LN2_HI
+}
+
+/// (tanh u, σ(u)) with σ(u) = log(eᵘ + e⁻ᵘ) = |u| + ln(1 + e^{−2|u|}), sharing e^{−2|u|}.
+#[inline(always)]
+pub fn tanh_sigma(u: f32) -> (f32, f32) {
+    let x = u.abs();
+    let e = exp_nonpositive(-2.0 * x);
+    (tanh_from(u, x, e), x + ln_1p_unit(e))
+}
+
+/// tanh u alone (one exponential, no logarithm).
+#[inline(always)]
+pub fn tanh(u: f32) -> f32 {
+    let x = u.abs();
+    tanh_from(u, x, exp_nonpositive(-2.0 * x))
+}
+
+/// tanh u from x = |u| and e = e^{−2x}: (1 − e)/(1 + e), and below x = 0.625, where 1 − e
+/// would cancel, the Cephes odd polynomial.
+#[inline(always)]
+fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
+    let z = x * x;
+    let small =
+        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
+            - 3.333_328e-1)
+            * z
+            * x
+            + x;
+    let large = (1.0 - e) / (1.0 + e);
+    let th = if x < 0.625 { small } else { large };
+    th.copysign(u)
+}
+
+// ---------------------------------------------------------------------------------------------
+// Matrix products
+// ---------------------------------------------------------------------------------------------
+
+/// A row-major `[rows, cols]` matrix used as itself or transposed.
+#[derive(Clone, Copy)]
+struct Op<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    transposed: bool,
+}
+
+fn mat(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
+    Op {
+        data,
+        rows,
+        cols,
+        transposed: false,
+    }
+}
+
+fn tr(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
+    Op {
+        data,
+        rows,
+        cols,
+        transposed: true,
+    }
+}
+
+impl Op<'_> {
+    fn shape(&self) -> (usize, usize) {
+        if self.transposed {
+            (self.cols, self.rows)
+        } else {
+            (self.rows, self.cols)
+        }
+    }
+
+    fn strides(&self) -> (isize, isize) {
+        if self.transposed {
+            (1, self.cols as isize)
+        } else {
+            (self.cols as isize, 1)
+        }
+    }
+}
+
+/// c ← α op(a) op(b) + β c, c row-major `[m, n]`.
+fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
+    let (m, k) = a.shape();
+    let (k2, n) = b.shape();
+    assert_eq!(k, k2, "gemm: inner dimensions differ");
+    assert!(a.data.len() >= a.rows * a.cols && b.data.len() >= b.rows * b.cols);
+    assert_eq!(c.len(), m * n, "gemm: wrong output size");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        c.iter_mut().for_each(|v| *v *= beta);
+        return;
+    }
+    let (rsa, csa) = a.strides();
+    let (rsb, csb) = b.strides();
+    // SAFETY: the asserts above keep every index of op(a) (< m·k), op(b) (< k·n) and c (< m·n)
+    // inside its slice; c is a unique borrow, so it aliases neither input.
+    unsafe {
+        matrixmultiply::sgemm(
+            m,
+            k,
+            n,
+            alpha,
+            a.data.as_ptr(),
+            rsa,
+            csa,
+            b.data.as_ptr(),
+            rsb,
+            csb,
+            beta,
+            c.as_mut_ptr(),
+            n as isize,
+            1,
+        );
+    }
+}
+
+/// out `[rows, len]` += x, x either `[rows, len]` or one row `[len]` added to every row.
+fn add_into(out: &mut [f32], x: &[f32]) {
+    if x.len() == out.len() {
+        for (o, v) in out.iter_mut().zip(x) {
+            *o += v;
+        }
+    } else {
+        for orow in out.chunks_exact_mut(x.len()) {
+            for (o, v) in orow.iter_mut().zip(x) {
+                *o += v;
+            }
+        }
+    }
+}
+
+/// acc `[len]` += scale · Σ_rows x `[rows, len]`.
+fn add_scaled_column_sums(acc: &mut [f32], x: &[f32], scale: f32) {
+    let mut sums = vec![0.0f32; acc.len()];
+    add_column_sums(&mut sums, x);
+    for (a, v) in acc.iter_mut().zip(&sums) {
+        *a += scale * v;
+    }
+}
+
+/// acc `[len]` += Σ_rows x `[rows, len]`, rows in order.
+fn add_column_sums(acc: &mut [f32], x: &[f32]) {
+    for row in x.chunks_exact(acc.len()) {
+        for (a, v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+}
+
+/// x ⊙ y for y `[rows, m]` and x either `[rows, m]` or one row `[m]` broadcast.
+fn product_into(out: &mut [f32], x: &[f32], y: &[f32]) {
+    if x.len() == y.len() {
+        for ((o, a), b) in out.iter_mut().zip(x).zip(y) {
+            *o = a * b;
+        }
+    } else {
+        for (orow, yrow) in out.chunks_exact_mut(x.len()).zip(y.chunks_exact(x.len())) {
+            for ((o, a), b) in orow.iter_mut().zip(x).zip(yrow) {
+                *o = a * b;
+            }
+        }
+    }
+}
+
+/// The rows of `x`, either `[rows, m]` or one row `[m]` repeated.
+fn row_views(x: &[f32], m: usize, rows: usize) -> impl Iterator<Item = &[f32]> {
+    let one = x.len() == m;
+    (0..rows).map(move |r| if one { x } else { &x[r * m..(r + 1) * m] })
+}
+
+/// Z_i as a slice usable against `[rows, m]` buffers: Z_L = w is one row.
+fn z_at<'a>(zs: &'a [Vec<f32>], w: &'a [f32], i: usize) -> &'a [f32] {
+    if i < zs.len() { &zs[i] } else { w }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The batch kernel
+// ---------------------------------------------------------------------------------------------
+
+/// Rows below which a batch is not split over threads.
+const MIN_ROWS_PER_THREAD: usize = 32;
+
+fn rows_per_chunk(n: usize) -> usize {
+    n.div_ceil(pool::threads()).max(MIN_ROWS_PER_THREAD).max(1)
+}
+
+/// `f(0) … f(chunks − 1)` over the cores, results in order.
+fn map_chunks<T: Send>(chunks: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+    let results: Vec<Mutex<Option<T>>> = (0..chunks).map(|_| Mutex::new(None)).collect();
+    pool::run(chunks, &|i| {
+        let value = f(i);
+        *results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(value);
+    });
+    results
+        .into_iter()
+        .map(|r| {
+            r.into_inner()
+                .unwrap_or_else(|e| e.into_inner())
+                .expect("every chunk ran")
+        })
+        .collect()
+}
+
+/// `data` cut into pieces of `len` values, each behind its own lock so that the chunks of a
+/// parallel job can each take theirs.
+fn pieces(data: &mut [f32], len: usize) -> Vec<Mutex<&mut [f32]>> {
+    data.chunks_mut(len.max(1)).map(Mutex::new).collect()
+}
+
+/// What the forward pass keeps of one chunk of rows for the backward pass.
+#[derive(Debug)]
+struct ChunkTape {
+    rows: usize,
+    /// The states z `[rows, d]` and the time t of the points S = (z, t).
+    z: Vec<f32>,
+    t: f32,
+    /// T_0 … T_L, each `[rows, m]`.
+    tanh: Vec<Vec<f32>>,
+    /// A_0 … A_{L−1}, each `[rows, m]`.
+    act: Vec<Vec<f32>>,
+    /// Z_0 … Z_{L−1}, each `[rows, m]` (Z_L = w).
+    zs: Vec<Vec<f32>>,
+    /// S A, `[rows, r]`.
+    sa: Vec<f32>,
+}
+
+/// A forward pass of [`gradient`], kept for [`gradient_backward`].
+#[derive(Debug)]
+pub struct Tape {
+    layout: Layout,
+    theta: Arc<[f32]>,
+    chunks: Vec<ChunkTape>,
+}
+
+impl Tape {
+    /// The packing of θ the tape was recorded with.
+    pub fn layout(&self) -> &Layout {
+        &self.layout
+    }
+
+    /// The number of rows of the batch.
+    pub fn rows(&self) -> usize {
+        self.chunks.iter().map(|c| c.rows).sum()
+    }
+}
+
+/// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`. The element-wise
+/// loops are compiled twice, for the x86-64 baseline and with AVX2, picked at run time.
+fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkTape {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { forward_chunk_avx2(lay, theta, z, t, out) };
+    }
+    forward_chunk_body(lay, theta, z, t, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn forward_chunk_avx2(
+    lay: &Layout,
+    theta: &[f32],
+    z: &[f32],
+    t: f32,
+    out: &mut [f32],
+) -> ChunkTape {
+    forward_chunk_body(lay, theta, z, t, out)
+}
+
+#[inline(always)]
+fn forward_chunk_body(
+    lay: &Layout,
+    theta: &[f32],
+    z: &[f32],
+    t: f32,
+    out: &mut [f32],
+) -> ChunkTape {
+    let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
+    let h = lay.h();
+    let rows = out.len() / d1;
+    let k0 = &theta[lay.k(0)];
+    let a_t = &theta[lay.a()];
+
+    // S K₀ + b₀ = z K₀ₓ + (t k₀ₜ + b₀): the time row of K₀ folds into the bias, so the
+    // space-time points are never assembled.
+    let bias0: Vec<f32> = theta[lay.bias(0)]
+        .iter()
+        .zip(&k0[d * m..])
+        .map(|(b, k)| b + t * k)
+        .collect();
+    let mut tanhs: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
+    let mut act: Vec<Vec<f32>> = Vec::with_capacity(l);
+    let mut u = vec![0.0f32; rows * m];
+    gemm(1.0, mat(z, rows, d), mat(&k0[..d * m], d, m), 0.0, &mut u);
+    for i in 0..=l {
+        let bias: &[f32] = if i == 0 { &bias0 } else { &theta[lay.bias(i)] };
+        if i > 0 {
+            let prev: &[f32] = &act[i - 1];
+            gemm(
+                1.0,
+                mat(prev, rows, m),
+                mat(&theta[lay.k(i)], m, m),
+                0.0,
+                &mut u,
+            );
+        }
+        let mut th = vec![0.0f32; rows * m];
+        if i < l {
+            let mut a = vec![0.0f32; rows * m];
+            let prev = (i > 0).then(|| act[i - 1].as_slice());
+            for (row, (urow, (trow, arow))) in u
+                .chunks_exact(m)
+                .zip(th.chunks_exact_mut(m).zip(a.chunks_exact_mut(m)))
+                .enumerate()
+            {
+                let cols = urow
+                    .iter()
+                    .zip(bias)
+                    .zip(trow.iter_mut().zip(arow.iter_mut()));
+                match prev {
+                    None => {
+                        for ((uv, bv), (tv, av)) in cols {
+                            let (tanh_u, sigma_u) = tanh_sigma(uv + bv);
+                            *tv = tanh_u;
+                            *av = sigma_u;
+                        }
+                    }
+                    Some(prev) => {
+                        let prow = &prev[row * m..(row + 1) * m];
+                        for (((uv, bv), (tv, av)), pv) in cols.zip(prow) {
+                            let (tanh_u, sigma_u) = tanh_sigma(uv + bv);
+                            *tv = tanh_u;
+                            *av = pv + h * sigma_u;
+                        }
+                    }
+                }
+            }
+            act.push(a);
+        } else {
+            for (urow, trow) in u.chunks_exact(m).zip(th.chunks_exact_mut(m)) {
+                for ((uv, bv), tv) in urow.iter().zip(bias).zip(trow.iter_mut()) {
+                    *tv = tanh(uv + bv);
+                }
+            }
+        }
+        tanhs.push(th);
+    }
+
+    // Backwards through the ResNet: Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ.
+    let w = &theta[lay.w()];
+    let mut zs: Vec<Vec<f32>> = vec![Vec::new(); l];
+    let mut y = u; // reuse as scratch
+    for i in (1..=l).rev() {
+        product_into(&mut y, z_at(&zs, w, i), &tanhs[i]);
+        let mut next = vec![0.0f32; rows * m];
+        gemm(
+            h,
+            mat(&y, rows, m),
+            tr(&theta[lay.k(i)], m, m),
+            0.0,
+            &mut next,
+        );
+        add_into(&mut next, z_at(&zs, w, i));
+        zs[i - 1] = next;
+    }
+    product_into(&mut y, z_at(&zs, w, 0), &tanhs[0]); // V₀ = T₀ ⊙ Z₀
+
+    // S A = z Aₓ + t aₜ.
+    let mut sa = vec![0.0f32; rows * r];
+    gemm(1.0, mat(z, rows, d), mat(&a_t[..d * r], d, r), 0.0, &mut sa);
+    let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
+    add_into(&mut sa, &a_time);
+    gemm(1.0, mat(&y, rows, m), tr(k0, d1, m), 0.0, out);
+    gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), 1.0, out);
+    add_into(out, &theta[lay.b()]);
+
+    ChunkTape {
+        rows,
+        z: z.to_vec(),
+        t,
+        tanh: tanhs,
+        act,
+        zs,
+        sa,
+    }
+}
+
+/// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
+fn backward_chunk(
+    lay: &Layout,
+    theta: &[f32],
+    tape: &ChunkTape,
+    g_bar: &[f32],
+    z_bar: &mut [f32],
+    theta_bar: &mut [f32],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU supports AVX2 (checked just above).
+        return unsafe { backward_chunk_avx2(lay, theta, tape, g_bar, z_bar, theta_bar) };
+    }
+    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn backward_chunk_avx2(
+    lay: &Layout,
+    theta: &[f32],
+    tape: &ChunkTape,
+    g_bar: &[f32],
+    z_bar: &mut [f32],
+    theta_bar: &mut [f32],
+) {
+    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
+}
+
+#[inline(always)]
+fn backward_chunk_body(
+    lay: &Layout,
+    theta: &[f32],
+    tape: &ChunkTape,
+    g_bar: &[f32],
+    z_bar: &mut [f32],
+    theta_bar: &mut [f32],
+) {
+    let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
+    let h = lay.h();
+    let (rows, z, t) = (tape.rows, tape.z.as_slice(), tape.t);
+    let w = &theta[lay.w()];
+    let k0 = &theta[lay.k(0)];
+    let a_t = &theta[lay.a()];
+
+    // Linear and quadratic terms; S = (z, t), so Sᵀ X = (zᵀX, t Σ_rows X) and z̄ = (S̄)ₓ.
+    add_column_sums(&mut theta_bar[lay.b()], g_bar);
+    let mut ga = vec![0.0f32; rows * r];
+    gemm(1.0, mat(g_bar, rows, d1), mat(a_t, d1, r), 0.0, &mut ga);
+    {
+        let a_bar = &mut theta_bar[lay.a()];
+        gemm(1.0, tr(g_bar, rows, d1), mat(&tape.sa, rows, r), 1.0, a_bar);
+        let (a_bar_x, a_bar_t) = a_bar.split_at_mut(d * r);
+        gemm(1.0, tr(z, rows, d), mat(&ga, rows, r), 1.0, a_bar_x);
+        add_scaled_column_sums(a_bar_t, &ga, t);
+    }
+    gemm(1.0, mat(&ga, rows, r), tr(&a_t[..d * r], d, r), 0.0, z_bar);
+
+    // G = (T₀ ⊙ Z₀) K₀ᵀ.
+    let mut v_bar = vec![0.0f32; rows * m];
+    gemm(1.0, mat(g_bar, rows, d1), mat(k0, d1, m), 0.0, &mut v_bar);
+    let mut scratch = vec![0.0f32; rows * m];
+    product_into(&mut scratch, z_at(&tape.zs, w, 0), &tape.tanh[0]);
+    gemm(
+        1.0,
+        tr(g_bar, rows, d1),
+        mat(&scratch, rows, m),
+        1.0,
+        &mut theta_bar[lay.k(0)],
+    );
+    let mut u_bar: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
+    let mut z_bar_cur = vec![0.0f32; rows * m];
+    {
+        let mut u0 = vec![0.0f32; rows * m];
+        let z0 = z_at(&tape.zs, w, 0);
+        let rows_iter = z_bar_cur
+            .chunks_exact_mut(m)
+            .zip(u0.chunks_exact_mut(m))
+            .zip(v_bar.chunks_exact(m).zip(tape.tanh[0].chunks_exact(m)))
+            .zip(row_views(z0, m, rows));
+        for (((zb_row, u_row), (vb_row, t_row)), z_row) in rows_iter {
+            let cols = zb_row
+                .iter_mut()
+                .zip(u_row.iter_mut())
+                .zip(vb_row.iter().zip(t_row))
+                .zip(z_row);
+            for (((zb, ub), (vb, tv)), zv) in cols {
+                *zb = vb * tv;
+                *ub = vb * zv * (1.0 - tv * tv);
+            }
+        }
+        u_bar.push(u0);
+    }
+
+    // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L.
+    let mut y_bar = v_bar; // reuse as scratch
+    for i in 1..=l {
+        let zi = z_at(&tape.zs, w, i);
+        let ti = &tape.tanh[i];
+        product_into(&mut scratch, zi, ti);
+        gemm(
+            h,
+            tr(&z_bar_cur, rows, m),
+            mat(&scratch, rows, m),
+            1.0,
+            &mut theta_bar[lay.k(i)],
+        );
+        gemm(
+            h,
+            mat(&z_bar_cur, rows, m),
+            mat(&theta[lay.k(i)], m, m),
+            0.0,
+            &mut y_bar,
+        );
+        let mut ui = vec![0.0f32; rows * m];
+        let rows_iter = z_bar_cur
+            .chunks_exact_mut(m)
+            .zip(ui.chunks_exact_mut(m))
+            .zip(y_bar.chunks_exact(m).zip(ti.chunks_exact(m)))
+            .zip(row_views(zi, m, rows));
+        for (((zb_row, u_row), (yb_row, t_row)), z_row) in rows_iter {
+            let cols = zb_row
+                .iter_mut()
+                .zip(u_row.iter_mut())
+                .zip(yb_row.iter().zip(t_row))
+                .zip(z_row);
+            for (((zb, ub), (yb, tv)), zv) in cols {
+                *ub = yb * zv * (1.0 - tv * tv);
+                *zb += yb * tv;
+            }
+        }
+        u_bar.push(ui);
+    }
+    add_column_sums(&mut theta_bar[lay.w()], &z_bar_cur);
+
+    // Back through the ResNet's forward pass.
+    let mut a_bar: Option<Vec<f32>> = None;
+    for i in (1..=l).rev() {
+        if let Some(ab) = &a_bar {
+            for ((ub, av), tv) in u_bar[i].iter_mut().zip(ab).zip(&tape.tanh[i]) {
+                *ub += h * av * tv;
+            }
+        }
+        add_column_sums(&mut theta_bar[lay.bias(i)], &u_bar[i]);
+        gemm(
+            1.0,
+            tr(&tape.act[i - 1], rows, m),
+            mat(&u_bar[i], rows, m),
+            1.0,
+            &mut theta_bar[lay.k(i)],
+        );
+        let mut prev = a_bar.take().unwrap_or_else(|| vec![0.0f32; rows * m]);
+        gemm(
+            1.0,
+            mat(&u_bar[i], rows, m),
+            tr(&theta[lay.k(i)], m, m),
+            1.0,
+            &mut prev,
+        );
+        a_bar = Some(prev);
+    }
+    if let Some(ab) = &a_bar {
+        for ((ub, av), tv) in u_bar[0].iter_mut().zip(ab).zip(&tape.tanh[0]) {
+            *ub += av * tv;
+        }
+    }
+    add_column_sums(&mut theta_bar[lay.bias(0)], &u_bar[0]);
+    {
+        let (k0_bar_x, k0_bar_t) = theta_bar[lay.k(0)].split_at_mut(d * m);
+        gemm(1.0, tr(z, rows, d), mat(&u_bar[0], rows, m), 1.0, k0_bar_x);
+        add_scaled_column_sums(k0_bar_t, &u_bar[0], t);
+    }
+    gemm(
+        1.0,
+        mat(&u_bar[0], rows, m),
+        tr(&k0[..d * m], d, m),
+        1.0,
+        z_bar,
+    );
+}
+
+/// ∇ₛΦ(z, t) for a batch: returns G `[n, d+1]` (∇ₓΦ then ∂ₜΦ) and, when `record`, the tape
+/// for [`gradient_backward`].
+///
+/// # Shapes
+/// - `theta`: `[layout.len()]`, packed as [`Layout`] says
+/// - `z`: `[n, d]`, row-major
+pub fn gradient(
+    layout: &Layout,
+    theta: Arc<[f32]>,
+    z: &[f32],
+    t: f32,
+    record: bool,
+) -> (Vec<f32>, Option<Tape>) {
+    assert_eq!(theta.len(), layout.len(), "θ has the wrong length");
+    assert!(
+        layout.d > 0 && layout.n_th >= 2,
+        "Φ needs d ≥ 1 and n_th ≥ 2"
+    );
+    let (d, d1) = (layout.d, layout.d1());
+    assert_eq!(z.len() % d, 0, "z is not [n, d]");
+    let n = z.len() / d;
+    let mut out = vec![0.0f32; n * d1];
+    if n == 0 {
+        let tape = record.then(|| Tape {
+            layout: *layout,
+            theta,
+            chunks: Vec::new(),
+        });
+        return (out, tape);
+    }
+    let rows = rows_per_chunk(n);
+    let count = n.div_ceil(rows);
+    let outs = pieces(&mut out, rows * d1);
+    let chunks: Vec<ChunkTape> = map_chunks(count, |i| {
+        let mut o = outs[i].lock().unwrap_or_else(|e| e.into_inner());
+        let zc = &z[i * rows * d..((i + 1) * rows).min(n) * d];
+        forward_chunk(layout, &theta, zc, t, &mut o)
+    });
+    drop(outs);
+    let tape = record.then(|| Tape {
+        layout: *layout,
+        theta,
+        chunks,
+    });
+    (out, tape)
+}
+
+/// The reverse pass of [`gradient`]: from Ḡ = ∂J/∂G `[n, d+1]`, returns (z̄ `[n, d]`,
+/// θ̄ `[layout.len()]`). Partial sums over the chunks are added in a fixed order, so the result
+/// does not depend on thread scheduling.
+pub fn gradient_backward(tape: &Tape, g_bar: &[f32]) -> (Vec<f32>, Vec<f32>) {
+    let lay = &tape.layout;
+    let (d, d1) = (lay.d, lay.d1());
+    let n = tape.rows();
+    assert_eq!(g_bar.len(), n * d1, "Ḡ has the wrong shape");
+    let mut z_bar = vec![0.0f32; n * d];
+    let mut theta_bar = vec![0.0f32; lay.len()];
+    if n == 0 {
+        return (z_bar, theta_bar);
+    }
+    let rows = tape.chunks[0].rows;
+    let z_bars = pieces(&mut z_bar, rows * d);
+    let partials: Vec<Vec<f32>> = map_chunks(tape.chunks.len(), |i| {
+        let mut zb = z_bars[i].lock().unwrap_or_else(|e| e.into_inner());
+        let gb = &g_bar[i * rows * d1..((i + 1) * rows).min(n) * d1];
+        let mut part = vec![0.0f32; lay.len()];
+        backward_chunk(lay, &tape.theta, &tape.chunks[i], gb, &mut zb, &mut part);
+        part
+    });
+    drop(z_bars);
+    for part in &partials {
+        for (acc, v) in theta_bar.iter_mut().zip(part) {
+            *acc += v;
+        }
+    }
+    (z_bar, theta_bar)
+}
+
+#[cfg(test)]
+#[path = "kernel_tests.rs"]
+mod tests;

@@ -1,0 +1,196 @@
+//! The host kernel against independent truths: σ and tanh against f64, ∇ₛΦ against the tensor
+//! formula (itself tested against finite differences of an f64 Φ in `tests.rs`), and the
+//! hand-derived reverse pass against burn's autodiff of the tensor formula.
+
+use super::*;
+
+use burn::module::Param;
+use burn::tensor::{Device, Tensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::tensor_io::{matrix, values};
+use crate::value_fn::{ValueFn, ValueFnConfig};
+
+fn device() -> Device {
+    #[allow(deprecated)]
+    Device::ndarray()
+}
+
+fn sigma64(x: f64) -> f64 {
+    x.abs() + (-2.0 * x.abs()).exp().ln_1p()
+}
+
+#[test]
+fn tanh_and_sigma_match_f64_to_a_few_ulp() {
+    let mut xs: Vec<f32> = vec![0.0, 1e-30, 1e-8, 1e-4, 0.1, 0.5, 0.624, 0.625, 0.626, 1.0];
+    xs.extend([
+        2.0, 5.0, 9.0, 10.0, 20.0, 43.0, 44.0, 50.0, 88.0, 100.0, 1e6, 1e30,
+    ]);
+    xs.extend((0..20_000).map(|i| -12.0 + 24.0 * i as f32 / 20_000.0 + 1.3e-4));
+    let neg: Vec<f32> = xs.iter().map(|x| -x).collect();
+    xs.extend(neg);
+    let eps = f32::EPSILON as f64;
+    for &x in &xs {
+        let (th, sg) = tanh_sigma(x);
+        let (th64, sg64) = ((x as f64).tanh(), sigma64(x as f64));
+        let rel_s = ((sg as f64) - sg64).abs() / sg64;
+        assert!(
+            rel_s <= 3.0 * eps,
+            "σ({x}) = {sg}, f64 {sg64}, rel {rel_s:e}"
+        );
+        let err_t = ((th as f64) - th64).abs();
+        assert!(
+            err_t <= 3.0 * eps * th64.abs().max(1e-38),
+            "tanh({x}) = {th}, f64 {th64}, err {err_t:e}"
+        );
+        assert_eq!(
+            th.is_sign_negative(),
+            x.is_sign_negative(),
+            "tanh({x}) sign"
+        );
+    }
+}
+
+/// A reference-initialised Φ with w, b, c moved off (1, 0, 0).
+fn perturbed(cfg: ValueFnConfig, seed: u64, device: &Device) -> ValueFn {
+    let mut f = cfg.init(seed, device);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed + 99);
+    let mut u =
+        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.5)).collect() };
+    let d1 = cfg.d + 1;
+    f.w = Param::from_tensor(matrix(u(cfg.m), 1, cfg.m, device));
+    f.b = Param::from_tensor(matrix(u(d1), 1, d1, device));
+    f.c = Param::from_tensor(matrix(u(1), 1, 1, device));
+    f
+}
+
+fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    (0..n)
+        .map(|_| scale * rng.random_range(-1.0..1.0))
+        .collect()
+}
+
+/// The configurations: the corridor's, a deeper ResNet, and the swarm's dimension.
+const CONFIGS: [(usize, usize, usize); 4] = [(4, 32, 2), (3, 8, 4), (150, 48, 2), (1, 5, 3)];
+
+fn max_abs(v: &[f32]) -> f32 {
+    v.iter().fold(0.0f32, |m, x| m.max(x.abs()))
+}
+
+fn assert_close(got: &[f32], want: &[f32], rel: f32, what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    let scale = max_abs(want).max(1e-6);
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g - w).abs() <= rel * scale,
+            "{what}[{i}]: kernel {g} vs tensor formula {w} (scale {scale})"
+        );
+    }
+}
+
+#[test]
+fn kernel_gradient_matches_tensor_formula() {
+    let device = device();
+    for (ci, &(d, m, n_th)) in CONFIGS.iter().enumerate() {
+        let cfg = ValueFnConfig { d, m, n_th };
+        let f = perturbed(cfg, ci as u64, &device);
+        // 100 rows: more than one chunk on two threads; 1 row: the controller's case.
+        for n in [100usize, 1] {
+            let z = random(n * d, 7 + ci as u64, 2.0);
+            let t = 0.37;
+            let theta = values(f.packed());
+            let (got, _) = gradient(&f.layout(), theta.into(), &z, t, false);
+            let zt = matrix(z.clone(), n, d, &device);
+            let s = Tensor::cat(vec![zt, Tensor::full([n, 1], t, &device)], 1);
+            let want = values(f.gradient(s));
+            assert_close(
+                &got,
+                &want,
+                2e-6,
+                &format!("∇Φ d={d} m={m} n_th={n_th} n={n}"),
+            );
+        }
+    }
+}
+
+#[test]
+fn kernel_backward_matches_autodiff_of_tensor_formula() {
+    let ad = device().autodiff();
+    for (ci, &(d, m, n_th)) in CONFIGS.iter().enumerate() {
+        let cfg = ValueFnConfig { d, m, n_th };
+        let f = perturbed(cfg, 10 + ci as u64, &ad);
+        let n = 77;
+        let z = random(n * d, 20 + ci as u64, 2.0);
+        let weights = random(n * (d + 1), 30 + ci as u64, 1.0);
+        let t = 0.81;
+
+        // Autodiff of J = Σ Ḡ ⊙ ∇ₛΦ through the tensor formula.
+        let zt = matrix(z.clone(), n, d, &ad).require_grad();
+        let s = Tensor::cat(vec![zt.clone(), Tensor::full([n, 1], t, &ad)], 1);
+        let j = (f.gradient(s) * matrix(weights.clone(), n, d + 1, &ad)).sum();
+        let grads = j.backward();
+        let z_bar_auto = values(zt.grad(&grads).expect("z gradient"));
+
+        let lay = f.layout();
+        let (_, tape) = gradient(&lay, values(f.packed()).into(), &z, t, true);
+        let (z_bar, theta_bar) = gradient_backward(&tape.expect("tape"), &weights);
+        let tag = format!("d={d} m={m} n_th={n_th}");
+        assert_close(&z_bar, &z_bar_auto, 5e-5, &format!("z̄ {tag}"));
+
+        let check = |range: std::ops::Range<usize>, p: Tensor<2>, name: String| {
+            let auto = values(p.grad(&grads).expect("parameter gradient"));
+            assert_close(&theta_bar[range], &auto, 5e-5, &format!("{name} {tag}"));
+        };
+        for i in 0..n_th {
+            check(lay.k(i), f.k[i].val(), format!("K{i}"));
+            check(lay.bias(i), f.k_bias[i].val(), format!("b{i}"));
+        }
+        check(lay.w(), f.w.val(), "w".into());
+        check(lay.a(), f.a.val(), "A".into());
+        check(lay.b(), f.b.val(), "b".into());
+    }
+}
+
+#[test]
+fn fused_operation_matches_tensor_formula_through_autodiff() {
+    // The fused operation inside a graph: values and gradients of a loss that uses ∇Φ twice.
+    let ad = device().autodiff();
+    let cfg = ValueFnConfig {
+        d: 4,
+        m: 16,
+        n_th: 2,
+    };
+    let f = perturbed(cfg, 5, &ad);
+    let n = 50;
+    let z0 = random(n * 4, 3, 2.0);
+    let loss = |fused: bool| {
+        let z = matrix(z0.clone(), n, 4, &ad).require_grad();
+        let g = |z: Tensor<2>, t: f32| {
+            if fused {
+                let theta = f.packed();
+                let host = values(theta.clone().detach()).into();
+                super::super::fused::value_fn_gradient(&f.layout(), theta, host, z, t)
+            } else {
+                let tcol = Tensor::full([n, 1], t, &ad);
+                f.gradient(Tensor::cat(vec![z, tcol], 1))
+            }
+        };
+        let g1 = g(z.clone(), 0.2);
+        let z1 = z.clone() - g1.clone().narrow(1, 0, 4).mul_scalar(0.1);
+        let g2 = g(z1, 0.3);
+        let j = (g1.clone() * g1).sum() + g2.abs().sum();
+        let grads = j.backward();
+        let zb = values(z.grad(&grads).expect("z"));
+        let kb = values(f.k[1].val().grad(&grads).expect("K1"));
+        let wb = values(f.w.val().grad(&grads).expect("w"));
+        (values(j), zb, kb, wb)
+    };
+    let (j1, z1, k1, w1) = loss(true);
+    let (j2, z2, k2, w2) = loss(false);
+    assert_close(&j1, &j2, 1e-6, "J");
+    assert_close(&z1, &z2, 2e-5, "z̄");
+    assert_close(&k1, &k2, 2e-5, "K̄1");
+    assert_close(&w1, &w2, 2e-5, "w̄");
+}

@@ -1,0 +1,222 @@
+//! A fork-join over the cores for the host kernel, with workers that spin between jobs.
+//!
+//! The kernel's jobs are short (tens to hundreds of microseconds per RK4 stage) and arrive
+//! every few hundred microseconds, between the tensor operations of the rollout. A worker that
+//! goes to sleep between them takes longer to wake up on a virtual machine (measured: about
+//! 100 µs per call with rayon on the 2-core developer machine) than the job itself, and then
+//! two threads are no faster than one. So each worker here spins for up to [`SPIN`] after a job
+//! before it parks; during a training iteration it stays awake, and between runs it sleeps.
+//! Only one caller uses the workers at a time; a concurrent caller runs its tasks itself.
+
+use std::cell::UnsafeCell;
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Condvar, Mutex, OnceLock, TryLockError};
+use std::time::{Duration, Instant};
+
+/// How long a worker waits for the next job, spinning, before it parks.
+const SPIN: Duration = Duration::from_millis(2);
+/// At most this many threads (the caller and the workers).
+const MAX_THREADS: usize = 8;
+
+/// A task of a job: called with the task index.
+type Task<'a> = dyn Fn(usize) + Sync + 'a;
+
+/// One worker's mailbox.
+struct Slot {
+    /// Bumped by the caller for each new job.
+    posted: AtomicU64,
+    /// Set by the worker to the job's number when it has finished it.
+    finished: AtomicU64,
+    /// Whether the task panicked.
+    panicked: AtomicBool,
+    /// The current job and this worker's task index in it.
+    job: UnsafeCell<Option<(*const Task<'static>, usize)>>,
+    /// Where a parked worker waits.
+    lock: Mutex<()>,
+    wake: Condvar,
+}
+
+// SAFETY: `job` is written by the caller only while the worker is idle (before `posted` is
+// bumped, after `finished` caught up) and read by the worker only in between; the atomics
+// order those accesses. The task behind the pointer is `Sync`.
+unsafe impl Sync for Slot {}
+unsafe impl Send for Slot {}
+
+struct Pool {
+    slots: Vec<Arc<Slot>>,
+    /// Held by the one caller that uses the workers.
+    busy: Mutex<()>,
+}
+
+fn pool() -> &'static Pool {
+    static POOL: OnceLock<Pool> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let threads = std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(1)
+            .min(MAX_THREADS);
+        let slots = (1..threads)
+            .filter_map(|_| {
+                let slot = Arc::new(Slot {
+                    posted: AtomicU64::new(0),
+                    finished: AtomicU64::new(0),
+                    panicked: AtomicBool::new(false),
+                    job: UnsafeCell::new(None),
+                    lock: Mutex::new(()),
+                    wake: Condvar::new(),
+                });
+                let theirs = slot.clone();
+                std::thread::Builder::new()
+                    .name("neural-oc-kernel".into())
+                    .spawn(move || worker(&theirs))
+                    .ok()
+                    .map(|_| slot)
+            })
+            .collect();
+        Pool {
+            slots,
+            busy: Mutex::new(()),
+        }
+    })
+}
+
+fn worker(slot: &Slot) {
+    let mut seen = 0u64;
+    loop {
+        let since = Instant::now();
+        let mut spins = 0u32;
+        while slot.posted.load(Ordering::Acquire) == seen {
+            std::hint::spin_loop();
+            spins = spins.wrapping_add(1);
+            if spins % 1024 == 0 && since.elapsed() > SPIN {
+                let mut guard = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+                while slot.posted.load(Ordering::Acquire) == seen {
+                    guard = slot.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
+                }
+            }
+        }
+        seen = slot.posted.load(Ordering::Acquire);
+        // SAFETY: the caller wrote the job before bumping `posted` (Release, read above with
+        // Acquire) and keeps the task alive until `finished` reaches `seen`.
+        let job = unsafe { *slot.job.get() };
+        if let Some((task, index)) = job {
+            let task = unsafe { &*task };
+            if catch_unwind(AssertUnwindSafe(|| task(index))).is_err() {
+                slot.panicked.store(true, Ordering::Relaxed);
+            }
+        }
+        slot.finished.store(seen, Ordering::Release);
+    }
+}
+
+/// The number of threads [`run`] spreads tasks over.
+pub fn threads() -> usize {
+    pool().slots.len() + 1
+}
+
+/// Runs `task(0) … task(tasks − 1)`, on the workers and the calling thread together, and
+/// returns when all have finished. With more tasks than threads, or while another caller uses
+/// the workers, the calling thread runs the rest itself.
+///
+/// # Panics
+/// If a task panics (after all tasks have finished).
+pub fn run(tasks: usize, task: &(dyn Fn(usize) + Sync)) {
+    let pool = pool();
+    let guard = match pool.busy.try_lock() {
+        Ok(g) => Some(g),
+        Err(TryLockError::Poisoned(e)) => Some(e.into_inner()),
+        Err(TryLockError::WouldBlock) => None,
+    };
+    let helpers = if guard.is_some() {
+        pool.slots.len().min(tasks.saturating_sub(1))
+    } else {
+        0
+    };
+    // SAFETY: the `'static` is a lie the loop below makes true: every worker handed this task
+    // has finished with it before `run` returns.
+    let erased: *const Task<'static> = unsafe { std::mem::transmute(task as *const Task<'_>) };
+    let mut posted = Vec::with_capacity(helpers);
+    for (k, slot) in pool.slots.iter().take(helpers).enumerate() {
+        // SAFETY: the worker is idle (its `finished` equals `posted`), so nothing reads `job`.
+        unsafe { *slot.job.get() = Some((erased, k + 1)) };
+        let number = slot.posted.fetch_add(1, Ordering::AcqRel) + 1;
+        {
+            let _g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+            slot.wake.notify_one();
+        }
+        posted.push(number);
+    }
+    let mut panicked = None;
+    for index in (0..tasks.min(1)).chain(helpers + 1..tasks) {
+        if let Err(payload) = catch_unwind(AssertUnwindSafe(|| task(index))) {
+            panicked.get_or_insert(payload);
+        }
+    }
+    let mut worker_panicked = false;
+    for (slot, number) in pool.slots.iter().zip(posted) {
+        while slot.finished.load(Ordering::Acquire) != number {
+            std::hint::spin_loop();
+        }
+        // SAFETY: the worker has finished this job and waits for the next `posted`.
+        unsafe { *slot.job.get() = None };
+        worker_panicked |= slot.panicked.swap(false, Ordering::Relaxed);
+    }
+    drop(guard);
+    if let Some(payload) = panicked {
+        resume_unwind(payload);
+    }
+    assert!(
+        !worker_panicked,
+        "a kernel task panicked on a worker thread"
+    );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::sync::atomic::AtomicUsize;
+
+    #[test]
+    fn every_task_runs_once() {
+        for tasks in [0usize, 1, 2, 3, 17] {
+            let counts: Vec<AtomicUsize> = (0..tasks).map(|_| AtomicUsize::new(0)).collect();
+            for _ in 0..50 {
+                run(tasks, &|i| {
+                    counts[i].fetch_add(1, Ordering::Relaxed);
+                });
+            }
+            for (i, c) in counts.iter().enumerate() {
+                assert_eq!(c.load(Ordering::Relaxed), 50, "task {i} of {tasks}");
+            }
+        }
+    }
+
+    #[test]
+    fn concurrent_callers_and_panics() {
+        let handles: Vec<_> = (0..4)
+            .map(|_| {
+                std::thread::spawn(|| {
+                    let sum = AtomicUsize::new(0);
+                    for _ in 0..200 {
+                        run(3, &|i| {
+                            sum.fetch_add(i + 1, Ordering::Relaxed);
+                        });
+                    }
+                    sum.load(Ordering::Relaxed)
+                })
+            })
+            .collect();
+        for h in handles {
+            assert_eq!(h.join().expect("no panic"), 200 * 6);
+        }
+        let result = std::panic::catch_unwind(|| run(2, &|i| assert!(i != 1, "task 1 fails")));
+        assert!(result.is_err());
+        // The workers survive a panicking task.
+        let sum = AtomicUsize::new(0);
+        run(2, &|i| {
+            sum.fetch_add(i + 1, Ordering::Relaxed);
+        });
+        assert_eq!(sum.load(Ordering::Relaxed), 3);
+    }
+}
