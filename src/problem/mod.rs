@@ -11,6 +11,7 @@ mod lq;
 mod multipliers;
 pub mod registry;
 pub mod swarm;
+pub mod swarm_penalty;
 
 pub use corridor::Corridor;
 pub use geometry::{AxisBox, Geometry};

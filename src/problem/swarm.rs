@@ -4,13 +4,16 @@
 //! f = u, L = ½|u|² + α₂Q + α₃W. Q is a plateau of 999 plus two Gaussians inside the boxes
 //! (pushed out by r while training) and the indicator of the boxes in evaluation; W sums
 //! exp(−d_ij²/(2r²)) over the unordered pairs closer than 3.2r (training) or 2r (evaluation).
-//! Both are vectorised over the batch and the agents: Q works on `[n, 50, 3]` positions, W on
-//! the `[n, 50, 50]` matrix of squared pair distances.
+//! On the CPU devices both run as host kernels with their own backward pass
+//! ([`super::swarm_penalty`]); elsewhere as tensor formulas vectorised over the batch and the
+//! agents: Q on `[n, 50, 3]` positions, W on the `[n, 50, 50]` matrix of squared distances.
 
 use burn::tensor::{Bool, Tensor};
 use rand_chacha::ChaCha8Rng;
 
+use super::swarm_penalty::{Penalty, swarm_penalty};
 use super::{AxisBox, Geometry, Mode, Multipliers, Problem, half_square_norm, sample_around};
+use crate::host::supports_host_kernels;
 
 /// The number of agents.
 pub const AGENTS: usize = 50;
@@ -181,6 +184,23 @@ fn obstacle_gaussians(p: Tensor<3>) -> Tensor<3> {
     total.expect("two Gaussians")
 }
 
+/// Q(z) of a mode as tensor operations (the devices without the host kernel use it).
+///
+/// # Shapes
+/// - `z`: `[n, 150]`; returns `[n, 1]`
+pub fn obstacle_formula(z: Tensor<2>, mode: Mode) -> Tensor<2> {
+    let n = z.dims()[0];
+    let p = z.reshape([n, AGENTS, AGENT_DIM]);
+    let inside = inside_any(p.clone(), &Swarm::obstacle_boxes(mode)); // [n, agents, 1]
+    let q = match mode {
+        Mode::Train => obstacle_gaussians(p)
+            .add_scalar(PLATEAU)
+            .mask_fill(inside.bool_not(), 0.0),
+        Mode::Eval => inside.float(),
+    };
+    q.reshape([n, AGENTS]).sum_dim(1)
+}
+
 /// The squared distances |p_i − p_j|² between all agents of each sample.
 ///
 /// The value comes from the differences p_i − p_j (to f32 rounding of d² itself); the
@@ -278,23 +298,33 @@ impl Problem for Swarm {
     /// Q = Σ_i Q_i: in training 999 plus the two Gaussians inside the inflated boxes, in
     /// evaluation the indicator of the boxes.
     fn obstacle(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
-        let n = z.dims()[0];
-        let p = z.reshape([n, AGENTS, AGENT_DIM]);
-        let inside = inside_any(p.clone(), &Swarm::obstacle_boxes(mode)); // [n, agents, 1]
-        let q = match mode {
-            Mode::Train => obstacle_gaussians(p)
-                .add_scalar(PLATEAU)
-                .mask_fill(inside.bool_not(), 0.0),
-            Mode::Eval => inside.float(),
-        };
-        Some(q.reshape([n, AGENTS]).sum_dim(1))
+        let boxes = Swarm::obstacle_boxes(mode);
+        Some(if supports_host_kernels(&z.device()) {
+            let kind = match mode {
+                Mode::Train => Penalty::ObstacleTrain(boxes),
+                Mode::Eval => Penalty::ObstacleEval(boxes),
+            };
+            swarm_penalty(z, kind)
+        } else {
+            obstacle_formula(z, mode)
+        })
     }
 
     /// W = Σ_{i<j} exp(−d_ij²/(2r²)) over the pairs closer than the mode's cut-off.
     fn interaction(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
-        let n = z.dims()[0];
-        let p = z.reshape([n, AGENTS, AGENT_DIM]);
-        Some(pair_interaction(p, RADIUS, Swarm::interaction_cutoff(mode)))
+        let cutoff = Swarm::interaction_cutoff(mode);
+        Some(if supports_host_kernels(&z.device()) {
+            swarm_penalty(
+                z,
+                Penalty::Interaction {
+                    radius: RADIUS,
+                    cutoff,
+                },
+            )
+        } else {
+            let n = z.dims()[0];
+            pair_interaction(z.reshape([n, AGENTS, AGENT_DIM]), RADIUS, cutoff)
+        })
     }
 
     fn geometry(&self) -> Option<Geometry> {

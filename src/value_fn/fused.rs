@@ -9,20 +9,18 @@
 // burn-ndarray is deprecated upstream, but it is this crate's default device.
 #![allow(deprecated)]
 
-use std::future::Future;
-use std::pin::pin;
 use std::sync::Arc;
-use std::task::{Context, Poll, Waker};
 
 use burn::backend::autodiff::checkpoint::base::Checkpointer;
 use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, DispatchDevice, TensorMetadata, backend_extension};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::backend::{Autodiff, Backend, TensorMetadata, backend_extension};
+use burn::tensor::{Tensor, TensorData};
 
 use super::kernel::{self, Layout, Tape};
+use crate::host::host_values;
 
 /// The fused ∇ₛΦ on a backend.
 #[backend_extension(
@@ -61,30 +59,6 @@ impl ValueFnOps for burn::backend::NdArray {}
 
 #[cfg(feature = "flex")]
 impl ValueFnOps for burn::backend::Flex {}
-
-/// Waits for a future that a CPU backend has already resolved.
-fn ready<F: Future>(future: F) -> F::Output {
-    let mut future = pin!(future);
-    let mut cx = Context::from_waker(Waker::noop());
-    loop {
-        if let Poll::Ready(v) = future.as_mut().poll(&mut cx) {
-            return v;
-        }
-        std::thread::yield_now();
-    }
-}
-
-/// The values of a float tensor of a CPU backend, row-major.
-fn host_values<B: Backend>(tensor: FloatTensor<B>) -> Vec<f32> {
-    // x·1 (exact) is a fresh buffer that nothing else shares, which the ndarray backend hands
-    // over as it is; a shared one it would copy element by element through a generic iterator,
-    // several times slower than the whole kernel for small states.
-    let tensor = B::float_mul_scalar(tensor, 1.0.into());
-    ready(B::float_into_data(tensor))
-        .expect("a CPU backend reads its float tensors back")
-        .try_into_vec_as::<f32>()
-        .expect("a float tensor converts to f32")
-}
 
 /// What the reverse pass of the fused ∇ₛΦ needs.
 #[derive(Debug, Clone)]
@@ -152,18 +126,6 @@ impl<B: Backend + ValueFnOps, C: CheckpointStrategy> ValueFnOps for Autodiff<B, 
                 prep.finish(output(out))
             }
         }
-    }
-}
-
-/// Whether `device` (plain or autodiff) runs the fused ∇ₛΦ: the CPU devices do.
-pub fn supports_fused(device: &Device) -> bool {
-    let plain = device.clone().without_autodiff();
-    match plain.as_dispatch() {
-        #[cfg(feature = "ndarray")]
-        DispatchDevice::NdArray(_) => true,
-        #[cfg(feature = "flex")]
-        DispatchDevice::Flex(_) => true,
-        _ => false,
     }
 }
 

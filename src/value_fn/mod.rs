@@ -13,13 +13,12 @@ mod activation;
 mod fused;
 mod init;
 pub mod kernel;
-mod pool;
+pub(crate) mod pool;
 
 pub use activation::{sigma, sigma_prime};
-pub use fused::supports_fused;
 pub use init::ValueFnConfig;
 
-use std::sync::{Arc, OnceLock};
+use std::sync::Arc;
 
 use burn::module::{Module, Param};
 use burn::tensor::Tensor;
@@ -183,18 +182,9 @@ impl ValueFn {
     }
 }
 
-/// Whether the environment asks for the tensor formula of ∇Φ everywhere
-/// (`NEURAL_OC_TENSOR_GRADIENT=1`, for comparisons).
-fn tensor_gradient_forced() -> bool {
-    static FORCED: OnceLock<bool> = OnceLock::new();
-    *FORCED.get_or_init(|| {
-        std::env::var("NEURAL_OC_TENSOR_GRADIENT").is_ok_and(|v| !v.is_empty() && v != "0")
-    })
-}
-
 /// ∇ₛΦ(z, t) at many times for the same parameters, as a rollout needs it: on the CPU devices
 /// one fused operation per call on θ packed once (see [`kernel`]); elsewhere, or with
-/// `NEURAL_OC_TENSOR_GRADIENT=1`, the tensor formula [`ValueFn::gradient`].
+/// `NEURAL_OC_TENSOR_PATH=1`, the tensor formula [`ValueFn::gradient`].
 pub struct GradientAt<'a> {
     value_fn: &'a ValueFn,
     /// The packing, θ packed (the input gradients flow to) and a host copy of its values.
@@ -204,7 +194,7 @@ pub struct GradientAt<'a> {
 impl<'a> GradientAt<'a> {
     /// Prepares ∇Φ of `value_fn` for states on `device`.
     pub fn new(value_fn: &'a ValueFn, device: &burn::tensor::Device) -> Self {
-        let fused = (supports_fused(device) && !tensor_gradient_forced()).then(|| {
+        let fused = crate::host::supports_host_kernels(device).then(|| {
             let theta = value_fn.packed();
             let host: Arc<[f32]> = crate::tensor_io::values(theta.clone().detach()).into();
             (value_fn.layout(), theta, host)

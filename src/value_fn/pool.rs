@@ -52,10 +52,9 @@ struct Pool {
 fn pool() -> &'static Pool {
     static POOL: OnceLock<Pool> = OnceLock::new();
     POOL.get_or_init(|| {
-        let threads = std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(1)
-            .min(MAX_THREADS);
+        let threads = configured_threads()
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+            .clamp(1, MAX_THREADS);
         let slots = (1..threads)
             .filter_map(|_| {
                 let slot = Arc::new(Slot {
@@ -89,7 +88,7 @@ fn worker(slot: &Slot) {
         while slot.posted.load(Ordering::Acquire) == seen {
             std::hint::spin_loop();
             spins = spins.wrapping_add(1);
-            if spins % 1024 == 0 && since.elapsed() > SPIN {
+            if spins.is_multiple_of(1024) && since.elapsed() > SPIN {
                 let mut guard = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
                 while slot.posted.load(Ordering::Acquire) == seen {
                     guard = slot.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
@@ -108,6 +107,13 @@ fn worker(slot: &Slot) {
         }
         slot.finished.store(seen, Ordering::Release);
     }
+}
+
+/// `NEURAL_OC_THREADS`, when set to a positive number: the threads to use instead of one per
+/// core (for trainings side by side, which should not both spin on every core).
+fn configured_threads() -> Option<usize> {
+    let value = std::env::var("NEURAL_OC_THREADS").ok()?;
+    value.trim().parse().ok().filter(|&n: &usize| n > 0)
 }
 
 /// The number of threads [`run`] spreads tasks over.
