@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::problem::{PROBLEM_NAMES, ProblemSpec, registry};
+use crate::problem::{Multipliers, PROBLEM_NAMES, ProblemSpec, registry};
 use crate::value_fn::ValueFnConfig;
 
 /// The shipped corridor config, embedded so that `neural-oc train` works from any directory.
@@ -236,6 +236,18 @@ impl RunConfig {
             alpha: self.problem.alpha.unwrap_or_default(),
             beta: self.problem.beta.unwrap_or_default(),
             dim: self.problem.dim,
+        }
+    }
+
+    /// The multipliers in force at iteration `iteration` (1-based): the `[train.switch]` ones
+    /// from its iteration on, else those of `[problem]`.
+    pub fn multipliers_at(&self, iteration: usize) -> Multipliers {
+        match &self.train.switch {
+            Some(s) if iteration >= s.iter => Multipliers {
+                alpha: s.alpha,
+                beta: s.beta,
+            },
+            _ => self.problem_spec().multipliers(),
         }
     }
 

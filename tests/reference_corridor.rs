@@ -20,7 +20,7 @@ use neural_oc::interop::{
     imported_config, read_pth, read_safetensors, write_safetensors,
 };
 use neural_oc::problem::registry::canonical_name;
-use neural_oc::problem::{Multipliers, PROBLEM_NAMES, build_problem};
+use neural_oc::problem::{Multipliers, PROBLEM_NAMES};
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 use neural_oc::value_fn::ValueFnConfig;
@@ -75,7 +75,7 @@ fn assert_published(report: &serde_json::Value, what: &str) {
 
 /// Evaluates the best Φ of `run` from the problem's x₀ with n_t = 50, through the library.
 fn eval_library(run: &RunDir, device: &Device) -> EvalReport {
-    let problem = build_problem(&run.config.problem_spec()).expect("the run's problem");
+    let problem = run.problem().expect("the run's problem");
     let d = problem.state_dim();
     let value_fn = run.best_model(device).expect("the run's best model");
     let x0 = matrix(problem.initial_state().to_vec(), 1, d, device);

@@ -71,7 +71,7 @@ pub fn run(args: BaselineArgs) -> Result<()> {
     let (problem, run) = match (&args.config, &args.checkpoint) {
         (_, Some(dir)) => {
             let run = RunDir::open(dir)?;
-            (build_problem(&run.config.problem_spec())?, Some(run))
+            (run.problem()?, Some(run))
         }
         (Some(path), None) => {
             let config = RunConfig::from_file(path)?;

@@ -9,7 +9,6 @@ use crate::baseline::Baseline;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
 use crate::experiments::compare::{CompareOptions, CompareRow, compare, corridor_scenarios};
-use crate::problem::build_problem;
 use crate::train::RunDir;
 use crate::train::checkpoint::{create_dir, write_atomic};
 
@@ -51,7 +50,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
     }
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    let problem = build_problem(&run.config.problem_spec())?;
+    let problem = run.problem()?;
     let model = if args.last {
         run.last_model(&device)?
     } else {

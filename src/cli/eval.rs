@@ -6,7 +6,7 @@ use crate::error::{Error, Result};
 use crate::eval::{EvalReport, evaluate, parse_vector, read_states};
 use crate::experiments::certificate::{POINTS_PER_STEP, certify};
 use crate::experiments::shock::{Shock, shocked_rollout};
-use crate::problem::{Mode, build_problem};
+use crate::problem::Mode;
 use crate::tensor_io::{matrix, row};
 use crate::train::RunDir;
 
@@ -16,7 +16,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    let problem = build_problem(&run.config.problem_spec())?;
+    let problem = run.problem()?;
     let d = problem.state_dim();
     let model = if args.last {
         run.last_model(&device)?

@@ -13,7 +13,6 @@ use crate::plot::{
     Scene, Size, TrajectoryRecord, add_record, read_trajectories, rollout_scene,
     table_one_figures_sized,
 };
-use crate::problem::build_problem;
 use crate::train::RunDir;
 
 #[derive(Debug, Args)]
@@ -70,7 +69,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
     crate::plot::Format::of(&args.out)?;
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(checkpoint)?;
-    let problem = build_problem(&run.config.problem_spec())?;
+    let problem = run.problem()?;
     let d = problem.state_dim();
     let model = if args.last {
         run.last_model(&device)?

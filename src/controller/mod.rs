@@ -7,13 +7,27 @@
 //! whose dynamics are ż = u with optimal control u* = −p (the corridor, the swarm, the LQ
 //! oracle), so u = −∇ₓΦ and the closed loop is ż = −∇ₓΦ(z, t). Its numbers are pinned to the
 //! tensor path ([`crate::rollout::feedback_control`]) by the tests.
+//!
+//! ```
+//! use neural_oc::{controller::Controller, device::device_by_name};
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let device = device_by_name("ndarray")?;
+//! let mut ctl = Controller::from_checkpoint(std::path::Path::new("checkpoints/corridor"), &device)?;
+//! let (mut x, mut u) = (vec![-2.0, -2.0, 2.0, -2.0], vec![0.0; 4]);
+//! ctl.control(0.0, &x, &mut u); // u = −∇ₓΦ(x, 0)
+//! ctl.step(0.0, &mut x, 0.02); // one RK4 step of the closed loop, in place
+//! assert!(u.iter().chain(&x).all(|v| v.is_finite()));
+//! # Ok(())
+//! # }
+//! ```
 
 use std::path::Path;
 
 use burn::tensor::Device;
 
 use crate::error::{Error, Result};
-use crate::problem::{Problem, build_problem};
+use crate::problem::Problem;
 use crate::tensor_io::{matrix, values};
 use crate::train::RunDir;
 use crate::value_fn::ValueFn;
@@ -125,7 +139,7 @@ impl Controller {
     /// A controller for the best validated Φ of the run in `dir`, on its problem.
     pub fn from_checkpoint(dir: &Path, device: &Device) -> Result<Self> {
         let run = RunDir::open(dir)?;
-        let problem = build_problem(&run.config.problem_spec())?;
+        let problem = run.problem()?;
         let value_fn = run.best_model(device)?;
         Self::new(&value_fn, problem.as_ref())
     }

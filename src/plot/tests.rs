@@ -572,7 +572,7 @@ fn reference_corridor_figure() {
     };
     let run =
         crate::interop::import_run(&reference, &options, &dir.join("run"), &dev).expect("import");
-    let problem = crate::problem::build_problem(&run.config.problem_spec()).expect("problem");
+    let problem = run.problem().expect("problem");
     let model = run.best_model(&dev).expect("Φ");
     let mut scene = rollout_scene(
         &model,

@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
-use crate::problem::build_problem;
+use crate::problem::{Problem, build_problem};
 use crate::value_fn::ValueFn;
 
 /// The version of the run-directory layout.
@@ -175,6 +175,14 @@ impl RunDir {
     /// The path of file `name` in the current checkpoint folder.
     pub fn file(&self, name: &str) -> PathBuf {
         self.dir.join(&self.state.checkpoint).join(name)
+    }
+
+    /// The run's problem with the multipliers its model was last trained with (after a
+    /// `[train.switch]` the switched ones): what evaluating the run means.
+    pub fn problem(&self) -> Result<Box<dyn Problem>> {
+        let mut problem = build_problem(&self.config.problem_spec())?;
+        problem.set_multipliers(self.config.multipliers_at(self.state.iteration.max(1)));
+        Ok(problem)
     }
 
     /// An untrained Φ of the run's shape on `device`.

@@ -181,13 +181,7 @@ impl Trainer {
 
     /// The multipliers in force at iteration `iteration` (1-based).
     pub fn multipliers_at(&self, iteration: usize) -> Multipliers {
-        match &self.config.train.switch {
-            Some(s) if iteration >= s.iter => Multipliers {
-                alpha: s.alpha,
-                beta: s.beta,
-            },
-            _ => self.config.problem_spec().multipliers(),
-        }
+        self.config.multipliers_at(iteration)
     }
 
     /// Runs until the configured number of iterations, reporting to `observers`.
