@@ -4,7 +4,6 @@
 use neural_oc::config::RunConfig;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
-use neural_oc::problem::build_problem;
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 
@@ -17,7 +16,7 @@ fn the_shipped_corridor_model_reproduces_table_one() {
         RunConfig::from_file("configs/corridor.toml".as_ref()).unwrap()
     );
     assert_eq!(run.state.iteration, run.config.train.iters);
-    let problem = build_problem(&run.config.problem_spec()).unwrap();
+    let problem = run.problem().unwrap();
     let x0 = matrix(problem.initial_state().to_vec(), 1, 4, &device);
     let report = evaluate(
         &run.best_model(&device).unwrap(),
@@ -34,4 +33,30 @@ fn the_shipped_corridor_model_reproduces_table_one() {
         "below the baseline's optimum: l+G = {}",
         report.l_plus_g
     );
+}
+
+#[test]
+fn the_shipped_swarm_model_flies_without_collisions() {
+    let device = device_by_name("ndarray").unwrap();
+    let run = RunDir::open(std::path::Path::new("checkpoints/swarm50")).unwrap();
+    assert_eq!(
+        run.config,
+        RunConfig::from_file("configs/swarm50-cpu.toml".as_ref()).unwrap(),
+        "checkpoints/swarm50 was trained with configs/swarm50-cpu.toml"
+    );
+    assert_eq!(run.state.iteration, run.config.train.iters);
+    let problem = run.problem().unwrap();
+    let x0 = matrix(problem.initial_state().to_vec(), 1, 150, &device);
+    let report = evaluate(
+        &run.best_model(&device).unwrap(),
+        problem.as_ref(),
+        x0,
+        80,
+        0.0,
+    );
+    // Exactly 0: no agent inside a box and no pair closer than 2r at any evaluated time.
+    assert_eq!(report.q, 0.0, "∫Q");
+    assert_eq!(report.w, 0.0, "∫W");
+    // The authors' model: 1596.9; the bar for our CPU recipe (README, "The swarm on a CPU"): 1760.
+    assert!(report.l_plus_g <= 1760.0, "l+G = {}", report.l_plus_g);
 }
