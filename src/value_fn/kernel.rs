@@ -786,7 +786,7 @@ pub fn gradient(
         forward_chunk(layout, &theta, zc, t, &mut o)
     });
     drop(outs);
-    let tape = record.then(|| Tape {
+    let tape = record.then_some(Tape {
         layout: *layout,
         theta,
         chunks,
