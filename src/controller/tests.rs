@@ -4,7 +4,6 @@
 
 use super::*;
 
-use burn::module::Param;
 use burn::tensor::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -12,24 +11,11 @@ use rand_chacha::ChaCha8Rng;
 use crate::interop::read_safetensors;
 use crate::problem::{Corridor, LinearQuadratic, Mode, Multipliers};
 use crate::rollout::{RolloutOptions, feedback_control, rollout};
-use crate::value_fn::ValueFnConfig;
+use crate::value_fn::{ValueFnConfig, perturbed};
 
 fn device() -> Device {
     #[allow(deprecated)]
     Device::ndarray()
-}
-
-/// A reference-initialised Φ with w, b, c moved off (1, 0, 0).
-fn perturbed(cfg: ValueFnConfig, seed: u64, device: &Device) -> ValueFn {
-    let mut f = cfg.init(seed, device);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed + 5);
-    let mut u =
-        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.5)).collect() };
-    let d1 = cfg.d + 1;
-    f.w = Param::from_tensor(matrix(u(cfg.m), 1, cfg.m, device));
-    f.b = Param::from_tensor(matrix(u(d1), 1, d1, device));
-    f.c = Param::from_tensor(matrix(u(1), 1, 1, device));
-    f
 }
 
 /// `n` states around `center` (spread `spread`) and times in [0, 1].

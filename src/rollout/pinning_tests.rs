@@ -9,9 +9,8 @@
 //!   SPEC §1–§3 and §5.1 with one tensor operation per formula term (Φ, ∇Φ, the corridor's Q
 //!   and W, RK4), on the corridor and on an LQ problem with a deeper ResNet.
 
-use burn::module::Param;
 use burn::tensor::{Device, Tensor};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
 use super::*;
@@ -19,7 +18,7 @@ use crate::config::RunConfig;
 use crate::problem::{Corridor, LinearQuadratic, Mode, Problem};
 use crate::tensor_io::{matrix, values};
 use crate::train::Trainer;
-use crate::value_fn::{ValueFn, ValueFnConfig, sigma};
+use crate::value_fn::{ValueFn, ValueFnConfig, perturbed, sigma};
 
 fn device() -> Device {
     #[allow(deprecated)]
@@ -211,20 +210,6 @@ mod plain {
 // ---------------------------------------------------------------------------------------------
 // The library against the plain implementation.
 // ---------------------------------------------------------------------------------------------
-
-/// A reference-initialised Φ with w, b, c moved off (1, 0, 0) so that every parameter matters.
-fn perturbed(cfg: ValueFnConfig, seed: u64, device: &Device) -> ValueFn {
-    let mut f = cfg.init(seed, device);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed + 1000);
-    let mut u = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
-        (0..len).map(|_| rng.random_range(lo..hi)).collect()
-    };
-    let d1 = cfg.d + 1;
-    f.w = Param::from_tensor(matrix(u(cfg.m, 0.5, 1.5), 1, cfg.m, device));
-    f.b = Param::from_tensor(matrix(u(d1, -0.5, 0.5), 1, d1, device));
-    f.c = Param::from_tensor(matrix(u(1, -0.5, 0.5), 1, 1, device));
-    f
-}
 
 /// Every parameter tensor of Φ, flattened, in a fixed order.
 fn params(f: &ValueFn) -> Vec<(String, Tensor<2>)> {

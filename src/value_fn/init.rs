@@ -60,3 +60,20 @@ impl ValueFnConfig {
         }
     }
 }
+
+/// For tests: the reference initialisation drawn from `seed`, then w, b, c moved away from
+/// (1, 0, 0), so that a gradient which dropped b, treated w as all ones or c as zero would be
+/// caught, and every parameter matters.
+#[cfg(test)]
+pub(crate) fn perturbed(cfg: ValueFnConfig, seed: u64, device: &Device) -> ValueFn {
+    let mut f = cfg.init(seed, device);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_mul(7919).wrapping_add(17));
+    let mut uniform = |len: usize, lo: f32, hi: f32| -> Vec<f32> {
+        (0..len).map(|_| rng.random_range(lo..hi)).collect()
+    };
+    let d1 = cfg.d + 1;
+    f.w = Param::from_tensor(matrix(uniform(cfg.m, -1.5, 1.5), 1, cfg.m, device));
+    f.b = Param::from_tensor(matrix(uniform(d1, -1.0, 1.0), 1, d1, device));
+    f.c = Param::from_tensor(matrix(uniform(1, -1.0, 1.0), 1, 1, device));
+    f
+}

@@ -4,13 +4,12 @@
 
 use super::*;
 
-use burn::module::Param;
 use burn::tensor::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::tensor_io::{matrix, values};
-use crate::value_fn::{ValueFn, ValueFnConfig};
+use crate::value_fn::{ValueFnConfig, perturbed};
 
 fn device() -> Device {
     #[allow(deprecated)]
@@ -50,19 +49,6 @@ fn tanh_and_sigma_match_f64_to_a_few_ulp() {
             "tanh({x}) sign"
         );
     }
-}
-
-/// A reference-initialised Φ with w, b, c moved off (1, 0, 0).
-fn perturbed(cfg: ValueFnConfig, seed: u64, device: &Device) -> ValueFn {
-    let mut f = cfg.init(seed, device);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed + 99);
-    let mut u =
-        |len: usize| -> Vec<f32> { (0..len).map(|_| rng.random_range(-1.0..1.5)).collect() };
-    let d1 = cfg.d + 1;
-    f.w = Param::from_tensor(matrix(u(cfg.m), 1, cfg.m, device));
-    f.b = Param::from_tensor(matrix(u(d1), 1, d1, device));
-    f.c = Param::from_tensor(matrix(u(1), 1, 1, device));
-    f
 }
 
 fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {

@@ -17,6 +17,8 @@ pub(crate) mod pool;
 
 pub use activation::{sigma, sigma_prime};
 pub use init::ValueFnConfig;
+#[cfg(test)]
+pub(crate) use init::perturbed;
 
 use std::sync::Arc;
 
