@@ -348,6 +348,39 @@ fn row_views(x: &[f32], m: usize, rows: usize) -> impl Iterator<Item = &[f32]> {
     (0..rows).map(move |r| if one { x } else { &x[r * m..(r + 1) * m] })
 }
 
+/// The reverse pass through one product T ⊙ Z of the gradient layer, row by row over
+/// `[rows, m]` buffers: Ū = Ȳ ⊙ Z ⊙ (1 − T²) into `u_bar`, and Ȳ ⊙ T into `z_bar` (added to it
+/// when `accumulate`). `z` may be one row (Z_L = w), used for every row. Inlined, so that it
+/// is compiled with the target features of the chunk function that calls it.
+#[inline(always)]
+fn tanh_backward(
+    z_bar: &mut [f32],
+    u_bar: &mut [f32],
+    y_bar: &[f32],
+    t: &[f32],
+    z: &[f32],
+    m: usize,
+    accumulate: bool,
+) {
+    let rows = y_bar.len() / m;
+    let rows_iter = z_bar
+        .chunks_exact_mut(m)
+        .zip(u_bar.chunks_exact_mut(m))
+        .zip(y_bar.chunks_exact(m).zip(t.chunks_exact(m)))
+        .zip(row_views(z, m, rows));
+    for (((zb_row, u_row), (yb_row, t_row)), z_row) in rows_iter {
+        let cols = zb_row
+            .iter_mut()
+            .zip(u_row.iter_mut())
+            .zip(yb_row.iter().zip(t_row))
+            .zip(z_row);
+        for (((zb, ub), (yb, tv)), zv) in cols {
+            *ub = yb * zv * (1.0 - tv * tv);
+            *zb = if accumulate { *zb + yb * tv } else { yb * tv };
+        }
+    }
+}
+
 /// Z_i as a slice usable against `[rows, m]` buffers: Z_L = w is one row.
 fn z_at<'a>(zs: &'a [Vec<f32>], w: &'a [f32], i: usize) -> &'a [f32] {
     if i < zs.len() { &zs[i] } else { w }
@@ -638,27 +671,10 @@ fn backward_chunk_body(
     );
     let mut u_bar: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
     let mut z_bar_cur = vec![0.0f32; rows * m];
-    {
-        let mut u0 = vec![0.0f32; rows * m];
-        let z0 = z_at(&tape.zs, w, 0);
-        let rows_iter = z_bar_cur
-            .chunks_exact_mut(m)
-            .zip(u0.chunks_exact_mut(m))
-            .zip(v_bar.chunks_exact(m).zip(tape.tanh[0].chunks_exact(m)))
-            .zip(row_views(z0, m, rows));
-        for (((zb_row, u_row), (vb_row, t_row)), z_row) in rows_iter {
-            let cols = zb_row
-                .iter_mut()
-                .zip(u_row.iter_mut())
-                .zip(vb_row.iter().zip(t_row))
-                .zip(z_row);
-            for (((zb, ub), (vb, tv)), zv) in cols {
-                *zb = vb * tv;
-                *ub = vb * zv * (1.0 - tv * tv);
-            }
-        }
-        u_bar.push(u0);
-    }
+    let mut u0 = vec![0.0f32; rows * m];
+    let z0 = z_at(&tape.zs, w, 0);
+    tanh_backward(&mut z_bar_cur, &mut u0, &v_bar, &tape.tanh[0], z0, m, false);
+    u_bar.push(u0);
 
     // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L.
     let mut y_bar = v_bar; // reuse as scratch
@@ -681,22 +697,7 @@ fn backward_chunk_body(
             &mut y_bar,
         );
         let mut ui = vec![0.0f32; rows * m];
-        let rows_iter = z_bar_cur
-            .chunks_exact_mut(m)
-            .zip(ui.chunks_exact_mut(m))
-            .zip(y_bar.chunks_exact(m).zip(ti.chunks_exact(m)))
-            .zip(row_views(zi, m, rows));
-        for (((zb_row, u_row), (yb_row, t_row)), z_row) in rows_iter {
-            let cols = zb_row
-                .iter_mut()
-                .zip(u_row.iter_mut())
-                .zip(yb_row.iter().zip(t_row))
-                .zip(z_row);
-            for (((zb, ub), (yb, tv)), zv) in cols {
-                *ub = yb * zv * (1.0 - tv * tv);
-                *zb += yb * tv;
-            }
-        }
+        tanh_backward(&mut z_bar_cur, &mut ui, &y_bar, ti, zi, m, true);
         u_bar.push(ui);
     }
     add_column_sums(&mut theta_bar[lay.w()], &z_bar_cur);
