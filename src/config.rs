@@ -1,4 +1,5 @@
 //! Run configurations: the TOML files in `configs/` (`[problem]`, `[model]`, `[train]`).
+//! `[problem]` is described in [`crate::problem::scenario`].
 //!
 //! User-written TOML is read with `deny_unknown_fields`, so a misspelt key is an error that names
 //! the file, the key and the allowed keys; values are then range-checked. The resolved config
@@ -9,7 +10,8 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
-use crate::problem::{Multipliers, PROBLEM_NAMES, ProblemSpec, registry};
+pub use crate::problem::ProblemSection;
+use crate::problem::{Multipliers, ProblemSpec};
 use crate::value_fn::ValueFnConfig;
 
 /// The shipped corridor config, embedded so that `neural-oc train` works from any directory.
@@ -24,20 +26,6 @@ pub struct RunConfig {
     pub problem: ProblemSection,
     pub model: ModelSection,
     pub train: TrainSection,
-}
-
-/// `[problem]`: which problem, and its multipliers (the problem's defaults when left out).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ProblemSection {
-    pub name: String,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub alpha: Option<[f32; 3]>,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub beta: Option<[f32; 3]>,
-    /// State dimension, for problems whose dimension is free (`lq`).
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub dim: Option<usize>,
 }
 
 /// `[model]`: the shape of Φ.
@@ -150,20 +138,9 @@ impl RunConfig {
             key: key.to_string(),
             message,
         };
-        let canonical = registry::canonical_name(&self.problem.name).ok_or_else(|| {
-            key_error(
-                "problem.name",
-                format!(
-                    "unknown problem `{}`; allowed: {}",
-                    self.problem.name,
-                    PROBLEM_NAMES.join(", ")
-                ),
-            )
-        })?;
-        self.problem.name = canonical.to_string();
-        let defaults = registry::default_multipliers(canonical)?;
-        self.problem.alpha.get_or_insert(defaults.alpha);
-        self.problem.beta.get_or_insert(defaults.beta);
+        self.problem
+            .resolve()
+            .map_err(|(key, message)| key_error(&format!("problem.{key}"), message))?;
 
         let t = &self.train;
         let positive = [
@@ -204,9 +181,6 @@ impl RunConfig {
                 format!("must be ≥ 0, got {}", t.weight_decay),
             ));
         }
-        if self.problem.name == "lq" && self.problem.dim == Some(0) {
-            return Err(key_error("problem.dim", "must be ≥ 1, got 0".into()));
-        }
         let check_multipliers = |key: &str, v: [f32; 3]| {
             if v.iter().all(|x| x.is_finite() && *x >= 0.0) {
                 Ok(())
@@ -217,8 +191,6 @@ impl RunConfig {
                 ))
             }
         };
-        check_multipliers("problem.alpha", self.problem.alpha.unwrap_or_default())?;
-        check_multipliers("problem.beta", self.problem.beta.unwrap_or_default())?;
         if let Some(s) = &t.switch {
             check_multipliers("train.switch.alpha", s.alpha)?;
             check_multipliers("train.switch.beta", s.beta)?;
@@ -229,14 +201,9 @@ impl RunConfig {
         Ok(())
     }
 
-    /// The problem spec (multipliers resolved).
+    /// The problem spec (every key resolved).
     pub fn problem_spec(&self) -> ProblemSpec {
-        ProblemSpec {
-            name: self.problem.name.clone(),
-            alpha: self.problem.alpha.unwrap_or_default(),
-            beta: self.problem.beta.unwrap_or_default(),
-            dim: self.problem.dim,
-        }
+        self.problem.clone()
     }
 
     /// The multipliers in force at iteration `iteration` (1-based): the `[train.switch]` ones
@@ -247,7 +214,7 @@ impl RunConfig {
                 alpha: s.alpha,
                 beta: s.beta,
             },
-            _ => self.problem_spec().multipliers(),
+            _ => self.problem.multipliers(),
         }
     }
 

@@ -19,8 +19,8 @@ use neural_oc::interop::{
     ImportOptions, ReferenceModel, ReferenceTensor, SETTING_KEYS, export_run, import_run,
     imported_config, read_pth, read_safetensors, write_safetensors,
 };
-use neural_oc::problem::registry::canonical_name;
-use neural_oc::problem::{Multipliers, PROBLEM_NAMES};
+use neural_oc::problem::scenario::canonical_name;
+use neural_oc::problem::{Multipliers, problem_names};
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 use neural_oc::value_fn::ValueFnConfig;
@@ -410,7 +410,7 @@ fn a_problem_not_implemented_lists_the_implemented_ones() {
     );
     assert!(err.contains("unknown problem `no_such_problem`"), "{err}");
     assert!(
-        err.contains(&format!("implemented: {}", PROBLEM_NAMES.join(", "))),
+        err.contains(&format!("implemented: {}", problem_names().join(", "))),
         "{err}"
     );
     // A real reference model whose problem is not implemented yet, from the command line.
@@ -434,7 +434,7 @@ fn a_problem_not_implemented_lists_the_implemented_ones() {
     ]);
     assert!(err.contains(&format!("unknown problem `{name}`")), "{err}");
     assert!(
-        err.contains(&format!("implemented: {}", PROBLEM_NAMES.join(", "))),
+        err.contains(&format!("implemented: {}", problem_names().join(", "))),
         "{err}"
     );
     assert!(!dir.join("run").exists(), "nothing is written");

@@ -6,7 +6,7 @@
 use burn::tensor::{Device, Tensor};
 use neural_oc::device::device_by_name;
 use neural_oc::experiments::shock::{Shock, shocked_rollout};
-use neural_oc::problem::{Corridor, Mode, Problem};
+use neural_oc::problem::{Mode, named_problem};
 use neural_oc::rollout::{RolloutOptions, rollout};
 use neural_oc::tensor_io::{matrix, row, values};
 use neural_oc::value_fn::{ValueFn, ValueFnConfig};
@@ -44,7 +44,7 @@ fn max_diff(a: Tensor<2>, b: Tensor<2>) -> f32 {
 
 #[test]
 fn the_legs_are_plain_rollouts() {
-    let (phi, problem) = (network(), Corridor::default());
+    let (phi, problem) = (network(), named_problem("corridor").expect("corridor"));
     let nt = 50;
     let shock = Shock {
         time: 0.1,
@@ -54,7 +54,7 @@ fn the_legs_are_plain_rollouts() {
     assert_eq!(shock.steps_after(nt), 46);
     let legs = shocked_rollout(
         &phi,
-        &problem,
+        problem.as_ref(),
         initial_states(),
         nt,
         &shock,
@@ -65,7 +65,7 @@ fn the_legs_are_plain_rollouts() {
     // First leg: the n_t = 50 rollout over [0, 1], its first five steps.
     let plain = rollout(
         &phi,
-        &problem,
+        problem.as_ref(),
         initial_states(),
         RolloutOptions::new(nt, Mode::Eval).recording(),
     );
@@ -83,7 +83,7 @@ fn the_legs_are_plain_rollouts() {
     let opts = RolloutOptions::new(46, Mode::Eval)
         .span(0.1, 1.0)
         .recording();
-    let again = rollout(&phi, &problem, start.clone(), opts);
+    let again = rollout(&phi, problem.as_ref(), start.clone(), opts);
     let after = legs.after.trajectory.as_ref().expect("recorded");
     assert_eq!(after.states.len(), 47);
     assert!(max_diff(after.states[0].clone(), start) < 1e-6);
@@ -95,7 +95,7 @@ fn the_legs_are_plain_rollouts() {
 
 #[test]
 fn a_zero_shock_splits_the_unshocked_rollout() {
-    let (phi, problem) = (network(), Corridor::default());
+    let (phi, problem) = (network(), named_problem("corridor").expect("corridor"));
     let nt = 50;
     let shock = Shock {
         time: 0.1,
@@ -103,7 +103,7 @@ fn a_zero_shock_splits_the_unshocked_rollout() {
     };
     let legs = shocked_rollout(
         &phi,
-        &problem,
+        problem.as_ref(),
         initial_states(),
         nt,
         &shock,
@@ -112,7 +112,7 @@ fn a_zero_shock_splits_the_unshocked_rollout() {
     );
     let plain = rollout(
         &phi,
-        &problem,
+        problem.as_ref(),
         initial_states(),
         RolloutOptions::new(nt, Mode::Eval),
     );
@@ -148,7 +148,7 @@ fn a_zero_shock_splits_the_unshocked_rollout() {
     assert_eq!(late.steps_before(nt), 6);
     let shifted = shocked_rollout(
         &phi,
-        &problem,
+        problem.as_ref(),
         initial_states(),
         nt,
         &late,

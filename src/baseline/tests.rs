@@ -3,7 +3,7 @@
 
 use super::*;
 use crate::device::device_by_name;
-use crate::problem::{Corridor, LinearQuadratic, Multipliers};
+use crate::problem::{ControlAffine, LinearQuadratic, MultiAgent, Multipliers};
 
 fn device() -> Device {
     device_by_name("ndarray").expect("ndarray is compiled in")
@@ -37,7 +37,7 @@ fn gradient_matches_central_differences_on_the_corridor() {
     // on, 0.7 < 2r = 1, and stays on: the controls move each agent by at most 5·0.2·0.3 = 0.3)
     // and 1 above the obstacle centres (Q ≈ 0.1, α₂Q ≈ 1000). The mask of W never switches,
     // so the objective is smooth along every difference.
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let x0 = [-0.35, 1.0, 0.35, 1.1];
     let discrete = DiscreteProblem::new(&problem, &x0, 0.0, 5, &device()).expect("valid");
     let u = wiggly(discrete.unknowns(), 0.3);
@@ -166,7 +166,7 @@ fn lq_discrete_optimum_matches_the_closed_form() {
 #[test]
 fn the_straight_line_reaches_the_target() {
     // With u = (y − x₀)/(1 − t₀) the Euler states end exactly at y, so G = 0.
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let x0 = [-1.0, -1.5, 1.5, -1.0];
     let discrete = DiscreteProblem::new(&problem, &x0, 0.4, 7, &device()).expect("valid");
     let costs = discrete
@@ -181,7 +181,7 @@ fn the_straight_line_reaches_the_target() {
 
 #[test]
 fn the_iteration_limit_is_a_status_not_an_error() {
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let discrete =
         DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 10, &device()).expect("ok");
     let report = Baseline::new()
@@ -194,7 +194,7 @@ fn the_iteration_limit_is_a_status_not_an_error() {
 
 #[test]
 fn non_finite_initial_controls_are_an_error() {
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let discrete =
         DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 3, &device()).expect("ok");
     let mut u = discrete.straight_line_controls();
@@ -205,7 +205,7 @@ fn non_finite_initial_controls_are_an_error() {
 
 #[test]
 fn bad_problem_settings_are_errors() {
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let dev = device();
     assert!(DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 0, &dev).is_err());
     assert!(DiscreteProblem::new(&problem, problem.initial_state(), 1.0, 5, &dev).is_err());
@@ -256,7 +256,7 @@ fn the_corridor_objective_uses_left_points_and_evaluation_mode() {
     // The agents start 1.05 apart, inside the training cut-off 2.2r = 1.1 but outside the
     // evaluation one 2r = 1, and then approach to 0.46: the first step tells the modes apart,
     // the others the left point from the right one.
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let x0 = [-0.5, 0.5, 0.55, 0.5];
     let (t0, nt) = (0.4, 6);
     let u = wiggly(4 * nt, 0.8);
@@ -285,7 +285,7 @@ fn the_corridor_objective_uses_left_points_and_evaluation_mode() {
 #[test]
 fn the_corridor_baseline_beats_the_papers_value_from_x0() {
     // Table I: the paper's baseline reaches 61.33 (n_t = 50, evaluation convention).
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let discrete =
         DiscreteProblem::new(&problem, problem.initial_state(), 0.0, 50, &device()).expect("ok");
     let report = Baseline::new().solve(&discrete, None).expect("finite");
@@ -314,17 +314,17 @@ fn the_corridor_baseline_beats_the_papers_value_from_x0() {
 
 /// The corridor, but claiming to depend on t: the baseline then takes L step by step.
 #[derive(Debug)]
-struct StepByStep(Corridor);
+struct StepByStep(MultiAgent);
 
 impl Problem for StepByStep {
     fn name(&self) -> &str {
         self.0.name()
     }
-    fn state_dim(&self) -> usize {
-        self.0.state_dim()
+    fn system(&self) -> &dyn ControlAffine {
+        self.0.system()
     }
-    fn control_dim(&self) -> usize {
-        self.0.control_dim()
+    fn is_autonomous(&self) -> bool {
+        false
     }
     fn initial_state(&self) -> &[f32] {
         self.0.initial_state()
@@ -341,15 +341,6 @@ impl Problem for StepByStep {
     fn set_multipliers(&mut self, multipliers: Multipliers) {
         self.0.set_multipliers(multipliers)
     }
-    fn dynamics(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        self.0.dynamics(t, z, u)
-    }
-    fn control_cost(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        self.0.control_cost(t, z, u)
-    }
-    fn feedback_control(&self, t: f32, z: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-        self.0.feedback_control(t, z, p)
-    }
     fn obstacle(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
         self.0.obstacle(z, mode)
     }
@@ -360,8 +351,8 @@ impl Problem for StepByStep {
 
 #[test]
 fn batched_and_step_by_step_running_costs_agree() {
-    let batched = Corridor::default();
-    let stepwise = StepByStep(Corridor::default());
+    let batched = crate::problem::tests::named("corridor");
+    let stepwise = StepByStep(crate::problem::tests::named("corridor"));
     assert!(batched.is_autonomous() && !stepwise.is_autonomous());
     let x0 = [-0.5, 0.5, 0.55, 0.5];
     let u = wiggly(4 * 6, 0.8);

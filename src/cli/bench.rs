@@ -18,8 +18,7 @@ use crate::config::RunConfig;
 use crate::controller::Controller;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::problem::registry::canonical_name;
-use crate::problem::{Corridor, Problem, build_problem};
+use crate::problem::{Problem, build_problem, named_problem};
 use crate::train::Trainer;
 use crate::value_fn::{ValueFn, ValueFnConfig};
 
@@ -107,10 +106,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
     for &workload in &workloads {
         let rows = match workload {
             "corridor-train" | "swarm-train" => {
-                if workload == "swarm-train" && canonical_name("swarm50").is_none() {
-                    eprintln!("swarm-train: skipped, problem `swarm50` is not in the registry");
-                    continue;
-                }
                 let mut rows = Vec::new();
                 for name in &devices {
                     rows.push(train_in_child(workload, name, args.repeats)?);
@@ -268,7 +263,7 @@ fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
             RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec();
         (build_problem(&spec)?, 512)
     } else {
-        (Box::new(Corridor::default()), 32)
+        (named_problem("corridor")?, 32)
     };
     let value_fn: ValueFn = ValueFnConfig {
         d: problem.state_dim(),

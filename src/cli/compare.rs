@@ -8,13 +8,13 @@ use serde::Serialize;
 use crate::baseline::Baseline;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::experiments::compare::{CompareOptions, CompareRow, compare, corridor_scenarios};
+use crate::experiments::compare::{CompareOptions, CompareRow, compare, table_scenarios};
 use crate::train::RunDir;
 use crate::train::checkpoint::{create_dir, write_atomic};
 
 #[derive(Debug, Args)]
 pub struct CompareArgs {
-    /// A corridor run directory (from `train` or `import`).
+    /// A run directory (from `train` or `import`).
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// RK4 steps of the network on [0, 1] (and Euler steps of the baseline from x₀).
@@ -61,7 +61,12 @@ pub fn run(args: CompareArgs) -> Result<()> {
         baseline: Baseline::new(),
         warm_start: args.warm_start,
     };
-    let comparison = compare(&model, problem.as_ref(), &corridor_scenarios(), &options)?;
+    let comparison = compare(
+        &model,
+        problem.as_ref(),
+        &table_scenarios(problem.as_ref()),
+        &options,
+    )?;
     let results = Results {
         problem: &comparison.problem,
         nt: comparison.nt,

@@ -3,10 +3,10 @@
 //!
 //! Built once from a trained Φ and its problem (or from a run directory), the controller copies
 //! the weights into one flat vector and evaluates the gradient layer of SPEC §1 with plain `f32`
-//! loops over preallocated buffers: no tensor, no allocation per call. It covers the problems
-//! whose dynamics are ż = u with optimal control u* = −p (the corridor, the swarm, the LQ
-//! oracle), so u = −∇ₓΦ and the closed loop is ż = −∇ₓΦ(z, t). Its numbers are pinned to the
-//! tensor path ([`crate::rollout::feedback_control`]) by the tests.
+//! loops over preallocated buffers: no tensor, no allocation per call. It serves every
+//! control-affine problem: u = −R⁻¹B(t, x)ᵀ∇ₓΦ and the closed loop ż = a + Bu come from the
+//! system's host form ([`crate::problem::dynamics`]); for the ż = u problems that is u = −∇ₓΦ.
+//! Its numbers are pinned to the tensor path ([`crate::rollout::feedback_control`]) by the tests.
 //!
 //! ```
 //! use neural_oc::{controller::Controller, device::device_by_name};
@@ -23,12 +23,14 @@
 //! ```
 
 use std::path::Path;
+use std::sync::Arc;
 
 use burn::tensor::Device;
 
 use crate::error::{Error, Result};
-use crate::problem::Problem;
-use crate::tensor_io::{matrix, values};
+use crate::problem::dynamics::HostClosedLoop;
+use crate::problem::{ControlAffine, Problem};
+use crate::tensor_io::values;
 use crate::train::RunDir;
 use crate::value_fn::ValueFn;
 use crate::value_fn::kernel::{Layout, tanh, tanh_sigma};
@@ -36,6 +38,9 @@ use crate::value_fn::kernel::{Layout, tanh, tanh_sigma};
 /// Feedback control and closed-loop RK4 steps of one state, from a trained Φ.
 #[derive(Debug, Clone)]
 pub struct Controller {
+    /// The problem's control-affine system (u* and f come from it).
+    system: Arc<dyn ControlAffine>,
+    closed_loop: HostClosedLoop,
     layout: Layout,
     /// θ packed as [`Layout`] orders it.
     theta: Vec<f32>,
@@ -59,10 +64,12 @@ struct Workspace {
     /// The RK4 stage velocities k₁ … k₄ and the stage state, each `[d]`.
     k: [Vec<f32>; 4],
     stage: Vec<f32>,
+    /// The control at a stage, `[control_dim]`.
+    u: Vec<f32>,
 }
 
 impl Workspace {
-    fn new(lay: &Layout) -> Self {
+    fn new(lay: &Layout, control_dim: usize) -> Self {
         let (d, d1, m) = (lay.d, lay.d1(), lay.m);
         Workspace {
             s: vec![0.0; d1],
@@ -73,42 +80,15 @@ impl Workspace {
             grad: vec![0.0; d1],
             k: std::array::from_fn(|_| vec![0.0; d]),
             stage: vec![0.0; d],
+            u: vec![0.0; control_dim],
         }
     }
-}
-
-/// How many random probes check that a problem has ż = u and u* = −p.
-const PROBES: usize = 8;
-
-/// Whether `problem` has f(t, z, u) = u and u*(t, z, p) = −p, checked on random points: the
-/// trait exposes the dynamics and the optimal control only as tensor functions, so the
-/// controller asks them rather than trusting a name.
-fn has_unit_dynamics(problem: &dyn Problem, device: &Device) -> bool {
-    let d = problem.state_dim();
-    if problem.control_dim() != d {
-        return false;
-    }
-    let probe = |seed: usize, scale: f32| -> Vec<f32> {
-        (0..PROBES * d)
-            .map(|i| scale * (((i * 7919 + seed * 104_729) % 2003) as f32 / 1001.5 - 1.0))
-            .collect()
-    };
-    let (z, p) = (probe(1, 3.0), probe(2, 50.0));
-    let zt = matrix(z, PROBES, d, device);
-    let pt = matrix(p.clone(), PROBES, d, device);
-    [0.0f32, 0.37, 1.0].iter().all(|&t| {
-        let u = problem.feedback_control(t, zt.clone(), pt.clone());
-        let f = problem.dynamics(t, zt.clone(), u.clone());
-        let (u, f) = (values(u), values(f));
-        u.iter().zip(&p).all(|(a, b)| *a == -*b) && f.iter().zip(&u).all(|(a, b)| a == b)
-    })
 }
 
 impl Controller {
     /// A controller for `value_fn` on `problem`.
     ///
     /// # Errors
-    /// [`Error::Invalid`] when the problem is not of the form ż = u with u* = −p, and
     /// [`Error::Dimension`] when Φ's state dimension is not the problem's.
     pub fn new(value_fn: &ValueFn, problem: &dyn Problem) -> Result<Self> {
         let d = problem.state_dim();
@@ -119,18 +99,13 @@ impl Controller {
                 found: value_fn.d,
             });
         }
-        let device = value_fn.w.val().device().without_autodiff();
-        if !has_unit_dynamics(problem, &device) {
-            return Err(Error::Invalid(format!(
-                "the real-time controller covers problems with ż = u and u* = −∇ₓΦ; \
-                 problem `{}` is not one",
-                problem.name()
-            )));
-        }
         let layout = value_fn.layout();
         let theta = values(value_fn.packed().detach());
+        let system: Arc<dyn ControlAffine> = Arc::from(problem.system().clone_box());
         Ok(Controller {
-            work: Workspace::new(&layout),
+            work: Workspace::new(&layout, system.control_dim()),
+            closed_loop: HostClosedLoop::new(system.as_ref()),
+            system,
             layout,
             theta,
         })
@@ -144,9 +119,14 @@ impl Controller {
         Self::new(&value_fn, problem.as_ref())
     }
 
-    /// The state dimension d (also the control dimension).
+    /// The state dimension d.
     pub fn state_dim(&self) -> usize {
         self.layout.d
+    }
+
+    /// The control dimension.
+    pub fn control_dim(&self) -> usize {
+        self.system.control_dim()
     }
 
     /// ∇ₛΦ(x, t) into `grad` `[d+1]` (∇ₓΦ then ∂ₜΦ).
@@ -158,20 +138,25 @@ impl Controller {
         grad.copy_from_slice(&self.work.grad);
     }
 
-    /// The feedback control u = −∇ₓΦ(x, t) into `u` `[d]`.
+    /// The feedback control u = u*(t, x, ∇ₓΦ(x, t)) = −R⁻¹B(t, x)ᵀ∇ₓΦ into `u` (control
+    /// dimension).
     ///
     /// # Panics
-    /// If `x.len()` or `u.len()` is not d.
+    /// If `x.len()` is not d or `u.len()` is not the control dimension.
     pub fn control(&mut self, t: f32, x: &[f32], u: &mut [f32]) {
         self.eval_gradient(t, x);
-        assert_eq!(u.len(), self.layout.d, "control: u must have d entries");
-        for (ui, g) in u.iter_mut().zip(&self.work.grad) {
-            *ui = -g;
-        }
+        assert_eq!(
+            u.len(),
+            self.control_dim(),
+            "control: u must have control_dim entries"
+        );
+        let d = self.layout.d;
+        self.closed_loop
+            .control(self.system.as_ref(), t, x, &self.work.grad[..d], u);
     }
 
-    /// One classical RK4 step of the closed loop ż = u(t, z) = −∇ₓΦ(z, t) from (t, x) to
-    /// t + dt, in place.
+    /// One classical RK4 step of the closed loop ż = f(t, z, u*(t, z, ∇ₓΦ(z, t))) from (t, x)
+    /// to t + dt, in place.
     ///
     /// # Panics
     /// If `x.len()` is not d.
@@ -191,11 +176,12 @@ impl Controller {
                     *s = xi + stage_weights[j - 1] * k;
                 }
             }
-            self.eval_gradient(stage_times[j], &stage);
+            let ts = stage_times[j];
+            let mut u = std::mem::take(&mut self.work.u);
+            self.control(ts, &stage, &mut u);
+            HostClosedLoop::velocity(self.system.as_ref(), ts, &stage, &u, &mut self.work.k[j]);
+            self.work.u = u;
             self.work.stage = stage;
-            for (k, g) in self.work.k[j].iter_mut().zip(&self.work.grad) {
-                *k = -g;
-            }
         }
         let sixth = dt / 6.0;
         let [k1, k2, k3, k4] = &self.work.k;

@@ -9,8 +9,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::interop::read_safetensors;
-use crate::problem::{Corridor, LinearQuadratic, Mode, Multipliers};
+use crate::problem::{ControlAffine, LinearQuadratic, Mode, Multipliers};
 use crate::rollout::{RolloutOptions, feedback_control, rollout};
+use crate::tensor_io::matrix;
 use crate::value_fn::{ValueFnConfig, perturbed};
 
 fn device() -> Device {
@@ -48,9 +49,9 @@ fn assert_close(got: &[f32], want: &[f32], rel: f32, what: &str) {
 fn check_control(value_fn: &ValueFn, problem: &dyn Problem, spread: f32, what: &str) {
     let device = device();
     let d = problem.state_dim();
-    let mut ctl = Controller::new(value_fn, problem).expect("an f = u problem");
+    let mut ctl = Controller::new(value_fn, problem).expect("a control-affine problem");
     let (xs, ts) = states(problem.initial_state(), spread, 12, 3);
-    let mut u = vec![0.0; d];
+    let mut u = vec![0.0; problem.control_dim()];
     let mut grad = vec![0.0; d + 1];
     for (x, &t) in xs.iter().zip(&ts) {
         ctl.control(t, x, &mut u);
@@ -74,7 +75,12 @@ fn corridor_control_matches_tensor_path() {
         n_th: 2,
     };
     let f = perturbed(cfg, 1, &device());
-    check_control(&f, &Corridor::default(), 2.0, "corridor");
+    check_control(
+        &f,
+        &crate::problem::tests::named("corridor"),
+        2.0,
+        "corridor",
+    );
 }
 
 #[test]
@@ -111,7 +117,7 @@ fn controller_rollout_matches_tensor_rollout() {
         n_th: 2,
     };
     let f = perturbed(cfg, 4, &device);
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let mut ctl = Controller::new(&f, &problem).expect("corridor");
     let (xs, _) = states(problem.initial_state(), 1.0, 5, 9);
     for (t0, nt) in [(0.0f32, 50usize), (0.1, 46)] {
@@ -142,7 +148,7 @@ fn reference_corridor_rollout_matches_tensor_rollout() {
     let f = model
         .to_value_fn(model.value_fn_config().expect("shape"), &device)
         .expect("Φ");
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let mut ctl = Controller::new(&f, &problem).expect("corridor");
     let mut z = problem.initial_state().to_vec();
     ctl.rollout(&mut z, 0.0, 1.0, 50);
@@ -159,19 +165,60 @@ fn reference_corridor_rollout_matches_tensor_rollout() {
     }
 }
 
-/// A problem with ż = 2u: not one the controller covers.
-#[derive(Debug)]
-struct DoubledDynamics(LinearQuadratic);
+/// A control-affine system that is not ż = u: ẋ = a + B u with a drift a(x) = −0.3 x, B the
+/// state-dependent diagonal diag(2 + sin x) (so Bᵀp differs from p), and R = 3I, ℓ = 0.
+#[derive(Debug, Clone)]
+struct Steered {
+    weights: Vec<f32>,
+}
 
-impl Problem for DoubledDynamics {
-    fn name(&self) -> &str {
-        "doubled"
+impl ControlAffine for Steered {
+    fn clone_box(&self) -> Box<dyn ControlAffine> {
+        Box::new(self.clone())
     }
     fn state_dim(&self) -> usize {
-        self.0.state_dim()
+        self.weights.len()
     }
     fn control_dim(&self) -> usize {
-        self.0.control_dim()
+        self.weights.len()
+    }
+    fn control_weights(&self) -> &[f32] {
+        &self.weights
+    }
+    fn drift(&self, _t: f32, x: Tensor<2>) -> Option<Tensor<2>> {
+        Some(x.mul_scalar(-0.3))
+    }
+    fn input(&self, _t: f32, x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        x.sin().add_scalar(2.0) * u
+    }
+    fn input_transpose(&self, _t: f32, x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+        x.sin().add_scalar(2.0) * p
+    }
+    fn drift_host(&self, _t: f32, x: &[f32], out: &mut [f32]) {
+        out.iter_mut().zip(x).for_each(|(o, &v)| *o = -0.3 * v);
+    }
+    fn add_input_host(&self, _t: f32, x: &[f32], u: &[f32], out: &mut [f32]) {
+        for ((o, &v), &c) in out.iter_mut().zip(x).zip(u) {
+            *o += (v.sin() + 2.0) * c;
+        }
+    }
+    fn input_transpose_host(&self, _t: f32, x: &[f32], p: &[f32], out: &mut [f32]) {
+        for ((o, &v), &c) in out.iter_mut().zip(x).zip(p) {
+            *o = (v.sin() + 2.0) * c;
+        }
+    }
+}
+
+/// The LQ oracle's costs on the [`Steered`] system.
+#[derive(Debug)]
+struct SteeredProblem(LinearQuadratic, Steered);
+
+impl Problem for SteeredProblem {
+    fn name(&self) -> &str {
+        "steered"
+    }
+    fn system(&self) -> &dyn ControlAffine {
+        &self.1
     }
     fn initial_state(&self) -> &[f32] {
         self.0.initial_state()
@@ -188,19 +235,46 @@ impl Problem for DoubledDynamics {
     fn set_multipliers(&mut self, multipliers: Multipliers) {
         self.0.set_multipliers(multipliers)
     }
-    fn dynamics(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        u.mul_scalar(2.0)
-    }
-    fn control_cost(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        self.0.control_cost(t, z, u)
-    }
-    fn feedback_control(&self, _t: f32, _z: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-        p.mul_scalar(-2.0)
-    }
+}
+
+fn steered(d: usize) -> SteeredProblem {
+    SteeredProblem(
+        LinearQuadratic::new(d, LinearQuadratic::default_multipliers()),
+        Steered {
+            weights: vec![3.0; d],
+        },
+    )
 }
 
 #[test]
-fn constructor_refuses_other_dynamics_and_wrong_dimension() {
+fn any_control_affine_system_matches_the_tensor_path() {
+    let device = device();
+    let problem = steered(3);
+    let f = perturbed(
+        ValueFnConfig {
+            d: 3,
+            m: 8,
+            n_th: 2,
+        },
+        5,
+        &device,
+    );
+    check_control(&f, &problem, 1.0, "steered");
+    // The closed loop too: ten RK4 steps against the tensor rollout.
+    let mut ctl = Controller::new(&f, &problem).expect("controller");
+    let mut z = problem.initial_state().to_vec();
+    ctl.rollout(&mut z, 0.0, 1.0, 10);
+    let out = rollout(
+        &f,
+        &problem,
+        matrix(problem.initial_state().to_vec(), 1, 3, &device),
+        RolloutOptions::new(10, Mode::Eval),
+    );
+    assert_close(&z, &values(out.final_state), 1e-5, "steered z(1)");
+}
+
+#[test]
+fn constructor_refuses_a_wrong_dimension() {
     let device = device();
     let lq = LinearQuadratic::new(3, LinearQuadratic::default_multipliers());
     let f = ValueFnConfig {
@@ -210,9 +284,9 @@ fn constructor_refuses_other_dynamics_and_wrong_dimension() {
     }
     .init(0, &device);
     assert!(Controller::new(&f, &lq).is_ok());
-    let err = Controller::new(&f, &DoubledDynamics(lq)).expect_err("ż = 2u is refused");
-    assert!(err.to_string().contains("doubled"), "{err}");
-    let err = Controller::new(&f, &Corridor::default()).expect_err("d = 3 vs 4");
+    assert!(Controller::new(&f, &steered(3)).is_ok());
+    let err =
+        Controller::new(&f, &crate::problem::tests::named("corridor")).expect_err("d = 3 vs 4");
     assert!(matches!(err, Error::Dimension { .. }), "{err}");
 }
 
@@ -233,7 +307,7 @@ fn built_from_a_run_directory() {
     ctl.control(0.25, &x, &mut u);
     let want = values(feedback_control(
         f,
-        &Corridor::default(),
+        &crate::problem::tests::named("corridor"),
         0.25,
         matrix(x.to_vec(), 1, 4, &device),
     ));

@@ -13,10 +13,12 @@
 //! (and that ∫Q, ∫W were accumulated along), is exact for straight-line motion and has an
 //! O(h⁴) error like RK4 itself; it costs one extra evaluation of ∇Φ per grid point.
 //!
-//! Penetration is measured for the agent's centre, as the evaluation-mode Q is (an agent is
-//! inside an obstacle when its centre is inside the box), as the distance to the nearest face.
-//! The corridor has no hard obstacle (its Q is a sum of soft Gaussians), so its penetration is
-//! 0 by definition; its pair distance is measured like the swarm's.
+//! Only the agents' positions count (the first `dim` entries of each agent's block of the
+//! state: all of a point agent's, the first three of a quadcopter's twelve). Penetration is
+//! measured for the agent's centre, as the evaluation-mode Q is (an agent is inside an obstacle
+//! when its centre is inside the region), as the distance to the region's boundary: the nearest
+//! face of a box, radius − distance for a disc. A scenario with only soft obstacles (the
+//! corridor's Gaussian hills) has no hard region, so its penetration is 0 by definition.
 
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
@@ -106,26 +108,22 @@ impl GridPath {
 }
 
 /// Checks one state vector (length d) against the geometry: the smallest pair distance and
-/// the deepest penetration.
+/// the deepest penetration of an agent's position into a hard region.
 fn check_state(geometry: &Geometry, z: &[f64]) -> (f64, f64) {
-    let k = geometry.agent_dim;
-    let agents = geometry.agents(z.len());
+    let lay = geometry.layout;
     let mut min_d2 = f64::INFINITY;
-    for i in 0..agents {
-        let pi = &z[i * k..(i + 1) * k];
-        for j in i + 1..agents {
-            let pj = &z[j * k..(j + 1) * k];
+    for i in 0..lay.count {
+        let pi = lay.position(z, i);
+        for j in i + 1..lay.count {
+            let pj = lay.position(z, j);
             let d2: f64 = pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum();
             min_d2 = min_d2.min(d2);
         }
     }
     let mut depth = 0.0f64;
-    if k == 3 {
-        for i in 0..agents {
-            let p = &z[i * 3..(i + 1) * 3];
-            for b in &geometry.boxes {
-                depth = depth.max(b.penetration(p));
-            }
+    if !geometry.hard.is_empty() {
+        for i in 0..lay.count {
+            depth = depth.max(geometry.penetration(lay.position(z, i)));
         }
     }
     (min_d2.sqrt(), depth)

@@ -6,7 +6,7 @@ use super::*;
 use burn::module::Param;
 use burn::tensor::Device;
 
-use crate::problem::{AxisBox, Corridor, Geometry};
+use crate::problem::{AgentLayout, AxisBox, Geometry, HardRegion};
 use crate::tensor_io::matrix;
 use crate::value_fn::ValueFnConfig;
 
@@ -34,9 +34,9 @@ fn straight_path(z0: &[f32], v: &[f32], nt: usize) -> GridPath {
 
 fn corridor_geometry() -> Geometry {
     Geometry {
-        agent_dim: 2,
+        layout: AgentLayout::points(2, 2),
         radius: 0.5,
-        boxes: Vec::new(),
+        hard: Vec::new(),
     }
 }
 
@@ -94,12 +94,12 @@ fn hermite_interpolant_reproduces_cubics() {
 #[test]
 fn obstacle_crossing_between_grid_points_is_caught() {
     let g = Geometry {
-        agent_dim: 3,
+        layout: AgentLayout::points(2, 3),
         radius: 0.1,
-        boxes: vec![AxisBox {
+        hard: vec![HardRegion::Box(AxisBox {
             lo: [-0.1, -5.0, f32::NEG_INFINITY],
             hi: [0.1, 5.0, 5.0],
-        }],
+        })],
     };
     // x from −1 to 1 in one step; a second agent far away.
     let path = straight_path(
@@ -159,7 +159,7 @@ fn worst_case_over_samples() {
 #[test]
 fn certify_rolls_out_the_feedback_law() {
     let device = device();
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let mut phi = ValueFnConfig {
         d: 4,
         m: 3,

@@ -1,5 +1,6 @@
-//! Table I of the paper (Sec. V-B, V-C): the network against the baseline on the corridor, from
-//! x₀ without a shock and after a minor and a major shock at t = 0.1.
+//! Table I of the paper (Sec. V-B, V-C): the network against the baseline, from x₀ without a
+//! shock and after each shock the problem's `[problem]` section names (for the corridor the
+//! paper's minor and major shocks at t = 0.1); any problem, any shocks.
 //!
 //! For each scenario the NN row is the feedback rollout (RK4, n_t steps on [0, 1], evaluation
 //! mode; with a shock the protocol of [`super::shock`] and the columns of [t_s, 1]); the
@@ -40,13 +41,6 @@ use crate::rollout::{CostColumns, RolloutOptions, Trajectory, rollout};
 use crate::tensor_io::{matrix, row, values};
 use crate::value_fn::ValueFn;
 
-/// The shock time of the paper's experiments.
-pub const SHOCK_TIME: f32 = 0.1;
-/// The minor shock, |ξ| = 0.94 (inside the training cloud).
-pub const MINOR_SHOCK: [f32; 4] = [-0.2, -0.7, 0.0, -0.6];
-/// The major shock, |ξ| = 6.2 (outside it).
-pub const MAJOR_SHOCK: [f32; 4] = [-1.4, -1.0, -5.2, -2.8];
-
 /// One scenario of Table I.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
@@ -55,28 +49,21 @@ pub struct Scenario {
     pub shock: Option<Shock>,
 }
 
-/// The three scenarios of Table I (corridor, d = 4).
-pub fn corridor_scenarios() -> Vec<Scenario> {
-    let shock = |xi: [f32; 4]| {
-        Some(Shock {
-            time: SHOCK_TIME,
-            xi: xi.to_vec(),
-        })
-    };
-    vec![
-        Scenario {
-            name: "no shock".into(),
-            shock: None,
-        },
-        Scenario {
-            name: "minor shock |ξ| = 0.94".into(),
-            shock: shock(MINOR_SHOCK),
-        },
-        Scenario {
-            name: "major shock |ξ| = 6.2".into(),
-            shock: shock(MAJOR_SHOCK),
-        },
-    ]
+/// The scenarios of the table for `problem`: no shock, then each shock its `[problem]` names
+/// (for the corridor the paper's minor and major shocks at t = 0.1).
+pub fn table_scenarios(problem: &dyn Problem) -> Vec<Scenario> {
+    let mut out = vec![Scenario {
+        name: "no shock".into(),
+        shock: None,
+    }];
+    out.extend(problem.shocks().into_iter().map(|s| Scenario {
+        name: s.name,
+        shock: Some(Shock {
+            time: s.time,
+            xi: s.xi,
+        }),
+    }));
+    out
 }
 
 /// One row of the table (the JSON keys of `compare --json`).
@@ -248,20 +235,13 @@ fn nn_leg(
     }
 }
 
-/// Runs the scenarios of Table I for `value_fn` on the corridor.
+/// Runs the scenarios of the table for `value_fn` on `problem`.
 pub fn compare(
     value_fn: &ValueFn,
     problem: &dyn Problem,
     scenarios: &[Scenario],
     options: &CompareOptions,
 ) -> Result<Comparison> {
-    if problem.name() != "corridor" {
-        return Err(Error::Invalid(format!(
-            "compare: the scenarios of Table I (shocks of the corridor, d = 4) are defined for \
-             the corridor only; this run's problem is `{}`",
-            problem.name()
-        )));
-    }
     let nt = options.nt;
     if nt < 2 {
         return Err(Error::Invalid("compare: --nt must be at least 2".into()));
@@ -396,7 +376,7 @@ impl Comparison {
 mod tests {
     use super::*;
     use crate::device::device_by_name;
-    use crate::problem::{Corridor, LinearQuadratic};
+    use crate::problem::LinearQuadratic;
     use crate::value_fn::ValueFnConfig;
 
     fn network(d: usize) -> ValueFn {
@@ -405,30 +385,49 @@ mod tests {
     }
 
     #[test]
-    fn compare_names_the_problem_when_it_is_not_the_corridor() {
-        let problem = LinearQuadratic::new(4, LinearQuadratic::default_multipliers());
-        let err = compare(
-            &network(4),
-            &problem,
-            &corridor_scenarios(),
-            &CompareOptions::default(),
-        )
-        .unwrap_err();
-        let text = err.to_string();
-        assert!(text.contains("`lq`") && text.contains("corridor"), "{text}");
+    fn the_corridor_keeps_the_papers_shocks_and_other_problems_their_own() {
+        let corridor = table_scenarios(&crate::problem::tests::named("corridor"));
+        let names: Vec<&str> = corridor.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "no shock",
+                "minor shock |ξ| = 0.94",
+                "major shock |ξ| = 6.2"
+            ]
+        );
+        let major = corridor[2].shock.as_ref().expect("a shock");
+        assert_eq!(
+            (major.time, major.xi.as_slice()),
+            (0.1, &[-1.4, -1.0, -5.2, -2.8][..])
+        );
+        let lq = LinearQuadratic::new(4, LinearQuadratic::default_multipliers());
+        assert_eq!(table_scenarios(&lq).len(), 1);
+    }
+
+    #[test]
+    fn compare_runs_on_a_problem_without_shocks() {
+        let problem = LinearQuadratic::new(2, LinearQuadratic::default_multipliers());
+        let options = CompareOptions {
+            nt: 6,
+            baseline: Baseline::new().with_max_iterations(20),
+            warm_start: false,
+        };
+        let c = compare(&network(2), &problem, &table_scenarios(&problem), &options).expect("ok");
+        assert_eq!(c.rows.len(), 2);
     }
 
     #[test]
     fn compare_fills_the_table_and_the_trajectories() {
         // An untrained Φ and a coarse grid: this checks the bookkeeping, not the numbers.
-        let problem = Corridor::default();
+        let problem = crate::problem::tests::named("corridor");
         let nt = 10;
         let options = CompareOptions {
             nt,
             baseline: Baseline::new().with_max_iterations(30),
             warm_start: false,
         };
-        let scenarios = corridor_scenarios();
+        let scenarios = table_scenarios(&problem);
         let out = compare(&network(4), &problem, &scenarios, &options).expect("runs");
         assert_eq!(out.rows.len(), 6);
         assert_eq!(out.trajectories.len(), 6);

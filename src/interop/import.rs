@@ -8,8 +8,8 @@ use burn::tensor::Device;
 use super::{ReferenceModel, write_safetensors};
 use crate::config::{ModelSection, ProblemSection, RunConfig};
 use crate::error::{Error, Result};
-use crate::problem::registry::canonical_name;
-use crate::problem::{Multipliers, PROBLEM_NAMES, build_problem};
+use crate::problem::scenario::canonical_name;
+use crate::problem::{Multipliers, build_problem, problem_names};
 use crate::train::checkpoint::{create_dir, save_config};
 use crate::train::{RunDir, Trainer};
 
@@ -34,12 +34,12 @@ pub fn imported_config(model: &ReferenceModel, options: &ImportOptions) -> Resul
             Error::Invalid(format!(
                 "{}: the file names no problem; pass --problem NAME (one of: {})",
                 model.source,
-                PROBLEM_NAMES.join(", ")
+                problem_names().join(", ")
             ))
         })?;
     let canonical = canonical_name(&name).ok_or_else(|| Error::UnknownProblem {
         name: name.clone(),
-        allowed: PROBLEM_NAMES.join(", "),
+        allowed: problem_names().join(", "),
     })?;
     let multipliers = match options.multipliers {
         Some(m) => m,
@@ -63,10 +63,11 @@ pub fn imported_config(model: &ReferenceModel, options: &ImportOptions) -> Resul
     }
     let mut config = RunConfig {
         problem: ProblemSection {
-            name: canonical.to_string(),
+            name: canonical.clone(),
             alpha: Some(multipliers.alpha),
             beta: Some(multipliers.beta),
             dim: (canonical == "lq").then_some(shape.d),
+            ..Default::default()
         },
         model: ModelSection {
             width: shape.m,
@@ -105,12 +106,9 @@ pub fn import_run(
     RunDir::open(out)
 }
 
-/// The reference's name of a native problem (for the `data` setting of an export).
-pub fn reference_name(name: &str) -> &str {
-    match name {
-        "corridor" => "softcorridor",
-        other => other,
-    }
+/// The reference's `--data` name of a problem: the scenario's `reference_name`, else its own.
+pub fn reference_name(section: &ProblemSection) -> &str {
+    section.reference_name.as_deref().unwrap_or(&section.name)
 }
 
 /// Writes the best parameters of the run in `run` as a reference safetensors file.
@@ -121,10 +119,7 @@ pub fn export_run(run: &RunDir, out: &Path, device: &Device) -> Result<()> {
     let alph = c.problem_spec().multipliers().to_array();
     let problem = build_problem(&c.problem_spec())?;
     let mut settings = BTreeMap::new();
-    settings.insert(
-        "data".to_string(),
-        reference_name(&c.problem.name).to_string(),
-    );
+    settings.insert("data".to_string(), reference_name(&c.problem).to_string());
     settings.insert("m".to_string(), c.model.width.to_string());
     settings.insert("nTh".to_string(), c.model.depth.to_string());
     settings.insert(

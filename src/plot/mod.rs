@@ -38,7 +38,7 @@ pub use trajectories::{
 
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::problem::{ProblemSpec, build_problem, registry};
+use crate::problem::named_problem;
 use crate::train::checkpoint::create_dir;
 
 /// The file formats, by extension.
@@ -225,16 +225,10 @@ pub fn slug(scenario: &str) -> String {
     }
 }
 
-/// The problem a saved trajectory belongs to, with its default multipliers (the figures only
-/// use its layout, targets and Q).
+/// The problem a saved trajectory belongs to, with its own multipliers (the figures only use
+/// its layout, targets and Q).
 fn problem_named(name: &str) -> Result<Box<dyn crate::problem::Problem>> {
-    let m = registry::default_multipliers(name)?;
-    build_problem(&ProblemSpec {
-        name: name.to_string(),
-        alpha: m.alpha,
-        beta: m.beta,
-        dim: None,
-    })
+    named_problem(name)
 }
 
 /// The scenes of a `trajectories.json` written by `compare --out`: one per scenario, in the

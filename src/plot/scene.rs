@@ -7,7 +7,7 @@ use burn::tensor::Device;
 use super::style::number;
 use crate::error::{Error, Result};
 use crate::experiments::shock::{Shock, ShockedRollout, shocked_rollout};
-use crate::problem::{AxisBox, Mode, Problem};
+use crate::problem::{AxisBox, HardRegion, Mode, Problem};
 use crate::rollout::{CostSummary, RolloutOptions, Trajectory, rollout};
 use crate::tensor_io::{matrix, values};
 use crate::value_fn::ValueFn;
@@ -20,8 +20,12 @@ pub struct Agents {
     pub count: usize,
     /// The agents' radius r (0 for point agents).
     pub radius: f64,
-    /// Hard obstacles, boxes in R³ (a missing floor is drawn at z = 0).
+    /// State entries per agent (its position is the first `dim` of them).
+    pub stride: usize,
+    /// Hard obstacles, boxes (for agents in space, a missing floor is drawn at z = 0).
     pub boxes: Vec<AxisBox>,
+    /// Hard discs (agents in the plane) or balls: (centre, radius).
+    pub balls: Vec<(Vec<f64>, f64)>,
 }
 
 impl Agents {
@@ -29,9 +33,9 @@ impl Agents {
     /// state dimension is even is drawn as point agents in the plane.
     pub fn of(problem: &dyn Problem) -> Result<Self> {
         let d = problem.state_dim();
-        let (dim, radius, boxes) = match problem.geometry() {
-            Some(g) => (g.agent_dim, g.radius as f64, g.boxes),
-            None if d.is_multiple_of(2) => (2, 0.0, Vec::new()),
+        let (dim, stride, radius, hard) = match problem.geometry() {
+            Some(g) => (g.agent_dim(), g.layout.stride, g.radius as f64, g.hard),
+            None if d.is_multiple_of(2) => (2, 2, 0.0, Vec::new()),
             None => {
                 return Err(Error::Invalid(format!(
                     "no figure for problem `{}`: its state (d = {d}) is not a stack of agent \
@@ -40,24 +44,37 @@ impl Agents {
                 )));
             }
         };
-        if !(dim == 2 || dim == 3) || !d.is_multiple_of(dim) {
+        if !(dim == 2 || dim == 3) || stride < dim || !d.is_multiple_of(stride) {
             return Err(Error::Invalid(format!(
                 "no figure for problem `{}`: agents of dimension {dim} in a state of dimension {d}",
                 problem.name()
             )));
         }
+        let mut boxes = Vec::new();
+        let mut balls = Vec::new();
+        for region in hard {
+            match region {
+                HardRegion::Box(b) => boxes.push(b),
+                HardRegion::Ball(b) => balls.push((
+                    b.centre.iter().map(|&c| c as f64).collect(),
+                    b.radius as f64,
+                )),
+            }
+        }
         Ok(Agents {
             dim,
-            count: d / dim,
+            count: d / stride,
+            stride,
             radius,
             boxes,
+            balls,
         })
     }
 
     /// The position of agent `i` in the state `z`, padded with zeros to length 3.
     pub fn position(&self, z: &[f64], i: usize) -> [f64; 3] {
         let mut p = [0.0; 3];
-        p[..self.dim].copy_from_slice(&z[i * self.dim..(i + 1) * self.dim]);
+        p[..self.dim].copy_from_slice(&z[i * self.stride..i * self.stride + self.dim]);
         p
     }
 }

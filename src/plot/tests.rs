@@ -10,7 +10,7 @@ use clap::Parser;
 use super::*;
 use crate::config::RunConfig;
 use crate::experiments::shock::Shock;
-use crate::problem::{Corridor, Mode, Problem, Swarm};
+use crate::problem::{Mode, Problem};
 use crate::rollout::{RolloutOptions, rollout};
 use crate::tensor_io::matrix;
 use crate::train::{RunDir, Trainer, checkpoint};
@@ -119,7 +119,7 @@ fn size_and_format_parse() {
 /// The heat map is the one-agent density Σ_k N(p; μ_k, 0.2 I), computed here by hand.
 #[test]
 fn obstacle_field_is_the_corridor_density() {
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let agents = Agents::of(&problem).expect("corridor layout");
     assert_eq!((agents.dim, agents.count, agents.radius), (2, 2, 0.5));
     let field = ObstacleField::sample(&problem, &agents, (-4.0, 4.0), (-3.0, 3.0), 81, &device())
@@ -183,7 +183,7 @@ fn a_track_splits_into_legs_at_the_shock() {
 #[test]
 fn every_format_decodes_at_the_requested_size() {
     let model = fresh_corridor_model("formats");
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let (dev, nt) = (device(), 6);
     let shock = Shock::parse("0.5:0.3,-0.2,0,0.4", 4).expect("a shock");
     let mut scene = rollout_scene(
@@ -251,7 +251,7 @@ fn every_format_decodes_at_the_requested_size() {
 #[test]
 fn text_renders_from_the_embedded_font() {
     font::register().expect("the embedded font");
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let mut scene = Scene::new(&problem, "ℓ+G ξ corridor title").expect("scene");
     scene.nn.push(Track {
         times: vec![0.0, 1.0],
@@ -278,7 +278,7 @@ fn text_renders_from_the_embedded_font() {
 #[test]
 fn the_shocked_scene_follows_the_shock_protocol() {
     let model = fresh_corridor_model("shock");
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let dev = device();
     let nt = 20;
     let xi = [-0.2f32, -0.7, 0.0, -0.6];
@@ -321,7 +321,7 @@ fn the_shocked_scene_follows_the_shock_protocol() {
 #[test]
 fn table_one_figures_from_saved_trajectories() {
     let model = fresh_corridor_model("table");
-    let problem = Corridor::default();
+    let problem = crate::problem::tests::named("corridor");
     let dev = device();
     let nt = 10;
     let x0 = problem.initial_state().to_vec();
@@ -511,7 +511,7 @@ fn table_one_figures_from_saved_trajectories() {
 /// The swarm: four panels with the boxes, in PNG, SVG and GIF, from a freshly initialised Φ.
 #[test]
 fn swarm_figures_decode_at_the_requested_size() {
-    let problem = Swarm::default();
+    let problem = crate::problem::tests::named("swarm50");
     let dev = device();
     let agents = Agents::of(&problem).expect("swarm layout");
     assert_eq!((agents.dim, agents.count, agents.boxes.len()), (3, 50, 2));

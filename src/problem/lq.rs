@@ -5,13 +5,13 @@
 //! Φ(x, t) = α₁|x − y|² / (2(1 + α₁(T − t))) and the optimal cost from x₀ is
 //! α₁|x₀ − y|² / (2(1 + α₁T)).
 
-use burn::tensor::Tensor;
-
-use super::{Multipliers, Problem, half_square_norm};
+use super::dynamics::{ControlAffine, Integrator};
+use super::{Multipliers, Problem};
 
 /// The LQ oracle problem.
 #[derive(Debug, Clone)]
 pub struct LinearQuadratic {
+    system: Integrator,
     x0: Vec<f32>,
     y: Vec<f32>,
     std: f32,
@@ -22,6 +22,7 @@ impl LinearQuadratic {
     /// An LQ problem in dimension `d` from x₀ = (−1, …) to y = (1, …), ρ₀ = x₀ + 0.5 N(0, I).
     pub fn new(d: usize, multipliers: Multipliers) -> Self {
         LinearQuadratic {
+            system: Integrator::new(d),
             x0: vec![-1.0; d],
             y: vec![1.0; d],
             std: 0.5,
@@ -53,11 +54,8 @@ impl Problem for LinearQuadratic {
     fn name(&self) -> &str {
         "lq"
     }
-    fn state_dim(&self) -> usize {
-        self.x0.len()
-    }
-    fn control_dim(&self) -> usize {
-        self.x0.len()
+    fn system(&self) -> &dyn ControlAffine {
+        &self.system
     }
     fn initial_state(&self) -> &[f32] {
         &self.x0
@@ -73,17 +71,5 @@ impl Problem for LinearQuadratic {
     }
     fn set_multipliers(&mut self, multipliers: Multipliers) {
         self.multipliers = multipliers;
-    }
-    fn is_autonomous(&self) -> bool {
-        true
-    }
-    fn dynamics(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        u
-    }
-    fn control_cost(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        half_square_norm(u)
-    }
-    fn feedback_control(&self, _t: f32, _z: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-        -p
     }
 }

@@ -1,24 +1,31 @@
 //! Optimal control problems (SPEC §2 and §5).
 //!
-//! A problem gives the dynamics f, the running cost L = (control cost) + α₂Q + α₃W, the terminal
-//! cost G and the optimal control u*(t, x, p) that maximises −p·f − L. From those the Hamiltonian
-//! H and the closed-loop dynamics ż = f(t, z, u*(t, z, ∇ₓΦ)) = −∇ₚH follow generically, so the
-//! neural rollout and the baseline share one copy of the dynamics and costs.
+//! A problem is a control-affine system f = a(t, x) + B(t, x)u with the running cost
+//! L = ½uᵀRu + ℓ(t, x) + α₂Q + α₃W and the terminal cost G ([`dynamics`]); the optimal control
+//! u* = −R⁻¹Bᵀp, the Hamiltonian H and the closed-loop dynamics ż = f(t, z, u*) = −∇ₚH follow
+//! generically, so no problem writes its own u*, and the neural rollout and the baseline share
+//! one copy of the dynamics and costs. The multi-agent problems are data ([`scenario`]): typed
+//! obstacle terms ([`obstacles`]) and one interaction term ([`interaction`]), evaluated on the
+//! CPU by one host kernel ([`penalty_kernel`]).
 
-mod corridor;
-mod geometry;
+pub mod dynamics;
+pub mod geometry;
+pub mod interaction;
 mod lq;
+pub mod multi_agent;
 mod multipliers;
+pub mod obstacles;
+pub mod penalty_kernel;
 pub mod registry;
-pub mod swarm;
-pub mod swarm_penalty;
+pub mod scenario;
 
-pub use corridor::Corridor;
-pub use geometry::{AxisBox, Geometry};
+pub use dynamics::ControlAffine;
+pub use geometry::{AgentLayout, AxisBox, Geometry, HardRegion};
 pub use lq::LinearQuadratic;
+pub use multi_agent::MultiAgent;
 pub use multipliers::Multipliers;
-pub use registry::{PROBLEM_NAMES, ProblemSpec, build_problem};
-pub use swarm::Swarm;
+pub use registry::{ProblemSpec, build_problem, named_problem};
+pub use scenario::{ProblemSection, ShockSpec, problem_names};
 
 use burn::tensor::Tensor;
 use rand::Rng;
@@ -50,14 +57,21 @@ pub struct ClosedLoop {
 
 /// An optimal control problem on [0, T], T = 1.
 pub trait Problem: Send + Sync + std::fmt::Debug {
-    /// The problem's name, as in configs and the reference (`corridor`, `swarm50`, …).
+    /// The problem's name, as in configs (`corridor`, `swarm50`, …).
     fn name(&self) -> &str;
 
+    /// The control-affine system ẋ = a + Bu with its control cost ½uᵀRu + ℓ.
+    fn system(&self) -> &dyn ControlAffine;
+
     /// State dimension d.
-    fn state_dim(&self) -> usize;
+    fn state_dim(&self) -> usize {
+        self.system().state_dim()
+    }
 
     /// Control dimension.
-    fn control_dim(&self) -> usize;
+    fn control_dim(&self) -> usize {
+        self.system().control_dim()
+    }
 
     /// The nominal initial state x₀, length d.
     fn initial_state(&self) -> &[f32];
@@ -74,6 +88,11 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     /// Replaces the multipliers (the switch of SPEC §4).
     fn set_multipliers(&mut self, multipliers: Multipliers);
 
+    /// The shocks the `compare` table applies (none unless the problem names some).
+    fn shocks(&self) -> Vec<ShockSpec> {
+        Vec::new()
+    }
+
     /// `n` samples of ρ₀, row-major `[n, d]`. `first_batch` is true for the first training
     /// batch, which some problems draw differently (the swarm).
     fn sample_initial_states(&self, n: usize, rng: &mut ChaCha8Rng, first_batch: bool) -> Vec<f32> {
@@ -81,29 +100,35 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
         sample_around(self.initial_state(), self.initial_std(), n, rng)
     }
 
-    /// The dynamics f(t, z, u).
+    /// The dynamics f(t, z, u) = a(t, z) + B(t, z)u.
     ///
     /// # Shapes
     /// - `z`: `[n, d]`, `u`: `[n, control_dim]`; returns `[n, d]`
-    fn dynamics(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2>;
+    fn dynamics(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        dynamics::velocity(self.system(), t, z, u)
+    }
 
     /// Whether f and L do not depend on t. Then the baseline evaluates L on its whole time
     /// grid in one call (rows of different times), which is several times faster.
     fn is_autonomous(&self) -> bool {
-        false
+        self.system().is_autonomous()
     }
 
-    /// The control-dependent part of L (½|u|² for the multi-agent problems).
+    /// The control-dependent part of L, ½uᵀRu.
     ///
     /// # Shapes
     /// - `z`: `[n, d]`, `u`: `[n, control_dim]`; returns `[n, 1]`
-    fn control_cost(&self, t: f32, z: Tensor<2>, u: Tensor<2>) -> Tensor<2>;
+    fn control_cost(&self, _t: f32, _z: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        dynamics::control_cost(self.system(), u)
+    }
 
-    /// The optimal control u*(t, z, p) = argmax_u {−p·f(t, z, u) − L(t, z, u)}.
+    /// The optimal control u*(t, z, p) = −R⁻¹B(t, z)ᵀp = argmax_u {−p·f(t, z, u) − L(t, z, u)}.
     ///
     /// # Shapes
     /// - `z`, `p`: `[n, d]`; returns `[n, control_dim]`
-    fn feedback_control(&self, t: f32, z: Tensor<2>, p: Tensor<2>) -> Tensor<2>;
+    fn feedback_control(&self, t: f32, z: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+        dynamics::optimal_control(self.system(), t, z, p)
+    }
 
     /// The obstacle term Q(z), `[n, d]` → `[n, 1]`, or `None` when there is no obstacle.
     fn obstacle(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
@@ -123,7 +148,7 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
         None
     }
 
-    /// The running cost L(t, z, u) = control cost + α₂Q(z) + α₃W(z), with Q and W.
+    /// The running cost L(t, z, u) = ½uᵀRu + ℓ(t, z) + α₂Q(z) + α₃W(z), with Q and W.
     ///
     /// # Shapes
     /// - `z`: `[n, d]`, `u`: `[n, control_dim]`; returns `[n, 1]` and Q, W `[n, 1]`
@@ -136,6 +161,9 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     ) -> (Tensor<2>, Option<Tensor<2>>, Option<Tensor<2>>) {
         let alpha = self.multipliers().alpha;
         let mut cost = self.control_cost(t, z.clone(), u);
+        if let Some(l) = self.system().state_cost(t, z.clone()) {
+            cost = cost + l;
+        }
         let q = self.obstacle(z.clone(), mode);
         let w = self.interaction(z, mode);
         if let Some(q) = &q {
@@ -204,3 +232,6 @@ pub fn sample_around(center: &[f32], std: f32, n: usize, rng: &mut ChaCha8Rng) -
 pub fn half_square_norm(u: Tensor<2>) -> Tensor<2> {
     (u.clone() * u).sum_dim(1).mul_scalar(0.5)
 }
+
+#[cfg(test)]
+pub(crate) mod tests;

@@ -15,7 +15,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 use crate::config::RunConfig;
-use crate::problem::{Corridor, LinearQuadratic, Mode, Problem};
+use crate::problem::{LinearQuadratic, Mode, Problem};
 use crate::tensor_io::{matrix, values};
 use crate::train::Trainer;
 use crate::value_fn::{ValueFn, ValueFnConfig, perturbed, sigma};
@@ -293,7 +293,7 @@ fn corridor_rollout_matches_plain_implementation() {
         n_th: 2,
     };
     for mode in [Mode::Train, Mode::Eval] {
-        check_against_plain(&Corridor::default(), cfg, 64, 5, mode);
+        check_against_plain(&crate::problem::tests::named("corridor"), cfg, 64, 5, mode);
     }
 }
 

@@ -1,14 +1,19 @@
 //! The swarm's Q, W and ρ₀ against f64 formulas written here from SPEC §5.2 (the boxes, the
 //! Gaussians and the cut-offs are typed again, not taken from the library).
 
-use super::*;
+use burn::tensor::Tensor;
+use rand_chacha::ChaCha8Rng;
+
+use super::named;
+use crate::problem::interaction::pairwise_square_distances;
 
 use burn::tensor::{Device, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_distr::StandardNormal;
 
-use crate::problem::registry::{build_problem, canonical_name};
-use crate::problem::{Mode, Problem, ProblemSpec};
+use crate::problem::scenario::canonical_name;
+use crate::problem::{Mode, Problem, ProblemSpec, build_problem};
+
 use crate::tensor_io::{matrix, values};
 
 fn device() -> Device {
@@ -139,7 +144,7 @@ fn close(got: f32, want: f64, rel: f64, abs: f64) -> bool {
 
 #[test]
 fn metadata_targets_and_starts_match_spec() {
-    let p = Swarm::default();
+    let p = named("swarm50");
     assert_eq!(p.name(), "swarm50");
     assert_eq!(p.state_dim(), 150);
     assert_eq!(p.control_dim(), 150);
@@ -179,7 +184,7 @@ fn metadata_targets_and_starts_match_spec() {
 #[test]
 fn obstacle_matches_hand_computed_values_in_both_modes() {
     let device = device();
-    let p = Swarm::default();
+    let p = named("swarm50");
     // (position, inside in training, inside in evaluation)
     let cases: [([f64; 3], bool, bool, &str); 16] = [
         (
@@ -272,7 +277,7 @@ fn obstacle_matches_hand_computed_values_in_both_modes() {
 #[test]
 fn interaction_matches_hand_computed_pairs_in_both_modes() {
     let device = device();
-    let p = Swarm::default();
+    let p = named("swarm50");
     let base = [3.0, -3.0, 8.0];
     let dir = [2.0 / 3.0, -1.0 / 3.0, 2.0 / 3.0]; // unit
     let pair = |dist: f64| {
@@ -357,7 +362,7 @@ fn interaction_matches_hand_computed_pairs_in_both_modes() {
 #[test]
 fn vectorised_pairwise_term_equals_double_loop() {
     let device = device();
-    let p = Swarm::default();
+    let p = named("swarm50");
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let mut zs = Vec::new();
     for (centre, spread) in [
@@ -428,7 +433,7 @@ fn vectorised_pairwise_term_equals_double_loop() {
 #[test]
 fn autodiff_gradients_of_q_and_w() {
     let ad = device().autodiff();
-    let p = Swarm::default();
+    let p = named("swarm50");
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     // A tight cluster inside B1 (both terms active), placed around (0.5, 0, 3).
     let z: Vec<f64> = (0..50)
@@ -487,7 +492,7 @@ fn autodiff_gradients_of_q_and_w() {
 /// ρ₀: the first batch is half around x₀ and half around y, later ones around x₀, std 0.1.
 #[test]
 fn first_batch_is_half_around_the_targets() {
-    let p = Swarm::default();
+    let p = named("swarm50");
     let n = 400;
     let mean_offset = |v: &[f32], rows: std::ops::Range<usize>, centre: &[f32]| {
         let mut worst = 0.0f64;
@@ -528,16 +533,16 @@ fn first_batch_is_half_around_the_targets() {
 
 #[test]
 fn registered_as_swarm50() {
-    assert_eq!(canonical_name("swarm50"), Some("swarm50"));
+    assert_eq!(canonical_name("swarm50").as_deref(), Some("swarm50"));
     let spec = ProblemSpec {
         name: "swarm50".into(),
-        alpha: [900.0, 1e7, 25_000.0],
-        beta: [0.0; 3],
-        dim: None,
+        alpha: Some([900.0, 1e7, 25_000.0]),
+        beta: Some([0.0; 3]),
+        ..Default::default()
     };
     let problem = build_problem(&spec).expect("swarm50 builds");
     assert_eq!(problem.state_dim(), 150);
     assert_eq!(problem.multipliers().alpha, [900.0, 1e7, 25_000.0]);
     let g = problem.geometry().expect("the swarm has agents");
-    assert_eq!((g.agent_dim, g.radius, g.boxes.len()), (3, 0.1, 2));
+    assert_eq!((g.agent_dim(), g.radius, g.hard.len()), (3, 0.1, 2));
 }

@@ -1,10 +1,14 @@
 //! The corridor's Q, W, G, ∇G, H and L against f64 formulas written here from SPEC §5.1.
 
-use super::*;
+use burn::tensor::Tensor;
+
+use super::named;
 
 use burn::tensor::Device;
 
 use crate::problem::{Mode, Multipliers, Problem};
+
+const RADIUS: f32 = 0.5;
 use crate::tensor_io::{matrix, values};
 
 fn device() -> Device {
@@ -87,7 +91,7 @@ fn close(got: f32, want: f64, rel: f64, abs: f64) -> bool {
 
 #[test]
 fn metadata_matches_spec() {
-    let p = Corridor::default();
+    let p = named("corridor");
     assert_eq!(p.name(), "corridor");
     assert_eq!(p.state_dim(), 4);
     assert_eq!(p.control_dim(), 4);
@@ -97,15 +101,17 @@ fn metadata_matches_spec() {
     let m = p.multipliers();
     assert_eq!(m.alpha, [100.0, 10_000.0, 300.0]);
     assert_eq!(m.beta, [0.02, 0.02, 0.02]);
-    assert_eq!(RADIUS, 0.5);
-    assert_eq!(Corridor::interaction_cutoff(Mode::Eval), 1.0);
-    assert!((Corridor::interaction_cutoff(Mode::Train) - 1.1).abs() < 1e-6);
+    let g = p.geometry().expect("the corridor has agents");
+    assert_eq!((g.agent_dim(), g.radius, g.hard.len()), (2, RADIUS, 0));
+    let i = p.scenario().interaction.expect("W");
+    assert_eq!(i.cutoff(Mode::Eval, RADIUS), 1.0);
+    assert!((i.cutoff(Mode::Train, RADIUS) - 1.1).abs() < 1e-6);
 }
 
 #[test]
 fn obstacle_matches_normalised_gaussians_in_both_modes() {
     let device = device();
-    let p = Corridor::default();
+    let p = named("corridor");
     let cases = states();
     let zs: Vec<[f64; 4]> = cases.iter().map(|c| c.0).collect();
     for mode in [Mode::Train, Mode::Eval] {
@@ -144,7 +150,7 @@ fn obstacle_matches_normalised_gaussians_in_both_modes() {
 #[test]
 fn interaction_matches_masked_gaussian_in_both_modes() {
     let device = device();
-    let p = Corridor::default();
+    let p = named("corridor");
     let cases = states();
     let zs: Vec<[f64; 4]> = cases.iter().map(|c| c.0).collect();
     let mut saw_mode_difference = false;
@@ -209,7 +215,7 @@ fn interaction_matches_masked_gaussian_in_both_modes() {
 fn terminal_cost_and_gradient() {
     let device = device();
     for alpha1 in [100.0f32, 3.5] {
-        let mut p = Corridor::default();
+        let mut p = named("corridor");
         p.set_multipliers(Multipliers {
             alpha: [alpha1, 10_000.0, 300.0],
             beta: [0.02; 3],
@@ -265,7 +271,8 @@ fn closed_loop_hamiltonian_and_running_cost() {
         .collect();
     let alphas = [[100.0f32, 10_000.0, 300.0], [2.0, 7.0, 13.0]];
     for alpha in alphas {
-        let p = Corridor::new(Multipliers {
+        let mut p = named("corridor");
+        p.set_multipliers(Multipliers {
             alpha,
             beta: [0.02; 3],
         });
@@ -314,7 +321,7 @@ fn closed_loop_hamiltonian_and_running_cost() {
 #[test]
 fn running_cost_with_arbitrary_control() {
     let device = device();
-    let p = Corridor::default();
+    let p = named("corridor");
     let z = [-1.2, 0.3, -0.2, 0.6];
     let u = [0.5, -1.5, 2.0, 0.25];
     for mode in [Mode::Train, Mode::Eval] {

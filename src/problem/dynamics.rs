@@ -1,0 +1,203 @@
+//! Control-affine dynamics (SPEC §2): f(t, x, u) = a(t, x) + B(t, x) u with the running cost
+//! L = ½ uᵀ R u + ℓ(t, x), R diagonal and positive.
+//!
+//! The optimal control and the Hamiltonian follow once for every such system:
+//!
+//! ```text
+//! u*(t, x, p) = argmax_u { −pᵀ(a + B u) − ½ uᵀ R u − ℓ } = −R⁻¹ Bᵀ p
+//! H(t, x, p)  = −pᵀ a + ½ (Bᵀp)ᵀ R⁻¹ (Bᵀp) − ℓ,    ∇ₚH = −a − B R⁻¹ Bᵀ p = −f(t, x, u*)
+//! ```
+//!
+//! A system states a, B (as the products B u and Bᵀ p, which is all the method needs), R and
+//! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
+//! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
+
+use burn::tensor::Tensor;
+
+use crate::tensor_io::row;
+
+/// A control-affine system ẋ = a(t, x) + B(t, x) u with control cost ½ uᵀ R u + ℓ(t, x).
+pub trait ControlAffine: Send + Sync + std::fmt::Debug {
+    /// State dimension d.
+    fn state_dim(&self) -> usize;
+
+    /// Control dimension c.
+    fn control_dim(&self) -> usize;
+
+    /// A boxed copy (the real-time controller keeps its own).
+    fn clone_box(&self) -> Box<dyn ControlAffine>;
+
+    /// The diagonal of R, length c, every entry > 0.
+    fn control_weights(&self) -> &[f32];
+
+    /// Whether a, B and ℓ do not depend on t.
+    fn is_autonomous(&self) -> bool {
+        true
+    }
+
+    /// The drift a(t, x), or `None` when a = 0.
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`; returns `[n, d]`
+    fn drift(&self, t: f32, x: Tensor<2>) -> Option<Tensor<2>>;
+
+    /// B(t, x) u.
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`, `u`: `[n, c]`; returns `[n, d]`
+    fn input(&self, t: f32, x: Tensor<2>, u: Tensor<2>) -> Tensor<2>;
+
+    /// B(t, x)ᵀ p.
+    ///
+    /// # Shapes
+    /// - `x`, `p`: `[n, d]`; returns `[n, c]`
+    fn input_transpose(&self, t: f32, x: Tensor<2>, p: Tensor<2>) -> Tensor<2>;
+
+    /// The control-independent running cost ℓ(t, x) the system carries (2 per quadcopter),
+    /// or `None` when it is 0.
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`; returns `[n, 1]`
+    fn state_cost(&self, t: f32, x: Tensor<2>) -> Option<Tensor<2>> {
+        let _ = (t, x);
+        None
+    }
+
+    /// a(t, x) for one state: `x` `[d]` → `out` `[d]` (zeros when a = 0).
+    fn drift_host(&self, t: f32, x: &[f32], out: &mut [f32]);
+
+    /// Adds B(t, x) u to `out`: `x` `[d]`, `u` `[c]`, `out` `[d]`.
+    fn add_input_host(&self, t: f32, x: &[f32], u: &[f32], out: &mut [f32]);
+
+    /// B(t, x)ᵀ p for one state: `x`, `p` `[d]` → `out` `[c]`.
+    fn input_transpose_host(&self, t: f32, x: &[f32], p: &[f32], out: &mut [f32]);
+}
+
+/// Whether every weight of R is 1 (then R and R⁻¹ are skipped, which keeps ż = u problems'
+/// numbers exactly those of u* = −p).
+fn unit_weights(sys: &dyn ControlAffine) -> bool {
+    sys.control_weights().iter().all(|&r| r == 1.0)
+}
+
+/// u* = −R⁻¹ Bᵀ p.
+///
+/// # Shapes
+/// - `x`, `p`: `[n, d]`; returns `[n, c]`
+pub fn optimal_control(sys: &dyn ControlAffine, t: f32, x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+    let btp = sys.input_transpose(t, x.clone(), p);
+    if unit_weights(sys) {
+        return -btp;
+    }
+    let inv: Vec<f32> = sys.control_weights().iter().map(|r| -1.0 / r).collect();
+    btp * row(&inv, &x.device())
+}
+
+/// f(t, x, u) = a(t, x) + B(t, x) u.
+///
+/// # Shapes
+/// - `x`: `[n, d]`, `u`: `[n, c]`; returns `[n, d]`
+pub fn velocity(sys: &dyn ControlAffine, t: f32, x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+    let bu = sys.input(t, x.clone(), u);
+    match sys.drift(t, x) {
+        Some(a) => a + bu,
+        None => bu,
+    }
+}
+
+/// ½ uᵀ R u row-wise.
+///
+/// # Shapes
+/// - `u`: `[n, c]`; returns `[n, 1]`
+pub fn control_cost(sys: &dyn ControlAffine, u: Tensor<2>) -> Tensor<2> {
+    if unit_weights(sys) {
+        return super::half_square_norm(u);
+    }
+    let weights: Vec<f32> = sys.control_weights().iter().map(|r| 0.5 * r).collect();
+    let weights = row(&weights, &u.device());
+    (u.clone() * u * weights).sum_dim(1)
+}
+
+/// The workspace for the host form of u* and f for one state.
+#[derive(Debug, Clone)]
+pub struct HostClosedLoop {
+    btp: Vec<f32>,
+    inv_weights: Vec<f32>,
+}
+
+impl HostClosedLoop {
+    pub fn new(sys: &dyn ControlAffine) -> Self {
+        HostClosedLoop {
+            btp: vec![0.0; sys.control_dim()],
+            inv_weights: sys.control_weights().iter().map(|r| 1.0 / r).collect(),
+        }
+    }
+
+    /// u = −R⁻¹ Bᵀ p for one state: `x`, `p` `[d]` → `u` `[c]`.
+    pub fn control(
+        &mut self,
+        sys: &dyn ControlAffine,
+        t: f32,
+        x: &[f32],
+        p: &[f32],
+        u: &mut [f32],
+    ) {
+        sys.input_transpose_host(t, x, p, &mut self.btp);
+        for ((u, &b), &w) in u.iter_mut().zip(&self.btp).zip(&self.inv_weights) {
+            *u = -b * w;
+        }
+    }
+
+    /// f = a + B u for one state: `x` `[d]`, `u` `[c]` → `f` `[d]`.
+    pub fn velocity(sys: &dyn ControlAffine, t: f32, x: &[f32], u: &[f32], f: &mut [f32]) {
+        sys.drift_host(t, x, f);
+        sys.add_input_host(t, x, u, f);
+    }
+}
+
+/// ẋ = u: the multi-agent problems' agents and the LQ oracle (a = 0, B = I, R = I).
+#[derive(Debug, Clone)]
+pub struct Integrator {
+    weights: Vec<f32>,
+}
+
+impl Integrator {
+    /// The integrator of dimension `d`.
+    pub fn new(d: usize) -> Self {
+        Integrator {
+            weights: vec![1.0; d],
+        }
+    }
+}
+
+impl ControlAffine for Integrator {
+    fn clone_box(&self) -> Box<dyn ControlAffine> {
+        Box::new(self.clone())
+    }
+    fn state_dim(&self) -> usize {
+        self.weights.len()
+    }
+    fn control_dim(&self) -> usize {
+        self.weights.len()
+    }
+    fn control_weights(&self) -> &[f32] {
+        &self.weights
+    }
+    fn drift(&self, _t: f32, _x: Tensor<2>) -> Option<Tensor<2>> {
+        None
+    }
+    fn input(&self, _t: f32, _x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        u
+    }
+    fn input_transpose(&self, _t: f32, _x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+        p
+    }
+    fn drift_host(&self, _t: f32, _x: &[f32], out: &mut [f32]) {
+        out.fill(0.0);
+    }
+    fn add_input_host(&self, _t: f32, _x: &[f32], u: &[f32], out: &mut [f32]) {
+        out.iter_mut().zip(u).for_each(|(o, &v)| *o += v);
+    }
+    fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(p);
+    }
+}
