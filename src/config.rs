@@ -128,7 +128,7 @@ impl RunConfig {
 
     /// The config as TOML, every default written out.
     pub fn to_toml(&self) -> String {
-        toml::to_string_pretty(self).expect("a config serialises")
+        toml::to_string(self).expect("a config serialises")
     }
 
     /// Fills in the problem's default multipliers and checks every value's range.
