@@ -55,9 +55,44 @@ pub struct BenchArgs {
     /// One JSON object per line.
     #[arg(long)]
     pub json: bool,
+    /// Keep N other processes busy (one spinning core each) while measuring: how the
+    /// training workloads fare on a machine that is not idle. Rows are named
+    /// `WORKLOAD+busyN`.
+    #[arg(long, default_value_t = 0)]
+    pub busy: usize,
     /// Internal: measure one training workload in this process and print its JSON row.
     #[arg(long, hide = true)]
     pub child: Option<String>,
+    /// Internal: spin forever (the load of `--busy`).
+    #[arg(long, hide = true)]
+    pub spin: bool,
+}
+
+/// The `--busy` load: processes that spin until dropped.
+struct BusyLoad(Vec<std::process::Child>);
+
+impl BusyLoad {
+    fn start(n: usize) -> Result<Self> {
+        let exe = std::env::current_exe().map_err(|e| Error::io("the running executable", e))?;
+        let mut children = Vec::with_capacity(n);
+        for _ in 0..n {
+            let child = Command::new(&exe)
+                .args(["bench", "--spin"])
+                .spawn()
+                .map_err(|e| Error::io(&exe, e))?;
+            children.push(child);
+        }
+        Ok(BusyLoad(children))
+    }
+}
+
+impl Drop for BusyLoad {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
 }
 
 /// One measured workload.
@@ -75,6 +110,12 @@ pub struct BenchRow {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
+    if args.spin {
+        let mut x = 0u64;
+        loop {
+            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+        }
+    }
     if let Some(workload) = &args.child {
         let row = train_row(workload, args.device.trim(), args.repeats)?;
         println!("{}", serde_json::to_string(&row).expect("a row serialises"));
@@ -103,12 +144,17 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "workload", "device", "median_s", "min_s", "max_s", "peak_rss"
         );
     }
+    let _load = BusyLoad::start(args.busy)?;
     for &workload in &workloads {
         let rows = match workload {
             "corridor-train" | "swarm-train" => {
                 let mut rows = Vec::new();
                 for name in &devices {
-                    rows.push(train_in_child(workload, name, args.repeats)?);
+                    let mut row = train_in_child(workload, name, args.repeats)?;
+                    if args.busy > 0 {
+                        row.workload = format!("{workload}+busy{}", args.busy);
+                    }
+                    rows.push(row);
                 }
                 rows
             }

@@ -1,4 +1,4 @@
-//! A fork-join over the cores for the host kernel, with workers that spin between jobs.
+//! A fork-join over the cores for the host kernel, with workers that spin briefly between jobs.
 //!
 //! The kernel's jobs are short (tens to hundreds of microseconds per RK4 stage) and arrive
 //! every few hundred microseconds, between the tensor operations of the rollout. A worker that
@@ -7,15 +7,28 @@
 //! two threads are no faster than one. So each worker here spins for up to [`SPIN`] after a job
 //! before it parks; during a training iteration it stays awake, and between runs it sleeps.
 //! Only one caller uses the workers at a time; a concurrent caller runs its tasks itself.
+//!
+//! A busy machine must not turn that into a stall: when another process holds a core, a worker
+//! may not run for a whole scheduler slice. So tasks are claimed from a shared counter (the
+//! caller takes whatever no worker has started), a job that a worker has not yet entered is
+//! withdrawn rather than waited for, and every wait yields the core after [`SPIN_HOT`] so a
+//! worker and the caller sharing one core take turns instead of spinning against each other.
 
 use std::cell::UnsafeCell;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, OnceLock, TryLockError};
 use std::time::{Duration, Instant};
 
-/// How long a worker waits for the next job, spinning, before it parks.
+/// How long a worker waits for the next job, spinning and yielding, before it parks.
 const SPIN: Duration = Duration::from_millis(2);
+/// How long a wait spins on the CPU before it starts yielding the core between checks.
+const SPIN_HOT: Duration = Duration::from_micros(50);
+
+/// A slot's `state`: idle, or a posted job not yet entered, or a job being run.
+const IDLE: u8 = 0;
+const POSTED: u8 = 1;
+const RUNNING: u8 = 2;
 /// At most this many threads (the caller and the workers).
 const MAX_THREADS: usize = 8;
 
@@ -30,8 +43,10 @@ struct Slot {
     finished: AtomicU64,
     /// Whether the task panicked.
     panicked: AtomicBool,
-    /// The current job and this worker's task index in it.
-    job: UnsafeCell<Option<(*const Task<'static>, usize)>>,
+    /// [`IDLE`], [`POSTED`] (the caller may still withdraw it) or [`RUNNING`].
+    state: AtomicU8,
+    /// The current job: the task and the job's counter of claimed task indices.
+    job: UnsafeCell<Option<(*const Task<'static>, *const AtomicUsize, usize)>>,
     /// Where a parked worker waits.
     lock: Mutex<()>,
     wake: Condvar,
@@ -61,6 +76,7 @@ fn pool() -> &'static Pool {
                     posted: AtomicU64::new(0),
                     finished: AtomicU64::new(0),
                     panicked: AtomicBool::new(false),
+                    state: AtomicU8::new(IDLE),
                     job: UnsafeCell::new(None),
                     lock: Mutex::new(()),
                     wake: Condvar::new(),
@@ -80,30 +96,61 @@ fn pool() -> &'static Pool {
     })
 }
 
+/// Waits until `done()` holds: spins for [`SPIN_HOT`], then yields the core between checks, and
+/// after `park_after` (if any) returns `false` so that the caller can park instead.
+fn wait_until(done: impl Fn() -> bool, park_after: Option<Duration>) -> bool {
+    let since = Instant::now();
+    let mut spins = 0u32;
+    while !done() {
+        spins = spins.wrapping_add(1);
+        if spins.is_multiple_of(64) {
+            let waited = since.elapsed();
+            if park_after.is_some_and(|p| waited > p) {
+                return false;
+            }
+            if waited > SPIN_HOT {
+                std::thread::yield_now();
+                continue;
+            }
+        }
+        std::hint::spin_loop();
+    }
+    true
+}
+
 fn worker(slot: &Slot) {
     let mut seen = 0u64;
     loop {
-        let since = Instant::now();
-        let mut spins = 0u32;
-        while slot.posted.load(Ordering::Acquire) == seen {
-            std::hint::spin_loop();
-            spins = spins.wrapping_add(1);
-            if spins.is_multiple_of(1024) && since.elapsed() > SPIN {
-                let mut guard = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
-                while slot.posted.load(Ordering::Acquire) == seen {
-                    guard = slot.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
-                }
+        let posted = || slot.posted.load(Ordering::Acquire) != seen;
+        if !wait_until(posted, Some(SPIN)) {
+            let mut guard = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
+            while !posted() {
+                guard = slot.wake.wait(guard).unwrap_or_else(|e| e.into_inner());
             }
         }
         seen = slot.posted.load(Ordering::Acquire);
-        // SAFETY: the caller wrote the job before bumping `posted` (Release, read above with
-        // Acquire) and keeps the task alive until `finished` reaches `seen`.
-        let job = unsafe { *slot.job.get() };
-        if let Some((task, index)) = job {
-            let task = unsafe { &*task };
-            if catch_unwind(AssertUnwindSafe(|| task(index))).is_err() {
-                slot.panicked.store(true, Ordering::Relaxed);
+        // Enter the job unless the caller has withdrawn it meanwhile (it then ran our share).
+        let entered = slot
+            .state
+            .compare_exchange(POSTED, RUNNING, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if entered {
+            // SAFETY: the caller wrote the job before setting POSTED and bumping `posted`, and
+            // keeps the task and its counter alive until this worker sets the state back to
+            // IDLE; a withdrawn job (state not POSTED) is never read.
+            if let Some((task, next, tasks)) = unsafe { *slot.job.get() } {
+                let (task, next) = unsafe { (&*task, &*next) };
+                loop {
+                    let index = next.fetch_add(1, Ordering::AcqRel);
+                    if index >= tasks {
+                        break;
+                    }
+                    if catch_unwind(AssertUnwindSafe(|| task(index))).is_err() {
+                        slot.panicked.store(true, Ordering::Relaxed);
+                    }
+                }
             }
+            slot.state.store(IDLE, Ordering::Release);
         }
         slot.finished.store(seen, Ordering::Release);
     }
@@ -139,33 +186,48 @@ pub fn run(tasks: usize, task: &(dyn Fn(usize) + Sync)) {
     } else {
         0
     };
-    // SAFETY: the `'static` is a lie the loop below makes true: every worker handed this task
-    // has finished with it before `run` returns.
+    // SAFETY: the `'static` is a lie the loop below makes true: every worker that entered this
+    // job has left it (state back to IDLE) before `run` returns, and the others never will.
     let erased: *const Task<'static> = unsafe { std::mem::transmute(task as *const Task<'_>) };
+    let next = AtomicUsize::new(0);
     let mut posted = Vec::with_capacity(helpers);
-    for (k, slot) in pool.slots.iter().take(helpers).enumerate() {
-        // SAFETY: the worker is idle (its `finished` equals `posted`), so nothing reads `job`.
-        unsafe { *slot.job.get() = Some((erased, k + 1)) };
-        let number = slot.posted.fetch_add(1, Ordering::AcqRel) + 1;
+    for slot in pool.slots.iter().take(helpers) {
+        // Only slots whose previous job is over are reused (a worker that never entered a
+        // withdrawn job may not have acknowledged it yet).
+        if slot.finished.load(Ordering::Acquire) != slot.posted.load(Ordering::Acquire) {
+            continue;
+        }
+        // SAFETY: the worker is idle (its `finished` equals `posted`, state IDLE), so nothing
+        // reads `job`.
+        unsafe { *slot.job.get() = Some((erased, &next as *const AtomicUsize, tasks)) };
+        slot.state.store(POSTED, Ordering::Release);
+        slot.posted.fetch_add(1, Ordering::AcqRel);
         {
             let _g = slot.lock.lock().unwrap_or_else(|e| e.into_inner());
             slot.wake.notify_one();
         }
-        posted.push(number);
+        posted.push(slot);
     }
     let mut panicked = None;
-    for index in (0..tasks.min(1)).chain(helpers + 1..tasks) {
+    loop {
+        let index = next.fetch_add(1, Ordering::AcqRel);
+        if index >= tasks {
+            break;
+        }
         if let Err(payload) = catch_unwind(AssertUnwindSafe(|| task(index))) {
             panicked.get_or_insert(payload);
         }
     }
     let mut worker_panicked = false;
-    for (slot, number) in pool.slots.iter().zip(posted) {
-        while slot.finished.load(Ordering::Acquire) != number {
-            std::hint::spin_loop();
+    for slot in posted {
+        // Withdraw the job from a worker that has not entered it; wait for one that has.
+        let withdrawn = slot
+            .state
+            .compare_exchange(POSTED, IDLE, Ordering::AcqRel, Ordering::Acquire)
+            .is_ok();
+        if !withdrawn {
+            wait_until(|| slot.state.load(Ordering::Acquire) == IDLE, None);
         }
-        // SAFETY: the worker has finished this job and waits for the next `posted`.
-        unsafe { *slot.job.get() = None };
         worker_panicked |= slot.panicked.swap(false, Ordering::Relaxed);
     }
     drop(guard);
