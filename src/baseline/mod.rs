@@ -395,7 +395,36 @@ impl Baseline {
     /// Solves `discrete` from `initial` controls (row-major `[n_t, control_dim]`; the straight
     /// line when `None`). A non-finite objective or gradient at the initial guess is
     /// `Err(NotFinite)`; not converging is a [`BaselineStatus`].
+    ///
+    /// With hard obstacles (a problem whose geometry has hard regions: the swarm's boxes,
+    /// swap2's discs) the evaluation-mode Q is an indicator, flat inside: from a straight line
+    /// through an obstacle L-BFGS sees no gradient and stalls at once. Then the problem is first
+    /// solved in training mode (the obstacles' bumps and margins give the way out) and the
+    /// result polished in evaluation mode; the report counts both solves. Problems without hard
+    /// regions (the corridor) are solved once, as the paper does.
     pub fn solve(
+        &self,
+        discrete: &DiscreteProblem,
+        initial: Option<&[f32]>,
+    ) -> Result<BaselineReport> {
+        let hard = discrete
+            .problem()
+            .geometry()
+            .is_some_and(|g| !g.hard.is_empty());
+        if !hard || discrete.mode == Mode::Train {
+            return self.solve_once(discrete, initial);
+        }
+        let start = Instant::now();
+        let first = self.solve_once(&discrete.clone().with_mode(Mode::Train), initial)?;
+        let controls = first.controls.concat();
+        let mut report = self.solve_once(discrete, Some(&controls))?;
+        report.iterations += first.iterations;
+        report.evaluations += first.evaluations;
+        report.seconds = start.elapsed().as_secs_f64();
+        Ok(report)
+    }
+
+    fn solve_once(
         &self,
         discrete: &DiscreteProblem,
         initial: Option<&[f32]>,
