@@ -43,15 +43,53 @@ pub enum Error {
     #[error("{path}: {message}")]
     Checkpoint { path: PathBuf, message: String },
 
-    #[error(
-        "training stopped at iteration {iteration}: the loss is {value}; \
-         the last good checkpoint in {run_dir} is kept"
-    )]
+    /// Training met a non-finite number; nothing was written from the bad parameters.
+    #[error("training stopped at iteration {iteration}: {what} is {value}; {kept}")]
     Diverged {
         iteration: usize,
+        /// What turned non-finite (`the training loss`, `the validation loss`, …).
+        what: String,
         value: f64,
-        run_dir: PathBuf,
+        /// Which checkpoint is kept (or that none was committed), as a sentence.
+        kept: String,
     },
+
+    /// Another process holds the run directory.
+    #[error(
+        "{dir} is in use by another training ({holder}); wait for it to end, stop it, \
+         or train into another directory"
+    )]
+    Locked { dir: PathBuf, holder: String },
+
+    /// SIGINT or SIGTERM: training stopped after a committed checkpoint.
+    #[error("interrupted after iteration {iteration}; {message}")]
+    Interrupted { iteration: usize, message: String },
+
+    /// A size that would not fit in memory, named by the key that makes it so.
+    #[error(
+        "{origin}: `{key}` = {value} needs about {needed} of memory, more than the {limit} \
+         allowed ({why}); reduce it"
+    )]
+    TooLarge {
+        origin: String,
+        key: String,
+        value: String,
+        needed: String,
+        limit: String,
+        why: String,
+    },
+
+    /// A result that is not a finite number.
+    #[error("{what} is not finite ({value}): {advice}")]
+    NonFiniteResult {
+        what: String,
+        value: String,
+        advice: String,
+    },
+
+    /// Standard output was closed by its reader (`… | head`): the command ends quietly.
+    #[error("standard output was closed")]
+    StdoutClosed,
 
     #[error("{path}: {source}")]
     Io {
@@ -65,6 +103,16 @@ pub enum Error {
 }
 
 impl Error {
+    /// The exit status of the command that ends with this error: 130 for an interrupt (as a
+    /// shell reports SIGINT), 0 when the reader of stdout went away, 1 otherwise.
+    pub fn exit_code(&self) -> i32 {
+        match self {
+            Error::Interrupted { .. } => 130,
+            Error::StdoutClosed => 0,
+            _ => 1,
+        }
+    }
+
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {

@@ -23,6 +23,7 @@ pub mod interop;
 pub mod plot;
 pub mod problem;
 pub mod rollout;
+pub mod stdout;
 pub mod tensor_io;
 pub mod train;
 pub mod value_fn;

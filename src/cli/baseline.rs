@@ -130,12 +130,12 @@ pub fn run(args: BaselineArgs) -> Result<()> {
         write_atomic(path, json.as_bytes())?;
     }
     if args.json {
-        println!(
+        crate::stdout::line(&format!(
             "{}",
             serde_json::to_string(&report.summary()).expect("summary serialises")
-        );
+        ))?;
     } else {
-        print_table(problem.as_ref(), &discrete, &report);
+        print_table(problem.as_ref(), &discrete, &report)?;
     }
     Ok(())
 }
@@ -166,24 +166,28 @@ fn shocked_state(
     before.iter().zip(&shock.xi).map(|(z, xi)| z + xi).collect()
 }
 
-fn print_table(problem: &dyn Problem, discrete: &DiscreteProblem, report: &BaselineReport) {
+fn print_table(
+    problem: &dyn Problem,
+    discrete: &DiscreteProblem,
+    report: &BaselineReport,
+) -> Result<()> {
     let x0: Vec<String> = discrete
         .initial_state()
         .iter()
         .map(|v| format!("{v:.4}"))
         .collect();
-    println!(
+    crate::stdout::line(&format!(
         "baseline: {} from ({}) on [{}, 1], {} Euler steps, L-BFGS",
         problem.name(),
         x0.join(", "),
         discrete.start_time(),
         discrete.steps()
-    );
-    println!(
+    ))?;
+    crate::stdout::line(&format!(
         "{:>10} {:>10} {:>10} {:>10} {:>10} {:>10}  status",
         "l+G", "l", "G", "iterations", "evals", "seconds"
-    );
-    println!(
+    ))?;
+    crate::stdout::line(&format!(
         "{:>10.4} {:>10.4} {:>10.4} {:>10} {:>10} {:>10.3}  {}",
         report.l_plus_g,
         report.l,
@@ -192,5 +196,6 @@ fn print_table(problem: &dyn Problem, discrete: &DiscreteProblem, report: &Basel
         report.evaluations,
         report.seconds,
         report.status
-    );
+    ))?;
+    Ok(())
 }

@@ -78,7 +78,10 @@ pub struct BenchRow {
 pub fn run(args: BenchArgs) -> Result<()> {
     if let Some(workload) = &args.child {
         let row = train_row(workload, args.device.trim(), args.repeats)?;
-        println!("{}", serde_json::to_string(&row).expect("a row serialises"));
+        crate::stdout::line(&format!(
+            "{}",
+            serde_json::to_string(&row).expect("a row serialises")
+        ))?;
         return Ok(());
     }
     let workloads: Vec<&str> = match &args.workload {
@@ -99,10 +102,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         device_by_name(name)?;
     }
     if !args.json {
-        println!(
+        crate::stdout::line(&format!(
             "{:<18} {:<8} {:>11} {:>11} {:>11} {:>9}",
             "workload", "device", "median_s", "min_s", "max_s", "peak_rss"
-        );
+        ))?;
     }
     for &workload in &workloads {
         let rows = match workload {
@@ -120,22 +123,25 @@ pub fn run(args: BenchArgs) -> Result<()> {
             _ => vec![control_row(workload, &args)?],
         };
         for row in rows {
-            print_row(&row, args.json);
+            print_row(&row, args.json)?;
         }
     }
     Ok(())
 }
 
-fn print_row(row: &BenchRow, json: bool) {
+fn print_row(row: &BenchRow, json: bool) -> Result<()> {
     if json {
-        println!("{}", serde_json::to_string(row).expect("a row serialises"));
-        return;
+        crate::stdout::line(&format!(
+            "{}",
+            serde_json::to_string(row).expect("a row serialises")
+        ))?;
+        return Ok(());
     }
     let rss = row
         .peak_rss_bytes
         .map(|b| format!("{:.0} MB", b as f64 / 1e6))
         .unwrap_or_else(|| "-".into());
-    println!(
+    crate::stdout::line(&format!(
         "{:<18} {:<8} {:>11} {:>11} {:>11} {:>9}",
         row.workload,
         row.device,
@@ -143,7 +149,8 @@ fn print_row(row: &BenchRow, json: bool) {
         seconds(row.min_s),
         seconds(row.max_s),
         rss
-    );
+    ))?;
+    Ok(())
 }
 
 /// Seconds with four significant digits, in plain notation above 1 ms.

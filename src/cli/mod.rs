@@ -100,6 +100,10 @@ pub struct TrainArgs {
     /// No progress bar, even on a terminal.
     #[arg(long)]
     pub quiet: bool,
+    /// With --resume: start Adam and the learning-rate schedule afresh where their saved state
+    /// is missing or does not fit the model (otherwise that is an error).
+    #[arg(long, requires = "resume")]
+    pub reset_optimizer: bool,
 }
 
 #[derive(Debug, Args)]

@@ -7,21 +7,18 @@ use super::TrainArgs;
 use crate::config::{DEFAULT_CONFIG_NAME, RunConfig};
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
-use crate::train::checkpoint::{create_dir, save_config};
-use crate::train::{Checkpointer, ConsoleLog, MetricsFile, Observer, Trainer};
+use crate::train::checkpoint::{create_dir, has_checkpoint, no_checkpoint_advice, save_config};
+use crate::train::{
+    Checkpointer, ConsoleLog, Interrupt, LOCK_FILE, MetricsFile, Observer, RunDir, RunLock, Trainer,
+};
 
 pub fn run(args: TrainArgs) -> Result<()> {
     let device = device_by_name(&args.device)?;
-    let (mut trainer, dir) = match &args.resume {
+    let (mut trainer, dir, _lock) = match &args.resume {
         Some(dir) => {
-            let trainer = Trainer::resume(dir, args.iters, &device)?;
-            eprintln!(
-                "resuming {} at iteration {} of {}",
-                dir.display(),
-                trainer.iteration(),
-                trainer.config().train.iters
-            );
-            (trainer, dir.clone())
+            let lock = lock_existing(dir)?;
+            let trainer = resume(dir, &args, &device)?;
+            (trainer, dir.clone(), lock)
         }
         None => {
             let (mut config, name) = match &args.config {
@@ -42,22 +39,22 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| Path::new("runs").join(&name));
-            if dir.join("state.json").exists() {
-                return Err(Error::Invalid(format!(
-                    "{} already holds a run; continue it with `neural-oc train --resume {}` \
-                     or choose another directory with --out",
-                    dir.display(),
-                    dir.display()
-                )));
-            }
             create_dir(&dir)?;
+            let lock = RunLock::acquire(&dir)?;
+            check_fresh(&dir)?;
+            // Sizes are checked before anything of the run is written.
+            let trainer = Trainer::new(config.clone(), &device)?;
             save_config(&config, &dir)?;
             eprintln!("training {} into {}", config.problem.name, dir.display());
-            (Trainer::new(config, &device)?, dir)
+            (trainer, dir, lock)
         }
     };
     let t = trainer.config().train.clone();
     let progress = !args.quiet && std::io::stderr().is_terminal();
+    let metrics = match args.resume {
+        Some(_) => MetricsFile::resume(&dir, t.log_freq, trainer.iteration())?,
+        None => MetricsFile::open(&dir, t.log_freq)?,
+    };
     let mut observers: Vec<Box<dyn Observer>> = vec![
         Box::new(ConsoleLog::new(
             t.log_freq,
@@ -65,19 +62,33 @@ pub fn run(args: TrainArgs) -> Result<()> {
             trainer.iteration(),
             progress,
         )),
-        Box::new(MetricsFile::open(&dir, t.log_freq)?),
+        Box::new(metrics),
         Box::new(Checkpointer {
             dir: dir.clone(),
             freq: t.checkpoint_freq,
         }),
     ];
-    match trainer.run(&mut observers) {
+    let interrupt = Interrupt::install()?;
+    match trainer.run_until(&mut observers, &interrupt) {
         Err(Error::Diverged {
-            iteration, value, ..
+            iteration,
+            what,
+            value,
+            ..
         }) => Err(Error::Diverged {
             iteration,
+            what,
             value,
-            run_dir: dir,
+            kept: kept_checkpoint(&dir),
+        }),
+        Err(Error::Interrupted { iteration, .. }) => Err(Error::Interrupted {
+            iteration,
+            message: format!(
+                "the checkpoint of iteration {iteration} is committed in {}; continue with \
+                 `neural-oc train --resume {}`",
+                dir.display(),
+                dir.display()
+            ),
         }),
         Err(e) => Err(e),
         Ok(()) => {
@@ -89,6 +100,93 @@ pub fn run(args: TrainArgs) -> Result<()> {
             );
             Ok(())
         }
+    }
+}
+
+/// Reopens the run in `dir` for `--resume`, refusing an `--iters` that would do nothing.
+fn resume(dir: &Path, args: &TrainArgs, device: &burn::tensor::Device) -> Result<Trainer> {
+    let run = RunDir::open(dir)?;
+    let at = run.state.iteration;
+    let total = args.iters.unwrap_or(run.config.train.iters);
+    if total <= at {
+        let asked = match args.iters {
+            Some(n) => format!("--iters {n} asks for"),
+            None => format!("its config asks for {total} iterations,"),
+        };
+        return Err(Error::Invalid(format!(
+            "{} is at iteration {at} and {asked} no more; to train it further pass \
+             --iters N with N > {at}",
+            dir.display()
+        )));
+    }
+    let trainer = Trainer::resume_with(dir, args.iters, args.reset_optimizer, device)?;
+    eprintln!(
+        "resuming {} at iteration {} of {}{}",
+        dir.display(),
+        trainer.iteration(),
+        trainer.config().train.iters,
+        if args.reset_optimizer {
+            " (--reset-optimizer: Adam and the schedule start afresh where their state is \
+             missing or does not fit)"
+        } else {
+            ""
+        }
+    );
+    Ok(trainer)
+}
+
+/// Takes the lock of an existing run directory (without creating it).
+fn lock_existing(dir: &Path) -> Result<RunLock> {
+    if !dir.is_dir() {
+        return Err(Error::checkpoint(dir, "no such run directory"));
+    }
+    RunLock::acquire(dir)
+}
+
+/// Refuses to start a fresh run in a directory that holds one, or the files of one that was
+/// stopped before its first checkpoint (its metrics would mix with the new run's).
+fn check_fresh(dir: &Path) -> Result<()> {
+    if has_checkpoint(dir) {
+        return Err(Error::Invalid(format!(
+            "{} already holds a run; continue it with `neural-oc train --resume {}` \
+             or choose another directory with --out",
+            dir.display(),
+            dir.display()
+        )));
+    }
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut leftovers: Vec<String> = entries
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .filter(|name| name != LOCK_FILE)
+        .collect();
+    if leftovers.is_empty() {
+        return Ok(());
+    }
+    leftovers.sort();
+    Err(Error::checkpoint(
+        dir,
+        format!(
+            "the directory is not empty ({}); {}",
+            leftovers.join(", "),
+            no_checkpoint_advice(dir)
+        ),
+    ))
+}
+
+/// Which checkpoint a stopped training leaves, as a sentence.
+fn kept_checkpoint(dir: &Path) -> String {
+    match RunDir::open(dir) {
+        Ok(run) => format!(
+            "the last good checkpoint, {} (iteration {}), is kept in {}",
+            run.state.checkpoint,
+            run.state.iteration,
+            dir.display()
+        ),
+        Err(_) => format!(
+            "no checkpoint was committed in {}; nothing there can be resumed",
+            dir.display()
+        ),
     }
 }
 

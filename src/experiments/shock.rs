@@ -42,6 +42,22 @@ impl Shock {
         Ok(Shock { time, xi })
     }
 
+    /// Refuses a shock time before the first grid point 1/n_t (it would be moved to that point,
+    /// a different experiment); returns the grid time the shock is applied at, which differs
+    /// from `time` when `time` is off the grid.
+    pub fn grid_time(&self, nt: usize) -> Result<f32> {
+        let steps = ((self.time as f64) * nt as f64 + 1e-6).floor();
+        if steps < 1.0 {
+            return Err(Error::Invalid(format!(
+                "--shock: the time {} is before the first point 1/{nt} of the --nt {nt} grid; \
+                 use a later time or --nt ≥ {}",
+                self.time,
+                (1.0 / self.time as f64).ceil()
+            )));
+        }
+        Ok(self.start_time(nt))
+    }
+
     /// The RK4 steps before the shock on the n_t-step grid, ⌊t_s·n_t⌋ (at least 1).
     pub fn steps_before(&self, nt: usize) -> usize {
         (((self.time as f64) * nt as f64 + 1e-6).floor() as usize).clamp(1, nt)

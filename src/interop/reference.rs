@@ -42,6 +42,14 @@ impl ReferenceModel {
                 self.source, t.shape, shape
             )));
         }
+        let bad = t.values.iter().filter(|v| !v.is_finite()).count();
+        if bad > 0 {
+            return Err(Error::Invalid(format!(
+                "{}: key `{key}` holds {bad} values that are NaN or infinite; these are not \
+                 usable weights",
+                self.source
+            )));
+        }
         Ok(t)
     }
 

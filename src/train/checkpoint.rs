@@ -15,14 +15,16 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use burn::module::Module;
+use burn::module::{Module, ModuleVisitor, Param};
 use burn::store::ModuleRecord;
-use burn::tensor::{Bytes, Device};
+use burn::tensor::{Bytes, Device, Tensor};
 use serde::{Deserialize, Serialize};
 
+use super::budget;
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::problem::{Problem, build_problem};
+use crate::tensor_io::values;
 use crate::value_fn::ValueFn;
 
 /// The version of the run-directory layout.
@@ -89,6 +91,22 @@ pub fn save_model(model: &ValueFn, path: &Path) -> Result<()> {
     write_atomic(path, &bytes)
 }
 
+/// The number of parameters of `model` that are NaN or infinite.
+pub fn non_finite_parameters(model: &ValueFn) -> usize {
+    struct Count(usize);
+    impl ModuleVisitor for Count {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            self.0 += values(param.val())
+                .iter()
+                .filter(|v| !v.is_finite())
+                .count();
+        }
+    }
+    let mut count = Count(0);
+    model.visit(&mut count);
+    count.0
+}
+
 /// Reads a whole file.
 pub fn read_bytes(path: &Path) -> Result<Bytes> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
@@ -130,6 +148,20 @@ pub fn commit_state(dir: &Path, state: &RunState) -> Result<()> {
     Ok(())
 }
 
+/// What to do with a run directory that holds no committed checkpoint.
+pub fn no_checkpoint_advice(dir: &Path) -> String {
+    format!(
+        "no checkpoint was committed in this run directory (the run stopped before its first \
+         checkpoint, or it is not a run); to start over, remove it (`rm -r {}`) and train again",
+        dir.display()
+    )
+}
+
+/// Whether `dir` holds a committed checkpoint.
+pub fn has_checkpoint(dir: &Path) -> bool {
+    dir.join("state.json").is_file()
+}
+
 /// A run directory that has been read back: its config, its state, and where its files are.
 #[derive(Debug, Clone)]
 pub struct RunDir {
@@ -153,9 +185,29 @@ impl RunDir {
         }
         let config = RunConfig::from_file(&config_path)?;
         let state_path = dir.join("state.json");
-        let text = std::fs::read_to_string(&state_path).map_err(|e| Error::io(&state_path, e))?;
+        let text = match std::fs::read_to_string(&state_path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+                return Err(Error::checkpoint(dir, no_checkpoint_advice(dir)));
+            }
+            Err(e) => return Err(Error::io(&state_path, e)),
+        };
         let state: RunState = serde_json::from_str(&text)
             .map_err(|e| Error::checkpoint(&state_path, format!("unreadable run state: {e}")))?;
+        // The checkpoint must be a folder of this run, named after its iteration: a state that
+        // points elsewhere (`../other/ckpt-…`) would read another run's parameters.
+        if state.checkpoint != checkpoint_name(state.iteration) {
+            return Err(Error::checkpoint(
+                &state_path,
+                format!(
+                    "`checkpoint` is `{}`, but a run at iteration {} keeps its files in `{}` \
+                     inside the run directory",
+                    state.checkpoint,
+                    state.iteration,
+                    checkpoint_name(state.iteration)
+                ),
+            ));
+        }
         if state.format != FORMAT {
             return Err(Error::checkpoint(
                 &state_path,
@@ -187,7 +239,10 @@ impl RunDir {
 
     /// An untrained Φ of the run's shape on `device`.
     pub fn blank_model(&self, device: &Device) -> Result<ValueFn> {
+        let origin = self.dir.join("config.toml").display().to_string();
+        budget::check_model(&self.config, self.config.problem.dim.unwrap_or(1), &origin)?;
         let problem = build_problem(&self.config.problem_spec())?;
+        budget::check_model(&self.config, problem.state_dim(), &origin)?;
         Ok(self
             .config
             .value_fn_config(problem.state_dim())

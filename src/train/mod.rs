@@ -4,11 +4,17 @@
 //! switch of the multipliers, and checkpoints from which a run resumes exactly.
 
 mod batches;
+pub mod budget;
 pub mod checkpoint;
+mod interrupt;
+mod lock;
 mod observer;
+mod optimizer_check;
 
 pub use batches::{batch_index, training_batch, validation_set};
 pub use checkpoint::{RunDir, RunState};
+pub use interrupt::Interrupt;
+pub use lock::{LOCK_FILE, RunLock};
 pub use observer::{Checkpointer, ConsoleLog, IterationReport, LOG_HEADER, MetricsFile, Observer};
 
 use std::path::Path;
@@ -27,7 +33,21 @@ use crate::error::{Error, Result};
 use crate::problem::{Mode, Multipliers, Problem, build_problem};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
 use crate::value_fn::ValueFn;
-use checkpoint::{checkpoint_name, commit_state, create_dir, read_bytes, save_model, write_atomic};
+use checkpoint::{
+    checkpoint_name, commit_state, create_dir, non_finite_parameters, read_bytes, save_model,
+    write_atomic,
+};
+
+/// Test-only: `NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT=N` makes the checkpoint of iteration N stop
+/// half-written (model files written, Adam state and `state.json` not yet), create
+/// `DIR/.paused-in-checkpoint` and sleep, so that a test can kill the process inside the write.
+pub const PAUSE_IN_CHECKPOINT_ENV: &str = "NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT";
+
+/// The marker file of [`PAUSE_IN_CHECKPOINT_ENV`].
+pub const PAUSE_MARKER: &str = ".paused-in-checkpoint";
+
+/// What a divergence keeps, before the caller knows the run directory.
+const NOTHING_WRITTEN: &str = "no checkpoint is written from these parameters";
 
 /// A training run in progress.
 pub struct Trainer {
@@ -49,6 +69,8 @@ pub struct Trainer {
     val_set: Tensor<2>,
     /// The current training batch and its index.
     batch: Option<(u64, Tensor<2>)>,
+    /// The iteration and loss of the last validation, so a checkpoint need not repeat it.
+    last_val: Option<(usize, f64)>,
     origin: String,
     started: Instant,
 }
@@ -56,7 +78,7 @@ pub struct Trainer {
 impl Trainer {
     /// A fresh run of `config` on `device` (a plain device; autodiff is added here).
     pub fn new(config: RunConfig, device: &Device) -> Result<Self> {
-        let problem = build_problem(&config.problem_spec())?;
+        let problem = Self::checked_problem(&config)?;
         let plain = device.clone().without_autodiff();
         let ad = plain.clone().autodiff();
         let model = config
@@ -67,12 +89,22 @@ impl Trainer {
 
     /// Starts training from given parameters (an imported model, say), with a fresh optimizer.
     pub fn from_model(config: RunConfig, model: ValueFn, device: &Device) -> Result<Self> {
-        let problem = build_problem(&config.problem_spec())?;
+        let problem = Self::checked_problem(&config)?;
         let plain = device.clone().without_autodiff();
         let ad = plain.clone().autodiff();
         let model = model.valid().to_device(&plain).train();
         let model = model.fork(&ad);
         Self::assemble(config, problem, model, plain, ad)
+    }
+
+    /// The problem of `config`, after checking that a training of it fits in memory (before
+    /// and after building the problem, whose dimension may come from the config).
+    fn checked_problem(config: &RunConfig) -> Result<Box<dyn Problem>> {
+        let origin = "the run's config";
+        budget::check_training(config, config.problem.dim.unwrap_or(1), origin)?;
+        let problem = build_problem(&config.problem_spec())?;
+        budget::check_training(config, problem.state_dim(), origin)?;
+        Ok(problem)
     }
 
     fn assemble(
@@ -105,6 +137,7 @@ impl Trainer {
             iteration: 0,
             val_set,
             batch: None,
+            last_val: None,
             origin: "trained".into(),
             started: Instant::now(),
             config,
@@ -112,8 +145,21 @@ impl Trainer {
     }
 
     /// Reopens the run in `dir` where its last checkpoint left it. `iters`, if given, replaces
-    /// the total iteration count (so a finished run can be extended).
+    /// the total iteration count (so a finished run can be extended). The Adam and scheduler
+    /// state must be there and fit the model: see [`Trainer::resume_with`].
     pub fn resume(dir: &Path, iters: Option<usize>, device: &Device) -> Result<Self> {
+        Self::resume_with(dir, iters, false, device)
+    }
+
+    /// [`Trainer::resume`]; with `reset_optimizer`, a missing or mismatched Adam or scheduler
+    /// state is replaced by a fresh one (the scheduler stepped to the run's iteration) instead
+    /// of being an error, and the run is then no longer bit-identical to an uninterrupted one.
+    pub fn resume_with(
+        dir: &Path,
+        iters: Option<usize>,
+        reset_optimizer: bool,
+        device: &Device,
+    ) -> Result<Self> {
         let run = RunDir::open(dir)?;
         let mut config = run.config.clone();
         if let Some(n) = iters {
@@ -127,20 +173,54 @@ impl Trainer {
         trainer.best_iteration = run.state.best_iteration;
         trainer.iteration = run.state.iteration;
         trainer.origin = run.state.origin.clone();
+        let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
+                      schedule afresh (the run is then no longer identical to an uninterrupted one)";
         let optim_path = run.file("optimizer.bpk");
-        if optim_path.is_file() {
-            let record = OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
-                .map_err(|e| Error::checkpoint(&optim_path, e))?;
-            trainer.optimizer = trainer.optimizer.load_record(record);
+        let optimizer = if optim_path.is_file() {
+            optimizer_check::check(
+                read_bytes(&optim_path)?,
+                &trainer.model,
+                run.state.iteration,
+            )
+            .map_err(|e| Error::checkpoint(&optim_path, format!("{e}; {advice}")))
+            .and_then(|()| {
+                OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
+                    .map_err(|e| Error::checkpoint(&optim_path, e))
+            })
+        } else {
+            Err(Error::checkpoint(
+                &optim_path,
+                format!("the Adam state is missing; {advice}"),
+            ))
+        };
+        match optimizer {
+            Ok(record) => trainer.optimizer = trainer.optimizer.load_record(record),
+            Err(_) if reset_optimizer => {}
+            Err(e) => return Err(e),
         }
         let sched_path = run.file("scheduler.bpk");
-        if sched_path.is_file() {
-            let record = LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?)
-                .map_err(|e| Error::checkpoint(&sched_path, e))?;
-            trainer.scheduler = trainer.scheduler.load_record(record);
+        let scheduler = if sched_path.is_file() {
+            LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?).map_err(|e| {
+                Error::checkpoint(
+                    &sched_path,
+                    format!("unreadable scheduler state ({e}); {advice}"),
+                )
+            })
         } else {
-            for _ in 0..trainer.iteration {
-                trainer.scheduler.step();
+            Err(Error::checkpoint(
+                &sched_path,
+                format!("the learning-rate scheduler state is missing; {advice}"),
+            ))
+        };
+        match scheduler {
+            Ok(record) if !reset_optimizer => {
+                trainer.scheduler = trainer.scheduler.load_record(record);
+            }
+            Err(e) if !reset_optimizer => return Err(e),
+            _ => {
+                for _ in 0..trainer.iteration {
+                    trainer.scheduler.step();
+                }
             }
         }
         Ok(trainer)
@@ -186,10 +266,30 @@ impl Trainer {
 
     /// Runs until the configured number of iterations, reporting to `observers`.
     pub fn run(&mut self, observers: &mut [Box<dyn Observer>]) -> Result<()> {
+        self.run_until(observers, &Interrupt::new())
+    }
+
+    /// [`Trainer::run`], looking at `interrupt` after each iteration: once it is raised, the
+    /// observers' [`Observer::on_interrupt`] run (the checkpointer commits a checkpoint) and
+    /// the result is [`Error::Interrupted`].
+    pub fn run_until(
+        &mut self,
+        observers: &mut [Box<dyn Observer>],
+        interrupt: &Interrupt,
+    ) -> Result<()> {
         while self.iteration < self.config.train.iters {
             let report = self.step()?;
             for obs in observers.iter_mut() {
                 obs.on_iteration(self, &report)?;
+            }
+            if interrupt.is_raised() && self.iteration < self.config.train.iters {
+                for obs in observers.iter_mut() {
+                    obs.on_interrupt(self)?;
+                }
+                return Err(Error::Interrupted {
+                    iteration: self.iteration,
+                    message: "stopped by a signal".into(),
+                });
             }
         }
         for obs in observers.iter_mut() {
@@ -235,8 +335,9 @@ impl Trainer {
         if !train.loss.is_finite() {
             return Err(Error::Diverged {
                 iteration: itr,
+                what: "the training loss".into(),
                 value: train.loss,
-                run_dir: Default::default(),
+                kept: NOTHING_WRITTEN.into(),
             });
         }
         let grads = GradientsParams::from_grads(loss.backward(), &self.model);
@@ -247,7 +348,16 @@ impl Trainer {
         let mut new_best = false;
         if itr.is_multiple_of(t.val_freq) || itr == t.iters {
             let summary = self.validate(t.nt_val);
-            if summary.loss.is_finite() && summary.loss < self.best_val {
+            self.last_val = Some((itr, summary.loss));
+            if !summary.loss.is_finite() {
+                return Err(Error::Diverged {
+                    iteration: itr,
+                    what: "the validation loss".into(),
+                    value: summary.loss,
+                    kept: NOTHING_WRITTEN.into(),
+                });
+            }
+            if summary.loss < self.best_val {
                 self.best_val = summary.loss;
                 self.best_iteration = itr;
                 self.best = self.model.valid();
@@ -286,14 +396,45 @@ impl Trainer {
         out.costs.summary(&multipliers)
     }
 
-    /// Writes a checkpoint of the whole training state to the run directory `dir`.
+    /// Refuses to checkpoint parameters that are not finite, or whose validation loss is not
+    /// (the training loss of the iteration was finite, or [`Trainer::step`] would have failed).
+    fn check_finite(&self) -> Result<()> {
+        let diverged = |what: String, value: f64| Error::Diverged {
+            iteration: self.iteration,
+            what,
+            value,
+            kept: NOTHING_WRITTEN.into(),
+        };
+        for (which, model) in [("trained", &self.model.valid()), ("best", &self.best)] {
+            let bad = non_finite_parameters(model);
+            if bad > 0 {
+                return Err(diverged(
+                    format!("the number of non-finite {which} parameters"),
+                    bad as f64,
+                ));
+            }
+        }
+        let val = match self.last_val {
+            Some((itr, loss)) if itr == self.iteration => loss,
+            _ => self.validate(self.config.train.nt_val).loss,
+        };
+        if !val.is_finite() {
+            return Err(diverged("the validation loss".into(), val));
+        }
+        Ok(())
+    }
+
+    /// Writes a checkpoint of the whole training state to the run directory `dir`, after
+    /// checking that the parameters and their validation loss are finite.
     pub fn save_checkpoint(&self, dir: &Path) -> Result<()> {
+        self.check_finite()?;
         create_dir(dir)?;
         let name = checkpoint_name(self.iteration);
         let folder = dir.join(&name);
         create_dir(&folder)?;
         save_model(&self.model.valid(), &folder.join("model.bpk"))?;
         save_model(&self.best, &folder.join("best.bpk"))?;
+        pause_for_tests(dir, self.iteration);
         let path = folder.join("optimizer.bpk");
         let bytes = self
             .optimizer
@@ -319,5 +460,14 @@ impl Trainer {
                 origin: self.origin.clone(),
             },
         )
+    }
+}
+
+/// The test-only pause of [`PAUSE_IN_CHECKPOINT_ENV`].
+fn pause_for_tests(dir: &Path, iteration: usize) {
+    let wanted = std::env::var(PAUSE_IN_CHECKPOINT_ENV).ok();
+    if wanted.and_then(|v| v.trim().parse::<usize>().ok()) == Some(iteration) {
+        let _ = std::fs::write(dir.join(PAUSE_MARKER), checkpoint_name(iteration));
+        std::thread::sleep(std::time::Duration::from_secs(600));
     }
 }

@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use super::Trainer;
+use super::checkpoint::write_atomic;
 use crate::error::{Error, Result};
 use crate::rollout::CostSummary;
 
@@ -32,6 +33,12 @@ pub trait Observer {
     /// Called after every iteration.
     fn on_iteration(&mut self, trainer: &Trainer, report: &IterationReport) -> Result<()>;
 
+    /// Called when a signal asks training to stop, after the iteration's `on_iteration`.
+    fn on_interrupt(&mut self, trainer: &Trainer) -> Result<()> {
+        let _ = trainer;
+        Ok(())
+    }
+
     /// Called once when training ends normally.
     fn on_finish(&mut self, trainer: &Trainer) -> Result<()> {
         let _ = trainer;
@@ -41,10 +48,14 @@ pub trait Observer {
 
 /// Prints a log line every `freq` iterations (and on validation iterations), through the
 /// progress bar when there is one so the two do not tear each other.
+///
+/// When stdout is a pipe whose reader has gone (`train … | head -2`), the log stops, a note
+/// says so on stderr, and training goes on: `metrics.jsonl` still has every logged row.
 pub struct ConsoleLog {
     freq: usize,
     bar: Option<ProgressBar>,
     header_done: bool,
+    stdout_closed: bool,
 }
 
 impl ConsoleLog {
@@ -65,14 +76,27 @@ impl ConsoleLog {
             freq,
             bar,
             header_done: false,
+            stdout_closed: false,
         }
     }
 
-    fn print(&self, line: &str) {
+    fn print(&mut self, line: &str) -> Result<()> {
         match &self.bar {
             Some(bar) => bar.println(line),
-            None => println!("{line}"),
+            None if self.stdout_closed => {}
+            None => match crate::stdout::line(line) {
+                Ok(()) => {}
+                Err(Error::StdoutClosed) => {
+                    self.stdout_closed = true;
+                    eprintln!(
+                        "stdout was closed; training goes on without the log on stdout \
+                         (metrics.jsonl has every logged row)"
+                    );
+                }
+                Err(e) => return Err(e),
+            },
         }
+        Ok(())
     }
 }
 
@@ -87,7 +111,7 @@ impl Observer for ConsoleLog {
         }
         if r.iteration.is_multiple_of(self.freq) || r.val.is_some() || r.iteration == r.iters {
             if !self.header_done {
-                self.print(LOG_HEADER);
+                self.print(LOG_HEADER)?;
                 self.header_done = true;
             }
             let t = &r.train;
@@ -115,7 +139,7 @@ impl Observer for ConsoleLog {
                     if r.new_best { " *" } else { "" }
                 ));
             }
-            self.print(&line);
+            self.print(&line)?;
         }
         Ok(())
     }
@@ -139,6 +163,25 @@ impl MetricsFile {
     /// Opens (appending) `dir/metrics.jsonl`.
     pub fn open(dir: &Path, freq: usize) -> Result<Self> {
         let path = dir.join("metrics.jsonl");
+        Self::append(path, freq)
+    }
+
+    /// Opens `dir/metrics.jsonl` for a run resumed at `iteration`: the rows after it (logged
+    /// by the process that was stopped after its last checkpoint, and about to be logged again)
+    /// and any torn last line are cut first, so the file stays one row per iteration, in order.
+    pub fn resume(dir: &Path, freq: usize, iteration: usize) -> Result<Self> {
+        let path = dir.join("metrics.jsonl");
+        if path.is_file() {
+            let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
+            let kept = metrics_up_to(&text, iteration);
+            if kept.len() != text.len() {
+                write_atomic(&path, kept.as_bytes())?;
+            }
+        }
+        Self::append(path, freq)
+    }
+
+    fn append(path: PathBuf, freq: usize) -> Result<Self> {
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
@@ -164,6 +207,25 @@ impl Observer for MetricsFile {
     }
 }
 
+/// The complete rows of a `metrics.jsonl` text up to iteration `iteration`, in their order.
+pub fn metrics_up_to(text: &str, iteration: usize) -> String {
+    let mut kept = String::with_capacity(text.len());
+    for line in text.split_inclusive('\n') {
+        if !line.ends_with('\n') {
+            break; // torn by a kill in the middle of a write
+        }
+        let row: Option<usize> = serde_json::from_str::<serde_json::Value>(line)
+            .ok()
+            .and_then(|v| v.get("iteration")?.as_u64())
+            .and_then(|i| usize::try_from(i).ok());
+        match row {
+            Some(i) if i <= iteration => kept.push_str(line),
+            _ => break,
+        }
+    }
+    kept
+}
+
 /// Writes a checkpoint every `freq` iterations and at the end.
 pub struct Checkpointer {
     pub dir: PathBuf,
@@ -173,6 +235,14 @@ pub struct Checkpointer {
 impl Observer for Checkpointer {
     fn on_iteration(&mut self, trainer: &Trainer, r: &IterationReport) -> Result<()> {
         if r.iteration.is_multiple_of(self.freq) || r.iteration == r.iters {
+            trainer.save_checkpoint(&self.dir)?;
+        }
+        Ok(())
+    }
+
+    fn on_interrupt(&mut self, trainer: &Trainer) -> Result<()> {
+        let done = trainer.iteration().is_multiple_of(self.freq);
+        if !done {
             trainer.save_checkpoint(&self.dir)?;
         }
         Ok(())
