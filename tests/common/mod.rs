@@ -76,3 +76,63 @@ pub fn neural_oc_err(args: &[&str]) -> String {
 pub fn path_str(path: &Path) -> &str {
     path.to_str().expect("a UTF-8 temp path")
 }
+
+/// A small corridor config as TOML (width 8, 64 samples, 4 RK4 steps, a row in `metrics.jsonl`
+/// every iteration, validation every 3 and a checkpoint every `checkpoint_freq`): the real code
+/// path, about a tenth of a second per iteration.
+pub fn small_config_toml(iters: usize, checkpoint_freq: usize) -> String {
+    let mut c = neural_oc::config::RunConfig::default_corridor();
+    c.model.width = 8;
+    c.train.iters = iters;
+    c.train.n_train = 64;
+    c.train.nt = 4;
+    c.train.nt_val = 4;
+    c.train.lr_freq = 12;
+    c.train.sample_freq = 4;
+    c.train.val_freq = 3;
+    c.train.log_freq = 1;
+    c.train.checkpoint_freq = checkpoint_freq;
+    c.train.seed = 11;
+    c.to_toml()
+}
+
+/// Writes [`small_config_toml`] to `dir/name` and returns its path.
+pub fn write_small_config(dir: &Path, name: &str, iters: usize, checkpoint_freq: usize) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(&path, small_config_toml(iters, checkpoint_freq)).expect("write the config");
+    path
+}
+
+/// The last and the best parameters of the run in `dir`, as f32 bit patterns by reference key.
+pub fn run_parameters(dir: &Path) -> Vec<(String, Vec<u32>)> {
+    let device = neural_oc::device::device_by_name("ndarray").expect("ndarray");
+    let run = neural_oc::train::RunDir::open(dir).expect("the run opens");
+    let mut out = Vec::new();
+    for (which, model) in [
+        ("last", run.last_model(&device).expect("last model")),
+        ("best", run.best_model(&device).expect("best model")),
+    ] {
+        for (key, t) in neural_oc::interop::ReferenceModel::from_value_fn(&model) {
+            out.push((
+                format!("{which}/{key}"),
+                t.values.iter().map(|v| v.to_bits()).collect(),
+            ));
+        }
+    }
+    out
+}
+
+/// The `iteration` of each row of `dir/metrics.jsonl`.
+pub fn metrics_iterations(dir: &Path) -> Vec<u64> {
+    let text = std::fs::read_to_string(dir.join("metrics.jsonl")).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["iteration"].as_u64())
+        .collect()
+}
+
+/// The `iteration` of `dir/state.json`, if it is there.
+pub fn committed_iteration(dir: &Path) -> Option<u64> {
+    let text = std::fs::read_to_string(dir.join("state.json")).ok()?;
+    serde_json::from_str::<serde_json::Value>(&text).ok()?["iteration"].as_u64()
+}

@@ -1,0 +1,322 @@
+//! Fault injection (issue 13): real training processes killed with SIGKILL at several points
+//! (one inside a checkpoint write, held there by the test-only
+//! `NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT`), interrupted with SIGINT, raced by a second writer,
+//! and writing into a closed pipe. Every resumed run must end bit-identical to an
+//! uninterrupted one, with one metrics row per iteration.
+
+mod common;
+use common::{
+    committed_iteration, metrics_iterations, neural_oc, path_str, run_parameters, temp_dir,
+    write_small_config,
+};
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use neural_oc::train::{PAUSE_IN_CHECKPOINT_ENV, PAUSE_MARKER};
+
+const ITERS: usize = 30;
+
+fn binary() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+}
+
+/// Starts `train` with `args`, stdout discarded and stderr captured.
+fn spawn(args: &[&str], env: Option<(&str, &str)>) -> Child {
+    let mut cmd = binary();
+    cmd.arg("train")
+        .args(args)
+        .arg("--quiet")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    if let Some((k, v)) = env {
+        cmd.env(k, v);
+    }
+    cmd.spawn().expect("start neural-oc train")
+}
+
+/// Waits for `done` to hold, for at most a minute.
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !done() {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The iteration of the last row of `dir/metrics.jsonl` (0 without one).
+fn logged(dir: &Path) -> u64 {
+    metrics_iterations(dir).last().copied().unwrap_or(0)
+}
+
+fn signal(child: &Child, name: &str) {
+    let status = Command::new("kill")
+        .args([&format!("-{name}"), &child.id().to_string()])
+        .status()
+        .expect("run kill");
+    assert!(status.success(), "kill -{name} failed");
+}
+
+/// Waits for `child` and returns its status and stderr.
+fn finish(child: Child) -> (ExitStatus, String) {
+    let out = child.wait_with_output().expect("wait for neural-oc");
+    (out.status, String::from_utf8_lossy(&out.stderr).to_string())
+}
+
+/// An uninterrupted run of the small config into `dir/whole`.
+fn whole_run(dir: &Path, config: &Path) -> PathBuf {
+    let whole = dir.join("whole");
+    let (status, err) = finish(spawn(
+        &["--config", path_str(config), "--out", path_str(&whole)],
+        None,
+    ));
+    assert!(status.success(), "{err}");
+    whole
+}
+
+/// `train --resume run` to the end.
+fn resume_to_the_end(run: &Path) {
+    let (status, err) = finish(spawn(&["--resume", path_str(run)], None));
+    assert!(status.success(), "{err}");
+}
+
+#[test]
+fn kills_at_several_points_then_resume_end_bit_identical() {
+    let dir = temp_dir("kill9");
+    let config = write_small_config(&dir, "small.toml", ITERS, 5);
+    let whole = whole_run(&dir, &config);
+    let run = dir.join("killed");
+
+    // 1. Between two checkpoints.
+    let child = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    );
+    let mut child = child;
+    wait_for("iteration 7", || logged(&run) >= 7);
+    child.kill().unwrap();
+    child.wait().unwrap();
+    let at = committed_iteration(&run).expect("a checkpoint before the kill");
+    assert!(at >= 5, "committed {at}");
+
+    // 2. Inside the checkpoint write of iteration 15: model files written, state.json not.
+    let mut child = spawn(
+        &["--resume", path_str(&run)],
+        Some((PAUSE_IN_CHECKPOINT_ENV, "15")),
+    );
+    wait_for("the pause inside the checkpoint", || {
+        run.join(PAUSE_MARKER).is_file()
+    });
+    assert!(run.join("ckpt-000015/model.bpk").is_file());
+    child.kill().unwrap();
+    child.wait().unwrap();
+    std::fs::remove_file(run.join(PAUSE_MARKER)).unwrap();
+    assert_eq!(committed_iteration(&run), Some(10));
+
+    // 3. Right after a resume, before its first new checkpoint.
+    let mut child = spawn(&["--resume", path_str(&run)], None);
+    // The killed process had logged up to 15; the resumed one first cuts that back to 10.
+    wait_for("the metrics cut to the checkpoint", || logged(&run) <= 12);
+    wait_for("iteration 12", || logged(&run) >= 12);
+    child.kill().unwrap();
+    child.wait().unwrap();
+
+    resume_to_the_end(&run);
+    assert_eq!(committed_iteration(&run), Some(ITERS as u64));
+    assert!(
+        run_parameters(&whole) == run_parameters(&run),
+        "parameters differ"
+    );
+    assert_eq!(metrics_iterations(&run), metrics_iterations(&whole));
+}
+
+#[test]
+fn sigint_commits_a_checkpoint_says_how_to_resume_and_exits_130() {
+    let dir = temp_dir("sigint");
+    // Checkpoints only at the end: an interrupt must not lose the iterations done.
+    let config = write_small_config(&dir, "small.toml", ITERS, 1000);
+    let whole = whole_run(&dir, &config);
+    let run = dir.join("interrupted");
+    let child = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    );
+    wait_for("iteration 8", || logged(&run) >= 8);
+    signal(&child, "INT");
+    let (status, err) = finish(child);
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        err.contains(&format!("train --resume {}", run.display())),
+        "{err}"
+    );
+    let at = committed_iteration(&run).expect("a checkpoint at the interrupt");
+    assert!((8..ITERS as u64).contains(&at), "committed {at}");
+    assert_eq!(metrics_iterations(&run).last(), Some(&at));
+
+    resume_to_the_end(&run);
+    assert!(
+        run_parameters(&whole) == run_parameters(&run),
+        "parameters differ"
+    );
+    assert_eq!(metrics_iterations(&run), metrics_iterations(&whole));
+}
+
+#[test]
+fn sigterm_is_an_interrupt_too() {
+    let dir = temp_dir("sigterm");
+    let config = write_small_config(&dir, "small.toml", ITERS, 1000);
+    let run = dir.join("terminated");
+    let child = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    );
+    wait_for("iteration 3", || logged(&run) >= 3);
+    signal(&child, "TERM");
+    let (status, err) = finish(child);
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(committed_iteration(&run).is_some_and(|i| i >= 3), "{err}");
+}
+
+#[test]
+fn a_second_sigint_exits_at_once() {
+    let dir = temp_dir("sigint2");
+    let config = write_small_config(&dir, "small.toml", ITERS, 5);
+    let run = dir.join("run");
+    // Held inside the first checkpoint write (which would sleep for minutes).
+    let child = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        Some((PAUSE_IN_CHECKPOINT_ENV, "5")),
+    );
+    wait_for("the pause inside the checkpoint", || {
+        run.join(PAUSE_MARKER).is_file()
+    });
+    let start = Instant::now();
+    signal(&child, "INT");
+    std::thread::sleep(Duration::from_millis(200));
+    signal(&child, "INT");
+    let (status, err) = finish(child);
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(
+        start.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        start.elapsed()
+    );
+    // Nothing half-written is committed, and the directory says so.
+    assert_eq!(committed_iteration(&run), None);
+    let out = neural_oc(&["train", "--resume", path_str(&run)]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("no checkpoint was committed"), "{err}");
+}
+
+#[test]
+fn a_second_writer_is_refused_while_readers_keep_working() {
+    let dir = temp_dir("two-writers");
+    let config = write_small_config(&dir, "long.toml", 100_000, 5);
+    let run = dir.join("A");
+    let mut first = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    );
+    wait_for("the first checkpoint", || {
+        committed_iteration(&run).is_some()
+    });
+    let pid = first.id().to_string();
+
+    for args in [
+        vec![
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+        ],
+        vec!["train", "--resume", path_str(&run)],
+    ] {
+        let out = neural_oc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains(path_str(&run)) && err.contains(&pid),
+            "{args:?}: {err}"
+        );
+    }
+    let out = neural_oc(&["eval", "--checkpoint", path_str(&run), "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // The lock goes with its process, however it ends.
+    first.kill().unwrap();
+    first.wait().unwrap();
+    let at = committed_iteration(&run).unwrap();
+    let more = (at + 2).to_string();
+    let out = neural_oc(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        &more,
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let rows = metrics_iterations(&run);
+    assert!(rows.windows(2).all(|w| w[1] == w[0] + 1), "{rows:?}");
+}
+
+/// A pipe whose reader is already closed, as stdout.
+fn closed_pipe() -> std::io::PipeWriter {
+    let (reader, writer) = std::io::pipe().expect("a pipe");
+    drop(reader);
+    writer
+}
+
+#[test]
+fn a_closed_stdout_ends_eval_quietly() {
+    for args in [&["--json"][..], &[][..]] {
+        let out = binary()
+            .args(["eval", "--checkpoint", "checkpoints/corridor"])
+            .args(args)
+            .stdout(closed_pipe())
+            .stderr(Stdio::piped())
+            .output()
+            .expect("run eval");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(0), "{err}");
+        assert!(err.is_empty(), "{err}");
+    }
+}
+
+#[test]
+fn a_closed_stdout_does_not_stop_training() {
+    let dir = temp_dir("pipe-train");
+    let config = write_small_config(&dir, "small.toml", 12, 5);
+    let run = dir.join("run");
+    let out = binary()
+        .args([
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+        ])
+        .stdout(closed_pipe())
+        .stderr(Stdio::piped())
+        .output()
+        .expect("run train");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("stdout was closed"), "{err}");
+    assert_eq!(committed_iteration(&run), Some(12));
+    assert_eq!(metrics_iterations(&run), (1..=12).collect::<Vec<_>>());
+}

@@ -1,0 +1,378 @@
+//! Issue 13: the cases that lost or corrupted work, each driven through the built binary
+//! (divergence, the optimizer state, sizes without bounds, duplicate metrics, silent wrong
+//! answers and messages). Signals, kills, two writers and closed pipes are in
+//! `tests/fault_injection.rs`.
+
+mod common;
+use common::{
+    committed_iteration, metrics_iterations, neural_oc, neural_oc_err, neural_oc_ok, path_str,
+    temp_dir, write_small_config,
+};
+
+use std::path::Path;
+
+/// Trains the small config for `iters` iterations into `dir/name` and returns the run's path.
+fn trained(dir: &Path, name: &str, iters: usize, checkpoint_freq: usize) -> std::path::PathBuf {
+    let config = write_small_config(dir, &format!("{name}.toml"), iters, checkpoint_freq);
+    let run = dir.join(name);
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    run
+}
+
+/// Replaces `old` by `new` in the text file at `path`.
+fn edit(path: &Path, old: &str, new: &str) {
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(text.contains(old), "{} has no `{old}`", path.display());
+    std::fs::write(path, text.replacen(old, new, 1)).unwrap();
+}
+
+// Defect 2: a NaN checkpoint was committed as good.
+
+#[test]
+fn a_divergence_commits_no_checkpoint_and_says_that_none_is_kept() {
+    let dir = temp_dir("nan-fresh");
+    let config = write_small_config(&dir, "nan.toml", 20, 1);
+    edit(&config, "lr = 0.01", "lr = 1000.0");
+    let run = dir.join("N");
+    let err = neural_oc_err(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    assert!(err.contains("iteration 1") && err.contains("NaN"), "{err}");
+    assert!(err.contains("no checkpoint was committed"), "{err}");
+    assert!(!err.contains("last good checkpoint"), "{err}");
+    assert_eq!(
+        committed_iteration(&run),
+        None,
+        "a checkpoint was committed"
+    );
+}
+
+#[test]
+fn a_divergence_after_a_checkpoint_names_the_one_that_is_kept() {
+    let dir = temp_dir("nan-later");
+    let run = trained(&dir, "R", 5, 5);
+    let before = common::run_parameters(&run);
+    // The same run, continued with a learning rate that blows up.
+    edit(&run.join("config.toml"), "lr = 0.01", "lr = 1000.0");
+    edit(
+        &run.join("config.toml"),
+        "checkpoint_freq = 5",
+        "checkpoint_freq = 1",
+    );
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "30"]);
+    assert!(
+        err.contains("ckpt-000005") && err.contains("is kept"),
+        "{err}"
+    );
+    assert_eq!(committed_iteration(&run), Some(5));
+    assert_eq!(common::run_parameters(&run), before);
+}
+
+// Defect 5: resume silently dropped the Adam state.
+
+#[test]
+fn a_missing_or_foreign_optimizer_state_is_an_error_unless_reset_is_asked() {
+    let dir = temp_dir("optim");
+    let run = trained(&dir, "R", 6, 3);
+    let other = dir.join("other");
+    let config = write_small_config(&dir, "other.toml", 6, 3);
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&other),
+        "--seed",
+        "5",
+        "--quiet",
+    ]);
+    let optim = run.join("ckpt-000006/optimizer.bpk");
+    std::fs::copy(other.join("ckpt-000006/optimizer.bpk"), &optim).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "8"]);
+    assert!(
+        err.contains("optimizer.bpk") && err.contains("--reset-optimizer"),
+        "{err}"
+    );
+    std::fs::remove_file(&optim).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "8"]);
+    assert!(
+        err.contains("missing") && err.contains("--reset-optimizer"),
+        "{err}"
+    );
+    let out = neural_oc(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "8",
+        "--reset-optimizer",
+        "--quiet",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--reset-optimizer"));
+    assert_eq!(committed_iteration(&run), Some(8));
+}
+
+// Defect 6: sizes without bounds aborted or ate the machine.
+
+#[test]
+fn absurd_sizes_are_refused_before_anything_is_allocated() {
+    let dir = temp_dir("sizes");
+    let cases = [
+        ("width = 8", "width = 100000000", "model.width"),
+        ("width = 8", "width = 9223372036854775807", "model.width"),
+        ("depth = 2", "depth = 100000000", "model.depth"),
+        ("n_train = 64", "n_train = 10000000000", "train.n_train"),
+        ("nt = 4", "nt = 100000000", "train.nt"),
+        ("nt_val = 4", "nt_val = 100000000000000", "train.nt_val"),
+    ];
+    for (i, (old, new, key)) in cases.into_iter().enumerate() {
+        let config = write_small_config(&dir, &format!("c{i}.toml"), 2, 1);
+        edit(&config, old, new);
+        let started = std::time::Instant::now();
+        let out = neural_oc(&[
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&dir.join(format!("r{i}"))),
+            "--quiet",
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{new}: {err}");
+        assert!(err.contains(key) && err.contains("memory"), "{new}: {err}");
+        assert!(
+            started.elapsed().as_secs() < 10,
+            "{new} took {:?}",
+            started.elapsed()
+        );
+        assert!(!dir.join(format!("r{i}/config.toml")).exists(), "{new}");
+    }
+}
+
+#[test]
+fn an_imported_file_with_an_absurd_n_train_is_refused() {
+    let dir = temp_dir("import-size");
+    let run = trained(&dir, "R", 3, 3);
+    let file = dir.join("r.safetensors");
+    neural_oc_ok(&[
+        "export",
+        "--checkpoint",
+        path_str(&run),
+        "--out",
+        path_str(&file),
+    ]);
+    let mut model = neural_oc::interop::read_safetensors(&file).unwrap();
+    model
+        .settings
+        .insert("n_train".into(), "10000000000".into());
+    neural_oc::interop::write_safetensors(&file, &model.tensors, &model.settings).unwrap();
+    let err = neural_oc_err(&[
+        "import",
+        "--weights",
+        path_str(&file),
+        "--out",
+        path_str(&dir.join("imported")),
+    ]);
+    assert!(
+        err.contains("train.n_train") && err.contains("memory"),
+        "{err}"
+    );
+}
+
+#[test]
+fn an_eval_with_an_absurd_step_count_is_refused() {
+    let err = neural_oc_err(&[
+        "eval",
+        "--checkpoint",
+        "checkpoints/corridor",
+        "--nt",
+        "18446744073709551615",
+    ]);
+    assert!(err.contains("--nt") && err.contains("memory"), "{err}");
+}
+
+// Defect 7: metrics.jsonl got duplicate, out-of-order rows.
+
+#[test]
+fn resuming_cuts_the_metrics_logged_after_the_checkpoint() {
+    let dir = temp_dir("metrics");
+    let run = trained(&dir, "R", 12, 5);
+    // What a process killed after its checkpoint at 12 had logged beyond it, plus a torn row.
+    let metrics = run.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&metrics).unwrap();
+    let last = text.lines().last().unwrap().to_string();
+    let fake = |i: usize| last.replace("\"iteration\":12", &format!("\"iteration\":{i}"));
+    std::fs::write(
+        &metrics,
+        format!("{text}{}\n{}\n{{\"iteration\":1", fake(13), fake(14)),
+    )
+    .unwrap();
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "16",
+        "--quiet",
+    ]);
+    assert_eq!(metrics_iterations(&run), (1..=16).collect::<Vec<_>>());
+}
+
+#[test]
+fn a_fresh_run_into_the_leftovers_of_an_unfinished_one_is_refused_with_advice() {
+    let dir = temp_dir("leftovers");
+    let run = dir.join("D");
+    std::fs::create_dir_all(&run).unwrap();
+    let config = write_small_config(&dir, "c.toml", 4, 2);
+    std::fs::copy(&config, run.join("config.toml")).unwrap();
+    std::fs::write(run.join("metrics.jsonl"), "{\"iteration\":1}\n").unwrap();
+    let args = [
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+    ];
+    let err = neural_oc_err(&args);
+    assert!(
+        err.contains("no checkpoint was committed") && err.contains("rm -r"),
+        "{err}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(),
+        "{\"iteration\":1}\n"
+    );
+    // Defect 9: resuming it says the same, not `state.json: No such file or directory`.
+    let err = neural_oc_err(&["train", "--resume", path_str(&run)]);
+    assert!(err.contains("no checkpoint was committed"), "{err}");
+    assert!(!err.contains("os error"), "{err}");
+}
+
+// Defect 8: silent wrong answers.
+
+#[test]
+fn a_non_finite_evaluation_exits_non_zero() {
+    let out = neural_oc(&[
+        "eval",
+        "--checkpoint",
+        "checkpoints/corridor",
+        "--x0",
+        "1e38,1,2,3",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("not finite"), "{err}");
+    assert!(
+        out.stdout.is_empty(),
+        "printed {:?}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+#[test]
+fn weights_with_nan_or_inf_are_refused_on_import() {
+    let dir = temp_dir("nan-weights");
+    let run = trained(&dir, "R", 3, 3);
+    for (i, bad) in [f32::NAN, f32::INFINITY].into_iter().enumerate() {
+        let file = dir.join(format!("bad{i}.safetensors"));
+        neural_oc_ok(&[
+            "export",
+            "--checkpoint",
+            path_str(&run),
+            "--out",
+            path_str(&file),
+        ]);
+        let mut model = neural_oc::interop::read_safetensors(&file).unwrap();
+        model.tensors.get_mut("A").unwrap().values[2] = bad;
+        neural_oc::interop::write_safetensors(&file, &model.tensors, &model.settings).unwrap();
+        let err = neural_oc_err(&[
+            "import",
+            "--weights",
+            path_str(&file),
+            "--out",
+            path_str(&dir.join(format!("imported{i}"))),
+        ]);
+        assert!(
+            err.contains("`A`") && err.contains("NaN or infinite"),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn a_shock_before_the_first_grid_point_is_refused_and_an_off_grid_one_is_reported() {
+    let base = ["eval", "--checkpoint", "checkpoints/corridor", "--nt"];
+    let err = neural_oc_err(&[&base[..], &["2", "--shock", "0.01:0,0,0,0"]].concat());
+    assert!(err.contains("0.01") && err.contains("grid"), "{err}");
+    let out = neural_oc(&[&base[..], &["4", "--shock", "0.3:0,0,0,0"]].concat());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("applied at t = 0.25"), "{err}");
+    // On the grid, nothing to say.
+    let out = neural_oc(&[&base[..], &["10", "--shock", "0.3:0,0,0,0"]].concat());
+    assert!(out.status.success() && out.stderr.is_empty());
+}
+
+#[test]
+fn resuming_with_fewer_iterations_than_done_is_an_error() {
+    let dir = temp_dir("fewer");
+    let run = trained(&dir, "R", 6, 3);
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "4"]);
+    assert!(
+        err.contains("iteration 6") && err.contains("--iters 4"),
+        "{err}"
+    );
+    let err = neural_oc_err(&["train", "--resume", path_str(&run)]);
+    assert!(
+        err.contains("iteration 6") && err.contains("N > 6"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_state_that_points_outside_its_run_directory_is_refused() {
+    let dir = temp_dir("outside");
+    let run = trained(&dir, "R", 3, 3);
+    edit(
+        &run.join("state.json"),
+        "\"ckpt-000003\"",
+        "\"../../checkpoints/swarm50/ckpt-008000\"",
+    );
+    let err = neural_oc_err(&["eval", "--checkpoint", path_str(&run)]);
+    assert!(
+        err.contains("state.json") && err.contains("ckpt-000003"),
+        "{err}"
+    );
+}
+
+// Defect 9: messages.
+
+#[test]
+fn an_io_error_is_said_once() {
+    let err = neural_oc_err(&[
+        "eval",
+        "--checkpoint",
+        "checkpoints/corridor",
+        "--states",
+        "/nonexistent/states.csv",
+    ]);
+    assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
+    assert!(err.contains("/nonexistent/states.csv"), "{err}");
+}
