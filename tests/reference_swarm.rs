@@ -3,14 +3,19 @@
 //! ℓ + G = 1596.88 (within 1e-3 relative) with ∫Q = ∫W = 0, and the collision certificate of
 //! that rollout finds no agents closer than 2r and no agent inside an obstacle.
 //!
+//! 1596.88 is not a number printed in the paper: it is what the reference implementation
+//! computes for these weights (its own evaluation of the published model), so this checks
+//! that our import and rollout agree with the reference code, not with a published table.
+//!
 //! Tests that read `../shared/reference/neuraloc-pretrained/` skip (and say where they looked)
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
 mod common;
 use common::{neural_oc_ok, path_str, reference_file, temp_dir};
 
-/// ℓ + G of the published swarm model from x₀, n_t = 80.
-const PUBLISHED_L_PLUS_G: f64 = 1596.88;
+/// ℓ + G of the published swarm weights from x₀, n_t = 80, as the reference implementation
+/// evaluates them (not a value from the paper).
+const REFERENCE_CODE_L_PLUS_G: f64 = 1596.88;
 
 fn number(report: &serde_json::Value, key: &str) -> f64 {
     report[key]
@@ -19,7 +24,7 @@ fn number(report: &serde_json::Value, key: &str) -> f64 {
 }
 
 #[test]
-fn imported_swarm_reproduces_the_published_cost_without_collisions() {
+fn imported_swarm_reproduces_the_reference_codes_cost_without_collisions() {
     let Some(weights) = reference_file("swarm50.safetensors") else {
         return;
     };
@@ -44,10 +49,10 @@ fn imported_swarm_reproduces_the_published_cost_without_collisions() {
         serde_json::from_str(stdout.trim()).expect("eval --json prints one JSON object");
 
     let lg = number(&report, "l_plus_G");
-    let rel = (lg - PUBLISHED_L_PLUS_G).abs() / PUBLISHED_L_PLUS_G;
+    let rel = (lg - REFERENCE_CODE_L_PLUS_G).abs() / REFERENCE_CODE_L_PLUS_G;
     assert!(
         rel <= 1e-3,
-        "ℓ + G = {lg}, published {PUBLISHED_L_PLUS_G} (relative gap {rel:e})"
+        "ℓ + G = {lg}, the reference code gives {REFERENCE_CODE_L_PLUS_G} (relative gap {rel:e})"
     );
     let (l, g) = (number(&report, "l"), number(&report, "G"));
     assert!((lg - (l + g)).abs() <= 1e-6 * lg, "ℓ + G ≠ ℓ + G: {report}");

@@ -134,6 +134,7 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
     trainer.step().unwrap();
     trainer.save_checkpoint(&dir).unwrap();
     let state_before = std::fs::read_to_string(dir.join("state.json")).unwrap();
+    let good = parameters(&RunDir::open(&dir).unwrap().best_model(&device()).unwrap());
 
     // Poison the parameters: every later loss is NaN.
     let mut tensors = ReferenceModel::from_value_fn(&trainer.model());
@@ -144,22 +145,73 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
         source: "poison".into(),
         tensors,
         settings: Default::default(),
+    };
+    // The importer refuses such weights; build Φ from them by hand, as a diverged run would.
+    assert!(
+        poisoned
+            .to_value_fn(config.value_fn_config(4), &device())
+            .is_err()
+    );
+    let mut bad = Trainer::new(config.clone(), &device()).unwrap();
+    let nan_model = {
+        let mut m = bad.model();
+        m.c = burn::module::Param::from_tensor(m.c.val().mul_scalar(f32::NAN));
+        m
+    };
+    bad = Trainer::from_model(config, nan_model, &device()).unwrap();
+
+    // Writing a checkpoint from these parameters into the run is refused, and the run's
+    // committed checkpoint is untouched.
+    match bad.save_checkpoint(&dir) {
+        Err(Error::Diverged { what, .. }) => assert!(what.contains("non-finite"), "{what}"),
+        other => panic!("expected Diverged, got {other:?}"),
     }
-    .to_value_fn(config.value_fn_config(4), &device())
-    .unwrap();
-    let mut bad = Trainer::from_model(config, poisoned, &device()).unwrap();
-    match bad.step() {
+    // Training them stops at the first iteration, with the checkpointer writing every one.
+    let mut observers: Vec<Box<dyn neural_oc::train::Observer>> =
+        vec![Box::new(neural_oc::train::Checkpointer {
+            dir: dir.clone(),
+            freq: 1,
+        })];
+    match bad.run(&mut observers) {
         Err(Error::Diverged {
             iteration, value, ..
         }) => {
             assert_eq!(iteration, 1);
             assert!(value.is_nan());
         }
-        other => panic!("expected Diverged, got {:?}", other.map(|r| r.train.loss)),
+        other => panic!("expected Diverged, got {other:?}"),
     }
     assert_eq!(
         std::fs::read_to_string(dir.join("state.json")).unwrap(),
         state_before
     );
-    RunDir::open(&dir).unwrap().best_model(&device()).unwrap();
+    let kept = RunDir::open(&dir).unwrap().best_model(&device()).unwrap();
+    assert_eq!(parameters(&kept), good);
+    assert!(good.iter().all(|(_, v)| v.iter().all(|x| x.is_finite())));
+}
+
+#[test]
+fn a_nan_validation_loss_stops_training_before_any_checkpoint() {
+    // lr = 1000: the first step is finite, the parameters it makes are not usable.
+    let dir = temp_dir("nan-val");
+    let mut config = small_config(20);
+    config.train.lr = 1000.0;
+    config.train.val_freq = 1;
+    save_config(&config, &dir).unwrap();
+    let mut trainer = Trainer::new(config, &device()).unwrap();
+    let mut observers: Vec<Box<dyn neural_oc::train::Observer>> =
+        vec![Box::new(neural_oc::train::Checkpointer {
+            dir: dir.clone(),
+            freq: 1,
+        })];
+    match trainer.run(&mut observers) {
+        Err(Error::Diverged {
+            iteration, what, ..
+        }) => {
+            assert_eq!(iteration, 1);
+            assert!(what.contains("validation"), "{what}");
+        }
+        other => panic!("expected Diverged, got {other:?}"),
+    }
+    assert!(!dir.join("state.json").exists());
 }
