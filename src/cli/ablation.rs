@@ -60,7 +60,7 @@ pub fn run(args: AblationArgs) -> Result<()> {
     let table = study_table(&curves);
     write_atomic(&args.out.join("ablation.md"), table.as_bytes())?;
     write_study_figure(&curves, &args.out.join("ablation"), 1400, 600)?;
-    crate::stdout::line(&format!("{table}"))?;
+    crate::stdout::line(&table)?;
     eprintln!(
         "wrote {0}/ablation.md, {0}/ablation.svg and {0}/ablation.png",
         args.out.display()

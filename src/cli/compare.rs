@@ -78,13 +78,13 @@ pub fn run(args: CompareArgs) -> Result<()> {
         write_atomic(&dir.join("trajectories.json"), json.as_bytes())?;
     }
     if args.json {
-        println!(
+        crate::stdout::line(&format!(
             "{}",
             serde_json::to_string(&results).expect("results serialise")
-        );
+        ))?;
     } else {
-        print!("{table}");
-        println!(
+        crate::stdout::text(&table)?;
+        crate::stdout::line(&format!(
             "\nNN seconds: the feedback rollout of the reported trajectory (after a shock, from \
              the shocked state); baseline seconds: its L-BFGS (re-)solve, {}.",
             if args.warm_start {
@@ -92,7 +92,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
             } else {
                 "from the straight line"
             }
-        );
+        ))?;
     }
     Ok(())
 }

@@ -59,7 +59,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
             dir.clone()
         };
         for path in table_one_figures_sized(&json, &args.out, size)? {
-            println!("wrote {}", path.display());
+            crate::stdout::line(&format!("wrote {}", path.display()))?;
         }
         return Ok(());
     }
@@ -98,7 +98,7 @@ pub fn run(args: PlotArgs) -> Result<()> {
     }
     scene.sample_obstacle(problem.as_ref(), &device);
     crate::plot::write_figure(&scene, &args.out, size)?;
-    println!("wrote {} ({})", args.out.display(), scene.title);
+    crate::stdout::line(&format!("wrote {} ({})", args.out.display(), scene.title))?;
     Ok(())
 }
 

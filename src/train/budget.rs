@@ -193,8 +193,8 @@ pub fn check_training(config: &RunConfig, d: usize, origin: &str) -> Result<()> 
         },
     ]);
     refuse(origin, &keys, training_bytes(config, d))?;
-    // Validation runs n_t_val steps without a tape: its time, not its memory, grows; bound it
-    // as the evaluation of the validation set.
+    // Validation runs n_t_val steps without a tape; it is bounded as an evaluation of the
+    // validation set, which also refuses a step count that could never finish.
     let val = eval_bytes(
         d,
         config.model.width,
