@@ -66,17 +66,12 @@ pub enum Error {
     Interrupted { iteration: usize, message: String },
 
     /// A size that would not fit in memory, named by the key that makes it so.
-    #[error(
-        "{origin}: `{key}` = {value} needs about {needed} of memory, more than the {limit} \
-         allowed ({why}); reduce it"
-    )]
+    #[error("{origin}: `{key}` {detail}; reduce it")]
     TooLarge {
         origin: String,
         key: String,
-        value: String,
-        needed: String,
-        limit: String,
-        why: String,
+        /// `= VALUE needs about … of memory, more than the … allowed (why)`.
+        detail: String,
     },
 
     /// A result that is not a finite number.

@@ -130,10 +130,9 @@ pub fn run(args: BaselineArgs) -> Result<()> {
         write_atomic(path, json.as_bytes())?;
     }
     if args.json {
-        crate::stdout::line(&format!(
-            "{}",
-            serde_json::to_string(&report.summary()).expect("summary serialises")
-        ))?;
+        crate::stdout::line(
+            &serde_json::to_string(&report.summary()).expect("summary serialises"),
+        )?;
     } else {
         print_table(problem.as_ref(), &discrete, &report)?;
     }

@@ -78,10 +78,7 @@ pub struct BenchRow {
 pub fn run(args: BenchArgs) -> Result<()> {
     if let Some(workload) = &args.child {
         let row = train_row(workload, args.device.trim(), args.repeats)?;
-        crate::stdout::line(&format!(
-            "{}",
-            serde_json::to_string(&row).expect("a row serialises")
-        ))?;
+        crate::stdout::line(&serde_json::to_string(&row).expect("a row serialises"))?;
         return Ok(());
     }
     let workloads: Vec<&str> = match &args.workload {
@@ -131,10 +128,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
 
 fn print_row(row: &BenchRow, json: bool) -> Result<()> {
     if json {
-        crate::stdout::line(&format!(
-            "{}",
-            serde_json::to_string(row).expect("a row serialises")
-        ))?;
+        crate::stdout::line(&serde_json::to_string(row).expect("a row serialises"))?;
         return Ok(());
     }
     let rss = row

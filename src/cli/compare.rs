@@ -78,10 +78,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         write_atomic(&dir.join("trajectories.json"), json.as_bytes())?;
     }
     if args.json {
-        crate::stdout::line(&format!(
-            "{}",
-            serde_json::to_string(&results).expect("results serialise")
-        ))?;
+        crate::stdout::line(&serde_json::to_string(&results).expect("results serialise"))?;
     } else {
         crate::stdout::text(&table)?;
         crate::stdout::line(&format!(

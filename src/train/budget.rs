@@ -148,10 +148,11 @@ fn refuse(origin: &str, keys: &[Key], needed: Option<u64>) -> Result<()> {
     Err(Error::TooLarge {
         origin: origin.to_string(),
         key: key.to_string(),
-        value,
-        needed: human(needed),
-        limit: human(Some(limit)),
-        why: why.to_string(),
+        detail: format!(
+            "= {value} needs about {} of memory, more than the {} allowed ({why})",
+            human(needed),
+            human(Some(limit))
+        ),
     })
 }
 
