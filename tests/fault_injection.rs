@@ -274,6 +274,38 @@ fn a_second_writer_is_refused_while_readers_keep_working() {
     assert!(rows.windows(2).all(|w| w[1] == w[0] + 1), "{rows:?}");
 }
 
+#[test]
+fn eval_of_a_run_in_training_reads_a_whole_checkpoint_every_time() {
+    let dir = temp_dir("readers");
+    // A commit every iteration: the reader races the removal of older folders.
+    let config = write_small_config(&dir, "long.toml", 100_000, 1);
+    let run = dir.join("A");
+    let mut writer = spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    );
+    wait_for("the first checkpoint", || {
+        committed_iteration(&run).is_some()
+    });
+    for _ in 0..20 {
+        let out = neural_oc(&[
+            "eval",
+            "--checkpoint",
+            path_str(&run),
+            "--json",
+            "--nt",
+            "4",
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    writer.kill().unwrap();
+    writer.wait().unwrap();
+}
+
 /// A pipe whose reader is already closed, as stdout.
 fn closed_pipe() -> std::io::PipeWriter {
     let (reader, writer) = std::io::pipe().expect("a pipe");

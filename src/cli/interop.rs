@@ -10,7 +10,8 @@ use crate::interop::{
     ImportOptions, ReferenceModel, export_run, import_run, read_pth, read_safetensors,
 };
 use crate::problem::Multipliers;
-use crate::train::RunDir;
+use crate::train::checkpoint::create_dir;
+use crate::train::{RunDir, RunLock};
 
 pub fn import(args: ImportArgs) -> Result<()> {
     let device = device_by_name(&args.device)?;
@@ -20,6 +21,9 @@ pub fn import(args: ImportArgs) -> Result<()> {
             args.out.display()
         )));
     }
+    // Nothing may train into the directory while it is written.
+    create_dir(&args.out)?;
+    let _lock = RunLock::acquire(&args.out)?;
     let model = read_reference(&args.weights)?;
     let multipliers = match &args.alph {
         Some(text) => {

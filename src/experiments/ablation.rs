@@ -16,7 +16,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::train::checkpoint::{create_dir, save_config};
-use crate::train::{Checkpointer, MetricsFile, Observer, RunDir, Trainer};
+use crate::train::{Checkpointer, MetricsFile, Observer, RunDir, RunLock, Trainer};
 
 /// One variant of the study.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -162,6 +162,9 @@ fn train_one(
     report: &(dyn Fn(&str) + Sync),
 ) -> Result<()> {
     let iters = config.train.iters;
+    // One writer per run, as for `train` (a second study on the same --out fails here).
+    create_dir(dir)?;
+    let _lock = RunLock::acquire(dir)?;
     let mut trainer = if dir.join("state.json").is_file() {
         let run = RunDir::open(dir)?;
         if run.config.problem != config.problem || run.config.model != config.model {
@@ -181,14 +184,15 @@ fn train_one(
         ));
         Trainer::resume(dir, Some(iters), device)?
     } else {
-        create_dir(dir)?;
         save_config(config, dir)?;
         report(&format!("{}: training", dir.display()));
         Trainer::new(config.clone(), device)?
     };
     let t = &config.train;
     let mut observers: Vec<Box<dyn Observer>> = vec![
-        Box::new(MetricsFile::open(dir, t.log_freq)?),
+        // Rows after the checkpoint (or, for a fresh run, left by one killed before its
+        // first checkpoint) are cut: the study owns its run directories.
+        Box::new(MetricsFile::resume(dir, t.log_freq, trainer.iteration())?),
         Box::new(Checkpointer {
             dir: dir.to_path_buf(),
             freq: t.checkpoint_freq,

@@ -9,8 +9,9 @@
 //! - `metrics.jsonl`, the training log for plots.
 //!
 //! Every file is written to a temporary name and renamed; `state.json` is renamed last and only
-//! then are older checkpoint folders removed. A kill at any moment leaves the previous
-//! `state.json` and the files it names intact.
+//! then are older checkpoint folders removed (all but the new one and the previous one, which a
+//! concurrent reader may be loading). A kill at any moment leaves the previous `state.json` and
+//! the files it names intact.
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -133,14 +134,20 @@ pub fn save_config(config: &RunConfig, dir: &Path) -> Result<()> {
 }
 
 /// Writes `state` as the run's commit point, then removes the checkpoint folders it no longer
-/// names.
+/// needs: all but the new one and the one the previous `state.json` named, which a reader
+/// (`eval` of a run in training) that read that state just before may still be loading.
 pub fn commit_state(dir: &Path, state: &RunState) -> Result<()> {
+    let previous = std::fs::read_to_string(dir.join("state.json"))
+        .ok()
+        .and_then(|text| serde_json::from_str::<RunState>(&text).ok())
+        .map(|s| s.checkpoint);
     let json = serde_json::to_string_pretty(state).expect("state serialises");
     write_atomic(&dir.join("state.json"), json.as_bytes())?;
     if let Ok(entries) = std::fs::read_dir(dir) {
         for entry in entries.flatten() {
             let name = entry.file_name().to_string_lossy().to_string();
-            if name.starts_with("ckpt-") && name != state.checkpoint {
+            let kept = name == state.checkpoint || Some(&name) == previous.as_ref();
+            if name.starts_with("ckpt-") && !kept {
                 let _ = std::fs::remove_dir_all(entry.path());
             }
         }
