@@ -22,8 +22,35 @@ fn binary() -> Command {
     Command::new(env!("CARGO_BIN_EXE_neural-oc"))
 }
 
+/// A training process started by a test; killed if the test ends (or fails) without waiting
+/// for it, so that a failed assertion leaves no training running.
+struct Training(Option<Child>);
+
+impl Training {
+    fn id(&self) -> u32 {
+        self.0.as_ref().expect("running").id()
+    }
+
+    /// SIGKILL, then reap.
+    fn kill(mut self) {
+        if let Some(mut child) = self.0.take() {
+            child.kill().expect("kill -9");
+            child.wait().expect("reap");
+        }
+    }
+}
+
+impl Drop for Training {
+    fn drop(&mut self) {
+        if let Some(mut child) = self.0.take() {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
 /// Starts `train` with `args`, stdout discarded and stderr captured.
-fn spawn(args: &[&str], env: Option<(&str, &str)>) -> Child {
+fn spawn(args: &[&str], env: Option<(&str, &str)>) -> Training {
     let mut cmd = binary();
     cmd.arg("train")
         .args(args)
@@ -34,7 +61,7 @@ fn spawn(args: &[&str], env: Option<(&str, &str)>) -> Child {
     if let Some((k, v)) = env {
         cmd.env(k, v);
     }
-    cmd.spawn().expect("start neural-oc train")
+    Training(Some(cmd.spawn().expect("start neural-oc train")))
 }
 
 /// Waits for `done` to hold, for at most a minute.
@@ -54,7 +81,7 @@ fn logged(dir: &Path) -> u64 {
     metrics_iterations(dir).last().copied().unwrap_or(0)
 }
 
-fn signal(child: &Child, name: &str) {
+fn signal(child: &Training, name: &str) {
     let status = Command::new("kill")
         .args([&format!("-{name}"), &child.id().to_string()])
         .status()
@@ -63,7 +90,8 @@ fn signal(child: &Child, name: &str) {
 }
 
 /// Waits for `child` and returns its status and stderr.
-fn finish(child: Child) -> (ExitStatus, String) {
+fn finish(mut child: Training) -> (ExitStatus, String) {
+    let child = child.0.take().expect("running");
     let out = child.wait_with_output().expect("wait for neural-oc");
     (out.status, String::from_utf8_lossy(&out.stderr).to_string())
 }
@@ -97,15 +125,13 @@ fn kills_at_several_points_then_resume_end_bit_identical() {
         &["--config", path_str(&config), "--out", path_str(&run)],
         None,
     );
-    let mut child = child;
     wait_for("iteration 7", || logged(&run) >= 7);
-    child.kill().unwrap();
-    child.wait().unwrap();
+    child.kill();
     let at = committed_iteration(&run).expect("a checkpoint before the kill");
     assert!(at >= 5, "committed {at}");
 
     // 2. Inside the checkpoint write of iteration 15: model files written, state.json not.
-    let mut child = spawn(
+    let child = spawn(
         &["--resume", path_str(&run)],
         Some((PAUSE_IN_CHECKPOINT_ENV, "15")),
     );
@@ -113,18 +139,16 @@ fn kills_at_several_points_then_resume_end_bit_identical() {
         run.join(PAUSE_MARKER).is_file()
     });
     assert!(run.join("ckpt-000015/model.bpk").is_file());
-    child.kill().unwrap();
-    child.wait().unwrap();
+    child.kill();
     std::fs::remove_file(run.join(PAUSE_MARKER)).unwrap();
     assert_eq!(committed_iteration(&run), Some(10));
 
     // 3. Right after a resume, before its first new checkpoint.
-    let mut child = spawn(&["--resume", path_str(&run)], None);
+    let child = spawn(&["--resume", path_str(&run)], None);
     // The killed process had logged up to 15; the resumed one first cuts that back to 10.
     wait_for("the metrics cut to the checkpoint", || logged(&run) <= 12);
     wait_for("iteration 12", || logged(&run) >= 12);
-    child.kill().unwrap();
-    child.wait().unwrap();
+    child.kill();
 
     resume_to_the_end(&run);
     assert_eq!(committed_iteration(&run), Some(ITERS as u64));
@@ -218,7 +242,7 @@ fn a_second_writer_is_refused_while_readers_keep_working() {
     let dir = temp_dir("two-writers");
     let config = write_small_config(&dir, "long.toml", 100_000, 5);
     let run = dir.join("A");
-    let mut first = spawn(
+    let first = spawn(
         &["--config", path_str(&config), "--out", path_str(&run)],
         None,
     );
@@ -253,8 +277,7 @@ fn a_second_writer_is_refused_while_readers_keep_working() {
     );
 
     // The lock goes with its process, however it ends.
-    first.kill().unwrap();
-    first.wait().unwrap();
+    first.kill();
     let at = committed_iteration(&run).unwrap();
     let more = (at + 2).to_string();
     let out = neural_oc(&[
@@ -280,7 +303,7 @@ fn eval_of_a_run_in_training_reads_a_whole_checkpoint_every_time() {
     // A commit every iteration: the reader races the removal of older folders.
     let config = write_small_config(&dir, "long.toml", 100_000, 1);
     let run = dir.join("A");
-    let mut writer = spawn(
+    let writer = spawn(
         &["--config", path_str(&config), "--out", path_str(&run)],
         None,
     );
@@ -302,8 +325,7 @@ fn eval_of_a_run_in_training_reads_a_whole_checkpoint_every_time() {
             String::from_utf8_lossy(&out.stderr)
         );
     }
-    writer.kill().unwrap();
-    writer.wait().unwrap();
+    writer.kill();
 }
 
 /// A pipe whose reader is already closed, as stdout.

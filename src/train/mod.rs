@@ -213,15 +213,13 @@ impl Trainer {
             ))
         };
         match scheduler {
-            Ok(record) if !reset_optimizer => {
-                trainer.scheduler = trainer.scheduler.load_record(record);
-            }
-            Err(e) if !reset_optimizer => return Err(e),
-            _ => {
+            Ok(record) => trainer.scheduler = trainer.scheduler.load_record(record),
+            Err(_) if reset_optimizer => {
                 for _ in 0..trainer.iteration {
                     trainer.scheduler.step();
                 }
             }
+            Err(e) => return Err(e),
         }
         Ok(trainer)
     }
