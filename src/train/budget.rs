@@ -3,16 +3,20 @@
 //! Sizes come from user input (a config, an imported file's metadata, `--nt`, a states file), and
 //! an absurd one must be a clear error naming its key rather than an allocation abort, a
 //! capacity-overflow panic or a machine that swaps to a halt. The estimates are lower bounds of
-//! what the code really holds, in f32 (4 bytes), computed with checked arithmetic:
+//! what the code holds, in f32 (4 bytes), computed with checked arithmetic, so that no config
+//! that runs is refused while an absurd one is refused by orders of magnitude:
 //!
 //! - parameters P = m(d+1) + m + (n_th − 1)(m² + m) + m + r(d+1) + (d+1) + 1, held about 8 times
 //!   in training (the model, its gradient, Adam's two moments, the best copy, the autodiff
 //!   copy and the serialised checkpoint);
-//! - the autodiff tape of one training step: n_t RK4 steps × 4 stages × n_train samples × (8 m
-//!   n_th + 16 (d+1)) values, the activations and the state-sized intermediates the backward
-//!   pass keeps;
-//! - the validation and training batches, n_train × (d + 8 m n_th);
-//! - in evaluation, the rollout's recorded grid, (n_t + 1) × n × d × 4, beside the parameters.
+//! - the autodiff tape of one training step: n_t RK4 steps × 4 stages × n_train samples × (2 m
+//!   n_th + 2 (d+1)) values, at least the activations and a state and its gradient per stage;
+//! - the validation and training batches, 2 × n_train × (d + m n_th);
+//! - in evaluation, the grid the certificate records, states and velocities, 2 (n_t + 1) n d,
+//!   beside the parameters (this also bounds the step count).
+//!
+//! Measured against the real peaks (docs/performance.md): the corridor's training step holds
+//! 72 MB (estimate 46 MB), the swarm's 1.40 GB (estimate 1.02 GB).
 //!
 //! The limit is the smaller of the machine's available memory (`MemAvailable` in
 //! `/proc/meminfo`, or [`FALLBACK_LIMIT`] where that cannot be read) and [`SANE_CAP`].
@@ -85,9 +89,9 @@ pub fn training_bytes(config: &RunConfig, d: usize) -> Option<u64> {
     );
     let (n, nt) = (t.n_train as u64, t.nt as u64);
     let params = parameter_count(d, m, n_th)?.checked_mul(8 * F32)?;
-    let per_sample = sum(&[product(&[8, m, n_th]), product(&[16, d.checked_add(1)?])])?;
+    let per_sample = sum(&[product(&[2, m, n_th]), product(&[2, d.checked_add(1)?])])?;
     let tape = product(&[nt, 4, n, per_sample, F32])?;
-    let batches = product(&[n, sum(&[Some(d), product(&[8, m, n_th])])?, F32, 2])?;
+    let batches = product(&[n, sum(&[Some(d), product(&[m, n_th])])?, F32, 2])?;
     sum(&[Some(params), Some(tape), Some(batches)])
 }
 
@@ -96,8 +100,8 @@ pub fn training_bytes(config: &RunConfig, d: usize) -> Option<u64> {
 pub fn eval_bytes(d: usize, m: usize, n_th: usize, n: usize, nt: usize) -> Option<u64> {
     let (d, m, n_th, n, nt) = (d as u64, m as u64, n_th as u64, n as u64, nt as u64);
     let params = parameter_count(d, m, n_th)?.checked_mul(2 * F32)?;
-    let grid = product(&[nt.checked_add(1)?, n, d, 4, F32])?;
-    let work = product(&[n, sum(&[product(&[8, m, n_th]), product(&[8, d])])?, F32])?;
+    let grid = product(&[nt.checked_add(1)?, n, d, 2, F32])?;
+    let work = product(&[n, sum(&[product(&[2, m, n_th]), product(&[2, d])])?, F32])?;
     sum(&[Some(params), Some(grid), Some(work)])
 }
 
@@ -126,13 +130,16 @@ pub fn parse_meminfo(text: &str) -> Option<u64> {
     kb.checked_mul(1024)
 }
 
-/// Bytes in a human unit.
-pub fn human(bytes: Option<u64>) -> String {
-    match bytes {
-        None => "more than 16 EiB (the size overflows)".into(),
-        Some(b) if b >= 1 << 30 => format!("{:.1} GiB", b as f64 / (1u64 << 30) as f64),
-        Some(b) => format!("{:.1} MiB", b as f64 / (1u64 << 20) as f64),
+/// Bytes in a human unit (binary prefixes up to EiB).
+pub fn human(bytes: u64) -> String {
+    let units = ["B", "KiB", "MiB", "GiB", "TiB", "PiB", "EiB"];
+    let mut value = bytes as f64;
+    let mut unit = 0;
+    while value >= 1024.0 && unit + 1 < units.len() {
+        value /= 1024.0;
+        unit += 1;
     }
+    format!("{value:.1} {}", units[unit])
 }
 
 fn refuse(origin: &str, keys: &[Key], needed: Option<u64>) -> Result<()> {
@@ -149,9 +156,12 @@ fn refuse(origin: &str, keys: &[Key], needed: Option<u64>) -> Result<()> {
         origin: origin.to_string(),
         key: key.to_string(),
         detail: format!(
-            "= {value} needs about {} of memory, more than the {} allowed ({why})",
-            human(needed),
-            human(Some(limit))
+            "= {value} needs {} of memory, more than the {} allowed ({why})",
+            needed.map_or(
+                "more than 16 EiB (the size overflows 64 bits)".into(),
+                |b| { format!("about {}", human(b)) }
+            ),
+            human(limit)
         ),
     })
 }
@@ -242,10 +252,22 @@ mod tests {
     use super::*;
 
     #[test]
+    fn the_estimates_stay_below_the_measured_peaks() {
+        // docs/performance.md: 72 MB for the corridor's step, 1.40 GB for the swarm's.
+        let c = RunConfig::default_corridor();
+        let corridor = training_bytes(&c, 4).unwrap();
+        assert!(corridor < 72_000_000, "corridor: {}", human(corridor));
+        let mut swarm = c.clone();
+        swarm.model.width = 512;
+        swarm.train.nt = 26;
+        let swarm = training_bytes(&swarm, 150).unwrap();
+        assert!(swarm < 1_400_000_000, "swarm: {}", human(swarm));
+        assert!(swarm > 700_000_000, "swarm: {}", human(swarm));
+    }
+
+    #[test]
     fn the_shipped_configs_fit_and_absurd_sizes_do_not() {
         let c = RunConfig::default_corridor();
-        let bytes = training_bytes(&c, 4).unwrap();
-        assert!(bytes < 1 << 30, "corridor: {}", human(Some(bytes)));
         let mut wide = c.clone();
         wide.model.width = 100_000_000;
         assert!(training_bytes(&wide, 4).unwrap() > SANE_CAP);
@@ -267,5 +289,7 @@ mod tests {
         let text = "MemTotal:       16000000 kB\nMemAvailable:    1000 kB\n";
         assert_eq!(parse_meminfo(text), Some(1_024_000));
         assert_eq!(parse_meminfo("MemTotal: 3 kB\n"), None);
+        assert_eq!(human(3 << 30), "3.0 GiB");
+        assert_eq!(human(512), "512.0 B");
     }
 }

@@ -100,7 +100,7 @@ impl Trainer {
     /// The problem of `config`, after checking that a training of it fits in memory (before
     /// and after building the problem, whose dimension may come from the config).
     fn checked_problem(config: &RunConfig) -> Result<Box<dyn Problem>> {
-        let origin = "the run's config";
+        let origin = "config";
         budget::check_training(config, config.problem.dim.unwrap_or(1), origin)?;
         let problem = build_problem(&config.problem_spec())?;
         budget::check_training(config, problem.state_dim(), origin)?;
