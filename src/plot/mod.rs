@@ -13,6 +13,7 @@
 //! on its SVG image support).
 
 pub mod ablation;
+mod animation;
 mod font;
 mod plane;
 mod scene;
@@ -107,7 +108,7 @@ impl Size {
 
 /// Animation timing: each grid time is shown for this long.
 const FRAME_MS: u32 = 100;
-/// Frames the animation holds at its end.
+/// How many frame times the animation holds its last frame (one GIF frame with a long delay).
 const HOLD_FRAMES: usize = 10;
 
 /// Draws `scene` to `path` (`.svg`, `.png`, or `.gif` for an animation over the network's grid
@@ -150,18 +151,22 @@ pub fn write_figure(scene: &Scene, path: &Path, size: Size) -> Result<()> {
                     path.display()
                 )));
             }
-            with_temporary(path, |tmp| {
-                let root = BitMapBackend::gif(tmp, dims, FRAME_MS)
-                    .map_err(|e| fail(&e))?
-                    .into_drawing_area();
-                let last = frames[frames.len() - 1];
-                let held = std::iter::repeat_n(last, HOLD_FRAMES);
-                for frame in frames.iter().copied().chain(held) {
+            let last = frames.len() - 1;
+            let mut drawn = Vec::with_capacity(frames.len());
+            for (k, &frame) in frames.iter().enumerate() {
+                let mut pixels = vec![255u8; (size.width * size.height * 3) as usize];
+                {
+                    let root = BitMapBackend::with_buffer(&mut pixels, dims).into_drawing_area();
                     draw_frame(&root, scene, frame).map_err(|e| fail(&e))?;
                     root.present().map_err(|e| fail(&e))?;
                 }
-                Ok(())
-            })
+                let shown = if k == last { 1 + HOLD_FRAMES } else { 1 };
+                drawn.push(animation::RgbFrame {
+                    pixels,
+                    delay_cs: (FRAME_MS as usize * shown / 10) as u16,
+                });
+            }
+            with_temporary(path, |tmp| animation::write_gif(tmp, dims, &drawn))
         }
     }
 }
