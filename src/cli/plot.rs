@@ -17,12 +17,14 @@ use crate::train::RunDir;
 
 #[derive(Debug, Args)]
 pub struct PlotArgs {
-    /// A run directory (from `train` or `import`): draws one rollout of its Φ.
+    /// A run directory (from `train` or `import`): draws one rollout of its Φ. With
+    /// --from-compare, the run compare was given: its [problem] is what the figures show.
     #[arg(long, required_unless_present = "from_compare")]
     pub checkpoint: Option<PathBuf>,
     /// A `compare --out` folder (or its trajectories.json): writes fig2-<scenario>.svg and .png
-    /// for each scenario into the folder --out.
-    #[arg(long, conflicts_with_all = ["checkpoint", "x0", "shock", "baseline", "last"])]
+    /// for each scenario into the folder --out. The problem is read from --checkpoint, else
+    /// from a config.toml in that folder, else by the name in the file (shipped scenarios).
+    #[arg(long, conflicts_with_all = ["x0", "shock", "baseline", "last"])]
     pub from_compare: Option<PathBuf>,
     /// The initial state, v1,…,vd (default: the problem's x₀).
     #[arg(long, allow_hyphen_values = true)]
@@ -58,7 +60,8 @@ pub fn run(args: PlotArgs) -> Result<()> {
         } else {
             dir.clone()
         };
-        for path in table_one_figures_sized(&json, &args.out, size)? {
+        let run = args.checkpoint.as_deref();
+        for path in table_one_figures_sized(&json, run, &args.out, size)? {
             println!("wrote {}", path.display());
         }
         return Ok(());

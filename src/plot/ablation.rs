@@ -7,7 +7,7 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::font;
-use super::style::{agent_colour, text};
+use super::style::{agent_colour, text, tick};
 use crate::error::{Error, Result};
 use crate::experiments::ablation::{CurvePoint, StudyCurves, band};
 use crate::train::checkpoint::write_atomic;
@@ -88,7 +88,7 @@ fn draw<DB: DrawingBackend>(
             .configure_mesh()
             .x_desc("iteration")
             .y_labels(10)
-            .y_label_formatter(&|v: &f64| format!("{v:.3}"))
+            .y_label_formatter(&tick)
             .label_style(text(16.0 * unit, BLACK))
             .axis_desc_style(text(18.0 * unit, BLACK))
             .light_line_style(RGBColor(235, 235, 235))

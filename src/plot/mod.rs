@@ -37,9 +37,11 @@ pub use trajectories::{
     ShockRecord, TrajectoryRecord, add_record, read_trajectories, write_trajectories,
 };
 
+use crate::config::RunConfig;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::problem::named_problem;
+use crate::problem::{Problem, build_problem, named_problem};
+use crate::train::RunDir;
 use crate::train::checkpoint::create_dir;
 
 /// The file formats, by extension.
@@ -230,15 +232,46 @@ pub fn slug(scenario: &str) -> String {
     }
 }
 
-/// The problem a saved trajectory belongs to, with its own multipliers (the figures only use
-/// its layout, targets and Q).
-fn problem_named(name: &str) -> Result<Box<dyn crate::problem::Problem>> {
-    named_problem(name)
+/// The problem a `trajectories.json` of `compare --out` was computed for (the figures only
+/// use its layout, targets and obstacles), first found of:
+/// 1. the run directory `run` (the one compare was given): its resolved `[problem]`;
+/// 2. a `config.toml` beside the trajectories (a run's config copied there);
+/// 3. the problem named in the file, when it is a shipped scenario.
+///
+/// A problem posed only in a run's config (not shipped) needs 1 or 2; the error says so.
+pub fn compare_problem(
+    trajectories_json: &Path,
+    name: &str,
+    run: Option<&Path>,
+) -> Result<Box<dyn Problem>> {
+    if let Some(dir) = run {
+        return RunDir::open(dir)?.problem();
+    }
+    let beside = trajectories_json
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join("config.toml");
+    if beside.is_file() {
+        let config = RunConfig::from_file(&beside)?;
+        return build_problem(&config.problem_spec());
+    }
+    named_problem(name).map_err(|e| {
+        Error::Invalid(format!(
+            "{}: the trajectories are of problem `{name}`, which is not a shipped scenario \
+             ({e}); pass the run compare was given, `plot --from-compare DIR --checkpoint RUN`, \
+             or put its config.toml beside the trajectories, so that its [problem] is read",
+            trajectories_json.display()
+        ))
+    })
 }
 
 /// The scenes of a `trajectories.json` written by `compare --out`: one per scenario, in the
-/// file's order, with the network's paths, the baseline in grey and the shock arrows.
-pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>> {
+/// file's order, with the network's paths, the baseline in grey and the shock arrows; the
+/// problem comes from [`compare_problem`] (`run`: the run directory compare was given).
+pub fn table_one_scenes(
+    trajectories_json: &Path,
+    run: Option<&Path>,
+) -> Result<Vec<(String, Scene)>> {
     let records = read_trajectories(trajectories_json)?;
     let device = device_by_name(default_device_name())?;
     let mut scenarios: Vec<String> = Vec::new();
@@ -255,7 +288,17 @@ pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>
             .iter()
             .find_map(|r| r.problem.clone())
             .unwrap_or_else(|| "corridor".to_string());
-        let problem = problem_named(&name)?;
+        let problem = compare_problem(trajectories_json, &name, run)?;
+        if problem.state_dim() != rows[0].states.first().map_or(0, |z| z.len()) {
+            return Err(Error::Invalid(format!(
+                "{}: scenario `{scenario}` has states of length {}, but problem `{}` has d = {}; \
+                 is --checkpoint the run compare was given?",
+                trajectories_json.display(),
+                rows[0].states.first().map_or(0, |z| z.len()),
+                problem.name(),
+                problem.state_dim()
+            )));
+        }
         let mut scene = Scene::new(problem.as_ref(), "")?;
         for (i, r) in rows.iter().enumerate() {
             let what = format!(
@@ -297,18 +340,20 @@ pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>
 /// The paper's Fig. 2 from `compare --out`'s `trajectories.json`: for each scenario
 /// `out_dir/fig2-<scenario>.svg` and `.png` (800×800). Returns the files written.
 pub fn table_one_figures(trajectories_json: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
-    table_one_figures_sized(trajectories_json, out_dir, Size::DEFAULT)
+    table_one_figures_sized(trajectories_json, None, out_dir, Size::DEFAULT)
 }
 
-/// [`table_one_figures`] at another size.
+/// [`table_one_figures`] at another size, with the problem of the run directory `run` when
+/// given (see [`compare_problem`]).
 pub fn table_one_figures_sized(
     trajectories_json: &Path,
+    run: Option<&Path>,
     out_dir: &Path,
     size: Size,
 ) -> Result<Vec<PathBuf>> {
     create_dir(out_dir)?;
     let mut written = Vec::new();
-    for (scenario, scene) in table_one_scenes(trajectories_json)? {
+    for (scenario, scene) in table_one_scenes(trajectories_json, run)? {
         for ext in ["svg", "png"] {
             let path = out_dir.join(format!("fig2-{}.{ext}", slug(&scenario)));
             write_figure(&scene, &path, size)?;

@@ -1,16 +1,51 @@
-//! Agents in the plane (the corridor, paper Fig. 2): Q as a heat map, the agents' paths with a
-//! dot at every grid time, starts, targets, the agents' extent r at the final positions, the
-//! shocks as red arrows and the baseline in grey.
+//! Agents in the plane (the corridor, paper Fig. 2; swap, midcross): the soft obstacles' Q as
+//! a heat map, the hard obstacles as filled shapes (boxes as rectangles, discs as circles, in
+//! the colour of the 3-D views), the agents' paths with a dot at every grid time, starts,
+//! targets, the agents' extent r at the final positions, the shocks as red arrows and the
+//! baseline in grey. Many agents (more than six) get thinner lines and smaller marks, and one
+//! legend entry for all of them.
 
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::{Scene, Track};
 use super::style::{
-    self, BASELINE, Drawn, Glyph, INK, SHOCK, Sizes, agent_colour, arrow_head, circle_points,
-    equal_aspect, heat_colour, text, tick,
+    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_EDGE, OBSTACLE_FACE, SHOCK, Sizes, agent_colour,
+    arrow_head, circle_points, crowded, equal_aspect, heat_colour, text, tick,
 };
+
+/// Line widths and mark sizes in nominal pixels, for a few agents or for many.
+struct Marks {
+    path: f64,
+    dot: f64,
+    start: f64,
+    target: f64,
+    ring: f64,
+}
+
+impl Marks {
+    fn of(n: usize) -> Self {
+        if crowded(n) {
+            Marks {
+                path: 1.5,
+                dot: 1.5,
+                start: 4.0,
+                target: 4.5,
+                ring: 1.0,
+            }
+        } else {
+            Marks {
+                path: 3.0,
+                dot: 3.0,
+                start: 7.0,
+                target: 8.0,
+                ring: 2.0,
+            }
+        }
+    }
+}
 
 /// Draws `scene` on `root`: the whole trajectory, or with `frame` = (leg, k) the state at that
 /// grid point of the network's trajectory and the paths up to it; `raster` for PNG and GIF.
@@ -74,6 +109,7 @@ pub fn draw<DB: DrawingBackend>(
         .light_line_style(TRANSPARENT)
         .axis_style(INK.stroke_width(sizes.px(1.5)))
         .draw()?;
+    draw_hard(&mut chart, scene, (x, y), &sizes)?;
     chart.draw_series(std::iter::once(Rectangle::new(
         [(x.0, y.0), (x.1, y.1)],
         INK.stroke_width(sizes.px(1.5)),
@@ -81,6 +117,7 @@ pub fn draw<DB: DrawingBackend>(
 
     let agents = &scene.agents;
     let n = agents.count;
+    let marks = Marks::of(n);
     let time_now = frame.map(|(l, k)| scene.nn[l].times[k]);
     let pos = |z: &[f64], i: usize| {
         let p = agents.position(z, i);
@@ -95,11 +132,11 @@ pub fn draw<DB: DrawingBackend>(
             let pts: Vec<(f64, f64)> = shown.iter().map(|z| pos(z, i)).collect();
             chart.draw_series(LineSeries::new(
                 pts.clone(),
-                colour.stroke_width(sizes.px(3.0)),
+                colour.stroke_width(sizes.px(marks.path)),
             ))?;
             chart.draw_series(
                 pts.iter()
-                    .map(|&p| Circle::new(p, sizes.px(3.0), colour.filled())),
+                    .map(|&p| Circle::new(p, sizes.px(marks.dot), colour.filled())),
             )?;
         }
     }
@@ -168,7 +205,7 @@ pub fn draw<DB: DrawingBackend>(
             )))?;
             chart.draw_series(std::iter::once(PathElement::new(
                 ring,
-                colour.stroke_width(sizes.px(2.0)),
+                colour.stroke_width(sizes.px(marks.ring)),
             )))?;
         }
     }
@@ -182,25 +219,25 @@ pub fn draw<DB: DrawingBackend>(
         if let Some(z) = &start {
             chart.draw_series(std::iter::once(Circle::new(
                 pos(z, i),
-                sizes.px(7.0),
+                sizes.px(marks.start),
                 WHITE.filled(),
             )))?;
             chart.draw_series(std::iter::once(Circle::new(
                 pos(z, i),
-                sizes.px(7.0),
-                colour.stroke_width(sizes.px(2.5)),
+                sizes.px(marks.start),
+                colour.stroke_width(sizes.px(marks.path * 0.85)),
             )))?;
         }
         let target = pos(&scene.targets, i);
         chart.draw_series(std::iter::once(Cross::new(
             target,
-            sizes.px(8.0) as i32,
-            WHITE.stroke_width(sizes.px(6.0)),
+            sizes.px(marks.target) as i32,
+            WHITE.stroke_width(sizes.px(marks.path * 2.0)),
         )))?;
         chart.draw_series(std::iter::once(Cross::new(
             target,
-            sizes.px(8.0) as i32,
-            colour.stroke_width(sizes.px(3.0)),
+            sizes.px(marks.target) as i32,
+            colour.stroke_width(sizes.px(marks.path)),
         )))?;
     }
 
@@ -231,6 +268,33 @@ pub fn draw<DB: DrawingBackend>(
     style::legend(&legend_area, &sizes, &legend_entries(scene))
 }
 
+/// The hard obstacles as filled shapes: boxes (their first two coordinates, infinite bounds
+/// cut at the window's edge) and discs.
+fn draw_hard<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
+    scene: &Scene,
+    (x, y): ((f64, f64), (f64, f64)),
+    sizes: &Sizes,
+) -> Drawn<DB> {
+    let face = OBSTACLE_FACE.mix(0.45).filled();
+    let edge = OBSTACLE_EDGE.stroke_width(sizes.px(1.5));
+    let cut = |v: f32, (lo, hi): (f64, f64)| (v as f64).clamp(lo, hi);
+    for b in &scene.agents.boxes {
+        let rect = [
+            (cut(b.lo[0], x), cut(b.lo[1], y)),
+            (cut(b.hi[0], x), cut(b.hi[1], y)),
+        ];
+        chart.draw_series(std::iter::once(Rectangle::new(rect, face)))?;
+        chart.draw_series(std::iter::once(Rectangle::new(rect, edge)))?;
+    }
+    for (c, r) in &scene.agents.balls {
+        let ring = circle_points((c[0], c[1]), *r);
+        chart.draw_series(std::iter::once(Polygon::new(ring.clone(), face)))?;
+        chart.draw_series(std::iter::once(PathElement::new(ring, edge)))?;
+    }
+    Ok(())
+}
+
 /// The states of `track` up to the animation's current time (all when not animating). `at`
 /// is (frame leg, frame index, this leg) for the network's legs, so the current leg stops at
 /// the frame's index exactly and later legs are hidden.
@@ -256,17 +320,25 @@ fn until(track: &Track, now: Option<f64>, at: Option<(usize, usize, usize)>) -> 
     }
 }
 
-/// Two legend rows: the paths, then the markers.
-fn legend_entries(scene: &Scene) -> Vec<Vec<(Glyph, String)>> {
+/// Two legend rows: the paths (one entry per agent, or one for all of many), then the
+/// markers.
+pub(super) fn legend_entries(scene: &Scene) -> Vec<Vec<(Glyph, String)>> {
     let n = scene.agents.count;
-    let mut paths: Vec<(Glyph, String)> = (0..n)
-        .map(|i| {
-            (
-                Glyph::Path(agent_colour(i, n)),
-                format!("agent {} (NN)", i + 1),
-            )
-        })
-        .collect();
+    let mut paths: Vec<(Glyph, String)> = if crowded(n) {
+        vec![(
+            Glyph::Path(agent_colour(0, n)),
+            format!("{n} agents (NN), colour by agent"),
+        )]
+    } else {
+        (0..n)
+            .map(|i| {
+                (
+                    Glyph::Path(agent_colour(i, n)),
+                    format!("agent {} (NN)", i + 1),
+                )
+            })
+            .collect()
+    };
     if !scene.baseline.is_empty() {
         paths.push((Glyph::Dashed(BASELINE), "baseline".into()));
     }
@@ -284,7 +356,10 @@ fn legend_entries(scene: &Scene) -> Vec<Vec<(Glyph, String)>> {
         ));
     }
     if scene.field.is_some() {
-        marks.push((Glyph::Swatch(style::PLUM), "obstacle Q".into()));
+        marks.push((Glyph::Swatch(style::PLUM), "soft obstacle Q".into()));
+    }
+    if !(scene.agents.boxes.is_empty() && scene.agents.balls.is_empty()) {
+        marks.push((Glyph::Swatch(OBSTACLE_FACE), "hard obstacle".into()));
     }
     vec![paths, marks]
 }

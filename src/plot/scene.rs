@@ -71,6 +71,32 @@ impl Agents {
         })
     }
 
+    /// Whether the point `p` (length `dim`) lies inside a hard obstacle.
+    pub fn is_hard(&self, p: &[f64]) -> bool {
+        self.boxes.iter().any(|b| b.contains(p))
+            || self.balls.iter().any(|(c, r)| {
+                let d2: f64 = p.iter().zip(c).map(|(a, b)| (a - b).powi(2)).sum();
+                d2 < r * r
+            })
+    }
+
+    /// The smallest box holding every hard obstacle's finite bounds, per coordinate (length
+    /// `dim`; (∞, −∞) where there are none).
+    pub fn hard_extent(&self) -> Vec<(f64, f64)> {
+        let mut ext = vec![(f64::INFINITY, f64::NEG_INFINITY); self.dim];
+        for (k, e) in ext.iter_mut().enumerate() {
+            for b in &self.boxes {
+                for v in [b.lo[k], b.hi[k]].into_iter().filter(|v| v.is_finite()) {
+                    *e = (e.0.min(v as f64), e.1.max(v as f64));
+                }
+            }
+            for (c, r) in &self.balls {
+                *e = (e.0.min(c[k] - r), e.1.max(c[k] + r));
+            }
+        }
+        ext
+    }
+
     /// The position of agent `i` in the state `z`, padded with zeros to length 3.
     pub fn position(&self, z: &[f64], i: usize) -> [f64; 3] {
         let mut p = [0.0; 3];
@@ -220,10 +246,13 @@ pub struct ObstacleField {
 const FAR_AWAY: f32 = 1.0e4;
 
 impl ObstacleField {
-    /// Samples the problem's own evaluation-mode Q on an `n`×`n` grid over `x` × `y`, with
-    /// agent 1 at the grid point and every other agent [`FAR_AWAY`]: Q sums one density over
-    /// the agents, so what is left is that density, the obstacle one agent sees. `None` when
-    /// the problem has no obstacle term.
+    /// Samples the soft part of the problem's own evaluation-mode Q on an `n`×`n` grid over
+    /// `x` × `y`, with agent 1 at the grid point and every other agent [`FAR_AWAY`]: Q sums one
+    /// density over the agents, so what is left is that density, the obstacle one agent sees.
+    /// In evaluation mode a hard obstacle's term is the indicator of its region, which the
+    /// figure draws as a shape instead: grid points inside a hard region of `agents` are set
+    /// to 0, and outside every hard region Q is the soft obstacles' alone. `None` when the
+    /// problem has no obstacle term or only hard ones.
     pub fn sample(
         problem: &dyn Problem,
         agents: &Agents,
@@ -247,8 +276,18 @@ impl ObstacleField {
         }
         let z = matrix(states, n * n, d, device);
         let q = problem.obstacle(z, Mode::Eval)?; // [n², 1]
-        let q: Vec<f64> = values(q).into_iter().map(|v| v as f64).collect();
+        let mut q: Vec<f64> = values(q).into_iter().map(|v| v as f64).collect();
+        for j in 0..n {
+            for i in 0..n {
+                if agents.is_hard(&[lerp(x, i, n), lerp(y, j, n)]) {
+                    q[j * n + i] = 0.0;
+                }
+            }
+        }
         let max = q.iter().copied().fold(0.0, f64::max);
+        if max <= 0.0 {
+            return None;
+        }
         Some(ObstacleField {
             x,
             y,
@@ -340,10 +379,18 @@ impl Scene {
         ext
     }
 
-    /// The square window of the plane the figure shows: the extent, padded by r plus a tenth of
-    /// its larger side, at least 1 (the corridor's x₀ and y give [−3.5, 3.5]²).
+    /// The square window of the plane the figure shows: the extent with the hard obstacles'
+    /// finite bounds, padded by r plus a tenth of its larger side, at least 1 (the corridor's
+    /// x₀ and y give [−3.5, 3.5]²).
     pub fn plane_window(&self) -> ((f64, f64), (f64, f64)) {
-        let ext = self.extent();
+        // Hard obstacles are shown whole unless they reach far beyond the agents (a long wall),
+        // where the window stops a side's length out.
+        let mut ext = self.extent();
+        let reach = ext.iter().map(|e| e.1 - e.0).fold(1.0, f64::max);
+        for (e, h) in ext.iter_mut().zip(self.agents.hard_extent()) {
+            let (lo, hi) = (e.0 - reach, e.1 + reach);
+            *e = (e.0.min(h.0.max(lo)), e.1.max(h.1.min(hi)));
+        }
         let (ex, ey) = (ext[0], ext[1]);
         let side = (ex.1 - ex.0).max(ey.1 - ey.0).max(1.0);
         let half = side / 2.0 + self.agents.radius + (side / 10.0).max(1.0);

@@ -1,6 +1,7 @@
 //! Agents in space (the swarm, paper Fig. 4): a projected 3-D view and the top (x–y), front
-//! (x–z) and side (y–z) views, each with the obstacle boxes (drawn down to the floor z = 0 when
-//! they have none), the paths, starts and targets.
+//! (x–z) and side (y–z) views, each with the hard obstacles — boxes (drawn down to the floor
+//! z = 0 when they have none; other infinite bounds stop at the window's edge) and balls (a
+//! wire sphere in 3-D, discs in the views) — the paths, starts and targets.
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -52,8 +53,10 @@ pub fn draw<DB: DrawingBackend>(
         ),
         (Glyph::Ring(INK), "start".into()),
         (Glyph::Cross(INK), "target".into()),
-        (Glyph::Swatch(OBSTACLE_FACE), "obstacle".into()),
     ];
+    if !(scene.agents.boxes.is_empty() && scene.agents.balls.is_empty()) {
+        entries.push((Glyph::Swatch(OBSTACLE_FACE), "obstacle".into()));
+    }
     if !scene.baseline.is_empty() {
         entries.insert(1, (Glyph::Dashed(BASELINE), "baseline".into()));
     }
@@ -63,36 +66,31 @@ pub fn draw<DB: DrawingBackend>(
     style::legend(&legend_area, &sizes, &[entries])
 }
 
-/// Every position and target, padded, and every box (a box without a floor starts at z = 0).
+/// Every position and target, padded, every box's finite bounds (a box without a floor starts
+/// at z = 0) and every ball.
 fn window(scene: &Scene) -> Window {
     let ext = scene.extent();
     let pad = 0.5 + scene.agents.radius;
     let mut win = [ext[0], ext[1], ext[2]].map(|(a, b)| (a - pad, b + pad));
-    for b in &scene.agents.boxes {
-        for (k, w) in win.iter_mut().enumerate() {
-            let lo = if b.lo[k].is_finite() {
-                b.lo[k] as f64
-            } else {
-                0.0
-            };
-            let hi = if b.hi[k].is_finite() {
-                b.hi[k] as f64
-            } else {
-                w.1
-            };
-            *w = (w.0.min(lo), w.1.max(hi));
+    for (k, (w, h)) in win.iter_mut().zip(scene.agents.hard_extent()).enumerate() {
+        *w = (w.0.min(h.0), w.1.max(h.1));
+        if k == 2 && scene.agents.boxes.iter().any(|b| !b.lo[2].is_finite()) {
+            *w = (w.0.min(0.0), w.1.max(0.0));
         }
     }
     win
 }
 
-/// The box `b` clipped to the window (infinite bounds become the window's edge).
+/// The box `b` clipped to the window (an infinite floor becomes z = 0, other infinite bounds
+/// the window's edge).
 fn clipped(b: &crate::problem::AxisBox, win: &Window) -> [(f64, f64); 3] {
     [0, 1, 2].map(|k| {
         let lo = if b.lo[k].is_finite() {
             b.lo[k] as f64
-        } else {
+        } else if k == 2 {
             win[k].0.max(0.0)
+        } else {
+            win[k].0
         };
         let hi = if b.hi[k].is_finite() {
             b.hi[k] as f64
@@ -101,6 +99,33 @@ fn clipped(b: &crate::problem::AxisBox, win: &Window) -> [(f64, f64); 3] {
         };
         (lo.max(win[k].0), hi.min(win[k].1))
     })
+}
+
+/// A wire sphere of radius `r` about `c`: five circles of latitude and six meridians, each
+/// closed.
+fn sphere_rings(c: [f64; 3], r: f64) -> Vec<Vec<[f64; 3]>> {
+    let circle = |f: &dyn Fn(f64) -> [f64; 3]| -> Vec<[f64; 3]> {
+        (0..=48)
+            .map(|k| f(k as f64 * std::f64::consts::TAU / 48.0))
+            .collect()
+    };
+    let mut rings = Vec::new();
+    for k in 1..=5 {
+        let lat = std::f64::consts::PI * (k as f64 / 6.0 - 0.5);
+        let (rz, z) = (r * lat.cos(), c[2] + r * lat.sin());
+        rings.push(circle(&|a| [c[0] + rz * a.cos(), c[1] + rz * a.sin(), z]));
+    }
+    for k in 0..6 {
+        let lon = std::f64::consts::PI * k as f64 / 6.0;
+        rings.push(circle(&|a| {
+            [
+                c[0] + r * a.cos() * lon.cos(),
+                c[1] + r * a.cos() * lon.sin(),
+                c[2] + r * a.sin(),
+            ]
+        }));
+    }
+    rings
 }
 
 /// Writes a panel's name centred at its top; returns the area below.
@@ -208,6 +233,14 @@ fn draw_3d<DB: DrawingBackend>(
             OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
         )))?;
     }
+    for (c, r) in &scene.agents.balls {
+        for ring in sphere_rings([c[0], c[1], c[2]], *r) {
+            chart.draw_series(LineSeries::new(
+                ring.into_iter().map(p3),
+                OBSTACLE_EDGE.mix(0.8).stroke_width(sizes.px(1.0)),
+            ))?;
+        }
+    }
     let agents = &scene.agents;
     let n = agents.count;
     let now = frame.map(|(l, k)| scene.nn[l].times[k]);
@@ -310,6 +343,17 @@ fn draw_projection<DB: DrawingBackend>(
         )))?;
         chart.draw_series(std::iter::once(Rectangle::new(
             rect,
+            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    for (c, r) in &scene.agents.balls {
+        let ring = circle_points((c[a], c[b]), *r);
+        chart.draw_series(std::iter::once(Polygon::new(
+            ring.clone(),
+            OBSTACLE_FACE.mix(0.45).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            ring,
             OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
         )))?;
     }

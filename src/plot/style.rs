@@ -30,31 +30,48 @@ pub const OBSTACLE_EDGE: RGBColor = RGBColor(90, 70, 55);
 /// The heat map's legend swatch (its colour at 70 %).
 pub const PLUM: RGBColor = RGBColor(140, 100, 170);
 
-/// The colour of agent `i` of `n`: the fixed palette for a few agents, a hue wheel for a swarm.
+/// The hues of the large palette ([`agent_colour`] for more than six agents): matplotlib's
+/// "tab10" with its red (the shock's) and grey (the baseline's) replaced by navy and gold.
+const MANY_COLOURS: [RGBColor; 10] = [
+    RGBColor(31, 119, 180),  // blue
+    RGBColor(255, 127, 14),  // orange
+    RGBColor(44, 160, 44),   // green
+    RGBColor(148, 103, 189), // purple
+    RGBColor(140, 86, 75),   // brown
+    RGBColor(227, 119, 194), // pink
+    RGBColor(215, 160, 0),   // gold
+    RGBColor(23, 190, 207),  // cyan
+    RGBColor(57, 59, 121),   // navy
+    RGBColor(188, 189, 34),  // olive
+];
+
+/// The colour of agent `i` of `n`: the fixed palette for a few agents; for more, ten hues
+/// cycled, each round in another lightness (as is, darker, lighter, …), so agents i and i + 1
+/// differ in hue and i and i + 10 in lightness.
 pub fn agent_colour(i: usize, n: usize) -> RGBColor {
     if n <= AGENT_COLOURS.len() {
-        return AGENT_COLOURS[i];
+        return AGENT_COLOURS[i % AGENT_COLOURS.len()];
     }
-    let hue = 0.83 * i as f64 / (n - 1).max(1) as f64; // magenta … red would clash with shocks
-    let (r, g, b) = hsl_to_rgb(0.75 - hue, 0.75, 0.45);
-    RGBColor(r, g, b)
+    let RGBColor(r, g, b) = MANY_COLOURS[i % MANY_COLOURS.len()];
+    // Towards black (negative) or white (positive), by round.
+    const ROUNDS: [f64; 5] = [0.0, -0.45, 0.4, -0.7, -0.2];
+    let t = ROUNDS[(i / MANY_COLOURS.len()) % ROUNDS.len()];
+    let shade = |c: u8| {
+        let c = c as f64;
+        let v = if t < 0.0 {
+            c * (1.0 + t)
+        } else {
+            c + (255.0 - c) * t
+        };
+        v.round().clamp(0.0, 255.0) as u8
+    };
+    RGBColor(shade(r), shade(g), shade(b))
 }
 
-fn hsl_to_rgb(h: f64, s: f64, l: f64) -> (u8, u8, u8) {
-    let h = h.rem_euclid(1.0) * 6.0;
-    let c = (1.0 - (2.0 * l - 1.0).abs()) * s;
-    let x = c * (1.0 - (h % 2.0 - 1.0).abs());
-    let (r, g, b) = match h as u32 {
-        0 => (c, x, 0.0),
-        1 => (x, c, 0.0),
-        2 => (0.0, c, x),
-        3 => (0.0, x, c),
-        4 => (x, 0.0, c),
-        _ => (c, 0.0, x),
-    };
-    let m = l - c / 2.0;
-    let to = |v: f64| ((v + m) * 255.0).round().clamp(0.0, 255.0) as u8;
-    (to(r), to(g), to(b))
+/// Whether `n` agents are too many to tell apart by a legend entry each or to draw with the
+/// few-agent line widths.
+pub fn crowded(n: usize) -> bool {
+    n > AGENT_COLOURS.len()
 }
 
 /// The heat map of Q: white where Q = 0, through light lilac to a deep plum at the peak, so the
@@ -405,7 +422,23 @@ pub fn number(v: f64, digits: usize) -> String {
     }
 }
 
-/// A tick label without trailing zeros and with a true minus sign.
+/// A tick label: six significant digits at most, so the float noise of tick positions goes
+/// (0.30000000000000004 is `0.3`), without trailing zeros or a spurious decimal point (600 is
+/// `600`, 0.25 is `0.25`), with a true minus sign; below 10⁻⁴ and from 10⁶ on in scientific
+/// form (`2.5e−5`, `1e6`).
 pub fn tick(v: &f64) -> String {
-    number(*v, 1)
+    let v = *v;
+    if v == 0.0 || !v.is_finite() {
+        return number(if v.is_finite() { 0.0 } else { v }, 0);
+    }
+    // The exponent after rounding to six significant digits (9.999999 becomes 10).
+    let rounded: f64 = format!("{v:.5e}").parse().unwrap_or(v);
+    let e = rounded.abs().log10().floor() as i32;
+    if !(-4..6).contains(&e) {
+        let text = format!("{rounded:.5e}");
+        let (mantissa, exponent) = text.split_once('e').unwrap_or((&text, "0"));
+        let mantissa: f64 = mantissa.parse().unwrap_or(rounded);
+        return format!("{}e{}", number(mantissa, 5), exponent.replace('-', "−"));
+    }
+    number(rounded, (5 - e).max(0) as usize)
 }

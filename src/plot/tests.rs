@@ -57,22 +57,46 @@ fn decode_png(path: &Path) -> (u32, u32, usize, Vec<u8>) {
     (info.width, info.height, info.color_type.samples(), buf)
 }
 
-/// Width, height and frame count of a GIF, every frame decoded.
-fn decode_gif(path: &Path) -> (u32, u32, usize) {
+/// A GIF decoded: its size, frame count, total delay (hundredths of a second) and the last
+/// picture as shown (the frames composed over each other, RGB).
+struct DecodedGif {
+    width: u32,
+    height: u32,
+    frames: usize,
+    delay_cs: u32,
+    last: Vec<u8>,
+}
+
+fn decode_gif(path: &Path) -> DecodedGif {
     let file = std::fs::File::open(path).expect("open the GIF");
     let mut options = gif::DecodeOptions::new();
     options.set_color_output(gif::ColorOutput::RGBA);
     let mut decoder = options.read_info(file).expect("a GIF header");
-    let (w, h) = (decoder.width() as u32, decoder.height() as u32);
-    let mut frames = 0;
+    let (w, h) = (decoder.width() as usize, decoder.height() as usize);
+    let mut canvas = vec![0u8; w * h * 3];
+    let (mut frames, mut delay_cs) = (0, 0u32);
     while let Some(frame) = decoder.read_next_frame().expect("a GIF frame") {
-        assert_eq!(
-            frame.buffer.len(),
-            frame.width as usize * frame.height as usize * 4
-        );
+        let (fw, fh) = (frame.width as usize, frame.height as usize);
+        assert_eq!(frame.buffer.len(), fw * fh * 4);
+        for y in 0..fh {
+            for x in 0..fw {
+                let p = &frame.buffer[(y * fw + x) * 4..(y * fw + x + 1) * 4];
+                if p[3] > 0 {
+                    let o = ((frame.top as usize + y) * w + frame.left as usize + x) * 3;
+                    canvas[o..o + 3].copy_from_slice(&p[..3]);
+                }
+            }
+        }
         frames += 1;
+        delay_cs += frame.delay as u32;
     }
-    (w, h, frames)
+    DecodedGif {
+        width: w as u32,
+        height: h as u32,
+        frames,
+        delay_cs,
+        last: canvas,
+    }
 }
 
 /// The `width` and `height` attributes of the root `<svg>` element.
@@ -230,11 +254,20 @@ fn every_format_decodes_at_the_requested_size() {
 
     let gif = dir.join("fig.gif");
     write_figure(&scene, &gif, size).expect("write the GIF");
-    let (w, h, frames) = decode_gif(&gif);
-    assert_eq!((w, h), (420, 300));
+    let decoded = decode_gif(&gif);
+    assert_eq!((decoded.width, decoded.height), (420, 300));
     let grid = shock.steps_before(nt) + 1 + shock.steps_after(nt) + 1;
     assert_eq!(scene.frames().len(), grid);
-    assert_eq!(frames, grid + HOLD_FRAMES);
+    // A frame that shows nothing new lengthens the one before; the end is held.
+    assert!(
+        decoded.frames > 1 && decoded.frames <= grid,
+        "{}",
+        decoded.frames
+    );
+    assert_eq!(
+        decoded.delay_cs,
+        (grid + HOLD_FRAMES) as u32 * FRAME_MS / 10
+    );
 
     // No temporary file is left beside the figures.
     let names: Vec<String> = std::fs::read_dir(&dir)
@@ -405,7 +438,7 @@ fn table_one_figures_from_saved_trajectories() {
         );
     }
 
-    let scenes = table_one_scenes(&json).expect("scenes");
+    let scenes = table_one_scenes(&json, None).expect("scenes");
     assert_eq!(scenes.len(), 2);
     let (_, minor) = &scenes[1];
     assert_eq!((minor.nn.len(), minor.baseline.len()), (2, 1));
@@ -538,10 +571,10 @@ fn swarm_figures_decode_at_the_requested_size() {
     );
     let svg = std::fs::read_to_string(dir.join("swarm.svg")).expect("svg");
     assert_eq!(svg_size(&svg), (500, 460));
-    assert_eq!(
-        decode_gif(&dir.join("swarm.gif")),
-        (500, 460, 4 + HOLD_FRAMES)
-    );
+    let gif = decode_gif(&dir.join("swarm.gif"));
+    assert_eq!((gif.width, gif.height), (500, 460));
+    assert!(gif.frames > 1 && gif.frames <= 4, "{}", gif.frames);
+    assert_eq!(gif.delay_cs, (4 + HOLD_FRAMES) as u32 * FRAME_MS / 10);
 }
 
 /// The reference's corridor weights: the figure's title carries ℓ+G = 62.19 of the published
@@ -592,4 +625,288 @@ fn reference_corridor_figure() {
     let png = dir.join("fig2.png");
     write_figure(&scene, &png, Size::DEFAULT).expect("write");
     assert_eq!(decode_png(&png).0, 800);
+}
+
+/// The shipped corridor model's 50-step rollout as an 800×800 GIF stays under 1 MB (plotters'
+/// own encoder wrote 3.9 MB), and what it finally shows is the last frame as drawn, up to the
+/// palette's rounding.
+#[test]
+fn the_corridor_gif_is_small_and_shows_the_drawn_frames() {
+    let dev = device();
+    let run = RunDir::open(&Path::new(env!("CARGO_MANIFEST_DIR")).join("checkpoints/corridor"))
+        .expect("the shipped corridor run");
+    let problem = run.problem().expect("problem");
+    let model = run.best_model(&dev).expect("Φ");
+    let mut scene = rollout_scene(
+        &model,
+        problem.as_ref(),
+        problem.initial_state(),
+        50,
+        None,
+        &dev,
+    )
+    .expect("scene");
+    scene.sample_obstacle(problem.as_ref(), &dev);
+    let gif = temp_dir("small-gif").join("corridor.gif");
+    write_figure(&scene, &gif, Size::DEFAULT).expect("write the GIF");
+    let bytes = std::fs::metadata(&gif).expect("the GIF").len();
+    assert!(bytes < 1_000_000, "{bytes} bytes");
+
+    let decoded = decode_gif(&gif);
+    assert_eq!((decoded.width, decoded.height), (800, 800));
+    assert_eq!(decoded.delay_cs, (51 + HOLD_FRAMES) as u32 * FRAME_MS / 10);
+    let frames = scene.frames();
+    let mut drawn = vec![255u8; 800 * 800 * 3];
+    {
+        let root = BitMapBackend::with_buffer(&mut drawn, (800, 800)).into_drawing_area();
+        draw_frame(&root, &scene, frames[frames.len() - 1]).expect("draw");
+        root.present().expect("present");
+    }
+    let diffs: Vec<i32> = drawn
+        .iter()
+        .zip(&decoded.last)
+        .map(|(a, b)| (*a as i32 - *b as i32).abs())
+        .collect();
+    let mean = diffs.iter().sum::<i32>() as f64 / diffs.len() as f64;
+    let far = diffs.iter().filter(|d| **d > 48).count();
+    assert!(mean < 2.0, "mean channel error {mean}");
+    assert!(
+        far < diffs.len() / 200,
+        "{far} channels off by more than 48"
+    );
+}
+
+/// Tick labels carry no spurious decimals: 600 is `600` (the penalizer figure printed
+/// `600.000`), 0.25 is `0.25`, float noise goes, and tiny or huge values are scientific.
+#[test]
+fn tick_labels_have_no_spurious_decimals() {
+    for (v, want) in [
+        (600.0, "600"),
+        (0.25, "0.25"),
+        (-1.5, "−1.5"),
+        (0.1 + 0.2, "0.3"),
+        (0.001, "0.001"),
+        (2000.0, "2000"),
+        (123456.0, "123456"),
+        (2e6, "2e6"),
+        (2.5e-5, "2.5e−5"),
+        (0.0, "0"),
+        (-0.0, "0"),
+        (-3.0000000000000004, "−3"),
+    ] {
+        assert_eq!(style::tick(&v), want, "tick({v:e})");
+    }
+
+    // The penalizer figure's log axis: no label ends in `.000` any more.
+    let variant = crate::experiments::ablation::Variant {
+        name: "full",
+        label: "all penalizers",
+        keep_beta: [true; 3],
+        weight_decay: false,
+    };
+    let curve: Vec<crate::experiments::ablation::CurvePoint> = (0..5)
+        .map(|k| crate::experiments::ablation::CurvePoint {
+            iteration: 25 * k,
+            loss: 0.0,
+            l: 0.0,
+            g: 0.5 / (k + 1) as f64,
+            l_plus_g: 2000.0 / (k + 1) as f64 + 400.0,
+        })
+        .collect();
+    let stem = temp_dir("ablation").join("ablation");
+    ablation::write_study_figure(&vec![(variant, vec![curve])], &stem, 700, 300)
+        .expect("the study figure");
+    let svg = std::fs::read_to_string(stem.with_extension("svg")).expect("the SVG");
+    // The SVG backend writes each label on a line of its own.
+    assert!(svg.contains("\n1000\n</text>"), "a tick at 1000");
+    assert!(
+        !svg.contains(".000\n</text>"),
+        "a label with spurious decimals"
+    );
+}
+
+/// Thirty agents get thirty different colours, none the shock's red, neighbours far apart in
+/// colour, and one legend entry for all of them.
+#[test]
+fn thirty_agents_stay_distinguishable() {
+    let n = 30;
+    let colours: Vec<[i32; 3]> = (0..n)
+        .map(|i| {
+            let c = style::agent_colour(i, n);
+            [c.0 as i32, c.1 as i32, c.2 as i32]
+        })
+        .collect();
+    let dist = |a: &[i32; 3], b: &[i32; 3]| -> i32 { (0..3).map(|k| (a[k] - b[k]).abs()).sum() };
+    for i in 0..n {
+        assert!(
+            dist(&colours[i], &[213, 0, 0]) > 90,
+            "agent {i} looks like a shock"
+        );
+        for j in 0..i {
+            assert!(dist(&colours[i], &colours[j]) > 40, "agents {j} and {i}");
+        }
+        if i > 0 {
+            assert!(dist(&colours[i], &colours[i - 1]) > 70, "neighbours {i}");
+        }
+    }
+
+    let problem = crate::problem::tests::named("midcross30");
+    let scene = Scene::new(&problem, "").expect("scene");
+    let legend = plane::legend_entries(&scene);
+    assert_eq!(legend[0].len(), 1, "one entry for the agents");
+    assert_eq!(legend[0][0].1, "30 agents (NN), colour by agent");
+    let corridor = Scene::new(&crate::problem::tests::named("corridor"), "").expect("scene");
+    assert_eq!(plane::legend_entries(&corridor)[0].len(), 2);
+}
+
+/// The colour of a hard obstacle as drawn: its face at 45 % over white.
+fn hard_face() -> [u8; 3] {
+    let f = style::OBSTACLE_FACE;
+    [f.0, f.1, f.2].map(|c| (255.0 + 0.45 * (c as f64 - 255.0)).round() as u8)
+}
+
+/// A scene of `problem` with one straight track from x₀ to the targets.
+fn straight_scene(problem: &dyn Problem) -> Scene {
+    let mut scene = Scene::new(problem, "straight").expect("scene");
+    let (x0, y) = (problem.initial_state(), problem.target());
+    scene.nn.push(Track {
+        times: (0..=10).map(|k| k as f64 / 10.0).collect(),
+        states: (0..=10)
+            .map(|k| {
+                let s = k as f32 / 10.0;
+                x0.iter()
+                    .zip(y)
+                    .map(|(a, b)| (a + s * (b - a)) as f64)
+                    .collect()
+            })
+            .collect(),
+    });
+    scene
+}
+
+/// swap2's two hard discs are drawn as filled circles, with no heat map (its Q is their
+/// indicator in evaluation mode).
+#[test]
+fn swap2_draws_its_hard_discs() {
+    let problem = crate::problem::tests::named("swap2");
+    let dev = device();
+    let mut scene = straight_scene(&problem);
+    assert_eq!((scene.agents.balls.len(), scene.agents.boxes.len()), (2, 0));
+    scene.sample_obstacle(&problem, &dev);
+    assert!(scene.field.is_none(), "only hard obstacles: no heat map");
+    let png = temp_dir("swap2").join("swap2.png");
+    write_figure(&scene, &png, Size::DEFAULT).expect("write");
+    let (_, _, samples, pixels) = decode_png(&png);
+    // Two discs of radius 2 in a window about 26 wide over about 600 pixels: ~ 2 · 5900 px.
+    let faces = count_near(&pixels, samples, hard_face(), 6);
+    assert!(faces > 8000, "{faces} pixels of the discs' face");
+    assert_eq!(count_near(&pixels, samples, style::heat_colour(0.9), 12), 0);
+    assert!(
+        plane::legend_entries(&scene)[1]
+            .iter()
+            .any(|(_, l)| l == "hard obstacle")
+    );
+}
+
+/// A scenario of a soft hill and a hard box, posed in a config (not shipped).
+const HILL_AND_BOX: &str = r#"
+[problem]
+name = "hill-and-box"
+agent_dim = 2
+radius = 0.25
+initial_std = 0.5
+alpha = [100.0, 10000.0, 300.0]
+beta = [0.02, 0.02, 0.02]
+
+[problem.agents]
+starts = [[-3.0, -3.0], [3.0, -3.0]]
+targets = [[3.0, 3.0], [-3.0, 3.0]]
+
+[[problem.obstacles]]
+kind = "gaussian_hills"
+centres = [[-1.5, 0.0]]
+variance = [0.3, 0.3]
+
+[[problem.obstacles]]
+kind = "boxes"
+boxes = [{ lo = [1.0, -0.5], hi = [2.0, 0.5] }]
+plateau = 1.0
+
+[problem.interaction]
+train_cutoff = 2.2
+eval_cutoff = 2.0
+
+[model]
+width = 8
+
+[train]
+iters = 1
+n_train = 8
+nt = 4
+nt_val = 4
+lr = 0.01
+lr_freq = 100
+sample_freq = 100
+val_freq = 1
+"#;
+
+/// The heat map holds the soft hill alone (0 inside the box, the density elsewhere), the box
+/// is drawn as a rectangle, and `plot --from-compare` reads the unshipped problem from a
+/// config.toml beside the trajectories (or refuses, saying how to give it).
+#[test]
+fn soft_obstacles_are_a_heat_map_and_hard_ones_shapes() {
+    let config = RunConfig::from_toml(HILL_AND_BOX, "HILL_AND_BOX").expect("the config");
+    let problem = crate::problem::build_problem(&config.problem_spec()).expect("the problem");
+    let dev = device();
+    let mut scene = straight_scene(problem.as_ref());
+    assert_eq!(scene.agents.boxes.len(), 1);
+    scene.sample_obstacle(problem.as_ref(), &dev);
+    let field = scene.field.as_ref().expect("the soft hill");
+    let hill = |x: f64, y: f64| {
+        let r2 = (x + 1.5).powi(2) + y * y;
+        (-r2 / 0.6).exp() / (2.0 * std::f64::consts::PI * 0.3)
+    };
+    assert!((field.max - hill(-1.5, 0.0)).abs() < 0.02 * hill(-1.5, 0.0));
+    assert!(
+        field.at(1.5, 0.0) < 1e-6,
+        "inside the box: {}",
+        field.at(1.5, 0.0)
+    );
+    assert!((field.at(-1.0, 0.5) - hill(-1.0, 0.5)).abs() < 0.02);
+    let dir = temp_dir("hill-and-box");
+    let png = dir.join("fig.png");
+    write_figure(&scene, &png, Size::DEFAULT).expect("write");
+    let (_, _, samples, pixels) = decode_png(&png);
+    assert!(
+        count_near(&pixels, samples, hard_face(), 6) > 1000,
+        "the box"
+    );
+    assert!(
+        count_near(&pixels, samples, style::heat_colour(0.9), 12) > 50,
+        "the hill"
+    );
+
+    // From compare's trajectories: only with the problem's config at hand.
+    let track = &scene.nn[0];
+    let record = TrajectoryRecord {
+        scenario: "no shock".into(),
+        method: "NN".into(),
+        times: track.times.clone(),
+        states: track.states.clone(),
+        shock: None,
+        l_plus_g: None,
+        problem: Some("hill-and-box".into()),
+    };
+    let json = dir.join("trajectories.json");
+    write_trajectories(&json, &[record]).expect("write");
+    let err = table_one_figures(&json, &dir.join("figs")).expect_err("an unshipped problem");
+    assert!(err.to_string().contains("--checkpoint RUN"), "{err}");
+    std::fs::write(dir.join("config.toml"), HILL_AND_BOX).expect("the config beside");
+    let written = table_one_figures(&json, &dir.join("figs")).expect("the figures");
+    assert_eq!(written.len(), 2);
+    let (_, _, samples, pixels) = decode_png(&written[1]);
+    assert!(
+        count_near(&pixels, samples, hard_face(), 6) > 1000,
+        "the box"
+    );
 }
