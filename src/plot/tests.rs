@@ -806,6 +806,26 @@ fn swap2_draws_its_hard_discs() {
             .iter()
             .any(|(_, l)| l == "hard obstacle")
     );
+
+    // compare --out names the problem once, beside the trajectories: swap2 (d = 4 like the
+    // corridor) must not be drawn as the corridor.
+    let track = &scene.nn[0];
+    let file = serde_json::json!({
+        "problem": "swap2",
+        "nt": 10,
+        "trajectories": [{
+            "scenario": "no shock",
+            "method": "NN",
+            "times": track.times,
+            "states": track.states,
+            "shock": null,
+        }],
+    });
+    let json = png.with_file_name("trajectories.json");
+    std::fs::write(&json, file.to_string()).expect("write");
+    let scenes = table_one_scenes(&json, None).expect("scenes");
+    assert_eq!(scenes[0].1.problem, "swap2");
+    assert_eq!(scenes[0].1.agents.balls.len(), 2);
 }
 
 /// A scenario of a soft hill and a hard box, posed in a config (not shipped).

@@ -5,8 +5,9 @@
 //! - one trajectory: `{"times": [t_0, …], "states": [[z_1, …, z_d], …]}`;
 //! - the list `compare --out DIR` writes to `DIR/trajectories.json`:
 //!   `[{"scenario", "method", "times", "states", "shock"}, …]` (also as
-//!   `{"trajectories": [...]}`), with `method` `"NN"` or `"baseline"` and optional `l_plus_G`
-//!   and `problem` (default `corridor`).
+//!   `{"problem", "trajectories": [...]}`, compare's own shape), with `method` `"NN"` or
+//!   `"baseline"` and optional `l_plus_G` and `problem` (a record without one takes the
+//!   file's, else `corridor`).
 //!
 //! `shock` is `null` or `{"time": t_s, "xi": [ξ_1, …, ξ_d]}` (also the CLI's text
 //! `"t_s:ξ_1,…,ξ_d"`). A trajectory through a shock lists both legs, the shock time twice: the
@@ -104,7 +105,12 @@ fn lenient_shock<'de, D: Deserializer<'de>>(
 #[serde(untagged)]
 enum AnyShape {
     List(Vec<TrajectoryRecord>),
-    Wrapped { trajectories: Vec<TrajectoryRecord> },
+    Wrapped {
+        trajectories: Vec<TrajectoryRecord>,
+        /// The problem of every record that names none (`compare --out` writes it here).
+        #[serde(default)]
+        problem: Option<String>,
+    },
     One(TrajectoryRecord),
 }
 
@@ -120,7 +126,17 @@ pub fn read_trajectories(path: &Path) -> Result<Vec<TrajectoryRecord>> {
         ))
     })?;
     let records = match shape {
-        AnyShape::List(v) | AnyShape::Wrapped { trajectories: v } => v,
+        AnyShape::List(v) => v,
+        AnyShape::Wrapped {
+            trajectories,
+            problem,
+        } => trajectories
+            .into_iter()
+            .map(|r| TrajectoryRecord {
+                problem: r.problem.or_else(|| problem.clone()),
+                ..r
+            })
+            .collect(),
         AnyShape::One(r) => vec![r],
     };
     if records.is_empty() {
