@@ -68,7 +68,7 @@ pub fn draw<DB: DrawingBackend>(
 
 /// Every position and target, padded, every box's finite bounds (a box without a floor starts
 /// at z = 0) and every ball.
-fn window(scene: &Scene) -> Window {
+pub(super) fn window(scene: &Scene) -> Window {
     let ext = scene.extent();
     let pad = 0.5 + scene.agents.radius;
     let mut win = [ext[0], ext[1], ext[2]].map(|(a, b)| (a - pad, b + pad));
@@ -194,7 +194,7 @@ fn draw_3d<DB: DrawingBackend>(
     chart.with_projection(|mut pb| {
         pb.yaw = 0.75;
         pb.pitch = 0.28;
-        pb.scale = 0.95;
+        pb.scale = 0.88;
         pb.into_matrix()
     });
     chart

@@ -930,3 +930,41 @@ fn soft_obstacles_are_a_heat_map_and_hard_ones_shapes() {
         "the box"
     );
 }
+
+/// Agents in space with a ball and a box that has every bound finite: both are drawn in the
+/// four panels (the window takes them in).
+#[test]
+fn space_draws_balls_and_any_box() {
+    let text = HILL_AND_BOX
+        .replace("agent_dim = 2", "agent_dim = 3")
+        .replace(
+            "starts = [[-3.0, -3.0], [3.0, -3.0]]",
+            "starts = [[-3.0, -3.0, 1.0], [3.0, -3.0, 1.0]]",
+        )
+        .replace(
+            "targets = [[3.0, 3.0], [-3.0, 3.0]]",
+            "targets = [[3.0, 3.0, 2.0], [-3.0, 3.0, 2.0]]",
+        )
+        .replace(
+            "kind = \"gaussian_hills\"\ncentres = [[-1.5, 0.0]]\nvariance = [0.3, 0.3]",
+            "kind = \"truncated_gaussians\"\ncentres = [[-1.5, 0.0, 1.5]]\n\
+             variance = [0.3, 0.3, 0.3]\nradius = 1.0",
+        )
+        .replace(
+            "boxes = [{ lo = [1.0, -0.5], hi = [2.0, 0.5] }]",
+            "boxes = [{ lo = [1.0, -0.5, 3.0], hi = [2.0, 0.5, 4.0] }]",
+        );
+    let config = RunConfig::from_toml(&text, "3-D HILL_AND_BOX").expect("the config");
+    let problem = crate::problem::build_problem(&config.problem_spec()).expect("the problem");
+    let scene = straight_scene(problem.as_ref());
+    assert_eq!(scene.agents.dim, 3);
+    assert_eq!((scene.agents.balls.len(), scene.agents.boxes.len()), (1, 1));
+    let win = space::window(&scene);
+    assert!(win[2].1 >= 4.0 && win[0].0 <= -2.5, "{win:?}");
+    let png = temp_dir("space-shapes").join("space.png");
+    write_figure(&scene, &png, Size::DEFAULT).expect("write");
+    let (_, _, samples, pixels) = decode_png(&png);
+    // A disc of radius 1 in each view (~ 3 · 1700 px) and the box's faces.
+    let faces = count_near(&pixels, samples, hard_face(), 6);
+    assert!(faces > 3000, "{faces} pixels of obstacle faces");
+}
