@@ -1,12 +1,15 @@
 //! Figures (paper Fig. 2 for the corridor, Fig. 4 for the swarm, and the reference's videos as
-//! GIFs): the feedback law's trajectories from saved results or from one rollout of a trained Φ.
+//! GIFs): the feedback law's trajectories from saved results or from one rollout of a trained Φ,
+//! for every problem whose state is a stack of agent positions.
 //!
 //! A figure is a [`Scene`] (what is shown) drawn by [`write_figure`] as SVG, PNG or an animated
-//! GIF, chosen by the file's extension. Agents in the plane (the corridor) are drawn over a heat
-//! map of the obstacle term Q, which is the problem's own `obstacle` evaluated with agent 1 at
-//! each point and the other agents far away (their Gaussian terms underflow to exactly 0, so what
-//! is drawn is the one-agent density Σ_k N(p; μ_k, Σ)). Agents in space (the swarm) get a 3-D
-//! view and three orthographic views with the obstacle boxes.
+//! GIF ([`animation`]: one palette, frame differencing), chosen by the file's extension. Agents
+//! in the plane (corridor, swap, midcross) are drawn over a heat map of the soft obstacles' Q —
+//! the problem's own `obstacle` evaluated with agent 1 at each point and the other agents far
+//! away (their Gaussian terms underflow to exactly 0, so what is drawn is the one-agent density
+//! Σ_k N(p; μ_k, Σ)) — with the hard obstacles as filled shapes. Agents in space (the swarm) get
+//! a 3-D view and three orthographic views with the obstacle boxes and balls. More than six
+//! agents share one legend entry and a palette of ten hues in several lightnesses.
 //!
 //! Text uses a font embedded in the binary ([`font`]); nothing depends on system fonts. In SVG
 //! files the heat map is an embedded PNG image (plotters' `evcxr_bitmap` feature is what turns
