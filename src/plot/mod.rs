@@ -1,18 +1,22 @@
 //! Figures (paper Fig. 2 for the corridor, Fig. 4 for the swarm, and the reference's videos as
-//! GIFs): the feedback law's trajectories from saved results or from one rollout of a trained Φ.
+//! GIFs): the feedback law's trajectories from saved results or from one rollout of a trained Φ,
+//! for every problem whose state is a stack of agent positions.
 //!
 //! A figure is a [`Scene`] (what is shown) drawn by [`write_figure`] as SVG, PNG or an animated
-//! GIF, chosen by the file's extension. Agents in the plane (the corridor) are drawn over a heat
-//! map of the obstacle term Q, which is the problem's own `obstacle` evaluated with agent 1 at
-//! each point and the other agents far away (their Gaussian terms underflow to exactly 0, so what
-//! is drawn is the one-agent density Σ_k N(p; μ_k, Σ)). Agents in space (the swarm) get a 3-D
-//! view and three orthographic views with the obstacle boxes.
+//! GIF ([`animation`]: one palette, frame differencing), chosen by the file's extension. Agents
+//! in the plane (corridor, swap, midcross) are drawn over a heat map of the soft obstacles' Q —
+//! the problem's own `obstacle` evaluated with agent 1 at each point and the other agents far
+//! away (their Gaussian terms underflow to exactly 0, so what is drawn is the one-agent density
+//! Σ_k N(p; μ_k, Σ)) — with the hard obstacles as filled shapes. Agents in space (the swarm) get
+//! a 3-D view and three orthographic views with the obstacle boxes and balls. More than six
+//! agents share one legend entry and a palette of ten hues in several lightnesses.
 //!
 //! Text uses a font embedded in the binary ([`font`]); nothing depends on system fonts. In SVG
 //! files the heat map is an embedded PNG image (plotters' `evcxr_bitmap` feature is what turns
 //! on its SVG image support).
 
 pub mod ablation;
+mod animation;
 mod font;
 mod plane;
 mod scene;
@@ -36,9 +40,11 @@ pub use trajectories::{
     ShockRecord, TrajectoryRecord, add_record, read_trajectories, write_trajectories,
 };
 
+use crate::config::RunConfig;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::problem::named_problem;
+use crate::problem::{Problem, build_problem, named_problem};
+use crate::train::RunDir;
 use crate::train::checkpoint::create_dir;
 
 /// The file formats, by extension.
@@ -107,7 +113,7 @@ impl Size {
 
 /// Animation timing: each grid time is shown for this long.
 const FRAME_MS: u32 = 100;
-/// Frames the animation holds at its end.
+/// How many frame times the animation holds its last frame (one GIF frame with a long delay).
 const HOLD_FRAMES: usize = 10;
 
 /// Draws `scene` to `path` (`.svg`, `.png`, or `.gif` for an animation over the network's grid
@@ -150,18 +156,22 @@ pub fn write_figure(scene: &Scene, path: &Path, size: Size) -> Result<()> {
                     path.display()
                 )));
             }
-            with_temporary(path, |tmp| {
-                let root = BitMapBackend::gif(tmp, dims, FRAME_MS)
-                    .map_err(|e| fail(&e))?
-                    .into_drawing_area();
-                let last = frames[frames.len() - 1];
-                let held = std::iter::repeat_n(last, HOLD_FRAMES);
-                for frame in frames.iter().copied().chain(held) {
+            let last = frames.len() - 1;
+            let mut drawn = Vec::with_capacity(frames.len());
+            for (k, &frame) in frames.iter().enumerate() {
+                let mut pixels = vec![255u8; (size.width * size.height * 3) as usize];
+                {
+                    let root = BitMapBackend::with_buffer(&mut pixels, dims).into_drawing_area();
                     draw_frame(&root, scene, frame).map_err(|e| fail(&e))?;
                     root.present().map_err(|e| fail(&e))?;
                 }
-                Ok(())
-            })
+                let shown = if k == last { 1 + HOLD_FRAMES } else { 1 };
+                drawn.push(animation::RgbFrame {
+                    pixels,
+                    delay_cs: (FRAME_MS as usize * shown / 10) as u16,
+                });
+            }
+            with_temporary(path, |tmp| animation::write_gif(tmp, dims, &drawn))
         }
     }
 }
@@ -225,15 +235,46 @@ pub fn slug(scenario: &str) -> String {
     }
 }
 
-/// The problem a saved trajectory belongs to, with its own multipliers (the figures only use
-/// its layout, targets and Q).
-fn problem_named(name: &str) -> Result<Box<dyn crate::problem::Problem>> {
-    named_problem(name)
+/// The problem a `trajectories.json` of `compare --out` was computed for (the figures only
+/// use its layout, targets and obstacles), first found of:
+/// 1. the run directory `run` (the one compare was given): its resolved `[problem]`;
+/// 2. a `config.toml` beside the trajectories (a run's config copied there);
+/// 3. the problem named in the file, when it is a shipped scenario.
+///
+/// A problem posed only in a run's config (not shipped) needs 1 or 2; the error says so.
+pub fn compare_problem(
+    trajectories_json: &Path,
+    name: &str,
+    run: Option<&Path>,
+) -> Result<Box<dyn Problem>> {
+    if let Some(dir) = run {
+        return RunDir::open(dir)?.problem();
+    }
+    let beside = trajectories_json
+        .parent()
+        .unwrap_or(Path::new("."))
+        .join("config.toml");
+    if beside.is_file() {
+        let config = RunConfig::from_file(&beside)?;
+        return build_problem(&config.problem_spec());
+    }
+    named_problem(name).map_err(|e| {
+        Error::Invalid(format!(
+            "{}: the trajectories are of problem `{name}`, which is not a shipped scenario \
+             ({e}); pass the run compare was given, `plot --from-compare DIR --checkpoint RUN`, \
+             or put its config.toml beside the trajectories, so that its [problem] is read",
+            trajectories_json.display()
+        ))
+    })
 }
 
 /// The scenes of a `trajectories.json` written by `compare --out`: one per scenario, in the
-/// file's order, with the network's paths, the baseline in grey and the shock arrows.
-pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>> {
+/// file's order, with the network's paths, the baseline in grey and the shock arrows; the
+/// problem comes from [`compare_problem`] (`run`: the run directory compare was given).
+pub fn table_one_scenes(
+    trajectories_json: &Path,
+    run: Option<&Path>,
+) -> Result<Vec<(String, Scene)>> {
     let records = read_trajectories(trajectories_json)?;
     let device = device_by_name(default_device_name())?;
     let mut scenarios: Vec<String> = Vec::new();
@@ -250,7 +291,17 @@ pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>
             .iter()
             .find_map(|r| r.problem.clone())
             .unwrap_or_else(|| "corridor".to_string());
-        let problem = problem_named(&name)?;
+        let problem = compare_problem(trajectories_json, &name, run)?;
+        if problem.state_dim() != rows[0].states.first().map_or(0, |z| z.len()) {
+            return Err(Error::Invalid(format!(
+                "{}: scenario `{scenario}` has states of length {}, but problem `{}` has d = {}; \
+                 is --checkpoint the run compare was given?",
+                trajectories_json.display(),
+                rows[0].states.first().map_or(0, |z| z.len()),
+                problem.name(),
+                problem.state_dim()
+            )));
+        }
         let mut scene = Scene::new(problem.as_ref(), "")?;
         for (i, r) in rows.iter().enumerate() {
             let what = format!(
@@ -292,18 +343,20 @@ pub fn table_one_scenes(trajectories_json: &Path) -> Result<Vec<(String, Scene)>
 /// The paper's Fig. 2 from `compare --out`'s `trajectories.json`: for each scenario
 /// `out_dir/fig2-<scenario>.svg` and `.png` (800×800). Returns the files written.
 pub fn table_one_figures(trajectories_json: &Path, out_dir: &Path) -> Result<Vec<PathBuf>> {
-    table_one_figures_sized(trajectories_json, out_dir, Size::DEFAULT)
+    table_one_figures_sized(trajectories_json, None, out_dir, Size::DEFAULT)
 }
 
-/// [`table_one_figures`] at another size.
+/// [`table_one_figures`] at another size, with the problem of the run directory `run` when
+/// given (see [`compare_problem`]).
 pub fn table_one_figures_sized(
     trajectories_json: &Path,
+    run: Option<&Path>,
     out_dir: &Path,
     size: Size,
 ) -> Result<Vec<PathBuf>> {
     create_dir(out_dir)?;
     let mut written = Vec::new();
-    for (scenario, scene) in table_one_scenes(trajectories_json)? {
+    for (scenario, scene) in table_one_scenes(trajectories_json, run)? {
         for ext in ["svg", "png"] {
             let path = out_dir.join(format!("fig2-{}.{ext}", slug(&scenario)));
             write_figure(&scene, &path, size)?;
