@@ -10,7 +10,7 @@ use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
 use crate::experiments::compare::{CompareOptions, CompareRow, compare, table_scenarios};
 use crate::train::RunDir;
-use crate::train::checkpoint::{create_dir, write_atomic};
+use crate::train::checkpoint::{create_dir, save_config, write_atomic};
 
 #[derive(Debug, Args)]
 pub struct CompareArgs {
@@ -75,6 +75,9 @@ pub fn run(args: CompareArgs) -> Result<()> {
     let table = comparison.markdown();
     if let Some(dir) = &args.out {
         create_dir(dir)?;
+        // The run's resolved config beside the figures' data, so that `plot --from-compare`
+        // rebuilds the problem, a user's scenario included.
+        save_config(&run.config, dir)?;
         write_atomic(&dir.join("table.md"), table.as_bytes())?;
         let json = serde_json::to_string_pretty(&results).expect("results serialise");
         write_atomic(&dir.join("results.json"), json.as_bytes())?;

@@ -7,7 +7,8 @@ use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::parse_vector;
 use crate::interop::{
-    ImportOptions, ReferenceModel, export_run, import_run, read_pth, read_safetensors,
+    ImportOptions, ReferenceModel, export_run, import_run, imported_config, read_pth,
+    read_safetensors,
 };
 use crate::problem::Multipliers;
 use crate::train::checkpoint::create_dir;
@@ -21,9 +22,6 @@ pub fn import(args: ImportArgs) -> Result<()> {
             args.out.display()
         )));
     }
-    // Nothing may train into the directory while it is written.
-    create_dir(&args.out)?;
-    let _lock = RunLock::acquire(&args.out)?;
     let model = read_reference(&args.weights)?;
     let multipliers = match &args.alph {
         Some(text) => {
@@ -38,7 +36,22 @@ pub fn import(args: ImportArgs) -> Result<()> {
         problem: args.problem.clone(),
         multipliers,
     };
-    let run = import_run(&model, &options, &args.out, &device)?;
+    // Every check before anything is written: a bad file leaves no directory behind.
+    imported_config(&model, &options)?;
+    let existed = args.out.exists();
+    // Nothing may train into the directory while it is written.
+    create_dir(&args.out)?;
+    let lock = RunLock::acquire(&args.out)?;
+    let run = match import_run(&model, &options, &args.out, &device) {
+        Ok(run) => run,
+        Err(e) => {
+            drop(lock);
+            if !existed {
+                let _ = std::fs::remove_dir_all(&args.out);
+            }
+            return Err(e);
+        }
+    };
     eprintln!(
         "imported {} ({}, d = {}, m = {}, n_th = {}) into {}",
         args.weights.display(),
