@@ -60,6 +60,9 @@ pub struct GridSpec {
     pub target_centre: Vec<f32>,
 }
 
+/// One `[agent_dim]` position per agent.
+pub type Points = Vec<Vec<f32>>;
+
 /// The most agents a scenario may have (W is quadratic in their number).
 pub const MAX_AGENTS: usize = 2000;
 
@@ -95,7 +98,7 @@ fn mirrored(p: &[f32], centre: &[f32]) -> Vec<f32> {
 
 impl AgentsSpec {
     /// The starts and targets, one `[agent_dim]` row per agent, after checking the spec.
-    pub fn expand(&self, dim: usize) -> Result<(Vec<Vec<f32>>, Vec<Vec<f32>>), KeyError> {
+    pub fn expand(&self, dim: usize) -> Result<(Points, Points), KeyError> {
         let given = [
             self.starts.is_some() || self.targets.is_some(),
             self.line.is_some(),
