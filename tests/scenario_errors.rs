@@ -154,7 +154,7 @@ fn an_unknown_obstacle_kind_lists_the_known_ones() {
         err.contains("bad.toml") && err.contains("cylinder"),
         "{err}"
     );
-    for kind in ["gaussian_hills", "boxes", "truncated_gaussians"] {
+    for kind in neural_oc::problem::obstacles::OBSTACLE_KINDS {
         assert!(err.contains(kind), "no `{kind}` in: {err}");
     }
 }

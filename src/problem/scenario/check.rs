@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use super::super::Mode;
 use super::super::interaction::InteractionSpec;
-use super::super::obstacles::{OBSTACLE_KINDS, Obstacle};
+use super::super::obstacles::Obstacle;
 use super::{FirstBatch, LQ, ProblemSection, builtin, problem_names};
 
 /// A key under `problem.` and what is wrong with it.
@@ -168,7 +168,6 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
             .map_err(|(k, m)| (join(&format!("obstacles[{j}]"), &k), m))?;
         built.push((j, o.kind(), o.build(dim, radius)));
     }
-    let _ = OBSTACLE_KINDS;
     for (what, points) in [("starts", &starts), ("targets", &targets)] {
         for (i, p) in points.iter().enumerate() {
             for (j, kind, o) in &built {
