@@ -27,6 +27,13 @@ pub enum Error {
     )]
     DeviceUnavailable { name: String, available: String },
 
+    #[error("device `{name}` is compiled in but cannot run here: {missing} ({detail})")]
+    NoAdapter {
+        name: String,
+        missing: String,
+        detail: String,
+    },
+
     #[error("unknown problem `{name}`; implemented: {allowed}")]
     UnknownProblem { name: String, allowed: String },
 
