@@ -16,7 +16,8 @@
 //!
 //! A device that is not compiled in, or has no adapter, is skipped with a notice, except under
 //! `CI=true` for the devices `NEURAL_OC_CI_DEVICES` (comma-separated) names: CI cannot pass
-//! without them. `.ci/run` builds this test with `--features flex,wgpu` and names both.
+//! without them. `.ci/run` builds this test with `--features flex` and names flex; with
+//! `NEURAL_OC_CI_WGPU=1`, with `--features flex,wgpu` and names both.
 
 mod common;
 use common::{neural_oc_ok, path_str, reference_file, temp_dir};
