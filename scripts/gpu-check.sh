@@ -13,9 +13,10 @@
 #      warm-up; swarm d=150, m=512, n=1024, n_t=26: median of 3 after 1), each row with its
 #      peak resident memory (host memory; GPU memory is not measured).
 #
-# How long: on a 16-core machine, about 6 minutes to build (burn with cuda and wgpu from
-# scratch), 1–2 minutes of parity tests and about 1.5 minutes of benchmarks (the ndarray swarm
-# rows dominate): under 10 minutes in all. Nothing has been measured on a GPU yet.
+# How long (estimated, not yet run on a GPU): on a 16-core machine about 6–8 minutes to build
+# burn with cuda and wgpu from scratch (on 2 cores the flex,wgpu build alone is ~35 CPU
+# minutes), under a minute of parity tests and about 1.5 minutes of benchmarks (the ndarray
+# swarm rows dominate): under 10 minutes in all. Each step prints its wall time.
 #
 # Needs: Rust ≥ 1.95, the NVIDIA driver (libcuda.so) and NVRTC (libnvrtc.so, from the CUDA
 # toolkit or `pip install nvidia-cuda-nvrtc-cu12`), which burn's CUDA backend compiles its
