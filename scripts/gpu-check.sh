@@ -22,6 +22,12 @@
 # toolkit or `pip install nvidia-cuda-nvrtc-cu12`), which burn's CUDA backend compiles its
 # kernels with at run time; wgpu uses the card through its Vulkan driver. Results go to
 # $OUT if set, else results/gpu-check/ (git-ignored).
+#
+# Network at build time: `--features cuda` pulls cubecl-llvm, whose build script downloads an
+# LLVM bundle (tracel-llvm 23.1.0-4) into ~/.local/share/tracel/ unless it is already there
+# (found 2026-12-14: `cargo clippy --features cuda` fails offline with "failed to lookup address
+# information" in tracel-llvm-bundler's build script). On a machine without network, put that
+# folder in place first; the script warns when it is missing.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 out=${OUT:-results/gpu-check}
@@ -37,6 +43,11 @@ step() {
 }
 
 : >"$out/steps.txt"
+llvm_bundle=${XDG_DATA_HOME:-$HOME/.local/share}/tracel/tracel-llvm-23.1.0-4
+if [ ! -e "$llvm_bundle/.tracel-llvm-installed" ]; then
+    echo "warning: $llvm_bundle is absent; the cuda build downloads it (needs network)" |
+        tee -a "$out/steps.txt"
+fi
 if command -v nvidia-smi >/dev/null; then
     nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv | tee "$out/card.csv"
 else
