@@ -43,7 +43,7 @@ step() {
 }
 
 : >"$out/steps.txt"
-llvm_bundle=${XDG_DATA_HOME:-$HOME/.local/share}/tracel/tracel-llvm-23.1.0-4
+llvm_bundle=$HOME/.local/share/tracel/tracel-llvm-23.1.0-4
 if [ ! -e "$llvm_bundle/.tracel-llvm-installed" ]; then
     echo "warning: $llvm_bundle is absent; the cuda build downloads it (needs network)" |
         tee -a "$out/steps.txt"
