@@ -23,12 +23,13 @@ use crate::train::Trainer;
 use crate::value_fn::{ValueFn, ValueFnConfig};
 
 /// The workloads `bench` knows, in the order of the table.
-pub const WORKLOADS: [&str; 5] = [
+pub const WORKLOADS: [&str; 6] = [
     "corridor-train",
     "swarm-train",
     "corridor-control",
     "swarm-control",
     "corridor-rollout",
+    "quad-control",
 ];
 
 /// The swarm's shipped config; the benchmark takes its problem and shape from it.
@@ -37,7 +38,8 @@ const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
 #[derive(Debug, Args)]
 pub struct BenchArgs {
     /// One workload (default: all): corridor-train, swarm-train, corridor-control,
-    /// swarm-control, corridor-rollout.
+    /// swarm-control, corridor-rollout, quad-control (the reference's quadcopter, d = 12,
+    /// m = 128: thrust and torques of one state).
     #[arg(long)]
     pub workload: Option<String>,
     /// Devices for the training workloads, comma-separated (default: ndarray). The controller
@@ -258,12 +260,15 @@ fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
     if let Some(dir) = &args.checkpoint {
         return Controller::from_checkpoint(dir, &device);
     }
-    let (problem, m): (Box<dyn Problem>, usize) = if workload == "swarm-control" {
-        let spec =
-            RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec();
-        (build_problem(&spec)?, 512)
-    } else {
-        (named_problem("corridor")?, 32)
+    let (problem, m): (Box<dyn Problem>, usize) = match workload {
+        "swarm-control" => {
+            let spec = RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?
+                .problem_spec();
+            (build_problem(&spec)?, 512)
+        }
+        // The width of the reference's pretrained `singlequad`.
+        "quad-control" => (named_problem("singlequad")?, 128),
+        _ => (named_problem("corridor")?, 32),
     };
     let value_fn: ValueFn = ValueFnConfig {
         d: problem.state_dim(),
@@ -281,12 +286,12 @@ fn control_row(workload: &str, args: &BenchArgs) -> Result<BenchRow> {
     let mut ctl = control_setup(workload, args)?;
     let d = ctl.state_dim();
     let x0: Vec<f32> = (0..d).map(|i| ((i % 7) as f32 - 3.0) * 0.5).collect();
-    let mut u = vec![0.0f32; d];
+    let mut u = vec![0.0f32; ctl.control_dim()];
     let mut x = x0.clone();
     let rollout = workload == "corridor-rollout";
     // Calls per sample: about 10 ms of work each.
     let calls = match workload {
-        "corridor-control" => 5000,
+        "corridor-control" | "quad-control" => 5000,
         "swarm-control" => 20,
         _ => 20,
     };

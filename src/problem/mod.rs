@@ -25,7 +25,7 @@ pub use lq::LinearQuadratic;
 pub use multi_agent::MultiAgent;
 pub use multipliers::Multipliers;
 pub use registry::{ProblemSpec, build_problem, named_problem};
-pub use scenario::{ProblemSection, ShockSpec, problem_names};
+pub use scenario::{AgentKind, ProblemSection, ShockSpec, problem_names};
 
 use burn::tensor::Tensor;
 use rand::Rng;

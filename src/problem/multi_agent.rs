@@ -1,5 +1,8 @@
-//! The multi-agent problem of the paper (Sec. V) built from a [`Scenario`]: agents with
-//! ż = u (a = 0, B = I, R = I), L = ½|u|² + α₂Q(z) + α₃W(z), G = (α₁/2)|z − y|².
+//! The multi-agent problem of the paper (Sec. V) built from a [`Scenario`]: point agents with
+//! ż = u (a = 0, B = I, R = I), L = ½|u|² + α₂Q(z) + α₃W(z), G = (α₁/2)|z − y|², or
+//! quadcopters (SPEC §5.3, [`Quadcopter`]), L = 2 + u² + |τ|² + α₂Q + α₃W per quadcopter. Q, W,
+//! the certificate and ρ₀'s spread act on the agents' positions; a quadcopter starts and ends at
+//! rest, level (its other nine entries 0 in x₀ and y).
 //!
 //! Q sums the scenario's obstacle terms over the agents' positions ([`super::obstacles`]), W
 //! is the pair interaction ([`super::interaction`]). On the CPU devices both run as the host
@@ -11,12 +14,12 @@ use std::sync::Arc;
 use burn::tensor::Tensor;
 use rand_chacha::ChaCha8Rng;
 
-use super::dynamics::{ControlAffine, Integrator};
+use super::dynamics::{ControlAffine, Integrator, Quadcopter};
 use super::geometry::{AgentLayout, Geometry};
 use super::interaction::{PairInteraction, pair_interaction};
 use super::obstacles::{Obstacle, ObstacleTerm};
 use super::penalty_kernel::host_penalty;
-use super::scenario::{FirstBatch, Scenario};
+use super::scenario::{AgentKind, FirstBatch, Scenario};
 use super::{Mode, Multipliers, Problem, ShockSpec, sample_around};
 use crate::host::supports_host_kernels;
 
@@ -35,16 +38,25 @@ pub struct MultiAgent {
 impl MultiAgent {
     /// The problem of a checked scenario.
     pub fn new(scenario: Scenario) -> Self {
-        let layout = AgentLayout::points(scenario.starts.len(), scenario.agent_dim);
-        let x0 = scenario.starts.concat();
-        let y = scenario.targets.concat();
+        let (count, dim) = (scenario.starts.len(), scenario.agent_dim);
+        let layout = AgentLayout {
+            count,
+            dim,
+            stride: scenario.agent_kind.stride(dim),
+        };
+        let system: Arc<dyn ControlAffine> = match scenario.agent_kind {
+            AgentKind::Point => Arc::new(Integrator::new(layout.state_dim())),
+            AgentKind::Quadcopter => Arc::new(Quadcopter::new(count)),
+        };
+        let x0 = padded(&scenario.starts, layout);
+        let y = padded(&scenario.targets, layout);
         let obstacles = scenario
             .obstacles
             .iter()
             .map(|o| o.build(scenario.agent_dim, scenario.radius))
             .collect();
         MultiAgent {
-            system: Arc::new(Integrator::new(layout.state_dim())),
+            system,
             layout,
             x0,
             y,
@@ -100,15 +112,20 @@ impl Problem for MultiAgent {
     }
 
     /// The first training batch of [`FirstBatch::HalfAroundTargets`]: the first ⌈n/2⌉ samples
-    /// around x₀, the other ⌊n/2⌋ around the targets y; every other batch around x₀.
+    /// around x₀, the other ⌊n/2⌋ around the targets y; every other batch around x₀. Only the
+    /// positions spread (all of a point agent's state; a quadcopter's first three entries, as
+    /// the reference's `singlequad` draws its samples).
     fn sample_initial_states(&self, n: usize, rng: &mut ChaCha8Rng, first_batch: bool) -> Vec<f32> {
         let std = self.scenario.initial_std;
+        let sample = |centre: &[f32], n: usize, rng: &mut ChaCha8Rng| {
+            sample_positions(centre, self.layout, std, n, rng)
+        };
         if !first_batch || self.scenario.first_batch == FirstBatch::AroundStart {
-            return sample_around(&self.x0, std, n, rng);
+            return sample(&self.x0, n, rng);
         }
         let around_targets = n / 2;
-        let mut out = sample_around(&self.x0, std, n - around_targets, rng);
-        out.extend(sample_around(&self.y, std, around_targets, rng));
+        let mut out = sample(&self.x0, n - around_targets, rng);
+        out.extend(sample(&self.y, around_targets, rng));
         out
     }
 
@@ -151,4 +168,40 @@ impl Problem for MultiAgent {
                 .collect(),
         })
     }
+}
+
+/// The agents' positions as a state of `layout`: each position followed by zeros up to the
+/// stride (a quadcopter level and at rest).
+fn padded(positions: &[Vec<f32>], layout: AgentLayout) -> Vec<f32> {
+    let mut x = vec![0.0; layout.state_dim()];
+    for (i, p) in positions.iter().enumerate() {
+        x[layout.offset(i)..][..layout.dim].copy_from_slice(p);
+    }
+    x
+}
+
+/// `n` samples of `centre` with σ N(0, I) added to the agents' positions only, row-major
+/// `[n, d]`. For point agents (the whole state is positions) this is [`sample_around`], draw
+/// for draw.
+fn sample_positions(
+    centre: &[f32],
+    layout: AgentLayout,
+    std: f32,
+    n: usize,
+    rng: &mut ChaCha8Rng,
+) -> Vec<f32> {
+    if layout.stride == layout.dim {
+        return sample_around(centre, std, n, rng);
+    }
+    let mut out = Vec::with_capacity(n * centre.len());
+    for _ in 0..n {
+        let mut x = centre.to_vec();
+        for i in 0..layout.count {
+            let p = &mut x[layout.offset(i)..][..layout.dim];
+            let noise = sample_around(p, std, 1, rng);
+            p.copy_from_slice(&noise);
+        }
+        out.extend(x);
+    }
+    out
 }

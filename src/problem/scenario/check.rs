@@ -6,7 +6,7 @@ use std::sync::Arc;
 use super::super::Mode;
 use super::super::interaction::InteractionSpec;
 use super::super::obstacles::{OBSTACLE_KINDS, Obstacle};
-use super::{FirstBatch, LQ, ProblemSection, builtin, problem_names};
+use super::{AgentKind, FirstBatch, LQ, ProblemSection, builtin, problem_names};
 
 /// A key under `problem.` and what is wrong with it.
 type KeyError = (String, String);
@@ -71,6 +71,7 @@ fn fill(s: &mut ProblemSection, base: ProblemSection) {
     s.description = s.description.take().or(base.description);
     s.reference_name = s.reference_name.take().or(base.reference_name);
     s.agent_dim = s.agent_dim.or(base.agent_dim);
+    s.agent_kind = s.agent_kind.or(base.agent_kind);
     s.radius = s.radius.or(base.radius);
     s.initial_std = s.initial_std.or(base.initial_std);
     s.first_batch = s.first_batch.or(base.first_batch);
@@ -83,6 +84,7 @@ fn fill(s: &mut ProblemSection, base: ProblemSection) {
 fn resolve_lq(s: &mut ProblemSection) -> Result<(), KeyError> {
     let scenario_keys = [
         ("agent_dim", s.agent_dim.is_some()),
+        ("agent_kind", s.agent_kind.is_some()),
         ("radius", s.radius.is_some()),
         ("initial_std", s.initial_std.is_some()),
         ("first_batch", s.first_batch.is_some()),
@@ -134,6 +136,13 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
     let dim = s.agent_dim.unwrap_or(0);
     if !(dim == 2 || dim == 3) {
         return err("agent_dim", format!("must be 2 or 3, got {dim}"));
+    }
+    let kind = s.agent_kind.unwrap_or_default();
+    if kind == AgentKind::Quadcopter && dim != 3 {
+        return err(
+            "agent_dim",
+            format!("a quadcopter's position has 3 coordinates; agent_kind = \"quadcopter\" needs agent_dim = 3, got {dim}"),
+        );
     }
     let radius = positive("radius", s.radius)?;
     positive("initial_std", s.initial_std)?;
@@ -201,7 +210,7 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
             }
         }
     }
-    let d = n * dim;
+    let d = n * kind.stride(dim);
     for (k, shock) in s.shocks.iter().flatten().enumerate() {
         let key = format!("shocks[{k}]");
         if !(shock.time.is_finite() && shock.time > 0.0 && shock.time < 1.0) {

@@ -30,6 +30,28 @@ pub enum FirstBatch {
     HalfAroundTargets,
 }
 
+/// What an agent is: a point whose velocity is its control (ż = u), or a quadcopter (SPEC §5.3)
+/// whose 12 state entries begin with its position.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AgentKind {
+    /// ż = u: the state of an agent is its position.
+    #[default]
+    Point,
+    /// The reference's quadcopter: position, Euler angles, velocity, angular velocity.
+    Quadcopter,
+}
+
+impl AgentKind {
+    /// The state entries of one agent whose position has `dim` coordinates.
+    pub fn stride(self, dim: usize) -> usize {
+        match self {
+            AgentKind::Point => dim,
+            AgentKind::Quadcopter => crate::problem::dynamics::quadcopter::QUAD_STATE_DIM,
+        }
+    }
+}
+
 /// A shock the `compare` table applies (paper Sec. V-C): at `time` the state jumps by `xi`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -66,6 +88,9 @@ pub struct ProblemSection {
     /// The dimension of one agent's position: 2 (the plane) or 3 (space).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub agent_dim: Option<usize>,
+    /// What the agents are: `point` (the default, ż = u) or `quadcopter` (agent_dim 3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub agent_kind: Option<AgentKind>,
     /// The agents' radius r (> 0): two agents collide below 2r.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub radius: Option<f32>,
@@ -95,6 +120,7 @@ pub struct Scenario {
     pub name: String,
     pub description: String,
     pub agent_dim: usize,
+    pub agent_kind: AgentKind,
     pub radius: f32,
     pub initial_std: f32,
     pub first_batch: FirstBatch,
@@ -149,6 +175,7 @@ impl ProblemSection {
             name: self.name.clone(),
             description: self.description.clone().unwrap_or_default(),
             agent_dim: dim,
+            agent_kind: self.agent_kind.unwrap_or_default(),
             radius: self.radius?,
             initial_std: self.initial_std?,
             first_batch: self.first_batch.unwrap_or_default(),

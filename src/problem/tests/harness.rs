@@ -146,12 +146,20 @@ fn hamiltonian_gradient_is_minus_the_closed_loop_velocity() {
     }
 }
 
-/// The generic H equals ½|p|² − α₂Q − α₃W for the ż = u problems (SPEC §2).
+/// The generic H equals ½|p|² − α₂Q − α₃W for the ż = u problems (SPEC §2): those with d = c
+/// and unit weights R = I (the quadcopters are checked by the first two tests only).
 #[test]
 fn hamiltonian_of_the_integrator_problems_is_the_spec_formula() {
     let dev = device();
     let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let mut checked = 0;
     for (what, p) in every_problem() {
+        let sys = p.system();
+        let unit = sys.control_weights().iter().all(|&r| r == 1.0);
+        if !(unit && sys.control_dim() == sys.state_dim()) {
+            continue;
+        }
+        checked += 1;
         let (n, d) = (3, p.state_dim());
         let (x, q) = random_point(p.as_ref(), n, &mut rng);
         let cl = p.closed_loop(
@@ -175,4 +183,5 @@ fn hamiltonian_of_the_integrator_problems_is_the_spec_formula() {
             );
         }
     }
+    assert!(checked >= 2, "only {checked} ż = u problems checked");
 }

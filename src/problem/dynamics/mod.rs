@@ -12,9 +12,15 @@
 //! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
 
+mod integrator;
+pub mod quadcopter;
+
 use burn::tensor::Tensor;
 
 use crate::tensor_io::row;
+
+pub use integrator::Integrator;
+pub use quadcopter::Quadcopter;
 
 /// A control-affine system ẋ = a(t, x) + B(t, x) u with control cost ½ uᵀ R u + ℓ(t, x).
 pub trait ControlAffine: Send + Sync + std::fmt::Debug {
@@ -151,53 +157,5 @@ impl HostClosedLoop {
     pub fn velocity(sys: &dyn ControlAffine, t: f32, x: &[f32], u: &[f32], f: &mut [f32]) {
         sys.drift_host(t, x, f);
         sys.add_input_host(t, x, u, f);
-    }
-}
-
-/// ẋ = u: the multi-agent problems' agents and the LQ oracle (a = 0, B = I, R = I).
-#[derive(Debug, Clone)]
-pub struct Integrator {
-    weights: Vec<f32>,
-}
-
-impl Integrator {
-    /// The integrator of dimension `d`.
-    pub fn new(d: usize) -> Self {
-        Integrator {
-            weights: vec![1.0; d],
-        }
-    }
-}
-
-impl ControlAffine for Integrator {
-    fn clone_box(&self) -> Box<dyn ControlAffine> {
-        Box::new(self.clone())
-    }
-    fn state_dim(&self) -> usize {
-        self.weights.len()
-    }
-    fn control_dim(&self) -> usize {
-        self.weights.len()
-    }
-    fn control_weights(&self) -> &[f32] {
-        &self.weights
-    }
-    fn drift(&self, _t: f32, _x: Tensor<2>) -> Option<Tensor<2>> {
-        None
-    }
-    fn input(&self, _t: f32, _x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        u
-    }
-    fn input_transpose(&self, _t: f32, _x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-        p
-    }
-    fn drift_host(&self, _t: f32, _x: &[f32], out: &mut [f32]) {
-        out.fill(0.0);
-    }
-    fn add_input_host(&self, _t: f32, _x: &[f32], u: &[f32], out: &mut [f32]) {
-        out.iter_mut().zip(u).for_each(|(o, &v)| *o += v);
-    }
-    fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
-        out.copy_from_slice(p);
     }
 }
