@@ -75,9 +75,7 @@ impl Quadcopter {
     /// - `x`: `[n, 12 count]`; returns `[n, count, 3]`
     fn thrust_axes(&self, x: Tensor<2>) -> Tensor<3> {
         let n = x.dims()[0];
-        let angles = x
-            .reshape([n, self.count, QUAD_STATE_DIM])
-            .narrow(2, 3, 3); // [n, count, 3] = (ψ, θ, φ)
+        let angles = x.reshape([n, self.count, QUAD_STATE_DIM]).narrow(2, 3, 3); // [n, count, 3] = (ψ, θ, φ)
         let (s, c) = (angles.clone().sin(), angles.cos());
         let part = |t: &Tensor<3>, k: usize| t.clone().narrow(2, k, 1); // [n, count, 1]
         let (sp, st, sf) = (part(&s, 0), part(&s, 1), part(&s, 2));
@@ -106,11 +104,9 @@ impl ControlAffine for Quadcopter {
     /// a(x) = (v, ω, −g e_z, 0) per quadcopter.
     fn drift(&self, _t: f32, x: Tensor<2>) -> Option<Tensor<2>> {
         let [n, d] = x.dims();
-        let rates = x
-            .reshape([n, self.count, QUAD_STATE_DIM])
-            .narrow(2, 6, 6); // [n, count, 6] = (v, ω)
-        let gravity = row(&[0.0, 0.0, -self.gravity, 0.0, 0.0, 0.0], &rates.device())
-            .reshape([1, 1, 6]);
+        let rates = x.reshape([n, self.count, QUAD_STATE_DIM]).narrow(2, 6, 6); // [n, count, 6] = (v, ω)
+        let gravity =
+            row(&[0.0, 0.0, -self.gravity, 0.0, 0.0, 0.0], &rates.device()).reshape([1, 1, 6]);
         let accel = rates.zeros_like() + gravity; // [n, count, 6]
         Some(Tensor::cat(vec![rates, accel], 2).reshape([n, d]))
     }
@@ -123,11 +119,7 @@ impl ControlAffine for Quadcopter {
         let thrust = u.clone().narrow(2, 0, 1).div_scalar(self.mass); // [n, count, 1]
         let torque = u.narrow(2, 1, 3); // [n, count, 3]
         let still = torque.zeros_like(); // [n, count, 3]
-        Tensor::cat(
-            vec![still.clone(), still, axes * thrust, torque],
-            2,
-        )
-        .reshape([n, d])
+        Tensor::cat(vec![still.clone(), still, axes * thrust, torque], 2).reshape([n, d])
     }
 
     /// Bᵀp = ((f₇, f₈, f₉)·p_v / m, p_ω) per quadcopter.

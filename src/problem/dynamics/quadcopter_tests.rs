@@ -36,7 +36,11 @@ fn tensor_forms_match_the_host_forms() {
         let sys = Quadcopter::new(count);
         let (n, d, c) = (4, sys.state_dim(), sys.control_dim());
         assert_eq!((d, c), (12 * count, 4 * count));
-        let (x, p, u) = (random(n * d, &mut rng), random(n * d, &mut rng), random(n * c, &mut rng));
+        let (x, p, u) = (
+            random(n * d, &mut rng),
+            random(n * d, &mut rng),
+            random(n * c, &mut rng),
+        );
         let xt = || matrix(x.clone(), n, d, &dev);
         let drift = values(sys.drift(0.3, xt()).expect("a drift"));
         let bu = values(sys.input(0.3, xt(), matrix(u.clone(), n, c, &dev)));
@@ -55,9 +59,20 @@ fn tensor_forms_match_the_host_forms() {
         }
         // Bᵀ is the transpose of B: p·(B u) = (Bᵀp)·u.
         for s in 0..n {
-            let pbu: f32 = p[s * d..][..d].iter().zip(&bu[s * d..][..d]).map(|(a, b)| a * b).sum();
-            let btpu: f32 = btp[s * c..][..c].iter().zip(&u[s * c..][..c]).map(|(a, b)| a * b).sum();
-            assert!((pbu - btpu).abs() <= 1e-4 * pbu.abs().max(1.0), "{pbu} vs {btpu}");
+            let pbu: f32 = p[s * d..][..d]
+                .iter()
+                .zip(&bu[s * d..][..d])
+                .map(|(a, b)| a * b)
+                .sum();
+            let btpu: f32 = btp[s * c..][..c]
+                .iter()
+                .zip(&u[s * c..][..c])
+                .map(|(a, b)| a * b)
+                .sum();
+            assert!(
+                (pbu - btpu).abs() <= 1e-4 * pbu.abs().max(1.0),
+                "{pbu} vs {btpu}"
+            );
         }
     }
 }
@@ -71,9 +86,24 @@ fn derived_control_and_cost_are_the_spec_formulas() {
     let sys = Quadcopter::new(1);
     let n = 5;
     let (x, p) = (random(n * 12, &mut rng), random(n * 12, &mut rng));
-    let u = optimal_control(&sys, 0.0, matrix(x.clone(), n, 12, &dev), matrix(p.clone(), n, 12, &dev));
-    let f = values(velocity(&sys, 0.0, matrix(x.clone(), n, 12, &dev), u.clone()));
-    let l = values(control_cost(&sys, u.clone()) + sys.state_cost(0.0, matrix(x.clone(), n, 12, &dev)).expect("ℓ"));
+    let u = optimal_control(
+        &sys,
+        0.0,
+        matrix(x.clone(), n, 12, &dev),
+        matrix(p.clone(), n, 12, &dev),
+    );
+    let f = values(velocity(
+        &sys,
+        0.0,
+        matrix(x.clone(), n, 12, &dev),
+        u.clone(),
+    ));
+    let l = values(
+        control_cost(&sys, u.clone())
+            + sys
+                .state_cost(0.0, matrix(x.clone(), n, 12, &dev))
+                .expect("ℓ"),
+    );
     let u = values(u);
     let mut host = HostClosedLoop::new(&sys);
     for s in 0..n {

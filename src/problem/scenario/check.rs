@@ -141,7 +141,9 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
     if kind == AgentKind::Quadcopter && dim != 3 {
         return err(
             "agent_dim",
-            format!("a quadcopter's position has 3 coordinates; agent_kind = \"quadcopter\" needs agent_dim = 3, got {dim}"),
+            format!(
+                "a quadcopter's position has 3 coordinates; agent_kind = \"quadcopter\" needs agent_dim = 3, got {dim}"
+            ),
         );
     }
     let radius = positive("radius", s.radius)?;

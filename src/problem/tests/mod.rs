@@ -3,6 +3,7 @@
 
 pub(crate) mod corridor;
 mod harness;
+mod quadcopter;
 mod scenarios;
 mod swarm;
 
