@@ -33,6 +33,7 @@ use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
+use crate::problem::dynamics::rest_control;
 use crate::problem::{Mode, Problem};
 use crate::rollout::feedback_control;
 use crate::tensor_io::{matrix, row, values};
@@ -144,11 +145,12 @@ impl<'a> DiscreteProblem<'a> {
 
     /// The straight-line guess u⁽ᵏ⁾ = (y − x₀)/(1 − t₀) for every k, row-major
     /// `[n_t, control_dim]`. It is the straight line when f = u; for a problem whose control is
-    /// not a velocity of the whole state (control_dim ≠ d) it is u = 0.
+    /// not a velocity of the whole state (control_dim ≠ d) it is the control that holds x₀
+    /// still ([`rest_control`]: a quadcopter's hover thrust).
     pub fn straight_line_controls(&self) -> Vec<f32> {
         let m = self.problem.control_dim();
         if m != self.problem.state_dim() {
-            return vec![0.0; self.unknowns()];
+            return rest_control(self.problem.system(), self.t0, &self.x0).repeat(self.nt);
         }
         let span = 1.0 - self.t0;
         let u: Vec<f32> = self

@@ -159,3 +159,63 @@ impl HostClosedLoop {
         sys.add_input_host(t, x, u, f);
     }
 }
+
+/// The control that best holds the state `x` still at time `t`: the least-squares solution of
+/// a(t, x) + B(t, x) u = 0, `[c]` (a quadcopter's hover thrust m g when level; 0 for ż = u).
+/// B is read column by column from [`ControlAffine::add_input_host`]; a direction B does not
+/// reach (a zero column) gets 0.
+pub fn rest_control(sys: &dyn ControlAffine, t: f32, x: &[f32]) -> Vec<f32> {
+    let (d, c) = (sys.state_dim(), sys.control_dim());
+    let mut a = vec![0.0f32; d];
+    sys.drift_host(t, x, &mut a);
+    let mut columns = Vec::with_capacity(c);
+    let mut e = vec![0.0f32; c];
+    for j in 0..c {
+        e[j] = 1.0;
+        let mut col = vec![0.0f32; d];
+        sys.add_input_host(t, x, &e, &mut col);
+        e[j] = 0.0;
+        columns.push(col);
+    }
+    let dot =
+        |u: &[f32], v: &[f32]| -> f64 { u.iter().zip(v).map(|(&p, &q)| p as f64 * q as f64).sum() };
+    // The normal equations BᵀB u = −Bᵀa, by Gaussian elimination with partial pivoting.
+    let mut m: Vec<Vec<f64>> = (0..c)
+        .map(|i| {
+            let mut row: Vec<f64> = (0..c).map(|j| dot(&columns[i], &columns[j])).collect();
+            row.push(-dot(&columns[i], &a));
+            row
+        })
+        .collect();
+    let scale = m
+        .iter()
+        .map(|r| r[..c].iter().fold(0.0f64, |s, v| s.max(v.abs())))
+        .fold(0.0, f64::max);
+    let tiny = 1e-12 * scale.max(f64::MIN_POSITIVE);
+    let mut pivots = vec![None; c];
+    let mut row = 0;
+    for col in 0..c {
+        let Some(p) = (row..c).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs())) else {
+            break;
+        };
+        if m[p][col].abs() <= tiny {
+            continue;
+        }
+        m.swap(row, p);
+        for i in 0..c {
+            if i != row {
+                let f = m[i][col] / m[row][col];
+                for k in col..=c {
+                    m[i][k] -= f * m[row][k];
+                }
+            }
+        }
+        pivots[col] = Some(row);
+        row += 1;
+    }
+    pivots
+        .iter()
+        .enumerate()
+        .map(|(col, p)| p.map_or(0.0, |r| (m[r][c] / m[r][col]) as f32))
+        .collect()
+}

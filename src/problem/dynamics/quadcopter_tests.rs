@@ -144,3 +144,18 @@ fn level_thrust_mg_hovers() {
     let axis = Quadcopter::thrust_axis(&[0.0, std::f32::consts::FRAC_PI_2, 0.0]);
     assert_close(&axis, &[1.0, 0.0, 0.0], "axis");
 }
+
+/// The control that holds a quadcopter still is the hover thrust m g / f₉ along its axis.
+#[test]
+fn rest_control_is_the_hover_thrust() {
+    let sys = Quadcopter::new(2);
+    let mut x = [0.0f32; 24];
+    x[12 + 4] = 0.3; // the second one pitched: θ = 0.3
+    let u = crate::problem::dynamics::rest_control(&sys, 0.0, &x);
+    let tilted = MASS * GRAVITY * 0.3f32.cos();
+    assert_close(
+        &u,
+        &[MASS * GRAVITY, 0.0, 0.0, 0.0, tilted, 0.0, 0.0, 0.0],
+        "rest",
+    );
+}
