@@ -95,7 +95,8 @@ pub fn run(args: CompareArgs) -> Result<()> {
             if args.warm_start {
                 "warm-started from the network's controls"
             } else {
-                "from the straight line"
+                "from the straight line (for a control that is not the state's velocity, \
+                 from the control that holds x₀ still)"
             }
         );
     }

@@ -15,6 +15,7 @@
 pub mod ablation;
 mod font;
 mod plane;
+mod quadcopter;
 mod scene;
 mod space;
 mod style;
@@ -28,6 +29,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+pub use quadcopter::ControlTrack;
 pub use scene::{
     Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, rollout_scene, shock_text,
     vector_text,
@@ -189,6 +191,9 @@ fn draw_static<DB: DrawingBackend>(
     scene: &Scene,
     raster: bool,
 ) -> style::Drawn<DB> {
+    if quadcopter::is_quadcopter(scene) {
+        return quadcopter::draw(root, scene, None, raster);
+    }
     match scene.agents.dim {
         3 => space::draw(root, scene, None, raster),
         _ => plane::draw(root, scene, None, raster),
@@ -200,6 +205,9 @@ fn draw_frame<DB: DrawingBackend>(
     scene: &Scene,
     frame: (usize, usize),
 ) -> style::Drawn<DB> {
+    if quadcopter::is_quadcopter(scene) {
+        return quadcopter::draw(root, scene, Some(frame), true);
+    }
     match scene.agents.dim {
         3 => space::draw(root, scene, Some(frame), true),
         _ => plane::draw(root, scene, Some(frame), true),

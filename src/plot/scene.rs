@@ -298,6 +298,8 @@ pub struct Scene {
     pub shocks: Vec<ShockArrow>,
     /// Q over the plane (agents in the plane only), sampled by [`Scene::sample_obstacle`].
     pub field: Option<ObstacleField>,
+    /// The network's controls along its trajectory (drawn for quadcopters).
+    pub controls: Option<super::ControlTrack>,
 }
 
 impl Scene {
@@ -313,6 +315,7 @@ impl Scene {
             baseline: Vec::new(),
             shocks: Vec::new(),
             field: None,
+            controls: None,
         })
     }
 
@@ -448,6 +451,7 @@ pub fn rollout_scene(
                 RolloutOptions::new(nt, Mode::Eval).recording(),
             );
             scene.nn.push(recorded(&out.trajectory)?);
+            scene.controls = Some(super::ControlTrack::of_legs([&out.trajectory]));
             out.costs.summary(&multipliers)
         }
         Some(shock) => {
@@ -468,6 +472,10 @@ pub fn rollout_scene(
             });
             scene.nn.push(a);
             scene.nn.push(b);
+            scene.controls = Some(super::ControlTrack::of_legs([
+                &before.trajectory,
+                &after.trajectory,
+            ]));
             scene.subtitle = Some(format!(
                 "{}; costs on [{}, 1]",
                 shock_text(
