@@ -455,3 +455,7 @@ fn draw_controls<DB: DrawingBackend>(
     }
     Ok(())
 }
+
+#[cfg(test)]
+#[path = "quadcopter_tests.rs"]
+mod tests;

@@ -202,11 +202,12 @@ pub fn rest_control(sys: &dyn ControlAffine, t: f32, x: &[f32]) -> Vec<f32> {
             continue;
         }
         m.swap(row, p);
-        for i in 0..c {
+        let pivot = m[row].clone();
+        for (i, r) in m.iter_mut().enumerate() {
             if i != row {
-                let f = m[i][col] / m[row][col];
-                for k in col..=c {
-                    m[i][k] -= f * m[row][k];
+                let f = r[col] / pivot[col];
+                for (v, q) in r[col..].iter_mut().zip(&pivot[col..]) {
+                    *v -= f * q;
                 }
             }
         }
