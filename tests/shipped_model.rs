@@ -1,5 +1,5 @@
-//! The model that ships in checkpoints/corridor/ meets the core issue's bar, and it was trained
-//! with the shipped config.
+//! The models that ship in checkpoints/ (corridor, swarm50, singlequad) meet their issues' bars,
+//! and each was trained with its shipped config.
 
 use neural_oc::config::RunConfig;
 use neural_oc::device::device_by_name;
@@ -59,4 +59,29 @@ fn the_shipped_swarm_model_flies_without_collisions() {
     assert_eq!(report.w, 0.0, "∫W");
     // The authors' model: 1596.9; the bar for our CPU recipe (README, "The swarm on a CPU"): 1760.
     assert!(report.l_plus_g <= 1760.0, "l+G = {}", report.l_plus_g);
+}
+
+#[test]
+fn the_shipped_quadcopter_model_is_within_five_percent_of_the_reference() {
+    let device = device_by_name("ndarray").unwrap();
+    let run = RunDir::open(std::path::Path::new("checkpoints/singlequad")).unwrap();
+    assert_eq!(
+        run.config,
+        RunConfig::from_file("configs/singlequad-cpu.toml".as_ref()).unwrap(),
+        "checkpoints/singlequad was trained with configs/singlequad-cpu.toml"
+    );
+    assert_eq!(run.state.iteration, run.config.train.iters);
+    let problem = run.problem().unwrap();
+    let x0 = matrix(problem.initial_state().to_vec(), 1, 12, &device);
+    let report = evaluate(
+        &run.best_model(&device).unwrap(),
+        problem.as_ref(),
+        x0,
+        50,
+        0.0,
+    );
+    // The authors' model: 2184.9154; the bar is 5 % above it. Far below the authors'
+    // model and the baseline (2182.76) would mean a broken evaluation, not a better model.
+    assert!(report.l_plus_g <= 2294.0, "l+G = {}", report.l_plus_g);
+    assert!(report.l_plus_g > 2000.0, "l+G = {}", report.l_plus_g);
 }
