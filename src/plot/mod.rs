@@ -19,6 +19,7 @@ pub mod ablation;
 mod animation;
 mod font;
 mod plane;
+mod quadcopter;
 mod scene;
 mod space;
 mod style;
@@ -32,6 +33,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+pub use quadcopter::ControlTrack;
 pub use scene::{
     Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, rollout_scene, shock_text,
     vector_text,
@@ -199,6 +201,9 @@ fn draw_static<DB: DrawingBackend>(
     scene: &Scene,
     raster: bool,
 ) -> style::Drawn<DB> {
+    if quadcopter::is_quadcopter(scene) {
+        return quadcopter::draw(root, scene, None, raster);
+    }
     match scene.agents.dim {
         3 => space::draw(root, scene, None, raster),
         _ => plane::draw(root, scene, None, raster),
@@ -210,6 +215,9 @@ fn draw_frame<DB: DrawingBackend>(
     scene: &Scene,
     frame: (usize, usize),
 ) -> style::Drawn<DB> {
+    if quadcopter::is_quadcopter(scene) {
+        return quadcopter::draw(root, scene, Some(frame), true);
+    }
     match scene.agents.dim {
         3 => space::draw(root, scene, Some(frame), true),
         _ => plane::draw(root, scene, Some(frame), true),

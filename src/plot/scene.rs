@@ -337,6 +337,8 @@ pub struct Scene {
     pub shocks: Vec<ShockArrow>,
     /// Q over the plane (agents in the plane only), sampled by [`Scene::sample_obstacle`].
     pub field: Option<ObstacleField>,
+    /// The network's controls along its trajectory (drawn for quadcopters).
+    pub controls: Option<super::ControlTrack>,
 }
 
 impl Scene {
@@ -352,6 +354,7 @@ impl Scene {
             baseline: Vec::new(),
             shocks: Vec::new(),
             field: None,
+            controls: None,
         })
     }
 
@@ -495,6 +498,7 @@ pub fn rollout_scene(
                 RolloutOptions::new(nt, Mode::Eval).recording(),
             );
             scene.nn.push(recorded(&out.trajectory)?);
+            scene.controls = Some(super::ControlTrack::of_legs([&out.trajectory]));
             out.costs.summary(&multipliers)
         }
         Some(shock) => {
@@ -515,6 +519,10 @@ pub fn rollout_scene(
             });
             scene.nn.push(a);
             scene.nn.push(b);
+            scene.controls = Some(super::ControlTrack::of_legs([
+                &before.trajectory,
+                &after.trajectory,
+            ]));
             scene.subtitle = Some(format!(
                 "{}; costs on [{}, 1]",
                 shock_text(

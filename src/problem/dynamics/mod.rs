@@ -12,9 +12,15 @@
 //! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
 
+mod integrator;
+pub mod quadcopter;
+
 use burn::tensor::Tensor;
 
 use crate::tensor_io::row;
+
+pub use integrator::Integrator;
+pub use quadcopter::Quadcopter;
 
 /// A control-affine system ẋ = a(t, x) + B(t, x) u with control cost ½ uᵀ R u + ℓ(t, x).
 pub trait ControlAffine: Send + Sync + std::fmt::Debug {
@@ -154,50 +160,63 @@ impl HostClosedLoop {
     }
 }
 
-/// ẋ = u: the multi-agent problems' agents and the LQ oracle (a = 0, B = I, R = I).
-#[derive(Debug, Clone)]
-pub struct Integrator {
-    weights: Vec<f32>,
-}
-
-impl Integrator {
-    /// The integrator of dimension `d`.
-    pub fn new(d: usize) -> Self {
-        Integrator {
-            weights: vec![1.0; d],
+/// The control that best holds the state `x` still at time `t`: the least-squares solution of
+/// a(t, x) + B(t, x) u = 0, `[c]` (a quadcopter's hover thrust m g when level; 0 for ż = u).
+/// B is read column by column from [`ControlAffine::add_input_host`]; a direction B does not
+/// reach (a zero column) gets 0.
+pub fn rest_control(sys: &dyn ControlAffine, t: f32, x: &[f32]) -> Vec<f32> {
+    let (d, c) = (sys.state_dim(), sys.control_dim());
+    let mut a = vec![0.0f32; d];
+    sys.drift_host(t, x, &mut a);
+    let mut columns = Vec::with_capacity(c);
+    let mut e = vec![0.0f32; c];
+    for j in 0..c {
+        e[j] = 1.0;
+        let mut col = vec![0.0f32; d];
+        sys.add_input_host(t, x, &e, &mut col);
+        e[j] = 0.0;
+        columns.push(col);
+    }
+    let dot =
+        |u: &[f32], v: &[f32]| -> f64 { u.iter().zip(v).map(|(&p, &q)| p as f64 * q as f64).sum() };
+    // The normal equations BᵀB u = −Bᵀa, by Gaussian elimination with partial pivoting.
+    let mut m: Vec<Vec<f64>> = (0..c)
+        .map(|i| {
+            let mut row: Vec<f64> = (0..c).map(|j| dot(&columns[i], &columns[j])).collect();
+            row.push(-dot(&columns[i], &a));
+            row
+        })
+        .collect();
+    let scale = m
+        .iter()
+        .map(|r| r[..c].iter().fold(0.0f64, |s, v| s.max(v.abs())))
+        .fold(0.0, f64::max);
+    let tiny = 1e-12 * scale.max(f64::MIN_POSITIVE);
+    let mut pivots = vec![None; c];
+    let mut row = 0;
+    for col in 0..c {
+        let Some(p) = (row..c).max_by(|&i, &j| m[i][col].abs().total_cmp(&m[j][col].abs())) else {
+            break;
+        };
+        if m[p][col].abs() <= tiny {
+            continue;
         }
+        m.swap(row, p);
+        let pivot = m[row].clone();
+        for (i, r) in m.iter_mut().enumerate() {
+            if i != row {
+                let f = r[col] / pivot[col];
+                for (v, q) in r[col..].iter_mut().zip(&pivot[col..]) {
+                    *v -= f * q;
+                }
+            }
+        }
+        pivots[col] = Some(row);
+        row += 1;
     }
-}
-
-impl ControlAffine for Integrator {
-    fn clone_box(&self) -> Box<dyn ControlAffine> {
-        Box::new(self.clone())
-    }
-    fn state_dim(&self) -> usize {
-        self.weights.len()
-    }
-    fn control_dim(&self) -> usize {
-        self.weights.len()
-    }
-    fn control_weights(&self) -> &[f32] {
-        &self.weights
-    }
-    fn drift(&self, _t: f32, _x: Tensor<2>) -> Option<Tensor<2>> {
-        None
-    }
-    fn input(&self, _t: f32, _x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
-        u
-    }
-    fn input_transpose(&self, _t: f32, _x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-        p
-    }
-    fn drift_host(&self, _t: f32, _x: &[f32], out: &mut [f32]) {
-        out.fill(0.0);
-    }
-    fn add_input_host(&self, _t: f32, _x: &[f32], u: &[f32], out: &mut [f32]) {
-        out.iter_mut().zip(u).for_each(|(o, &v)| *o += v);
-    }
-    fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
-        out.copy_from_slice(p);
-    }
+    pivots
+        .iter()
+        .enumerate()
+        .map(|(col, p)| p.map_or(0.0, |r| (m[r][c] / m[r][col]) as f32))
+        .collect()
 }
