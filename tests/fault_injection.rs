@@ -143,12 +143,26 @@ fn kills_at_several_points_then_resume_end_bit_identical() {
     std::fs::remove_file(run.join(PAUSE_MARKER)).unwrap();
     assert_eq!(committed_iteration(&run), Some(10));
 
-    // 3. Right after a resume, before its first new checkpoint.
-    let child = spawn(&["--resume", path_str(&run)], None);
-    // The killed process had logged up to 15; the resumed one first cuts that back to 10.
-    wait_for("the metrics cut to the checkpoint", || logged(&run) <= 12);
-    wait_for("iteration 12", || logged(&run) >= 12);
+    // 3. After a resume, before its first new checkpoint is committed: held inside that
+    //    checkpoint's write (polling for a short window of the metrics raced a fast machine).
+    let child = spawn(
+        &["--resume", path_str(&run)],
+        Some((PAUSE_IN_CHECKPOINT_ENV, "15")),
+    );
+    wait_for("the pause inside the resumed run's checkpoint", || {
+        run.join(PAUSE_MARKER).is_file()
+    });
+    // The killed process had logged up to 15; the resumed one cut that back to 10 first, so
+    // the rows are 1 … 15 once each, in order.
+    let rows = metrics_iterations(&run);
+    assert_eq!(
+        rows,
+        (1..=15).collect::<Vec<u64>>(),
+        "metrics after the resume"
+    );
     child.kill();
+    std::fs::remove_file(run.join(PAUSE_MARKER)).unwrap();
+    assert_eq!(committed_iteration(&run), Some(10));
 
     resume_to_the_end(&run);
     assert_eq!(committed_iteration(&run), Some(ITERS as u64));
