@@ -245,51 +245,7 @@ fn draw_3d<DB: DrawingBackend>(
         .bold_grid_style(BLACK.mix(0.08))
         .axis_panel_style(RGBColor(246, 246, 246).mix(0.6))
         .draw()?;
-    let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
-    let agents = &scene.agents;
-    let n = agents.count;
-    for states in shown(scene, frame) {
-        for i in 0..n {
-            let pts = states.iter().map(|z| p3(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(
-                pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-            ))?;
-        }
-    }
-    for (l, k) in body_indices(scene, frame) {
-        let z = &scene.nn[l].states[k];
-        for i in 0..n {
-            let [a1, a2, thrust] = body(scene, z, i, arm);
-            for (p, q) in [a1, a2] {
-                chart.draw_series(LineSeries::new(
-                    [p3(p), p3(q)],
-                    INK.stroke_width(sizes.px(2.0)),
-                ))?;
-            }
-            chart.draw_series(LineSeries::new(
-                [p3(thrust.0), p3(thrust.1)],
-                PLUM.stroke_width(sizes.px(2.0)),
-            ))?;
-        }
-    }
-    let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
-        if let Some(z) = &start {
-            chart.draw_series(std::iter::once(Circle::new(
-                p3(agents.position(z, i)),
-                sizes.px(4.0),
-                colour.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
-        chart.draw_series(std::iter::once(Cross::new(
-            p3(agents.position(&scene.targets, i)),
-            sizes.px(4.0) as i32,
-            colour.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    Ok(())
+    draw_marks(&mut chart, |p| (p[0], p[2], p[1]), scene, frame, sizes, arm)
 }
 
 /// One orthographic view: coordinates `a` (across) and `b` (up) of the positions, with the
@@ -331,51 +287,7 @@ fn draw_projection<DB: DrawingBackend>(
         .bold_line_style(BLACK.mix(0.08))
         .light_line_style(TRANSPARENT)
         .draw()?;
-    let agents = &scene.agents;
-    let n = agents.count;
-    let p2 = |p: [f64; 3]| (p[a], p[b]);
-    for states in shown(scene, frame) {
-        for i in 0..n {
-            let pts = states.iter().map(|z| p2(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(
-                pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-            ))?;
-        }
-    }
-    for (l, k) in body_indices(scene, frame) {
-        let z = &scene.nn[l].states[k];
-        for i in 0..n {
-            let [a1, a2, thrust] = body(scene, z, i, arm);
-            for (p, q) in [a1, a2] {
-                chart.draw_series(LineSeries::new(
-                    [p2(p), p2(q)],
-                    INK.stroke_width(sizes.px(2.0)),
-                ))?;
-            }
-            chart.draw_series(LineSeries::new(
-                [p2(thrust.0), p2(thrust.1)],
-                PLUM.stroke_width(sizes.px(2.0)),
-            ))?;
-        }
-    }
-    let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
-        if let Some(z) = &start {
-            chart.draw_series(std::iter::once(Circle::new(
-                p2(agents.position(z, i)),
-                sizes.px(4.0),
-                colour.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
-        chart.draw_series(std::iter::once(Cross::new(
-            p2(agents.position(&scene.targets, i)),
-            sizes.px(4.0) as i32,
-            colour.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    Ok(())
+    draw_marks(&mut chart, |p| (p[a], p[b]), scene, frame, sizes, arm)
 }
 
 /// Thrust (solid, each quadcopter's colour) and torques (τ₁ τ₂ τ₃) against time; in an
@@ -459,3 +371,62 @@ fn draw_controls<DB: DrawingBackend>(
 #[cfg(test)]
 #[path = "quadcopter_tests.rs"]
 mod tests;
+
+/// What the 3-D view and the three orthographic views draw alike: the paths, the bodies at
+/// [`body_indices`], the starts and the targets, with positions mapped by `project`.
+fn draw_marks<DB: DrawingBackend, CT: CoordTranslate>(
+    chart: &mut ChartContext<'_, DB, CT>,
+    project: impl Fn([f64; 3]) -> CT::From,
+    scene: &Scene,
+    frame: Option<(usize, usize)>,
+    sizes: &Sizes,
+    arm: f64,
+) -> Drawn<DB>
+where
+    CT::From: Clone + 'static,
+{
+    let agents = &scene.agents;
+    let n = agents.count;
+    for states in shown(scene, frame) {
+        for i in 0..n {
+            let pts = states.iter().map(|z| project(agents.position(z, i)));
+            chart.draw_series(LineSeries::new(
+                pts,
+                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
+            ))?;
+        }
+    }
+    for (l, k) in body_indices(scene, frame) {
+        let z = &scene.nn[l].states[k];
+        for i in 0..n {
+            let [a1, a2, thrust] = body(scene, z, i, arm);
+            for (p, q) in [a1, a2] {
+                chart.draw_series(LineSeries::new(
+                    [project(p), project(q)],
+                    INK.stroke_width(sizes.px(2.0)),
+                ))?;
+            }
+            chart.draw_series(LineSeries::new(
+                [project(thrust.0), project(thrust.1)],
+                PLUM.stroke_width(sizes.px(2.0)),
+            ))?;
+        }
+    }
+    let start = scene.nn.first().map(|t| t.first().to_vec());
+    for i in 0..n {
+        let colour = agent_colour(i, n);
+        if let Some(z) = &start {
+            chart.draw_series(std::iter::once(Circle::new(
+                project(agents.position(z, i)),
+                sizes.px(4.0),
+                colour.stroke_width(sizes.px(1.5)),
+            )))?;
+        }
+        chart.draw_series(std::iter::once(Cross::new(
+            project(agents.position(&scene.targets, i)),
+            sizes.px(4.0) as i32,
+            colour.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    Ok(())
+}
