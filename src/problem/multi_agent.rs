@@ -32,7 +32,17 @@ pub struct MultiAgent {
     x0: Vec<f32>,
     y: Vec<f32>,
     obstacles: Vec<Arc<dyn Obstacle>>,
+    /// Q of each mode (training, evaluation), built once: the RK4 stages only share them.
+    obstacle_terms: [Arc<ObstacleTerm>; 2],
     multipliers: Multipliers,
+}
+
+/// The index of a mode in [`MultiAgent`]'s per-mode terms.
+fn mode_index(mode: Mode) -> usize {
+    match mode {
+        Mode::Train => 0,
+        Mode::Eval => 1,
+    }
 }
 
 impl MultiAgent {
@@ -50,17 +60,25 @@ impl MultiAgent {
         };
         let x0 = padded(&scenario.starts, layout);
         let y = padded(&scenario.targets, layout);
-        let obstacles = scenario
+        let obstacles: Vec<Arc<dyn Obstacle>> = scenario
             .obstacles
             .iter()
             .map(|o| o.build(scenario.agent_dim, scenario.radius))
             .collect();
+        let obstacle_terms = [Mode::Train, Mode::Eval].map(|mode| {
+            Arc::new(ObstacleTerm {
+                layout,
+                obstacles: obstacles.clone(),
+                mode,
+            })
+        });
         MultiAgent {
             system,
             layout,
             x0,
             y,
             obstacles,
+            obstacle_terms,
             multipliers: scenario.multipliers,
             scenario,
         }
@@ -74,14 +92,6 @@ impl MultiAgent {
     /// The agents' layout in the state.
     pub fn layout(&self) -> AgentLayout {
         self.layout
-    }
-
-    fn obstacle_term(&self, mode: Mode) -> ObstacleTerm {
-        ObstacleTerm {
-            layout: self.layout,
-            obstacles: self.obstacles.clone(),
-            mode,
-        }
     }
 }
 
@@ -133,9 +143,9 @@ impl Problem for MultiAgent {
         if self.obstacles.is_empty() {
             return None;
         }
-        let term = self.obstacle_term(mode);
+        let term = &self.obstacle_terms[mode_index(mode)];
         Some(if supports_host_kernels(&z.device()) {
-            host_penalty(z, Arc::new(term))
+            host_penalty(z, term.clone())
         } else {
             term.formula(z)
         })

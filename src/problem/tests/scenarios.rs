@@ -6,6 +6,22 @@ use crate::problem::scenario::agents::{AgentsSpec, GridSpec, LineSpec, RingSpec}
 use crate::problem::scenario::{ProblemSection, builtin};
 use crate::problem::{Mode, Problem, build_problem};
 
+/// The `[model]` and `[train]` sections of the configs below (only `[problem]` is tested).
+const MODEL_AND_TRAIN: &str = "
+[model]
+width = 8
+
+[train]
+iters = 1
+n_train = 4
+nt = 2
+nt_val = 2
+lr = 0.01
+lr_freq = 10
+sample_freq = 10
+val_freq = 10
+";
+
 #[test]
 fn every_shipped_scenario_resolves_and_builds() {
     let names = builtin::names();
@@ -128,21 +144,8 @@ fn keys_given_with_a_shipped_name_replace_the_shipped_ones() {
 name = "corridor"
 alpha = [50.0, 10000.0, 300.0]
 radius = 0.4
-
-[model]
-width = 8
-
-[train]
-iters = 1
-n_train = 4
-nt = 2
-nt_val = 2
-lr = 0.01
-lr_freq = 10
-sample_freq = 10
-val_freq = 10
 "#;
-    let c = RunConfig::from_toml(text, "test").expect("valid");
+    let c = RunConfig::from_toml(&format!("{text}{MODEL_AND_TRAIN}"), "test").expect("valid");
     let p = build_problem(&c.problem_spec()).expect("builds");
     assert_eq!(p.multipliers().alpha[0], 50.0);
     assert_eq!(p.geometry().expect("agents").radius, 0.4);
@@ -177,21 +180,8 @@ kind = "boxes"
 boxes = [{ lo = [-0.5, -0.5], hi = [0.5, 0.5] }]
 plateau = 10.0
 bumps = [{ mean = [0.0, 0.0], variance = [0.3, 0.3] }]
-
-[model]
-width = 8
-
-[train]
-iters = 1
-n_train = 4
-nt = 2
-nt_val = 2
-lr = 0.01
-lr_freq = 10
-sample_freq = 10
-val_freq = 10
 "#;
-    let c = RunConfig::from_toml(text, "test").expect("valid");
+    let c = RunConfig::from_toml(&format!("{text}{MODEL_AND_TRAIN}"), "test").expect("valid");
     let p = build_problem(&c.problem_spec()).expect("builds");
     assert_eq!(p.name(), "three-in-a-box");
     assert_eq!(p.state_dim(), 6);
