@@ -18,6 +18,7 @@ pub mod device;
 pub mod error;
 pub mod eval;
 pub mod experiments;
+pub mod fast_math;
 pub mod host;
 pub mod interop;
 pub mod plot;

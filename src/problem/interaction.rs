@@ -90,7 +90,7 @@ impl SamplePenalty for PairInteraction {
                 if d2 >= c2 {
                     continue;
                 }
-                let e = (d2 * scale).exp();
+                let e = crate::fast_math::exp_nonpositive(d2 * scale);
                 w += e;
                 if let Some(g) = grad.as_deref_mut() {
                     let f = 2.0 * scale * e;

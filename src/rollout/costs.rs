@@ -82,3 +82,29 @@ impl CostColumns {
         }
     }
 }
+
+impl CostSummary {
+    /// Every column times `w` (a shard's share n_s/n of a batch).
+    pub fn scaled(&self, w: f64) -> CostSummary {
+        self.zip(self, |a, _| a * w)
+    }
+
+    /// The column-wise sum (of shards' weighted summaries).
+    pub fn plus(&self, other: &CostSummary) -> CostSummary {
+        self.zip(other, |a, b| a + b)
+    }
+
+    fn zip(&self, o: &CostSummary, f: impl Fn(f64, f64) -> f64) -> CostSummary {
+        CostSummary {
+            loss: f(self.loss, o.loss),
+            l_plus_g: f(self.l_plus_g, o.l_plus_g),
+            l: f(self.l, o.l),
+            g: f(self.g, o.g),
+            hjt: f(self.hjt, o.hjt),
+            hjfin: f(self.hjfin, o.hjfin),
+            hjgrad: f(self.hjgrad, o.hjgrad),
+            q: f(self.q, o.q),
+            w: f(self.w, o.w),
+        }
+    }
+}

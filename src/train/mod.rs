@@ -6,6 +6,7 @@
 mod batches;
 pub mod budget;
 pub mod checkpoint;
+mod data_parallel;
 mod interrupt;
 mod lock;
 mod observer;
@@ -25,7 +26,7 @@ use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
 use burn::lr_scheduler::step::StepLrSchedulerConfig;
 use burn::module::Module;
 use burn::optim::decay::WeightDecayConfig;
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer, OptimizerRecord};
+use burn::optim::{AdamConfig, ModuleOptimizer, OptimizerRecord};
 use burn::tensor::{Device, Tensor};
 
 use crate::config::RunConfig;
@@ -322,14 +323,13 @@ impl Trainer {
         let x = self.batch.as_ref().expect("batch drawn").1.clone();
 
         let lr = self.scheduler.step();
-        let out = rollout(
+        let (train, grads) = data_parallel::loss_gradients(
             &self.model,
             self.problem.as_ref(),
             x,
             RolloutOptions::new(t.nt, Mode::Train),
+            &multipliers,
         );
-        let loss = out.costs.loss(&multipliers);
-        let train = out.costs.summary(&multipliers);
         if !train.loss.is_finite() {
             return Err(Error::Diverged {
                 iteration: itr,
@@ -338,7 +338,6 @@ impl Trainer {
                 kept: NOTHING_WRITTEN.into(),
             });
         }
-        let grads = GradientsParams::from_grads(loss.backward(), &self.model);
         self.model = self.optimizer.step(lr.clone(), self.model.clone(), grads);
         self.iteration = itr;
 

@@ -40,7 +40,8 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
-use super::pool;
+use super::{buffers, pool};
+pub use crate::fast_math::{tanh, tanh_sigma};
 
 /// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
 /// `[fan_in, m]` then b_i `[m]`; then w `[m]`, Aᵀ `[d+1, r]` and b `[d+1]`, all row-major
@@ -115,96 +116,6 @@ impl Layout {
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
-}
-
-// ---------------------------------------------------------------------------------------------
-// σ and tanh from one exponential
-// ---------------------------------------------------------------------------------------------
-
-const LOG2E: f32 = std::f32::consts::LOG2_E;
-/// 1.5 · 2²³: adding and subtracting it rounds an f32 of magnitude < 2²² to an integer.
-const ROUND: f32 = 12_582_912.0;
-/// ln 2 split in a part exact in few bits and the rest (Cephes).
-const LN2_HI: f32 = 0.693_359_4;
-const LN2_LO: f32 = -2.121_944_4e-4;
-
-/// e^y for y ≤ 0 (clamped at −87, where e^y ≈ 1.6e-38 is still normal); about 1 ulp, the
-/// Cephes `expf` polynomial. Branch-free and without float-to-int conversions, so that loops
-/// over it vectorise: adding 1.5·2²³ rounds y·log₂e to the integer n and leaves n in the low
-/// bits, from which 2ⁿ is assembled directly.
-#[inline(always)]
-fn exp_nonpositive(y: f32) -> f32 {
-    let y = if y < -87.0 { -87.0 } else { y };
-    let shifted = y * LOG2E + ROUND;
-    let n = shifted - ROUND;
-    let r = y - n * LN2_HI - n * LN2_LO;
-    let p = (((((1.987_569_2e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
-        * r
-        + 1.666_666_5e-1)
-        * r
-        + 5e-1)
-        * (r * r)
-        + r
-        + 1.0;
-    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()); // n, two's complement
-    p * f32::from_bits(n_bits.wrapping_add(127) << 23)
-}
-
-/// ln(1 + e) for e ∈ [0, 1]; about 1 ulp, the Cephes `logf` polynomial on the reduced argument
-/// f = e (exact, so tiny e keep their precision) or, above √2 − 1, 1 + e = 2(1 + f) with
-/// f = (e − 1)/2.
-#[inline(always)]
-fn ln_1p_unit(e: f32) -> f32 {
-    let hi = e > std::f32::consts::SQRT_2 - 1.0;
-    let f = if hi { (e - 1.0) * 0.5 } else { e };
-    let k = if hi { 1.0 } else { 0.0 };
-    let z = f * f;
-    let p = ((((((((7.037_683_6e-2 * f - 1.151_461e-1) * f + 1.167_699_9e-1) * f
-        - 1.242_014_1e-1)
-        * f
-        + 1.424_932_3e-1)
-        * f
-        - 1.666_805_8e-1)
-        * f
-        + 2.000_071_4e-1)
-        * f
-        - 2.499_999_4e-1)
-        * f
-        + 3.333_333e-1)
-        * f
-        * z;
-    f + (p + k * LN2_LO - 0.5 * z) + k * LN2_HI
-}
-
-/// (tanh u, σ(u)) with σ(u) = log(eᵘ + e⁻ᵘ) = |u| + ln(1 + e^{−2|u|}), sharing e^{−2|u|}.
-#[inline(always)]
-pub fn tanh_sigma(u: f32) -> (f32, f32) {
-    let x = u.abs();
-    let e = exp_nonpositive(-2.0 * x);
-    (tanh_from(u, x, e), x + ln_1p_unit(e))
-}
-
-/// tanh u alone (one exponential, no logarithm).
-#[inline(always)]
-pub fn tanh(u: f32) -> f32 {
-    let x = u.abs();
-    tanh_from(u, x, exp_nonpositive(-2.0 * x))
-}
-
-/// tanh u from x = |u| and e = e^{−2x}: (1 − e)/(1 + e), and below x = 0.625, where 1 − e
-/// would cancel, the Cephes odd polynomial.
-#[inline(always)]
-fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
-    let z = x * x;
-    let small =
-        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
-            - 3.333_328e-1)
-            * z
-            * x
-            + x;
-    let large = (1.0 - e) / (1.0 + e);
-    let th = if x < 0.625 { small } else { large };
-    th.copysign(u)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -437,6 +348,19 @@ struct ChunkTape {
     sa: Vec<f32>,
 }
 
+impl Drop for ChunkTape {
+    fn drop(&mut self) {
+        let vectors = self
+            .tanh
+            .drain(..)
+            .chain(self.act.drain(..))
+            .chain(self.zs.drain(..));
+        for v in vectors.chain([std::mem::take(&mut self.z), std::mem::take(&mut self.sa)]) {
+            buffers::give(v);
+        }
+    }
+}
+
 /// A forward pass of [`gradient`], kept for [`gradient_backward`].
 #[derive(Debug)]
 pub struct Tape {
@@ -458,13 +382,31 @@ impl Tape {
 }
 
 /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`. The element-wise
-/// loops are compiled twice, for the x86-64 baseline and with AVX2, picked at run time.
+/// loops are compiled three times, for the x86-64 baseline, with AVX2 and with AVX-512, picked
+/// at run time.
 fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkTape {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (checked just above).
+        return unsafe { forward_chunk_avx512(lay, theta, z, t, out) };
+    }
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
         return unsafe { forward_chunk_avx2(lay, theta, z, t, out) };
     }
+    forward_chunk_body(lay, theta, z, t, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn forward_chunk_avx512(
+    lay: &Layout,
+    theta: &[f32],
+    z: &[f32],
+    t: f32,
+    out: &mut [f32],
+) -> ChunkTape {
     forward_chunk_body(lay, theta, z, t, out)
 }
 
@@ -503,7 +445,7 @@ fn forward_chunk_body(
         .collect();
     let mut tanhs: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
     let mut act: Vec<Vec<f32>> = Vec::with_capacity(l);
-    let mut u = vec![0.0f32; rows * m];
+    let mut u = buffers::take(rows * m);
     gemm(1.0, mat(z, rows, d), mat(&k0[..d * m], d, m), 0.0, &mut u);
     for i in 0..=l {
         let bias: &[f32] = if i == 0 { &bias0 } else { &theta[lay.bias(i)] };
@@ -517,9 +459,9 @@ fn forward_chunk_body(
                 &mut u,
             );
         }
-        let mut th = vec![0.0f32; rows * m];
+        let mut th = buffers::take(rows * m);
         if i < l {
-            let mut a = vec![0.0f32; rows * m];
+            let mut a = buffers::take(rows * m);
             let prev = (i > 0).then(|| act[i - 1].as_slice());
             for (row, (urow, (trow, arow))) in u
                 .chunks_exact(m)
@@ -565,7 +507,7 @@ fn forward_chunk_body(
     let mut y = u; // reuse as scratch
     for i in (1..=l).rev() {
         product_into(&mut y, z_at(&zs, w, i), &tanhs[i]);
-        let mut next = vec![0.0f32; rows * m];
+        let mut next = buffers::take(rows * m);
         gemm(
             h,
             mat(&y, rows, m),
@@ -579,17 +521,20 @@ fn forward_chunk_body(
     product_into(&mut y, z_at(&zs, w, 0), &tanhs[0]); // V₀ = T₀ ⊙ Z₀
 
     // S A = z Aₓ + t aₜ.
-    let mut sa = vec![0.0f32; rows * r];
+    let mut sa = buffers::take(rows * r);
     gemm(1.0, mat(z, rows, d), mat(&a_t[..d * r], d, r), 0.0, &mut sa);
     let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
     add_into(&mut sa, &a_time);
     gemm(1.0, mat(&y, rows, m), tr(k0, d1, m), 0.0, out);
     gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), 1.0, out);
     add_into(out, &theta[lay.b()]);
+    buffers::give(y);
 
+    let mut z_copy = buffers::take(z.len());
+    z_copy.copy_from_slice(z);
     ChunkTape {
         rows,
-        z: z.to_vec(),
+        z: z_copy,
         t,
         tanh: tanhs,
         act,
@@ -608,10 +553,28 @@ fn backward_chunk(
     theta_bar: &mut [f32],
 ) {
     #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU supports AVX-512F (checked just above).
+        return unsafe { backward_chunk_avx512(lay, theta, tape, g_bar, z_bar, theta_bar) };
+    }
+    #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU supports AVX2 (checked just above).
         return unsafe { backward_chunk_avx2(lay, theta, tape, g_bar, z_bar, theta_bar) };
     }
+    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn backward_chunk_avx512(
+    lay: &Layout,
+    theta: &[f32],
+    tape: &ChunkTape,
+    g_bar: &[f32],
+    z_bar: &mut [f32],
+    theta_bar: &mut [f32],
+) {
     backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
 }
 
@@ -646,7 +609,7 @@ fn backward_chunk_body(
 
     // Linear and quadratic terms; S = (z, t), so Sᵀ X = (zᵀX, t Σ_rows X) and z̄ = (S̄)ₓ.
     add_column_sums(&mut theta_bar[lay.b()], g_bar);
-    let mut ga = vec![0.0f32; rows * r];
+    let mut ga = buffers::take(rows * r);
     gemm(1.0, mat(g_bar, rows, d1), mat(a_t, d1, r), 0.0, &mut ga);
     {
         let a_bar = &mut theta_bar[lay.a()];
@@ -658,9 +621,9 @@ fn backward_chunk_body(
     gemm(1.0, mat(&ga, rows, r), tr(&a_t[..d * r], d, r), 0.0, z_bar);
 
     // G = (T₀ ⊙ Z₀) K₀ᵀ.
-    let mut v_bar = vec![0.0f32; rows * m];
+    let mut v_bar = buffers::take(rows * m);
     gemm(1.0, mat(g_bar, rows, d1), mat(k0, d1, m), 0.0, &mut v_bar);
-    let mut scratch = vec![0.0f32; rows * m];
+    let mut scratch = buffers::take(rows * m);
     product_into(&mut scratch, z_at(&tape.zs, w, 0), &tape.tanh[0]);
     gemm(
         1.0,
@@ -670,8 +633,8 @@ fn backward_chunk_body(
         &mut theta_bar[lay.k(0)],
     );
     let mut u_bar: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
-    let mut z_bar_cur = vec![0.0f32; rows * m];
-    let mut u0 = vec![0.0f32; rows * m];
+    let mut z_bar_cur = buffers::take(rows * m);
+    let mut u0 = buffers::take(rows * m);
     let z0 = z_at(&tape.zs, w, 0);
     tanh_backward(&mut z_bar_cur, &mut u0, &v_bar, &tape.tanh[0], z0, m, false);
     u_bar.push(u0);
@@ -696,7 +659,7 @@ fn backward_chunk_body(
             0.0,
             &mut y_bar,
         );
-        let mut ui = vec![0.0f32; rows * m];
+        let mut ui = buffers::take(rows * m);
         tanh_backward(&mut z_bar_cur, &mut ui, &y_bar, ti, zi, m, true);
         u_bar.push(ui);
     }
@@ -718,7 +681,7 @@ fn backward_chunk_body(
             1.0,
             &mut theta_bar[lay.k(i)],
         );
-        let mut prev = a_bar.take().unwrap_or_else(|| vec![0.0f32; rows * m]);
+        let mut prev = a_bar.take().unwrap_or_else(|| buffers::zeroed(rows * m));
         gemm(
             1.0,
             mat(&u_bar[i], rows, m),
@@ -746,6 +709,13 @@ fn backward_chunk_body(
         1.0,
         z_bar,
     );
+    for v in u_bar
+        .into_iter()
+        .chain([ga, y_bar, scratch, z_bar_cur])
+        .chain(a_bar)
+    {
+        buffers::give(v);
+    }
 }
 
 /// ∇ₛΦ(z, t) for a batch: returns G `[n, d+1]` (∇ₓΦ then ∂ₜΦ) and, when `record`, the tape
@@ -813,15 +783,16 @@ pub fn gradient_backward(tape: &Tape, g_bar: &[f32]) -> (Vec<f32>, Vec<f32>) {
     let partials: Vec<Vec<f32>> = map_chunks(tape.chunks.len(), |i| {
         let mut zb = z_bars[i].lock().unwrap_or_else(|e| e.into_inner());
         let gb = &g_bar[i * rows * d1..((i + 1) * rows).min(n) * d1];
-        let mut part = vec![0.0f32; lay.len()];
+        let mut part = buffers::zeroed(lay.len());
         backward_chunk(lay, &tape.theta, &tape.chunks[i], gb, &mut zb, &mut part);
         part
     });
     drop(z_bars);
-    for part in &partials {
-        for (acc, v) in theta_bar.iter_mut().zip(part) {
+    for part in partials {
+        for (acc, v) in theta_bar.iter_mut().zip(&part) {
             *acc += v;
         }
+        buffers::give(part);
     }
     (z_bar, theta_bar)
 }

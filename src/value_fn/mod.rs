@@ -10,6 +10,7 @@
 //! respect to θ.
 
 mod activation;
+mod buffers;
 mod fused;
 mod init;
 pub mod kernel;
@@ -173,6 +174,33 @@ impl ValueFn {
         parts.push(flat(self.a.val()));
         parts.push(flat(self.b.val()));
         Tensor::cat(parts, 0)
+    }
+
+    /// A copy whose parameters are fresh autodiff leaves with the same [`ParamId`](burn::module::ParamId)s: a graph
+    /// built on it shares no node with one built on `self`, so two threads can each run a
+    /// rollout and its backward pass (the shards of a data-parallel training step) and their
+    /// gradients still belong to `self`'s parameters.
+    pub fn leaf_copy(&self) -> ValueFn {
+        let leaf = |p: &Param<Tensor<2>>| Param::initialized(p.id, p.val().detach().require_grad());
+        ValueFn {
+            k: self.k.iter().map(leaf).collect(),
+            k_bias: self.k_bias.iter().map(leaf).collect(),
+            w: leaf(&self.w),
+            a: leaf(&self.a),
+            b: leaf(&self.b),
+            c: leaf(&self.c),
+            d: self.d,
+            m: self.m,
+            n_th: self.n_th,
+        }
+    }
+
+    /// Every parameter, in the order of the fields.
+    pub fn params(&self) -> impl Iterator<Item = &Param<Tensor<2>>> {
+        self.k
+            .iter()
+            .chain(&self.k_bias)
+            .chain([&self.w, &self.a, &self.b, &self.c])
     }
 
     /// ∇ₛΦ at the points (z, t) of one time through the path [`GradientAt`] picks.

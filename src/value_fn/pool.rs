@@ -14,7 +14,7 @@
 //! withdrawn rather than waited for, and every wait yields the core after [`SPIN_HOT`] so a
 //! worker and the caller sharing one core take turns instead of spinning against each other.
 
-use std::cell::UnsafeCell;
+use std::cell::{Cell, UnsafeCell};
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, OnceLock, TryLockError};
@@ -163,9 +163,38 @@ fn configured_threads() -> Option<usize> {
     value.trim().parse().ok().filter(|&n: &usize| n > 0)
 }
 
-/// The number of threads [`run`] spreads tasks over.
+/// The number of threads [`run`] spreads tasks over (1 inside [`serial`]).
 pub fn threads() -> usize {
+    if SERIAL.get() {
+        1
+    } else {
+        pool().slots.len() + 1
+    }
+}
+
+/// The number of threads the pool was sized to, whether or not this thread is in [`serial`]:
+/// how many shards a data-parallel caller can run side by side.
+pub fn cores() -> usize {
     pool().slots.len() + 1
+}
+
+thread_local! {
+    /// Whether [`run`] on this thread runs every task itself.
+    static SERIAL: Cell<bool> = const { Cell::new(false) };
+}
+
+/// Runs `f` with every [`run`] on this thread done by this thread alone, for callers that
+/// already keep every core busy with threads of their own (the data-parallel shards of a
+/// training step): a kernel job there must not wait for a worker that another shard uses.
+pub fn serial<T>(f: impl FnOnce() -> T) -> T {
+    struct Restore(bool);
+    impl Drop for Restore {
+        fn drop(&mut self) {
+            SERIAL.set(self.0);
+        }
+    }
+    let _restore = Restore(SERIAL.replace(true));
+    f()
 }
 
 /// Runs `task(0) … task(tasks − 1)`, on the workers and the calling thread together, and
@@ -175,6 +204,10 @@ pub fn threads() -> usize {
 /// # Panics
 /// If a task panics (after all tasks have finished).
 pub fn run(tasks: usize, task: &(dyn Fn(usize) + Sync)) {
+    if SERIAL.get() {
+        (0..tasks).for_each(task);
+        return;
+    }
     let pool = pool();
     let guard = match pool.busy.try_lock() {
         Ok(g) => Some(g),

@@ -28,7 +28,7 @@ impl Gaussian {
             let dk = pk - mk;
             e += dk * dk * (1.0 / vk);
         }
-        let density = (e * -0.5).exp() * norm;
+        let density = crate::fast_math::exp_nonpositive(e * -0.5) * norm;
         if let Some(g) = grad {
             for (k, gk) in g.iter_mut().enumerate().take(p.len()) {
                 *gk -= density * (p[k] - self.mean[k]) * (1.0 / self.variance[k]);

@@ -1,0 +1,89 @@
+//! Elementary functions in `f32` for the host kernels: branch-free, without float-to-int
+//! conversions, so that loops over them vectorise (the scalar `expf`, `tanhf` and `log1pf` of
+//! the C library do not). About 1 ulp each (the Cephes polynomials).
+
+const LOG2E: f32 = std::f32::consts::LOG2_E;
+/// 1.5 · 2²³: adding and subtracting it rounds an f32 of magnitude < 2²² to an integer.
+const ROUND: f32 = 12_582_912.0;
+/// ln 2 split in a part exact in few bits and the rest (Cephes).
+const LN2_HI: f32 = 0.693_359_4;
+const LN2_LO: f32 = -2.121_944_4e-4;
+
+/// e^y for y ≤ 0 (clamped at −87, where e^y ≈ 1.6e-38 is still normal); about 1 ulp, the
+/// Cephes `expf` polynomial. Branch-free and without float-to-int conversions, so that loops
+/// over it vectorise: adding 1.5·2²³ rounds y·log₂e to the integer n and leaves n in the low
+/// bits, from which 2ⁿ is assembled directly.
+#[inline(always)]
+pub fn exp_nonpositive(y: f32) -> f32 {
+    let y = if y < -87.0 { -87.0 } else { y };
+    let shifted = y * LOG2E + ROUND;
+    let n = shifted - ROUND;
+    let r = y - n * LN2_HI - n * LN2_LO;
+    let p = (((((1.987_569_2e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
+        * r
+        + 1.666_666_5e-1)
+        * r
+        + 5e-1)
+        * (r * r)
+        + r
+        + 1.0;
+    let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()); // n, two's complement
+    p * f32::from_bits(n_bits.wrapping_add(127) << 23)
+}
+
+/// ln(1 + e) for e ∈ [0, 1]; about 1 ulp, the Cephes `logf` polynomial on the reduced argument
+/// f = e (exact, so tiny e keep their precision) or, above √2 − 1, 1 + e = 2(1 + f) with
+/// f = (e − 1)/2.
+#[inline(always)]
+fn ln_1p_unit(e: f32) -> f32 {
+    let hi = e > std::f32::consts::SQRT_2 - 1.0;
+    let f = if hi { (e - 1.0) * 0.5 } else { e };
+    let k = if hi { 1.0 } else { 0.0 };
+    let z = f * f;
+    let p = ((((((((7.037_683_6e-2 * f - 1.151_461e-1) * f + 1.167_699_9e-1) * f
+        - 1.242_014_1e-1)
+        * f
+        + 1.424_932_3e-1)
+        * f
+        - 1.666_805_8e-1)
+        * f
+        + 2.000_071_4e-1)
+        * f
+        - 2.499_999_4e-1)
+        * f
+        + 3.333_333e-1)
+        * f
+        * z;
+    f + (p + k * LN2_LO - 0.5 * z) + k * LN2_HI
+}
+
+/// (tanh u, σ(u)) with σ(u) = log(eᵘ + e⁻ᵘ) = |u| + ln(1 + e^{−2|u|}), sharing e^{−2|u|}.
+#[inline(always)]
+pub fn tanh_sigma(u: f32) -> (f32, f32) {
+    let x = u.abs();
+    let e = exp_nonpositive(-2.0 * x);
+    (tanh_from(u, x, e), x + ln_1p_unit(e))
+}
+
+/// tanh u alone (one exponential, no logarithm).
+#[inline(always)]
+pub fn tanh(u: f32) -> f32 {
+    let x = u.abs();
+    tanh_from(u, x, exp_nonpositive(-2.0 * x))
+}
+
+/// tanh u from x = |u| and e = e^{−2x}: (1 − e)/(1 + e), and below x = 0.625, where 1 − e
+/// would cancel, the Cephes odd polynomial.
+#[inline(always)]
+fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
+    let z = x * x;
+    let small =
+        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
+            - 3.333_328e-1)
+            * z
+            * x
+            + x;
+    let large = (1.0 - e) / (1.0 + e);
+    let th = if x < 0.625 { small } else { large };
+    th.copysign(u)
+}

@@ -1,0 +1,220 @@
+//! One training step's rollout and backward pass, split over the cores by samples.
+//!
+//! J is the batch mean of per-sample costs, so over shards of n_s samples each
+//! J = Σ_s (n_s/n) J_s and ∂J/∂θ = Σ_s (n_s/n) ∂J_s/∂θ. Each shard runs its whole rollout and
+//! backward pass on a thread of its own, on a copy of Φ whose parameters are separate autodiff
+//! leaves with the same ids ([`ValueFn::leaf_copy`]), with the host kernels serial inside it
+//! ([`pool::serial`]). Everything in the step then runs in parallel, not only ∇Φ's kernels
+//! (the problem's terms, RK4's combinations, the autodiff bookkeeping), and the threads meet
+//! once per step instead of twice per RK4 stage. On one thread, or for a small batch, the
+//! step runs whole on the calling thread as before.
+//!
+//! The shards and the order in which their gradients are added are fixed, so the result does
+//! not depend on thread scheduling.
+
+use burn::optim::GradientsParams;
+use burn::tensor::{Tensor, s};
+
+use crate::problem::{Multipliers, Problem};
+use crate::rollout::{CostSummary, RolloutOptions, rollout};
+use crate::value_fn::{ValueFn, pool};
+
+/// Samples below which a shard is not worth its thread.
+const MIN_SHARD_ROWS: usize = 64;
+
+/// The number of shards for a batch of `n` samples: one per core, each of at least
+/// [`MIN_SHARD_ROWS`] samples.
+pub fn shard_count(n: usize) -> usize {
+    pool::cores().min(n / MIN_SHARD_ROWS).max(1)
+}
+
+/// The rows `[start, end)` of shard `i` of `shards` over `n` samples (sizes differ by at most 1).
+fn shard_rows(n: usize, shards: usize, i: usize) -> (usize, usize) {
+    (i * n / shards, (i + 1) * n / shards)
+}
+
+/// The training columns and ∂J/∂θ of `model` on the batch `x` `[n, d]`, over
+/// [`shard_count`] shards.
+pub fn loss_gradients(
+    model: &ValueFn,
+    problem: &dyn Problem,
+    x: Tensor<2>,
+    opts: RolloutOptions,
+    multipliers: &Multipliers,
+) -> (CostSummary, GradientsParams) {
+    let shards = shard_count(x.dims()[0]);
+    loss_gradients_over(model, problem, x, opts, multipliers, shards)
+}
+
+/// [`loss_gradients`] over a given number of shards.
+fn loss_gradients_over(
+    model: &ValueFn,
+    problem: &dyn Problem,
+    x: Tensor<2>,
+    opts: RolloutOptions,
+    multipliers: &Multipliers,
+    shards: usize,
+) -> (CostSummary, GradientsParams) {
+    let n = x.dims()[0];
+    if shards <= 1 {
+        return shard(model, problem, x, opts, multipliers, 1.0);
+    }
+    let parts: Vec<(CostSummary, GradientsParams)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (1..shards)
+            .map(|i| {
+                let (start, end) = shard_rows(n, shards, i);
+                let rows = x.clone().slice(s![start..end]);
+                let weight = (end - start) as f64 / n as f64;
+                std::thread::Builder::new()
+                    .name(format!("neural-oc-shard-{i}"))
+                    .stack_size(64 << 20)
+                    .spawn_scoped(scope, move || {
+                        pool::serial(|| {
+                            shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
+                        })
+                    })
+                    .expect("a shard thread starts")
+            })
+            .collect();
+        let (start, end) = shard_rows(n, shards, 0);
+        let weight = (end - start) as f64 / n as f64;
+        let first = pool::serial(|| {
+            let rows = x.clone().slice(s![start..end]);
+            shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
+        });
+        let mut parts = vec![first];
+        for handle in handles {
+            match handle.join() {
+                Ok(part) => parts.push(part),
+                Err(payload) => std::panic::resume_unwind(payload),
+            }
+        }
+        parts
+    });
+    merge(model, parts)
+}
+
+/// One shard: its columns, weighted by `weight` = n_s/n, and the gradient of weight · J_s.
+fn shard(
+    model: &ValueFn,
+    problem: &dyn Problem,
+    x: Tensor<2>,
+    opts: RolloutOptions,
+    multipliers: &Multipliers,
+    weight: f64,
+) -> (CostSummary, GradientsParams) {
+    let out = rollout(model, problem, x, opts);
+    let summary = out.costs.summary(multipliers);
+    let loss = out.costs.loss(multipliers);
+    let loss = if weight == 1.0 {
+        loss
+    } else {
+        loss.mul_scalar(weight as f32)
+    };
+    let grads = GradientsParams::from_grads(loss.backward(), model);
+    (summary.scaled(weight), grads)
+}
+
+/// Σ of the shards' (already weighted) columns and gradients, in shard order.
+fn merge(
+    model: &ValueFn,
+    parts: Vec<(CostSummary, GradientsParams)>,
+) -> (CostSummary, GradientsParams) {
+    let mut parts = parts.into_iter();
+    let (mut summary, mut grads) = parts.next().expect("at least one shard");
+    for (s, mut g) in parts {
+        summary = summary.plus(&s);
+        for param in model.params() {
+            let theirs = g.remove::<2>(param.id);
+            let mine = grads.remove::<2>(param.id);
+            let sum = match (mine, theirs) {
+                (Some(a), Some(b)) => Some(a + b),
+                (a, b) => a.or(b),
+            };
+            if let Some(sum) = sum {
+                grads.register(param.id, sum);
+            }
+        }
+    }
+    (summary, grads)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::problem::Mode;
+    use crate::problem::tests::named;
+    use crate::tensor_io::{matrix, values};
+    use crate::value_fn::ValueFnConfig;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// Shards change only the order of float additions: the columns and every parameter's
+    /// gradient agree with the whole batch's to float32 rounding.
+    #[test]
+    fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
+        let device = burn::tensor::Device::default().autodiff();
+        let problem = named("corridor");
+        let model = ValueFnConfig {
+            d: 4,
+            m: 16,
+            n_th: 2,
+        }
+        .init(3, &device);
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let n = 150;
+        let x = matrix(
+            problem.sample_initial_states(n, &mut rng, false),
+            n,
+            4,
+            &device,
+        );
+        let opts = RolloutOptions::new(5, Mode::Train);
+        let mults = problem.multipliers();
+        let (whole, g1) = loss_gradients_over(&model, &problem, x.clone(), opts, &mults, 1);
+        for shards in [2, 3] {
+            let (sum, gs) = loss_gradients_over(&model, &problem, x.clone(), opts, &mults, shards);
+            for (a, b) in [
+                (whole.loss, sum.loss),
+                (whole.l, sum.l),
+                (whole.g, sum.g),
+                (whole.hjt, sum.hjt),
+            ] {
+                assert!(
+                    (a - b).abs() <= 1e-5 * a.abs(),
+                    "{shards} shards: {b} vs {a}"
+                );
+            }
+            for p in model.params() {
+                let a = values(g1.get::<2>(p.id).expect("a gradient"));
+                let b = values(gs.get::<2>(p.id).expect("a gradient"));
+                let scale = a.iter().fold(1e-12f32, |m, v| m.max(v.abs()));
+                let worst = a
+                    .iter()
+                    .zip(&b)
+                    .fold(0.0f32, |m, (x, y)| m.max((x - y).abs()));
+                assert!(
+                    worst <= 1e-4 * scale,
+                    "{shards} shards: gradient off by {worst} of {scale}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn shards_cover_the_batch_once() {
+        for n in [1usize, 63, 64, 127, 128, 1000, 1024] {
+            for shards in 1..=4 {
+                let mut next = 0;
+                for i in 0..shards {
+                    let (a, b) = shard_rows(n, shards, i);
+                    assert_eq!(a, next);
+                    assert!(b >= a && b - a <= n / shards + 1);
+                    next = b;
+                }
+                assert_eq!(next, n);
+            }
+        }
+        assert_eq!(shard_count(10), 1);
+    }
+}
