@@ -10,7 +10,14 @@
 //! step runs whole on the calling thread as before.
 //!
 //! The shards and the order in which their gradients are added are fixed, so the result does
-//! not depend on thread scheduling.
+//! not depend on thread scheduling, nor on whether the shards ran side by side or one after
+//! the other. That choice is [`ShardThreads`]'s: on a machine where another process holds one
+//! of the cores, the shard on that core takes about twice as long as the other and the step
+//! waits for it, slower than one thread doing both; so when one shard's time is well above the
+//! other's in two steps in a row, the next [`RETRY_AFTER`] steps run the shards one after the
+//! other on the calling thread, and then a parallel step checks whether the cores are free.
+
+use std::time::Instant;
 
 use burn::optim::GradientsParams;
 use burn::tensor::{Tensor, s};
@@ -41,12 +48,58 @@ pub fn loss_gradients(
     x: Tensor<2>,
     opts: RolloutOptions,
     multipliers: &Multipliers,
+    threads: &mut ShardThreads,
 ) -> (CostSummary, GradientsParams) {
     let shards = shard_count(x.dims()[0]);
-    loss_gradients_over(model, problem, x, opts, multipliers, shards)
+    let side_by_side = threads.side_by_side();
+    let (part, times) =
+        loss_gradients_over(model, problem, x, opts, multipliers, shards, side_by_side);
+    if side_by_side {
+        threads.observe(&times);
+    }
+    part
 }
 
-/// [`loss_gradients`] over a given number of shards.
+/// Steps after which a step whose shards ran one after the other is followed by one that runs
+/// them side by side again, to see whether the cores are free.
+pub const RETRY_AFTER: u32 = 32;
+
+/// A shard slower than the fastest by this factor means that its core was shared (another
+/// process on it about doubles the time; noise on an idle machine stays below 1.2).
+const CONTENDED: f64 = 1.5;
+
+/// Whether a training step's shards run on one thread per core or one after the other.
+#[derive(Debug, Default)]
+pub struct ShardThreads {
+    /// Steps left to run on the calling thread alone.
+    serial_for: u32,
+    /// Whether the last side-by-side step was contended (two in a row switch to serial).
+    contended: bool,
+}
+
+impl ShardThreads {
+    fn side_by_side(&mut self) -> bool {
+        if self.serial_for == 0 {
+            return true;
+        }
+        self.serial_for -= 1;
+        false
+    }
+
+    /// Learns from the shards' wall times of a step that ran them side by side.
+    fn observe(&mut self, seconds: &[f64]) {
+        let fastest = seconds.iter().copied().fold(f64::INFINITY, f64::min);
+        let slowest = seconds.iter().copied().fold(0.0, f64::max);
+        let contended = seconds.len() > 1 && slowest > CONTENDED * fastest;
+        if contended && self.contended {
+            self.serial_for = RETRY_AFTER;
+        }
+        self.contended = contended && !self.contended;
+    }
+}
+
+/// [`loss_gradients`] over a given number of shards, side by side (one thread each) or one
+/// after the other; also returns each shard's wall time.
 fn loss_gradients_over(
     model: &ValueFn,
     problem: &dyn Problem,
@@ -54,45 +107,50 @@ fn loss_gradients_over(
     opts: RolloutOptions,
     multipliers: &Multipliers,
     shards: usize,
-) -> (CostSummary, GradientsParams) {
+    side_by_side: bool,
+) -> (Part, Vec<f64>) {
     let n = x.dims()[0];
     if shards <= 1 {
-        return shard(model, problem, x, opts, multipliers, 1.0);
+        return (shard(model, problem, x, opts, multipliers, 1.0), Vec::new());
     }
-    let parts: Vec<(CostSummary, GradientsParams)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (1..shards)
-            .map(|i| {
-                let (start, end) = shard_rows(n, shards, i);
-                let rows = x.clone().slice(s![start..end]);
-                let weight = (end - start) as f64 / n as f64;
-                std::thread::Builder::new()
-                    .name(format!("neural-oc-shard-{i}"))
-                    .stack_size(64 << 20)
-                    .spawn_scoped(scope, move || {
-                        pool::serial(|| {
-                            shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
-                        })
-                    })
-                    .expect("a shard thread starts")
-            })
-            .collect();
-        let (start, end) = shard_rows(n, shards, 0);
+    let run = |i: usize| {
+        let started = Instant::now();
+        let (start, end) = shard_rows(n, shards, i);
+        let rows = x.clone().slice(s![start..end]);
         let weight = (end - start) as f64 / n as f64;
-        let first = pool::serial(|| {
-            let rows = x.clone().slice(s![start..end]);
-            shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
-        });
-        let mut parts = vec![first];
-        for handle in handles {
-            match handle.join() {
-                Ok(part) => parts.push(part),
-                Err(payload) => std::panic::resume_unwind(payload),
+        let part =
+            pool::serial(|| shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight));
+        (part, started.elapsed().as_secs_f64())
+    };
+    let timed: Vec<(Part, f64)> = if side_by_side {
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = (1..shards)
+                .map(|i| {
+                    std::thread::Builder::new()
+                        .name(format!("neural-oc-shard-{i}"))
+                        .stack_size(64 << 20)
+                        .spawn_scoped(scope, move || run(i))
+                        .expect("a shard thread starts")
+                })
+                .collect();
+            let mut timed = vec![run(0)];
+            for handle in handles {
+                match handle.join() {
+                    Ok(part) => timed.push(part),
+                    Err(payload) => std::panic::resume_unwind(payload),
+                }
             }
-        }
-        parts
-    });
-    merge(model, parts)
+            timed
+        })
+    } else {
+        (0..shards).map(run).collect()
+    };
+    let (parts, times): (Vec<Part>, Vec<f64>) = timed.into_iter().unzip();
+    (merge(model, parts), times)
 }
+
+/// A shard's weighted columns and gradients.
+type Part = (CostSummary, GradientsParams);
 
 /// One shard: its columns, weighted by `weight` = n_s/n, and the gradient of weight · J_s.
 fn shard(
@@ -102,7 +160,7 @@ fn shard(
     opts: RolloutOptions,
     multipliers: &Multipliers,
     weight: f64,
-) -> (CostSummary, GradientsParams) {
+) -> Part {
     let out = rollout(model, problem, x, opts);
     let summary = out.costs.summary(multipliers);
     let loss = out.costs.loss(multipliers);
@@ -171,9 +229,12 @@ mod tests {
         );
         let opts = RolloutOptions::new(5, Mode::Train);
         let mults = problem.multipliers();
-        let (whole, g1) = loss_gradients_over(&model, &problem, x.clone(), opts, &mults, 1);
-        for shards in [2, 3] {
-            let (sum, gs) = loss_gradients_over(&model, &problem, x.clone(), opts, &mults, shards);
+        let ((whole, g1), _) =
+            loss_gradients_over(&model, &problem, x.clone(), opts, &mults, 1, true);
+        for (shards, side_by_side) in [(2, true), (3, true), (2, false)] {
+            let over =
+                |p: bool| loss_gradients_over(&model, &problem, x.clone(), opts, &mults, shards, p);
+            let ((sum, gs), _) = over(side_by_side);
             for (a, b) in [
                 (whole.loss, sum.loss),
                 (whole.l, sum.l),
@@ -216,5 +277,23 @@ mod tests {
             }
         }
         assert_eq!(shard_count(10), 1);
+    }
+
+    #[test]
+    fn a_contended_step_makes_the_next_ones_serial_until_the_retry() {
+        let mut threads = ShardThreads::default();
+        assert!(threads.side_by_side());
+        threads.observe(&[0.040, 0.042]);
+        assert!(threads.side_by_side(), "equal shards stay side by side");
+        threads.observe(&[0.040, 0.080]);
+        assert!(threads.side_by_side(), "one contended step is not enough");
+        threads.observe(&[0.040, 0.042]);
+        threads.observe(&[0.040, 0.080]);
+        assert!(threads.side_by_side(), "nor two that are not consecutive");
+        threads.observe(&[0.081, 0.040]);
+        for _ in 0..RETRY_AFTER {
+            assert!(!threads.side_by_side());
+        }
+        assert!(threads.side_by_side(), "then it tries again");
     }
 }

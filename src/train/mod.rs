@@ -74,6 +74,8 @@ pub struct Trainer {
     last_val: Option<(usize, f64)>,
     origin: String,
     started: Instant,
+    /// Whether the step's shards run side by side (see [`data_parallel`]).
+    shard_threads: data_parallel::ShardThreads,
 }
 
 impl Trainer {
@@ -141,6 +143,7 @@ impl Trainer {
             last_val: None,
             origin: "trained".into(),
             started: Instant::now(),
+            shard_threads: Default::default(),
             config,
         })
     }
@@ -329,6 +332,7 @@ impl Trainer {
             x,
             RolloutOptions::new(t.nt, Mode::Train),
             &multipliers,
+            &mut self.shard_threads,
         );
         if !train.loss.is_finite() {
             return Err(Error::Diverged {
