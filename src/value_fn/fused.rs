@@ -47,8 +47,8 @@ pub trait ValueFnOps: Backend {
         let layout = Layout { d, m, n_th, r };
         let device = z.device();
         let zs = host_values::<Self>(z);
-        let (out, _) = kernel::gradient(&layout, theta_host, &zs, t, false);
         let n = zs.len() / d;
+        let (out, _) = kernel::gradient(&layout, theta_host, Arc::new(zs), t, false);
         Self::float_from_data(TensorData::new(out, [n, d + 1]), &device)
     }
 }
@@ -104,7 +104,7 @@ impl<B: Backend + ValueFnOps, C: CheckpointStrategy> ValueFnOps for Autodiff<B, 
     ) -> FloatTensor<Self> {
         let layout = Layout { d, m, n_th, r };
         let device = z.primitive().device();
-        let zs = host_values::<B>(z.primitive().clone());
+        let zs = Arc::new(host_values::<B>(z.primitive().clone()));
         let th = theta_host;
         let n = zs.len() / d;
         let output = |out: Vec<f32>| B::float_from_data(TensorData::new(out, [n, d + 1]), &device);
@@ -114,7 +114,7 @@ impl<B: Backend + ValueFnOps, C: CheckpointStrategy> ValueFnOps for Autodiff<B, 
             .stateful()
         {
             OpsKind::Tracked(prep) => {
-                let (out, tape) = kernel::gradient(&layout, th, &zs, t, true);
+                let (out, tape) = kernel::gradient(&layout, th, zs, t, true);
                 let state = GradientState {
                     tape: Arc::new(tape.expect("recorded")),
                     device: device.clone(),
@@ -122,7 +122,7 @@ impl<B: Backend + ValueFnOps, C: CheckpointStrategy> ValueFnOps for Autodiff<B, 
                 prep.finish(state, output(out))
             }
             OpsKind::UnTracked(prep) => {
-                let (out, _) = kernel::gradient(&layout, th, &zs, t, false);
+                let (out, _) = kernel::gradient(&layout, th, zs, t, false);
                 prep.finish(output(out))
             }
         }

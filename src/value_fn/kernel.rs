@@ -335,8 +335,10 @@ fn pieces(data: &mut [f32], len: usize) -> Vec<Mutex<&mut [f32]>> {
 #[derive(Debug)]
 struct ChunkTape {
     rows: usize,
-    /// The states z `[rows, d]` and the time t of the points S = (z, t).
-    z: Vec<f32>,
+    /// The whole batch's states (shared by the chunks, not copied) and this chunk's range of
+    /// them, `[rows, d]`, with the time t of the points S = (z, t).
+    z: Arc<Vec<f32>>,
+    z_range: Range<usize>,
     t: f32,
     /// T_0 … T_L, each `[rows, m]`.
     tanh: Vec<Vec<f32>>,
@@ -355,10 +357,18 @@ impl Drop for ChunkTape {
             .drain(..)
             .chain(self.act.drain(..))
             .chain(self.zs.drain(..));
-        for v in vectors.chain([std::mem::take(&mut self.z), std::mem::take(&mut self.sa)]) {
+        for v in vectors.chain([std::mem::take(&mut self.sa)]) {
             buffers::give(v);
         }
     }
+}
+
+/// What [`forward_chunk`] computes besides ∇Φ: the fields of [`ChunkTape`] that it owns.
+struct ChunkParts {
+    tanh: Vec<Vec<f32>>,
+    act: Vec<Vec<f32>>,
+    zs: Vec<Vec<f32>>,
+    sa: Vec<f32>,
 }
 
 /// A forward pass of [`gradient`], kept for [`gradient_backward`].
@@ -384,7 +394,7 @@ impl Tape {
 /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`. The element-wise
 /// loops are compiled three times, for the x86-64 baseline, with AVX2 and with AVX-512, picked
 /// at run time.
-fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkTape {
+fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkParts {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx512f") {
         // SAFETY: the CPU supports AVX-512F (checked just above).
@@ -406,7 +416,7 @@ fn forward_chunk_avx512(
     z: &[f32],
     t: f32,
     out: &mut [f32],
-) -> ChunkTape {
+) -> ChunkParts {
     forward_chunk_body(lay, theta, z, t, out)
 }
 
@@ -418,7 +428,7 @@ fn forward_chunk_avx2(
     z: &[f32],
     t: f32,
     out: &mut [f32],
-) -> ChunkTape {
+) -> ChunkParts {
     forward_chunk_body(lay, theta, z, t, out)
 }
 
@@ -429,7 +439,7 @@ fn forward_chunk_body(
     z: &[f32],
     t: f32,
     out: &mut [f32],
-) -> ChunkTape {
+) -> ChunkParts {
     let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
     let h = lay.h();
     let rows = out.len() / d1;
@@ -530,12 +540,7 @@ fn forward_chunk_body(
     add_into(out, &theta[lay.b()]);
     buffers::give(y);
 
-    let mut z_copy = buffers::take(z.len());
-    z_copy.copy_from_slice(z);
-    ChunkTape {
-        rows,
-        z: z_copy,
-        t,
+    ChunkParts {
         tanh: tanhs,
         act,
         zs,
@@ -602,7 +607,7 @@ fn backward_chunk_body(
 ) {
     let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
     let h = lay.h();
-    let (rows, z, t) = (tape.rows, tape.z.as_slice(), tape.t);
+    let (rows, z, t) = (tape.rows, &tape.z[tape.z_range.clone()], tape.t);
     let w = &theta[lay.w()];
     let k0 = &theta[lay.k(0)];
     let a_t = &theta[lay.a()];
@@ -727,7 +732,7 @@ fn backward_chunk_body(
 pub fn gradient(
     layout: &Layout,
     theta: Arc<[f32]>,
-    z: &[f32],
+    z: Arc<Vec<f32>>,
     t: f32,
     record: bool,
 ) -> (Vec<f32>, Option<Tape>) {
@@ -753,8 +758,18 @@ pub fn gradient(
     let outs = pieces(&mut out, rows * d1);
     let chunks: Vec<ChunkTape> = map_chunks(count, |i| {
         let mut o = outs[i].lock().unwrap_or_else(|e| e.into_inner());
-        let zc = &z[i * rows * d..((i + 1) * rows).min(n) * d];
-        forward_chunk(layout, &theta, zc, t, &mut o)
+        let z_range = i * rows * d..((i + 1) * rows).min(n) * d;
+        let parts = forward_chunk(layout, &theta, &z[z_range.clone()], t, &mut o);
+        ChunkTape {
+            rows: z_range.len() / d,
+            z: z.clone(),
+            z_range,
+            t,
+            tanh: parts.tanh,
+            act: parts.act,
+            zs: parts.zs,
+            sa: parts.sa,
+        }
     });
     drop(outs);
     let tape = record.then_some(Tape {

@@ -87,7 +87,7 @@ fn kernel_gradient_matches_tensor_formula() {
             let z = random(n * d, 7 + ci as u64, 2.0);
             let t = 0.37;
             let theta = values(f.packed());
-            let (got, _) = gradient(&f.layout(), theta.into(), &z, t, false);
+            let (got, _) = gradient(&f.layout(), theta.into(), Arc::new(z.clone()), t, false);
             let zt = matrix(z.clone(), n, d, &device);
             let s = Tensor::cat(vec![zt, Tensor::full([n, 1], t, &device)], 1);
             let want = values(f.gradient(s));
@@ -120,7 +120,13 @@ fn kernel_backward_matches_autodiff_of_tensor_formula() {
         let z_bar_auto = values(zt.grad(&grads).expect("z gradient"));
 
         let lay = f.layout();
-        let (_, tape) = gradient(&lay, values(f.packed()).into(), &z, t, true);
+        let (_, tape) = gradient(
+            &lay,
+            values(f.packed()).into(),
+            Arc::new(z.clone()),
+            t,
+            true,
+        );
         let (z_bar, theta_bar) = gradient_backward(&tape.expect("tape"), &weights);
         let tag = format!("d={d} m={m} n_th={n_th}");
         assert_close(&z_bar, &z_bar_auto, 5e-5, &format!("z̄ {tag}"));
