@@ -12,6 +12,7 @@
 
 pub mod baseline;
 pub mod cli;
+pub mod columns;
 pub mod config;
 pub mod controller;
 pub mod device;

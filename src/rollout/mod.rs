@@ -13,6 +13,8 @@ pub use rk4::{Derivative, rk4, rk4_step};
 
 use burn::tensor::Tensor;
 
+use crate::columns::columns;
+
 use crate::problem::{Mode, Problem};
 use crate::value_fn::{GradientAt, ValueFn};
 
@@ -85,7 +87,7 @@ pub fn space_time(z: Tensor<2>, t: f32) -> Tensor<2> {
 
 /// ∇ₓΦ `[n, d]` and ∂ₜΦ `[n, 1]` from ∇ₛΦ `[n, d+1]`.
 pub fn split_gradient(grad: Tensor<2>, d: usize) -> (Tensor<2>, Tensor<2>) {
-    (grad.clone().narrow(1, 0, d), grad.narrow(1, d, 1))
+    (columns(grad.clone(), 0, d), columns(grad, d, 1))
 }
 
 /// The feedback control u*(t, z, ∇ₓΦ(z, t)), `[n, d]` → `[n, control_dim]`.

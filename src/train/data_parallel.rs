@@ -11,11 +11,13 @@
 //!
 //! The shards and the order in which their gradients are added are fixed, so the result does
 //! not depend on thread scheduling, nor on whether the shards ran side by side or one after
-//! the other. That choice is [`ShardThreads`]'s: on a machine where another process holds one
-//! of the cores, the shard on that core takes about twice as long as the other and the step
-//! waits for it, slower than one thread doing both; so when one shard's time is well above the
-//! other's in two steps in a row, the next [`RETRY_AFTER`] steps run the shards one after the
-//! other on the calling thread, and then a parallel step checks whether the cores are free.
+//! the other. That choice is [`ShardThreads`]'s: when another process keeps one of the cores
+//! busy, the scheduler spreads it and the shard threads over both cores, every shard gets about
+//! two thirds of a core, and the step is slower than one thread doing both shards on the core
+//! the other process leaves. A shard thread that ran for well under its wall time (its own CPU
+//! clock against the wall clock) shows that; after a few such steps in a row the next
+//! [`RETRY_AFTER`] steps run the shards one after the other on the calling thread, and then a
+//! parallel step checks whether the cores are free again.
 
 use std::time::Instant;
 
@@ -64,18 +66,27 @@ pub fn loss_gradients(
 /// them side by side again, to see whether the cores are free.
 pub const RETRY_AFTER: u32 = 32;
 
-/// A shard slower than the fastest by this factor means that its core was shared (another
-/// process on it about doubles the time; noise on an idle machine stays below 1.2).
-const CONTENDED: f64 = 1.5;
+/// A shard whose thread ran for less than this share of its wall time was kept off its core
+/// (by another process: the scheduler then spreads the shards and that process over the cores,
+/// and every shard takes about twice as long; on an idle machine the share is above 0.95).
+const CONTENDED: f64 = 0.75;
 
 /// Whether a training step's shards run on one thread per core or one after the other.
 #[derive(Debug, Default)]
 pub struct ShardThreads {
     /// Steps left to run on the calling thread alone.
     serial_for: u32,
-    /// Whether the last side-by-side step was contended (two in a row switch to serial).
-    contended: bool,
+    /// Contended side-by-side steps in a row ([`CONTENDED_STEPS`] switch to serial).
+    contended: u32,
+    /// Side-by-side steps observed (the first [`WARM_UP`] are not judged).
+    observed: u32,
 }
+
+/// Contended steps in a row that make the shards run one after the other.
+const CONTENDED_STEPS: u32 = 3;
+
+/// Steps whose times are not judged: a run's first steps also fault in fresh memory.
+const WARM_UP: u32 = 3;
 
 impl ShardThreads {
     fn side_by_side(&mut self) -> bool {
@@ -86,20 +97,26 @@ impl ShardThreads {
         false
     }
 
-    /// Learns from the shards' wall times of a step that ran them side by side.
-    fn observe(&mut self, seconds: &[f64]) {
-        let fastest = seconds.iter().copied().fold(f64::INFINITY, f64::min);
-        let slowest = seconds.iter().copied().fold(0.0, f64::max);
-        let contended = seconds.len() > 1 && slowest > CONTENDED * fastest;
-        if contended && self.contended {
+    /// Learns from the shards' (wall, CPU) seconds of a step that ran them side by side.
+    fn observe(&mut self, seconds: &[(f64, Option<f64>)]) {
+        self.observed = self.observed.saturating_add(1);
+        let contended = seconds
+            .iter()
+            .any(|&(wall, cpu)| cpu.is_some_and(|cpu| cpu < CONTENDED * wall));
+        self.contended = if contended && self.observed > WARM_UP {
+            self.contended + 1
+        } else {
+            0
+        };
+        if self.contended >= CONTENDED_STEPS {
             self.serial_for = RETRY_AFTER;
+            self.contended = 0;
         }
-        self.contended = contended && !self.contended;
     }
 }
 
 /// [`loss_gradients`] over a given number of shards, side by side (one thread each) or one
-/// after the other; also returns each shard's wall time.
+/// after the other; also returns each shard's wall and CPU seconds.
 fn loss_gradients_over(
     model: &ValueFn,
     problem: &dyn Problem,
@@ -108,21 +125,23 @@ fn loss_gradients_over(
     multipliers: &Multipliers,
     shards: usize,
     side_by_side: bool,
-) -> (Part, Vec<f64>) {
+) -> (Part, Vec<(f64, Option<f64>)>) {
     let n = x.dims()[0];
     if shards <= 1 {
         return (shard(model, problem, x, opts, multipliers, 1.0), Vec::new());
     }
     let run = |i: usize| {
         let started = Instant::now();
+        let cpu_started = thread_cpu_seconds();
         let (start, end) = shard_rows(n, shards, i);
         let rows = x.clone().slice(s![start..end]);
         let weight = (end - start) as f64 / n as f64;
         let part =
             pool::serial(|| shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight));
-        (part, started.elapsed().as_secs_f64())
+        let cpu = cpu_started.zip(thread_cpu_seconds()).map(|(a, b)| b - a);
+        (part, (started.elapsed().as_secs_f64(), cpu))
     };
-    let timed: Vec<(Part, f64)> = if side_by_side {
+    let timed: Vec<(Part, (f64, Option<f64>))> = if side_by_side {
         std::thread::scope(|scope| {
             let handles: Vec<_> = (1..shards)
                 .map(|i| {
@@ -145,8 +164,26 @@ fn loss_gradients_over(
     } else {
         (0..shards).map(run).collect()
     };
-    let (parts, times): (Vec<Part>, Vec<f64>) = timed.into_iter().unzip();
+    let (parts, times): (Vec<Part>, Vec<(f64, Option<f64>)>) = timed.into_iter().unzip();
     (merge(model, parts), times)
+}
+
+/// The CPU time the calling thread has used, in seconds (where the platform says).
+fn thread_cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        (rc == 0).then(|| ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+    }
+    #[cfg(not(unix))]
+    {
+        None
+    }
 }
 
 /// A shard's weighted columns and gradients.
@@ -280,17 +317,35 @@ mod tests {
     }
 
     #[test]
-    fn a_contended_step_makes_the_next_ones_serial_until_the_retry() {
+    fn contended_steps_in_a_row_make_the_next_ones_serial_until_the_retry() {
         let mut threads = ShardThreads::default();
-        assert!(threads.side_by_side());
-        threads.observe(&[0.040, 0.042]);
-        assert!(threads.side_by_side(), "equal shards stay side by side");
-        threads.observe(&[0.040, 0.080]);
-        assert!(threads.side_by_side(), "one contended step is not enough");
-        threads.observe(&[0.040, 0.042]);
-        threads.observe(&[0.040, 0.080]);
-        assert!(threads.side_by_side(), "nor two that are not consecutive");
-        threads.observe(&[0.081, 0.040]);
+        let even = [(0.040, Some(0.040)), (0.042, Some(0.041))];
+        let uneven = [(0.080, Some(0.040)), (0.079, Some(0.041))];
+        for _ in 0..WARM_UP {
+            assert!(threads.side_by_side());
+            threads.observe(&uneven);
+        }
+        assert!(threads.side_by_side(), "the warm-up is not judged");
+        threads.observe(&even);
+        assert!(
+            threads.side_by_side(),
+            "shards that had their cores stay side by side"
+        );
+        threads.observe(&[(0.080, None), (0.080, None)]);
+        assert!(
+            threads.side_by_side(),
+            "without CPU times nothing is judged"
+        );
+        for _ in 0..CONTENDED_STEPS - 1 {
+            threads.observe(&uneven);
+            assert!(threads.side_by_side(), "too few contended steps");
+        }
+        threads.observe(&even);
+        for _ in 0..CONTENDED_STEPS - 1 {
+            threads.observe(&uneven);
+            assert!(threads.side_by_side(), "not in a row");
+        }
+        threads.observe(&[(0.040, Some(0.040)), (0.081, Some(0.040))]);
         for _ in 0..RETRY_AFTER {
             assert!(!threads.side_by_side());
         }
