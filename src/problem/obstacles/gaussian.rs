@@ -23,15 +23,26 @@ impl Gaussian {
 
     /// N(p; μ, Σ) for one point `p`; adds ∂N/∂p to `grad` when given.
     pub fn density(&self, norm: f32, p: &[f32], grad: Option<&mut [f32]>) -> f32 {
+        // (p_k − μ_k)/Σ_k, kept for the gradient (agents are 2-D or 3-D; beyond 3 it is
+        // recomputed), so that each coordinate costs one division.
+        let mut scaled = [0.0f32; 3];
         let mut e = 0.0f32;
-        for ((&pk, &mk), &vk) in p.iter().zip(&self.mean).zip(&self.variance) {
+        for (k, ((&pk, &mk), &vk)) in p.iter().zip(&self.mean).zip(&self.variance).enumerate() {
             let dk = pk - mk;
-            e += dk * dk * (1.0 / vk);
+            let sk = dk / vk;
+            if let Some(slot) = scaled.get_mut(k) {
+                *slot = sk;
+            }
+            e += dk * sk;
         }
         let density = crate::fast_math::exp_nonpositive(e * -0.5) * norm;
         if let Some(g) = grad {
             for (k, gk) in g.iter_mut().enumerate().take(p.len()) {
-                *gk -= density * (p[k] - self.mean[k]) * (1.0 / self.variance[k]);
+                let sk = scaled
+                    .get(k)
+                    .copied()
+                    .unwrap_or_else(|| (p[k] - self.mean[k]) / self.variance[k]);
+                *gk -= density * sk;
             }
         }
         density
