@@ -1,9 +1,10 @@
-//! The models that ship in checkpoints/ (corridor, swarm50, singlequad) meet their issues' bars,
+//! The models that ship in checkpoints/ (corridor, swarm50, singlequad, quad4) meet their issues' bars,
 //! and each was trained with its shipped config.
 
 use neural_oc::config::RunConfig;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
+use neural_oc::experiments::certificate::certify;
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 
@@ -84,4 +85,30 @@ fn the_shipped_quadcopter_model_is_within_five_percent_of_the_reference() {
     // model and the baseline (2182.76) would mean a broken evaluation, not a better model.
     assert!(report.l_plus_g <= 2294.0, "l+G = {}", report.l_plus_g);
     assert!(report.l_plus_g > 2000.0, "l+G = {}", report.l_plus_g);
+}
+
+#[test]
+fn the_shipped_quad4_model_crosses_without_collisions() {
+    let device = device_by_name("ndarray").unwrap();
+    let run = RunDir::open(std::path::Path::new("checkpoints/quad4")).unwrap();
+    assert_eq!(
+        run.config,
+        RunConfig::from_file("configs/quad4.toml".as_ref()).unwrap(),
+        "checkpoints/quad4 was trained with configs/quad4.toml"
+    );
+    assert_eq!(run.state.iteration, run.config.train.iters);
+    let problem = run.problem().unwrap();
+    let x0 = matrix(problem.initial_state().to_vec(), 1, 48, &device);
+    let model = run.best_model(&device).unwrap();
+    let report = evaluate(&model, problem.as_ref(), x0.clone(), 50, 0.0);
+    // Collision-free by the certificate, on the quadcopters' positions: no pair closer than 2r
+    // and no centre inside the column at any of 10 points per RK4 step.
+    let cert = certify(&model, problem.as_ref(), x0, 50, 0.0).expect("a multi-agent certificate");
+    let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
+    assert!(closest > 1.0, "closest pair at {closest} · 2r");
+    assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");
+    assert_eq!(report.q, 0.0, "∫Q");
+    assert_eq!(report.w, 0.0, "∫W");
+    // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above.
+    assert!(report.l_plus_g <= 9100.0, "l+G = {}", report.l_plus_g);
 }
