@@ -391,45 +391,41 @@ impl Tape {
     }
 }
 
-/// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`. The element-wise
-/// loops are compiled three times, for the x86-64 baseline, with AVX2 and with AVX-512, picked
-/// at run time.
-fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkParts {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F (checked just above).
-        return unsafe { forward_chunk_avx512(lay, theta, z, t, out) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { forward_chunk_avx2(lay, theta, z, t, out) };
-    }
-    forward_chunk_body(lay, theta, z, t, out)
+/// `fn NAME(args) -> R` that calls `BODY(args)` compiled with AVX-512F or AVX2 when the CPU has
+/// them (picked at run time), else for the x86-64 baseline: `BODY` is `#[inline(always)]`, so
+/// each copy of it vectorises its element-wise loops for its target.
+macro_rules! by_target_features {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident) => {
+        $(#[$doc])*
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) $(-> $ret)? {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    $body($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2 (checked just above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn forward_chunk_avx512(
-    lay: &Layout,
-    theta: &[f32],
-    z: &[f32],
-    t: f32,
-    out: &mut [f32],
-) -> ChunkParts {
-    forward_chunk_body(lay, theta, z, t, out)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn forward_chunk_avx2(
-    lay: &Layout,
-    theta: &[f32],
-    z: &[f32],
-    t: f32,
-    out: &mut [f32],
-) -> ChunkParts {
-    forward_chunk_body(lay, theta, z, t, out)
+by_target_features! {
+    /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`.
+    fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkParts
+        = forward_chunk_body
 }
 
 #[inline(always)]
@@ -548,52 +544,16 @@ fn forward_chunk_body(
     }
 }
 
-/// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
-fn backward_chunk(
-    lay: &Layout,
-    theta: &[f32],
-    tape: &ChunkTape,
-    g_bar: &[f32],
-    z_bar: &mut [f32],
-    theta_bar: &mut [f32],
-) {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU supports AVX-512F (checked just above).
-        return unsafe { backward_chunk_avx512(lay, theta, tape, g_bar, z_bar, theta_bar) };
-    }
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU supports AVX2 (checked just above).
-        return unsafe { backward_chunk_avx2(lay, theta, tape, g_bar, z_bar, theta_bar) };
-    }
-    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn backward_chunk_avx512(
-    lay: &Layout,
-    theta: &[f32],
-    tape: &ChunkTape,
-    g_bar: &[f32],
-    z_bar: &mut [f32],
-    theta_bar: &mut [f32],
-) {
-    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-fn backward_chunk_avx2(
-    lay: &Layout,
-    theta: &[f32],
-    tape: &ChunkTape,
-    g_bar: &[f32],
-    z_bar: &mut [f32],
-    theta_bar: &mut [f32],
-) {
-    backward_chunk_body(lay, theta, tape, g_bar, z_bar, theta_bar)
+by_target_features! {
+    /// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
+    fn backward_chunk(
+        lay: &Layout,
+        theta: &[f32],
+        tape: &ChunkTape,
+        g_bar: &[f32],
+        z_bar: &mut [f32],
+        theta_bar: &mut [f32],
+    ) = backward_chunk_body
 }
 
 #[inline(always)]
