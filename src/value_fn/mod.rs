@@ -176,10 +176,10 @@ impl ValueFn {
         Tensor::cat(parts, 0)
     }
 
-    /// A copy whose parameters are fresh autodiff leaves with the same [`ParamId`](burn::module::ParamId)s: a graph
-    /// built on it shares no node with one built on `self`, so two threads can each run a
-    /// rollout and its backward pass (the shards of a data-parallel training step) and their
-    /// gradients still belong to `self`'s parameters.
+    /// A copy whose parameters are fresh autodiff leaves with the same
+    /// [`ParamId`](burn::module::ParamId)s: a graph built on it shares no node with one built
+    /// on `self`, so two threads can each run a rollout and its backward pass (the shards of a
+    /// data-parallel training step) and their gradients still belong to `self`'s parameters.
     pub fn leaf_copy(&self) -> ValueFn {
         let leaf = |p: &Param<Tensor<2>>| Param::initialized(p.id, p.val().detach().require_grad());
         ValueFn {
