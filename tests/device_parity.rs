@@ -20,7 +20,7 @@
 //! `NEURAL_OC_CI_WGPU=1`, with `--features flex,wgpu` and names both.
 
 mod common;
-use common::{neural_oc_ok, path_str, reference_file, temp_dir};
+use common::{import_weights, neural_oc_ok, path_str, reference_file, temp_dir};
 
 use std::path::{Path, PathBuf};
 
@@ -164,13 +164,7 @@ fn relative_gap(got: &[f32], want: &[f32]) -> f32 {
 fn import_reference(file: &str, dir: &Path) -> Option<PathBuf> {
     let weights = reference_file(file)?;
     let run = dir.join(file.trim_end_matches(".safetensors"));
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     Some(run)
 }
 

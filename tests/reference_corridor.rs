@@ -7,7 +7,7 @@
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
 mod common;
-use common::{neural_oc_err, neural_oc_ok, path_str, reference_file, temp_dir};
+use common::{import_weights, neural_oc_err, neural_oc_ok, path_str, reference_file, temp_dir};
 
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -153,13 +153,7 @@ fn imported_safetensors_reproduce_the_published_corridor_costs() {
     };
     let dir = temp_dir("accept-safetensors");
     let run = dir.join("ref-corridor");
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     assert_published(&eval_json(&run), "softcorridor.safetensors");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -172,13 +166,7 @@ fn imported_pth_reproduces_the_published_corridor_costs() {
     let dir = temp_dir("accept-pth");
     // The settings come from the pickled `args`: no --problem or --alph needed.
     let run = dir.join("from-args");
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     let from_args = eval_json(&run);
     assert_published(&from_args, "softcorridor.pth");
     // Given explicitly, the same settings give the same numbers.

@@ -25,7 +25,7 @@
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
 mod common;
-use common::{neural_oc_ok, path_str, reference_file, temp_dir};
+use common::{import_weights, neural_oc_ok, path_str, reference_file, temp_dir};
 
 fn number(report: &serde_json::Value, key: &str) -> f64 {
     report[key]
@@ -43,13 +43,7 @@ fn evaluate_file(name: &str, ext: &str) -> Option<serde_json::Value> {
     let weights = reference_file(&format!("{name}.{ext}"))?;
     let dir = temp_dir(&format!("{name}-{ext}"));
     let run = dir.join("run");
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     let stdout = neural_oc_ok(&[
         "eval",
         "--checkpoint",

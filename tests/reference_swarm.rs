@@ -11,7 +11,7 @@
 //! when it is absent, as in a fresh clone, except under `CI=true`, where absence fails them.
 
 mod common;
-use common::{neural_oc_ok, path_str, reference_file, temp_dir};
+use common::{import_weights, neural_oc_ok, path_str, reference_file, temp_dir};
 
 /// ℓ + G of the published swarm weights from x₀, n_t = 80, as the reference implementation
 /// evaluates them (not a value from the paper).
@@ -30,13 +30,7 @@ fn imported_swarm_reproduces_the_reference_codes_cost_without_collisions() {
     };
     let dir = temp_dir("accept");
     let run = dir.join("ref-swarm");
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     let stdout = neural_oc_ok(&[
         "eval",
         "--checkpoint",
@@ -77,13 +71,7 @@ fn imported_swarm_has_the_reference_settings() {
     };
     let dir = temp_dir("settings");
     let run = dir.join("ref-swarm");
-    neural_oc_ok(&[
-        "import",
-        "--weights",
-        path_str(&weights),
-        "--out",
-        path_str(&run),
-    ]);
+    import_weights(&weights, &run);
     let run = neural_oc::train::RunDir::open(&run).expect("the imported run opens");
     let c = &run.config;
     assert_eq!(c.problem.name, "swarm50");

@@ -1,31 +1,36 @@
-//! The models that ship in checkpoints/ (corridor, swarm50, singlequad, quad4) meet their issues' bars,
-//! and each was trained with its shipped config.
+//! The models that ship in checkpoints/ (corridor, swarm50, singlequad, quad4) meet their
+//! issues' bars, and each was trained with its shipped config.
 
 use neural_oc::config::RunConfig;
 use neural_oc::device::device_by_name;
-use neural_oc::eval::evaluate;
-use neural_oc::experiments::certificate::certify;
+use neural_oc::eval::{EvalReport, evaluate};
+use neural_oc::experiments::certificate::{Certificate, certify};
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 
-#[test]
-fn the_shipped_corridor_model_reproduces_table_one() {
+/// Opens `checkpoints/NAME`, checks that it is a finished run of `configs/CONFIG.toml`, and
+/// evaluates its best model from the problem's x₀ with `nt` RK4 steps; also returns the
+/// collision certificate of that path (`None` for a problem without agents).
+fn shipped(name: &str, config: &str, nt: usize) -> (EvalReport, Option<Certificate>) {
     let device = device_by_name("ndarray").unwrap();
-    let run = RunDir::open(std::path::Path::new("checkpoints/corridor")).unwrap();
+    let run = RunDir::open(std::path::Path::new(&format!("checkpoints/{name}"))).unwrap();
     assert_eq!(
         run.config,
-        RunConfig::from_file("configs/corridor.toml".as_ref()).unwrap()
+        RunConfig::from_file(format!("configs/{config}.toml").as_ref()).unwrap(),
+        "checkpoints/{name} was trained with configs/{config}.toml"
     );
     assert_eq!(run.state.iteration, run.config.train.iters);
     let problem = run.problem().unwrap();
-    let x0 = matrix(problem.initial_state().to_vec(), 1, 4, &device);
-    let report = evaluate(
-        &run.best_model(&device).unwrap(),
-        problem.as_ref(),
-        x0,
-        50,
-        0.0,
-    );
+    let x0 = problem.initial_state().to_vec();
+    let x0 = matrix(x0.clone(), 1, x0.len(), &device);
+    let model = run.best_model(&device).unwrap();
+    let report = evaluate(&model, problem.as_ref(), x0.clone(), nt, 0.0);
+    (report, certify(&model, problem.as_ref(), x0, nt, 0.0))
+}
+
+#[test]
+fn the_shipped_corridor_model_reproduces_table_one() {
+    let (report, _) = shipped("corridor", "corridor", 50);
     // The paper: 62.19 (61.98, 0.21); its baseline 61.33.
     assert!(report.l_plus_g <= 62.5, "l+G = {}", report.l_plus_g);
     assert!(report.g <= 0.5, "G = {}", report.g);
@@ -38,23 +43,7 @@ fn the_shipped_corridor_model_reproduces_table_one() {
 
 #[test]
 fn the_shipped_swarm_model_flies_without_collisions() {
-    let device = device_by_name("ndarray").unwrap();
-    let run = RunDir::open(std::path::Path::new("checkpoints/swarm50")).unwrap();
-    assert_eq!(
-        run.config,
-        RunConfig::from_file("configs/swarm50-cpu.toml".as_ref()).unwrap(),
-        "checkpoints/swarm50 was trained with configs/swarm50-cpu.toml"
-    );
-    assert_eq!(run.state.iteration, run.config.train.iters);
-    let problem = run.problem().unwrap();
-    let x0 = matrix(problem.initial_state().to_vec(), 1, 150, &device);
-    let report = evaluate(
-        &run.best_model(&device).unwrap(),
-        problem.as_ref(),
-        x0,
-        80,
-        0.0,
-    );
+    let (report, _) = shipped("swarm50", "swarm50-cpu", 80);
     // Exactly 0: no agent inside a box and no pair closer than 2r at any evaluated time.
     assert_eq!(report.q, 0.0, "∫Q");
     assert_eq!(report.w, 0.0, "∫W");
@@ -64,23 +53,7 @@ fn the_shipped_swarm_model_flies_without_collisions() {
 
 #[test]
 fn the_shipped_quadcopter_model_is_within_five_percent_of_the_reference() {
-    let device = device_by_name("ndarray").unwrap();
-    let run = RunDir::open(std::path::Path::new("checkpoints/singlequad")).unwrap();
-    assert_eq!(
-        run.config,
-        RunConfig::from_file("configs/singlequad-cpu.toml".as_ref()).unwrap(),
-        "checkpoints/singlequad was trained with configs/singlequad-cpu.toml"
-    );
-    assert_eq!(run.state.iteration, run.config.train.iters);
-    let problem = run.problem().unwrap();
-    let x0 = matrix(problem.initial_state().to_vec(), 1, 12, &device);
-    let report = evaluate(
-        &run.best_model(&device).unwrap(),
-        problem.as_ref(),
-        x0,
-        50,
-        0.0,
-    );
+    let (report, _) = shipped("singlequad", "singlequad-cpu", 50);
     // The authors' model: 2184.9154; the bar is 5 % above it. Far below the authors'
     // model and the baseline (2182.76) would mean a broken evaluation, not a better model.
     assert!(report.l_plus_g <= 2294.0, "l+G = {}", report.l_plus_g);
@@ -89,21 +62,10 @@ fn the_shipped_quadcopter_model_is_within_five_percent_of_the_reference() {
 
 #[test]
 fn the_shipped_quad4_model_crosses_without_collisions() {
-    let device = device_by_name("ndarray").unwrap();
-    let run = RunDir::open(std::path::Path::new("checkpoints/quad4")).unwrap();
-    assert_eq!(
-        run.config,
-        RunConfig::from_file("configs/quad4.toml".as_ref()).unwrap(),
-        "checkpoints/quad4 was trained with configs/quad4.toml"
-    );
-    assert_eq!(run.state.iteration, run.config.train.iters);
-    let problem = run.problem().unwrap();
-    let x0 = matrix(problem.initial_state().to_vec(), 1, 48, &device);
-    let model = run.best_model(&device).unwrap();
-    let report = evaluate(&model, problem.as_ref(), x0.clone(), 50, 0.0);
+    let (report, cert) = shipped("quad4", "quad4", 50);
     // Collision-free by the certificate, on the quadcopters' positions: no pair closer than 2r
     // and no centre inside the column at any of 10 points per RK4 step.
-    let cert = certify(&model, problem.as_ref(), x0, 50, 0.0).expect("a multi-agent certificate");
+    let cert = cert.expect("a multi-agent certificate");
     let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
     assert!(closest > 1.0, "closest pair at {closest} · 2r");
     assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");

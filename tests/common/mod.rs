@@ -72,6 +72,17 @@ pub fn neural_oc_err(args: &[&str]) -> String {
     String::from_utf8(out.stderr).expect("utf-8 output")
 }
 
+/// `neural-oc import --weights WEIGHTS --out RUN`, which must succeed.
+pub fn import_weights(weights: &Path, run: &Path) {
+    neural_oc_ok(&[
+        "import",
+        "--weights",
+        path_str(weights),
+        "--out",
+        path_str(run),
+    ]);
+}
+
 /// A temp path as `&str` for the command line.
 pub fn path_str(path: &Path) -> &str {
     path.to_str().expect("a UTF-8 temp path")
