@@ -19,11 +19,14 @@ use burn::tensor::{Tensor, TensorData};
 
 use crate::host::{host_values, supports_host_kernels};
 
-/// Columns `start .. start + len` of the row-major `[rows, cols]` matrix `x`.
-fn copy_columns(x: &[f32], cols: usize, start: usize, len: usize) -> Vec<f32> {
+/// Columns `start .. start + len` of the row-major `[rows, cols]` matrix `x`, times `scale`.
+fn copy_columns(x: &[f32], cols: usize, start: usize, len: usize, scale: f32) -> Vec<f32> {
     let mut out = Vec::with_capacity(x.len() / cols.max(1) * len);
     for row in x.chunks_exact(cols) {
         out.extend_from_slice(&row[start..start + len]);
+    }
+    if scale != 1.0 {
+        out.iter_mut().for_each(|v| *v *= scale);
     }
     out
 }
@@ -35,11 +38,16 @@ fn copy_columns(x: &[f32], cols: usize, start: usize, len: usize) -> Vec<f32> {
     Autodiff
 )]
 pub trait ColumnOps: Backend {
-    /// Columns `start .. start + len` of `x` `[n, k]` → `[n, len]`.
-    fn take_columns(x: FloatTensor<Self>, start: usize, len: usize) -> FloatTensor<Self> {
+    /// Columns `start .. start + len` of `x` `[n, k]`, times `scale` → `[n, len]`.
+    fn take_columns(
+        x: FloatTensor<Self>,
+        start: usize,
+        len: usize,
+        scale: f32,
+    ) -> FloatTensor<Self> {
         let [n, k] = x.shape().dims::<2>();
         let device = x.device();
-        let values = copy_columns(&host_values::<Self>(x), k, start, len);
+        let values = copy_columns(&host_values::<Self>(x), k, start, len, scale);
         Self::float_from_data(TensorData::new(values, [n, len]), &device)
     }
 }
@@ -50,12 +58,13 @@ impl ColumnOps for burn::backend::NdArray {}
 #[cfg(feature = "flex")]
 impl ColumnOps for burn::backend::Flex {}
 
-/// What the reverse pass needs: the input's shape and the columns taken.
+/// What the reverse pass needs: the input's shape, the columns taken and their factor.
 #[derive(Debug, Clone)]
 struct ColumnsState<B: Backend> {
     rows: usize,
     cols: usize,
     start: usize,
+    scale: f32,
     device: B::Device,
 }
 
@@ -72,6 +81,7 @@ impl<B: Backend> Backward<B, 1> for ColumnsBackward {
             rows,
             cols,
             start,
+            scale,
             device,
         } = ops.state;
         if let Some(node) = node {
@@ -81,7 +91,12 @@ impl<B: Backend> Backward<B, 1> for ColumnsBackward {
                 .chunks_exact_mut(cols)
                 .zip(upstream.chunks_exact(len.max(1)))
             {
-                out[start..start + len].copy_from_slice(up);
+                let out = &mut out[start..start + len];
+                if scale == 1.0 {
+                    out.copy_from_slice(up);
+                } else {
+                    out.iter_mut().zip(up).for_each(|(o, &u)| *o = scale * u);
+                }
             }
             let data = TensorData::new(x_bar, [rows, cols]);
             grads.register::<B>(node.id, B::float_from_data(data, &device));
@@ -90,10 +105,16 @@ impl<B: Backend> Backward<B, 1> for ColumnsBackward {
 }
 
 impl<B: Backend + ColumnOps, C: CheckpointStrategy> ColumnOps for Autodiff<B, C> {
-    fn take_columns(x: FloatTensor<Self>, start: usize, len: usize) -> FloatTensor<Self> {
+    fn take_columns(
+        x: FloatTensor<Self>,
+        start: usize,
+        len: usize,
+        scale: f32,
+    ) -> FloatTensor<Self> {
         let [rows, cols] = x.primitive().shape().dims::<2>();
         let device = x.primitive().device();
-        let values = copy_columns(&host_values::<B>(x.primitive().clone()), cols, start, len);
+        let x_host = host_values::<B>(x.primitive().clone());
+        let values = copy_columns(&x_host, cols, start, len, scale);
         let output = B::float_from_data(TensorData::new(values, [rows, len]), &device);
         match ColumnsBackward
             .prepare::<C>([x.node()])
@@ -105,6 +126,7 @@ impl<B: Backend + ColumnOps, C: CheckpointStrategy> ColumnOps for Autodiff<B, C>
                     rows,
                     cols,
                     start,
+                    scale,
                     device: device.clone(),
                 };
                 prep.finish(state, output)
@@ -117,10 +139,22 @@ impl<B: Backend + ColumnOps, C: CheckpointStrategy> ColumnOps for Autodiff<B, C>
 /// Columns `start .. start + len` of `x` `[n, k]` → `[n, len]`: the custom operation on the CPU
 /// devices, `narrow` elsewhere.
 pub fn columns(x: Tensor<2>, start: usize, len: usize) -> Tensor<2> {
+    scaled_columns(x, start, len, 1.0)
+}
+
+/// `scale` times columns `start .. start + len` of `x` `[n, k]` → `[n, len]`, as one operation
+/// on the CPU devices (the point agents' velocity −∇ₓΦ).
+pub fn scaled_columns(x: Tensor<2>, start: usize, len: usize, scale: f32) -> Tensor<2> {
     if !supports_host_kernels(&x.device()) {
-        return x.narrow(1, start, len);
+        let slice = x.narrow(1, start, len);
+        return if scale == 1.0 {
+            slice
+        } else {
+            slice.mul_scalar(scale)
+        };
     }
-    let out = <burn::backend::Dispatch as ColumnOps>::take_columns(x.into_dispatch(), start, len);
+    let out =
+        <burn::backend::Dispatch as ColumnOps>::take_columns(x.into_dispatch(), start, len, scale);
     Tensor::from_dispatch(out)
 }
 
@@ -129,18 +163,18 @@ mod tests {
     use super::*;
     use crate::tensor_io::{matrix, values};
 
-    /// The slice and its gradient against `narrow` and burn's autodiff of it.
+    /// The (scaled) slice and its gradient against `narrow` and burn's autodiff of it.
     #[test]
     fn columns_match_narrow_in_values_and_gradients() {
         let device = burn::tensor::Device::default().autodiff();
         let data: Vec<f32> = (0..35).map(|i| (i as f32 * 0.37).sin()).collect();
         let weights: Vec<f32> = (0..35).map(|i| 1.0 + i as f32).collect();
-        for (start, len) in [(0, 4), (4, 1), (1, 3), (0, 5)] {
+        for (start, len, scale) in [(0, 4, 1.0), (4, 1, 1.0), (1, 3, -1.0), (0, 5, 0.5)] {
             let x1 = matrix(data.clone(), 7, 5, &device).require_grad();
             let x2 = matrix(data.clone(), 7, 5, &device).require_grad();
             let w = matrix(weights.clone(), 7, 5, &device).narrow(1, 0, len);
-            let a = columns(x1.clone(), start, len);
-            let b = x2.clone().narrow(1, start, len);
+            let a = scaled_columns(x1.clone(), start, len, scale);
+            let b = x2.clone().narrow(1, start, len).mul_scalar(scale);
             assert_eq!(values(a.clone()), values(b.clone()));
             let ga = (a * w.clone()).sum().backward();
             let gb = (b * w).sum().backward();

@@ -16,6 +16,7 @@ pub mod multi_agent;
 mod multipliers;
 pub mod obstacles;
 pub mod penalty_kernel;
+pub mod point_stage;
 pub mod registry;
 pub mod scenario;
 
@@ -24,6 +25,7 @@ pub use geometry::{AgentLayout, AxisBox, Geometry, HardRegion};
 pub use lq::LinearQuadratic;
 pub use multi_agent::MultiAgent;
 pub use multipliers::Multipliers;
+pub use point_stage::STAGE_INTEGRANDS;
 pub use registry::{ProblemSpec, build_problem, named_problem};
 pub use scenario::{AgentKind, ProblemSection, ShockSpec, problem_names};
 
@@ -53,6 +55,45 @@ pub struct ClosedLoop {
     pub obstacle: Option<Tensor<2>>,
     /// W(z), `[n, 1]`, when the problem has an interaction term.
     pub interaction: Option<Tensor<2>>,
+}
+
+/// What one RK4 stage of the rollout integrates: ż and the running integrands.
+pub struct StageTerms {
+    /// ż = f(t, z, u*), `[n, d]`.
+    pub velocity: Tensor<2>,
+    /// [L, |∂ₜΦ − H|, Q, W] `[n, 4]` ([`STAGE_INTEGRANDS`]); Q and W are 0 where the problem
+    /// has none.
+    pub integrands: Tensor<2>,
+}
+
+/// A rollout stage by the tensor formulas of [`Problem::closed_loop`]: the definition, which
+/// every problem's [`Problem::rollout_stage`] computes.
+///
+/// # Shapes
+/// - `z`: `[n, d]`, `grad`: ∇ₛΦ `[n, d+1]` = (∇ₓΦ, ∂ₜΦ)
+pub fn stage_formula<P: Problem + ?Sized>(
+    problem: &P,
+    t: f32,
+    z: Tensor<2>,
+    grad: Tensor<2>,
+    mode: Mode,
+) -> StageTerms {
+    let d = problem.state_dim();
+    let n = z.dims()[0];
+    let (p, dt_phi) = (
+        crate::columns::columns(grad.clone(), 0, d),
+        crate::columns::columns(grad, d, 1),
+    );
+    let device = z.device();
+    let cl = problem.closed_loop(t, z, p, mode);
+    let zeros = || Tensor::<2>::zeros([n, 1], &device);
+    let hjt = (dt_phi - cl.hamiltonian).abs();
+    let q = cl.obstacle.unwrap_or_else(zeros);
+    let w = cl.interaction.unwrap_or_else(zeros);
+    StageTerms {
+        velocity: cl.velocity,
+        integrands: Tensor::cat(vec![cl.running_cost, hjt, q, w], 1),
+    }
 }
 
 /// An optimal control problem on [0, T], T = 1.
@@ -193,6 +234,16 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
             obstacle,
             interaction,
         }
+    }
+
+    /// One RK4 stage of the rollout from the states and ∇ₛΦ there: [`stage_formula`], which a
+    /// problem may compute another way (the point agents' host operation) as long as the
+    /// numbers are the same.
+    ///
+    /// # Shapes
+    /// - `z`: `[n, d]`, `grad`: ∇ₛΦ `[n, d+1]`
+    fn rollout_stage(&self, t: f32, z: Tensor<2>, grad: Tensor<2>, mode: Mode) -> StageTerms {
+        stage_formula(self, t, z, grad, mode)
     }
 
     /// G(z) = (α₁/2)|z − y|², `[n, d]` → `[n, 1]`.

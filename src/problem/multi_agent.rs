@@ -18,9 +18,10 @@ use super::dynamics::{ControlAffine, Integrator, Quadcopter};
 use super::geometry::{AgentLayout, Geometry};
 use super::interaction::{PairInteraction, pair_interaction};
 use super::obstacles::{Obstacle, ObstacleTerm};
-use super::penalty_kernel::host_penalty;
+use super::penalty_kernel::{SamplePenalty, host_penalty};
+use super::point_stage::{PointStage, point_stage_integrands};
 use super::scenario::{AgentKind, FirstBatch, Scenario};
-use super::{Mode, Multipliers, Problem, ShockSpec, sample_around};
+use super::{Mode, Multipliers, Problem, ShockSpec, StageTerms, sample_around, stage_formula};
 use crate::host::supports_host_kernels;
 
 /// A multi-agent scenario as an optimal control problem.
@@ -93,6 +94,17 @@ impl MultiAgent {
     pub fn layout(&self) -> AgentLayout {
         self.layout
     }
+
+    /// The pair interaction of `mode`, when the scenario has one.
+    fn pair_term(&self, mode: Mode) -> Option<PairInteraction> {
+        let spec = self.scenario.interaction?;
+        let radius = self.scenario.radius;
+        Some(PairInteraction {
+            layout: self.layout,
+            radius,
+            cutoff: spec.cutoff(mode, radius),
+        })
+    }
 }
 
 impl Problem for MultiAgent {
@@ -152,19 +164,36 @@ impl Problem for MultiAgent {
     }
 
     fn interaction(&self, z: Tensor<2>, mode: Mode) -> Option<Tensor<2>> {
-        let spec = self.scenario.interaction?;
-        let radius = self.scenario.radius;
-        let cutoff = spec.cutoff(mode, radius);
+        let term = self.pair_term(mode)?;
         Some(if supports_host_kernels(&z.device()) {
-            let term = PairInteraction {
-                layout: self.layout,
-                radius,
-                cutoff,
-            };
             host_penalty(z, Arc::new(term))
         } else {
-            pair_interaction(self.layout.positions(z), radius, cutoff)
+            pair_interaction(self.layout.positions(z), term.radius, term.cutoff)
         })
+    }
+
+    /// Point agents on the CPU devices: ż = −∇ₓΦ and the integrands in two host operations
+    /// ([`super::point_stage`]); otherwise the tensor formulas.
+    fn rollout_stage(&self, t: f32, z: Tensor<2>, grad: Tensor<2>, mode: Mode) -> StageTerms {
+        if self.scenario.agent_kind != AgentKind::Point || !supports_host_kernels(&z.device()) {
+            return stage_formula(self, t, z, grad, mode);
+        }
+        let d = self.layout.state_dim();
+        let obstacle = (!self.obstacles.is_empty())
+            .then(|| self.obstacle_terms[mode_index(mode)].clone() as Arc<dyn SamplePenalty>);
+        let interaction = self
+            .pair_term(mode)
+            .map(|term| Arc::new(term) as Arc<dyn SamplePenalty>);
+        let stage = PointStage {
+            obstacle,
+            interaction,
+            alpha_obstacle: self.multipliers.alpha[1],
+            alpha_interaction: self.multipliers.alpha[2],
+        };
+        StageTerms {
+            velocity: crate::columns::scaled_columns(grad.clone(), 0, d, -1.0),
+            integrands: point_stage_integrands(z, grad, stage),
+        }
     }
 
     fn geometry(&self) -> Option<Geometry> {

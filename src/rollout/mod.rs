@@ -5,6 +5,7 @@
 //! the terminal penalties c_HJfin and c_HJgrad compare Φ and ∇ₓΦ with G and ∇G. The whole loop
 //! is unrolled in the tensor graph, so autodiff differentiates the loss with respect to θ.
 
+mod combination;
 mod costs;
 mod rk4;
 
@@ -15,7 +16,7 @@ use burn::tensor::Tensor;
 
 use crate::columns::columns;
 
-use crate::problem::{Mode, Problem};
+use crate::problem::{Mode, Problem, STAGE_INTEGRANDS};
 use crate::value_fn::{GradientAt, ValueFn};
 
 /// What to integrate: the time span, the number of RK4 steps and the problem's mode.
@@ -114,38 +115,28 @@ pub fn rollout(
 ) -> Rollout {
     let d = problem.state_dim();
     let h = opts.step();
-    let (n, device) = (x.dims()[0], x.device());
-    // Which of Q and W the problem has; the integrand is [L, HJt, Q?, W?] as one `[n, k]`
-    // tensor, so that RK4 combines and accumulates all of them in one set of operations.
-    let mut has = (false, false);
-    let grad_phi = GradientAt::new(value_fn, &device);
+    // The integrands [L, HJt, Q, W] are one `[n, 4]` tensor, so that RK4 combines and
+    // accumulates all of them in one set of operations.
+    let grad_phi = GradientAt::new(value_fn, &x.device());
     let mut stage = |t: f32, z: Tensor<2>| {
-        let (p, dt_phi) = split_gradient(grad_phi.eval(z.clone(), t), d);
-        let cl = problem.closed_loop(t, z, p, opts.mode);
-        has = (cl.obstacle.is_some(), cl.interaction.is_some());
-        let mut columns = vec![cl.running_cost, (dt_phi - cl.hamiltonian).abs()];
-        columns.extend(cl.obstacle);
-        columns.extend(cl.interaction);
+        let terms = problem.rollout_stage(t, z.clone(), grad_phi.eval(z, t), opts.mode);
         Derivative {
-            dz: cl.velocity,
-            integrands: columns,
+            dz: terms.velocity,
+            integrands: vec![terms.integrands],
         }
     };
 
     let mut states = Vec::with_capacity(if opts.record { opts.nt + 1 } else { 0 });
     let mut z = x;
-    let mut totals: Option<Vec<Tensor<2>>> = None;
+    let mut totals: Option<Tensor<2>> = None;
     for k in 0..opts.nt {
         let t = opts.t0 + k as f32 * h;
         if opts.record {
             states.push(z.clone());
         }
-        let (z_next, integrals, _) = rk4_step(&mut stage, t, z, h);
+        let (z_next, integrals, _) = rk4_step(&mut stage, t, z, h, totals.map(|t| vec![t]));
         z = z_next;
-        totals = Some(match totals {
-            None => integrals,
-            Some(acc) => acc.into_iter().zip(integrals).map(|(a, b)| a + b).collect(),
-        });
+        totals = integrals.into_iter().next();
     }
 
     let (phi, grad) = value_fn.value_and_gradient(space_time(z.clone(), opts.t1));
@@ -154,12 +145,10 @@ pub fn rollout(
     let hjfin = (phi - g.clone()).abs();
     let hjgrad = (p - problem.terminal_gradient(z.clone())).abs().sum_dim(1);
 
-    let zeros = || Tensor::<2>::zeros([n, 1], &device);
-    let mut totals = totals.unwrap_or_default().into_iter();
-    let l = totals.next().unwrap_or_else(zeros);
-    let hjt = totals.next().unwrap_or_else(zeros);
-    let q = if has.0 { totals.next() } else { None }.unwrap_or_else(zeros);
-    let w = if has.1 { totals.next() } else { None }.unwrap_or_else(zeros);
+    let n = z.dims()[0];
+    let totals = totals.unwrap_or_else(|| Tensor::zeros([n, STAGE_INTEGRANDS], &z.device()));
+    let column = |k: usize| columns(totals.clone(), k, 1);
+    let (l, hjt, q, w) = (column(0), column(1), column(2), column(3));
 
     let trajectory = opts.record.then(|| {
         states.push(z.clone());

@@ -7,6 +7,8 @@
 
 use burn::tensor::Tensor;
 
+use super::combination::{axpy, rk4_update};
+
 /// The derivative at one stage: ż and the integrands to accumulate.
 pub struct Derivative {
     /// ż, `[n, d]`.
@@ -15,36 +17,40 @@ pub struct Derivative {
     pub integrands: Vec<Tensor<2>>,
 }
 
-/// One RK4 step of size `h` from (t, z). Returns z(t + h), the integrals of the integrands over
-/// the step, and the derivative at the first stage (t, z).
+/// One RK4 step of size `h` from (t, z). Returns z(t + h), `totals` plus the integrals of the
+/// integrands over the step (the integrals alone when `totals` is `None`), and the derivative
+/// at the first stage (t, z).
 ///
 /// # Shapes
-/// - `z`: `[n, d]`; the integrals have the shapes of the integrands.
+/// - `z`: `[n, d]`; `totals` and the integrals have the shapes of the integrands.
 pub fn rk4_step<F>(
     f: &mut F,
     t: f32,
     z: Tensor<2>,
     h: f32,
+    totals: Option<Vec<Tensor<2>>>,
 ) -> (Tensor<2>, Vec<Tensor<2>>, Derivative)
 where
     F: FnMut(f32, Tensor<2>) -> Derivative,
 {
     let k1 = f(t, z.clone());
-    let k2 = f(t + 0.5 * h, z.clone() + k1.dz.clone().mul_scalar(0.5 * h));
-    let k3 = f(t + 0.5 * h, z.clone() + k2.dz.clone().mul_scalar(0.5 * h));
-    let k4 = f(t + h, z.clone() + k3.dz.clone().mul_scalar(h));
-    let sixth = h / 6.0;
-    let combine = |a: Tensor<2>, b: Tensor<2>, c: Tensor<2>, d: Tensor<2>| {
-        (a + (b + c).mul_scalar(2.0) + d).mul_scalar(sixth)
-    };
-    let z_next = z + combine(k1.dz.clone(), k2.dz, k3.dz, k4.dz);
-    let integrals = k1
-        .integrands
-        .iter()
+    let k2 = f(t + 0.5 * h, axpy(z.clone(), k1.dz.clone(), 0.5 * h));
+    let k3 = f(t + 0.5 * h, axpy(z.clone(), k2.dz.clone(), 0.5 * h));
+    let k4 = f(t + h, axpy(z.clone(), k3.dz.clone(), h));
+    let z_next = rk4_update(z, [k1.dz.clone(), k2.dz, k3.dz, k4.dz], h);
+    let totals = totals.unwrap_or_else(|| {
+        k1.integrands
+            .iter()
+            .map(|a| Tensor::zeros(a.dims(), &a.device()))
+            .collect()
+    });
+    let integrals = totals
+        .into_iter()
+        .zip(k1.integrands.iter())
         .zip(k2.integrands)
         .zip(k3.integrands)
         .zip(k4.integrands)
-        .map(|(((a, b), c), d)| combine(a.clone(), b, c, d))
+        .map(|((((acc, a), b), c), d)| rk4_update(acc, [a.clone(), b, c, d], h))
         .collect();
     (z_next, integrals, k1)
 }
@@ -65,7 +71,7 @@ where
     let mut z = z0;
     for k in 0..nt {
         let t = t0 + k as f32 * h;
-        z = rk4_step(&mut derivative, t, z, h).0;
+        z = rk4_step(&mut derivative, t, z, h, None).0;
     }
     z
 }

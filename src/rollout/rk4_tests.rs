@@ -274,7 +274,7 @@ fn rk4_step_integrands() {
         }
     };
     let z0 = matrix(vec![1.0, -0.5, 2.0, 0.25], 2, 2, &device);
-    let (z1, integrals, first) = rk4_step(&mut f, t, z0.clone(), h);
+    let (z1, integrals, first) = rk4_step(&mut f, t, z0.clone(), h, None);
     assert_eq!(calls, vec![t, t + 0.5 * h, t + 0.5 * h, t + h]);
 
     // ∫ (s³ − 2s) ds over [t, t + h].
@@ -336,7 +336,7 @@ fn rk4_step_quadrature_of_state_dependent_integrand_converges() {
         let mut z = matrix(vec![1.5, -0.8], 1, 2, &device);
         let mut total = matrix(vec![0.0, 0.0], 1, 2, &device);
         for k in 0..nt {
-            let (zn, ints, _) = rk4_step(&mut f, k as f32 * h, z, h);
+            let (zn, ints, _) = rk4_step(&mut f, k as f32 * h, z, h, None);
             z = zn;
             total = total + ints[0].clone();
         }
