@@ -40,7 +40,7 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
-use super::{buffers, pool};
+use super::{buffers, pool, short_gemm};
 pub use crate::fast_math::{tanh, tanh_sigma};
 
 /// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
@@ -167,7 +167,9 @@ impl Op<'_> {
     }
 }
 
-/// c ← α op(a) op(b) + β c, c row-major `[m, n]`.
+/// c ← α op(a) op(b) + β c, c row-major `[m, n]`. Inlined into the per-target copies of the
+/// chunk passes, so that the short products of [`short_gemm`] are compiled for their target.
+#[inline(always)]
 fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     let (m, k) = a.shape();
     let (k2, n) = b.shape();
@@ -179,6 +181,11 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     }
     if k == 0 {
         c.iter_mut().for_each(|v| *v *= beta);
+        return;
+    }
+    if a.transposed && !b.transposed && short_gemm::takes(m, n) {
+        // aᵀ b with a `[k, m]`, b `[k, n]`: a sum over the batch of outer products.
+        short_gemm::gemm_tn_short(alpha, a.data, m, b.data, n, k, beta, c);
         return;
     }
     let (rsa, csa) = a.strides();
