@@ -72,7 +72,7 @@ fn store<const R: usize>(
 
 /// Whether [`gemm_tn_short`] takes aᵀ `[m, k]` times b `[k, n]`.
 pub fn takes(m: usize, n: usize) -> bool {
-    m <= MAX_ROWS && n > 0 && n % NR == 0
+    m <= MAX_ROWS && n > 0 && n.is_multiple_of(NR)
 }
 
 /// c `[m, n]` ← α aᵀ b + β c, with a `[k, m]` and b `[k, n]` row-major; m ≤ [`MAX_ROWS`] and
