@@ -40,7 +40,7 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
-use super::{buffers, pool, short_gemm};
+use super::{buffers, pool};
 pub use crate::fast_math::{tanh, tanh_sigma};
 
 /// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
@@ -167,9 +167,11 @@ impl Op<'_> {
     }
 }
 
-/// c ← α op(a) op(b) + β c, c row-major `[m, n]`. Inlined into the per-target copies of the
-/// chunk passes, so that the short products of [`short_gemm`] are compiled for their target.
-#[inline(always)]
+/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: the `gemm` crate (its AVX-512 kernels where
+/// the CPU has them), except products with a short inner dimension, which matrixmultiply does
+/// quicker. Measured per shape at m = 32, 512 rows (docs/performance.md): `gemm` 1.3-1.4x on the
+/// m × m products and 6x on the short-sided Aᵀ B of the input layer's gradients, which
+/// matrixmultiply packs at a cost of five times the arithmetic.
 fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     let (m, k) = a.shape();
     let (k2, n) = b.shape();
@@ -183,34 +185,62 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
         c.iter_mut().for_each(|v| *v *= beta);
         return;
     }
-    if a.transposed && !b.transposed && short_gemm::takes(m, n) {
-        // aᵀ b with a `[k, m]`, b `[k, n]`: a sum over the batch of outer products.
-        short_gemm::gemm_tn_short(alpha, a.data, m, b.data, n, k, beta, c);
-        return;
-    }
     let (rsa, csa) = a.strides();
     let (rsb, csb) = b.strides();
-    // SAFETY: the asserts above keep every index of op(a) (< m·k), op(b) (< k·n) and c (< m·n)
-    // inside its slice; c is a unique borrow, so it aliases neither input.
+    if k <= SHORT_INNER && !b.transposed {
+        // z K₀ₓ-like products with a short inner dimension: matrixmultiply is quicker there.
+        // SAFETY: the asserts above keep every index of op(a) (< m·k), op(b) (< k·n) and c
+        // (< m·n) inside its slice; c is a unique borrow, so it aliases neither input.
+        unsafe {
+            matrixmultiply::sgemm(
+                m,
+                k,
+                n,
+                alpha,
+                a.data.as_ptr(),
+                rsa,
+                csa,
+                b.data.as_ptr(),
+                rsb,
+                csb,
+                beta,
+                c.as_mut_ptr(),
+                n as isize,
+                1,
+            );
+        }
+        return;
+    }
+    // SAFETY: as above. `gemm::gemm` computes dst ← α·dst + β·lhs·rhs (its α and β are the
+    // other way round from BLAS), reading dst only when asked to.
     unsafe {
-        matrixmultiply::sgemm(
+        gemm::gemm(
             m,
-            k,
             n,
-            alpha,
-            a.data.as_ptr(),
-            rsa,
-            csa,
-            b.data.as_ptr(),
-            rsb,
-            csb,
-            beta,
+            k,
             c.as_mut_ptr(),
-            n as isize,
             1,
+            n as isize,
+            beta != 0.0,
+            a.data.as_ptr(),
+            csa,
+            rsa,
+            b.data.as_ptr(),
+            csb,
+            rsb,
+            beta,
+            alpha,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
         );
     }
 }
+
+/// Inner dimensions up to which a product with an untransposed right operand goes to
+/// matrixmultiply (measured quicker there than `gemm` for k ≤ 5 at m = 32).
+const SHORT_INNER: usize = 8;
 
 /// out `[rows, len]` += x, x either `[rows, len]` or one row `[len]` added to every row.
 fn add_into(out: &mut [f32], x: &[f32]) {

@@ -15,7 +15,6 @@ mod fused;
 mod init;
 pub mod kernel;
 pub(crate) mod pool;
-mod short_gemm;
 
 pub use activation::{sigma, sigma_prime};
 pub use init::ValueFnConfig;
