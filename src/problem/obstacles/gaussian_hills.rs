@@ -11,6 +11,10 @@ use super::{HardRegion, Mode, Obstacle};
 pub struct GaussianHills {
     hills: Vec<Gaussian>,
     norm: f32,
+    /// The hills' means one after the other, `[hills, q]`, and 1/Σ_k `[q]`: the host form,
+    /// read at every RK4 stage for every agent.
+    means: Vec<f32>,
+    inverse_variance: Vec<f32>,
 }
 
 impl GaussianHills {
@@ -23,16 +27,37 @@ impl GaussianHills {
             })
             .collect();
         let norm = hills.first().map_or(1.0, Gaussian::normalisation);
-        GaussianHills { hills, norm }
+        GaussianHills {
+            hills,
+            norm,
+            means: centres.concat(),
+            inverse_variance: variance.iter().map(|v| 1.0 / v).collect(),
+        }
     }
 }
 
 impl Obstacle for GaussianHills {
+    /// Σ_c N(p; μ_c, Σ), each density as in [`Gaussian::density`] but with the shared 1/Σ
+    /// (as the tensor formula has it) and the means read from one array.
     fn agent_value(&self, p: &[f32], mut grad: Option<&mut [f32]>, _mode: Mode) -> f32 {
-        self.hills
-            .iter()
-            .map(|g| g.density(self.norm, p, grad.as_deref_mut()))
-            .sum()
+        let q = p.len();
+        let inv = &self.inverse_variance[..q];
+        let mut total = 0.0f32;
+        for mu in self.means.chunks_exact(q) {
+            let mut e = 0.0f32;
+            for ((&pk, &mk), &ik) in p.iter().zip(mu).zip(inv) {
+                let dk = pk - mk;
+                e += dk * dk * ik;
+            }
+            let density = crate::fast_math::exp_nonpositive(e * -0.5) * self.norm;
+            total += density;
+            if let Some(g) = grad.as_deref_mut() {
+                for (((gk, &pk), &mk), &ik) in g.iter_mut().zip(p).zip(mu).zip(inv) {
+                    *gk -= density * (pk - mk) * ik;
+                }
+            }
+        }
+        total
     }
 
     fn agent_formula(&self, p: Tensor<3>, _mode: Mode) -> Tensor<3> {
