@@ -80,10 +80,7 @@ pub fn stage_formula<P: Problem + ?Sized>(
 ) -> StageTerms {
     let d = problem.state_dim();
     let n = z.dims()[0];
-    let (p, dt_phi) = (
-        crate::columns::columns(grad.clone(), 0, d),
-        crate::columns::columns(grad, d, 1),
-    );
+    let (p, dt_phi) = crate::rollout::split_gradient(grad, d);
     let device = z.device();
     let cl = problem.closed_loop(t, z, p, mode);
     let zeros = || Tensor::<2>::zeros([n, 1], &device);

@@ -19,6 +19,19 @@ use burn::tensor::{Tensor, TensorData};
 
 use crate::host::{host_values, supports_host_kernels};
 
+/// Σᵢ wᵢ xᵢ of equally shaped tensors of a CPU backend, computed on the host.
+fn host_weighted_sum<B: Backend, const N: usize>(
+    terms: [&FloatTensor<B>; N],
+    weights: [f32; N],
+) -> FloatTensor<B> {
+    let (shape, device) = (terms[0].shape(), terms[0].device());
+    let values = terms.map(|x| host_values::<B>(x.clone()));
+    B::float_from_data(
+        TensorData::new(weighted_sum(&values, &weights), shape),
+        &device,
+    )
+}
+
 /// Σᵢ wᵢ xᵢ of equally shaped row-major arrays.
 fn weighted_sum(terms: &[Vec<f32>], weights: &[f32]) -> Vec<f32> {
     let mut out = terms[0].clone();
@@ -40,10 +53,7 @@ fn weighted_sum(terms: &[Vec<f32>], weights: &[f32]) -> Vec<f32> {
 pub trait CombinationOps: Backend {
     /// x + c·y.
     fn axpy(x: FloatTensor<Self>, y: FloatTensor<Self>, c: f32) -> FloatTensor<Self> {
-        let (shape, device) = (x.shape(), x.device());
-        let terms = [host_values::<Self>(x), host_values::<Self>(y)];
-        let out = weighted_sum(&terms, &[1.0, c]);
-        Self::float_from_data(TensorData::new(out, shape), &device)
+        host_weighted_sum::<Self, 2>([&x, &y], [1.0, c])
     }
 
     /// x + w₁k₁ + w₂k₂ + w₃k₃ + w₄k₄.
@@ -55,10 +65,7 @@ pub trait CombinationOps: Backend {
         k4: FloatTensor<Self>,
         w: [f32; 4],
     ) -> FloatTensor<Self> {
-        let (shape, device) = (x.shape(), x.device());
-        let terms = [x, k1, k2, k3, k4].map(host_values::<Self>);
-        let out = weighted_sum(&terms, &[1.0, w[0], w[1], w[2], w[3]]);
-        Self::float_from_data(TensorData::new(out, shape), &device)
+        host_weighted_sum::<Self, 5>([&x, &k1, &k2, &k3, &k4], [1.0, w[0], w[1], w[2], w[3]])
     }
 }
 
@@ -95,12 +102,7 @@ fn tracked<B: Backend, C: CheckpointStrategy, const N: usize>(
     terms: [FloatTensor<Autodiff<B, C>>; N],
     weights: [f32; N],
 ) -> FloatTensor<Autodiff<B, C>> {
-    let (shape, device) = (terms[0].primitive().shape(), terms[0].primitive().device());
-    let values = terms
-        .each_ref()
-        .map(|x| host_values::<B>(x.primitive().clone()));
-    let out = weighted_sum(&values, &weights);
-    let output = B::float_from_data(TensorData::new(out, shape), &device);
+    let output = host_weighted_sum::<B, N>(terms.each_ref().map(|x| x.primitive()), weights);
     match CombinationBackward
         .prepare::<C>(terms.each_ref().map(|x| x.node()))
         .compute_bound()
