@@ -87,3 +87,35 @@ fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
     let th = if x < 0.625 { small } else { large };
     th.copysign(u)
 }
+
+/// `fn NAME(args) -> R` that calls `BODY(args)` compiled with AVX-512F or AVX2 when the CPU has
+/// them (picked at run time), else for the x86-64 baseline: `BODY` is `#[inline(always)]`, so
+/// each copy of it vectorises its element-wise loops for its target.
+macro_rules! by_target_features {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident) => {
+        $(#[$doc])*
+        fn $name($($arg: $ty),*) $(-> $ret)? {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                fn avx512($($arg: $ty),*) $(-> $ret)? {
+                    $body($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
+                    $body($($arg),*)
+                }
+                if std::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU supports AVX2 (checked just above).
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $body($($arg),*)
+        }
+    };
+}
+pub(crate) use by_target_features;

@@ -34,6 +34,17 @@ pub trait SamplePenalty: std::fmt::Debug + Send + Sync {
 
     /// The penalty of the state `x` `[d]`; adds its derivative to `grad` `[d]` when given.
     fn sample(&self, x: &[f32], grad: Option<&mut [f32]>) -> f32;
+
+    /// The penalties of a block of states `z` `[rows, d]` into `values` `[rows]`, adding their
+    /// derivatives to `grad` `[rows, d]` when given: [`Self::sample`] row by row, unless a kind
+    /// has a form that works across rows (the same numbers, bit for bit).
+    fn samples(&self, z: &[f32], values: &mut [f32], mut grad: Option<&mut [f32]>) {
+        let d = self.state_dim().max(1);
+        for (s, v) in values.iter_mut().enumerate() {
+            let g = grad.as_deref_mut().map(|g| &mut g[s * d..(s + 1) * d]);
+            *v = self.sample(&z[s * d..(s + 1) * d], g);
+        }
+    }
 }
 
 /// A shared [`SamplePenalty`], the argument of the custom operation.
@@ -67,12 +78,9 @@ pub fn penalty(
             let mut grad = derivatives
                 .as_ref()
                 .map(|g| g[task].lock().unwrap_or_else(|e| e.into_inner()));
-            for (k, v) in out.iter_mut().enumerate() {
-                let s = first + k;
-                let x = &z[s * d..(s + 1) * d];
-                let g = grad.as_mut().map(|g| &mut g[k * d..(k + 1) * d]);
-                *v = kind.sample(x, g);
-            }
+            let rows = out.len();
+            let block = &z[first * d..(first + rows) * d];
+            kind.samples(block, &mut out, grad.as_deref_mut().map(|g| &mut **g));
         });
     }
     (value, derivative)

@@ -221,3 +221,63 @@ fn kernel_derivative_matches_autodiff_of_the_tensor_formulas() {
         }
     }
 }
+
+/// Q of every obstacle kind across a block of states (the hills in vector lanes) against the
+/// same penalty state by state, bit for bit: a corridor and a swarm batch, the hills also in
+/// space, with a row count that leaves a partial block.
+#[test]
+fn samples_across_a_block_match_one_state_at_a_time_bit_for_bit() {
+    use crate::problem::geometry::AgentLayout;
+    use crate::problem::obstacles::gaussian_hills::GaussianHills;
+    let hills_in_space: Arc<dyn SamplePenalty> = Arc::new(ObstacleTerm {
+        layout: AgentLayout {
+            count: 4,
+            dim: 3,
+            stride: 3,
+        },
+        obstacles: vec![Arc::new(GaussianHills::new(
+            &[
+                vec![0.5, -0.5, 1.0],
+                vec![-1.0, 0.0, 0.5],
+                vec![0.0, 1.0, -0.5],
+            ],
+            &[0.3, 0.5, 0.2],
+        ))],
+        mode: Mode::Train,
+    });
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let space_states: Vec<f32> = (0..150 * 12)
+        .map(|_| rng.random_range(-1.5..1.5f32))
+        .collect();
+    let mut kinds = vec![(hills_in_space, space_states, "hills in space")];
+    for (p, region) in cases() {
+        for mode in [Mode::Train, Mode::Eval] {
+            for (kind, name) in terms(&p, mode) {
+                kinds.push((kind, states(&p, region, 150, 3), name));
+            }
+        }
+    }
+    for (kind, z, name) in kinds {
+        let d = kind.state_dim();
+        let n = z.len() / d;
+        let mut want = vec![0.0f32; n];
+        let mut want_grad = vec![0.0f32; n * d];
+        for s in 0..n {
+            let g = &mut want_grad[s * d..(s + 1) * d];
+            want[s] = kind.sample(&z[s * d..(s + 1) * d], Some(g));
+        }
+        let mut got = vec![f32::NAN; n];
+        let mut got_grad = vec![0.0f32; n * d];
+        kind.samples(&z, &mut got, Some(&mut got_grad));
+        let mut values_only = vec![f32::NAN; n];
+        kind.samples(&z, &mut values_only, None);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&got), bits(&want), "{name}: values");
+        assert_eq!(
+            bits(&values_only),
+            bits(&want),
+            "{name}: values without derivative"
+        );
+        assert_eq!(bits(&got_grad), bits(&want_grad), "{name}: derivative");
+    }
+}

@@ -82,6 +82,25 @@ pub trait Obstacle: std::fmt::Debug + Send + Sync {
     /// Q_o(p) of the position `p` `[q]` in `mode`; adds ∂Q_o/∂p to `grad` `[q]` when given.
     fn agent_value(&self, p: &[f32], grad: Option<&mut [f32]>, mode: Mode) -> f32;
 
+    /// Q_o of one agent in each of a block of states, added to `values` `[rows]`: the agent's
+    /// position is `z[s·d + offset ..][..dim]` of state s (`z` `[rows, d]`), and its derivative
+    /// is added to the same entries of `grad` `[rows, d]` when given. The default calls
+    /// [`Self::agent_value`] state by state; a kind may work across states instead (vector
+    /// lanes over samples) if it gives the same numbers bit for bit.
+    #[allow(clippy::too_many_arguments)]
+    fn agent_values(
+        &self,
+        z: &[f32],
+        d: usize,
+        offset: usize,
+        dim: usize,
+        values: &mut [f32],
+        grad: Option<&mut [f32]>,
+        mode: Mode,
+    ) {
+        agent_values_one_by_one(self, z, d, offset, dim, values, grad, mode)
+    }
+
     /// Q_o of every agent position, as tensor operations.
     ///
     /// # Shapes
@@ -253,6 +272,25 @@ impl ObstacleSpec {
     }
 }
 
+/// [`Obstacle::agent_values`] state by state through [`Obstacle::agent_value`].
+#[allow(clippy::too_many_arguments)]
+pub fn agent_values_one_by_one<O: Obstacle + ?Sized>(
+    obstacle: &O,
+    z: &[f32],
+    d: usize,
+    offset: usize,
+    dim: usize,
+    values: &mut [f32],
+    mut grad: Option<&mut [f32]>,
+    mode: Mode,
+) {
+    for (s, v) in values.iter_mut().enumerate() {
+        let at = s * d + offset;
+        let g = grad.as_deref_mut().map(|g| &mut g[at..at + dim]);
+        *v += obstacle.agent_value(&z[at..at + dim], g, mode);
+    }
+}
+
 /// Q(z) = Σ_agents Σ_obstacles Q_o(p_i) in one mode, one sample at a time (for the host kernel)
 /// or as a tensor formula.
 #[derive(Debug, Clone)]
@@ -279,6 +317,20 @@ impl super::penalty_kernel::SamplePenalty for ObstacleTerm {
             }
         }
         q
+    }
+
+    /// Agent by agent and obstacle by obstacle across the block, in the order of
+    /// [`Self::sample`], so that each state's sum is the same.
+    fn samples(&self, z: &[f32], values: &mut [f32], mut grad: Option<&mut [f32]>) {
+        let lay = self.layout;
+        let d = lay.state_dim();
+        values.iter_mut().for_each(|v| *v = 0.0);
+        for a in 0..lay.count {
+            for o in &self.obstacles {
+                let g = grad.as_deref_mut();
+                o.agent_values(z, d, lay.offset(a), lay.dim, values, g, self.mode);
+            }
+        }
     }
 }
 
