@@ -186,3 +186,67 @@ fn fused_operation_matches_tensor_formula_through_autodiff() {
     assert_close(&k1, &k2, 2e-5, "K̄1");
     assert_close(&w1, &w2, 2e-5, "w̄");
 }
+
+/// Every route of the kernel's products (the short-side loops of `narrow` and `gemm`) against a
+/// triple loop in f64: short inner dimensions with B as itself or transposed and outputs
+/// narrower and wider than the 8-lane block, dot products with tails, Aᵀ B with short sides,
+/// and square products; β = 0 must ignore what C held (NaN here), β ≠ 0 must keep it.
+#[test]
+fn products_match_a_triple_loop_on_every_route() {
+    let shapes: &[(usize, usize, usize, bool, bool)] = &[
+        // (m, k, n, a transposed, b transposed)
+        (1024, 4, 32, false, false),
+        (1024, 5, 5, false, false),
+        (1024, 5, 5, false, true),
+        (1024, 5, 4, false, true),
+        (37, 1, 3, false, false),
+        (37, 8, 8, false, true),
+        (37, 7, 19, false, true),
+        (1024, 32, 5, false, true),
+        (1024, 32, 4, false, false),
+        (37, 45, 1, false, true),
+        (37, 9, 8, false, false),
+        (5, 1024, 5, true, false),
+        (4, 1024, 5, true, false),
+        (8, 37, 1, true, false),
+        (5, 1024, 32, true, false),
+        (32, 1024, 32, true, false),
+        (1024, 32, 32, false, false),
+        (1024, 32, 32, false, true),
+        (3, 9, 4, true, true),
+    ];
+    for (case, &(m, k, n, ta, tb)) in shapes.iter().enumerate() {
+        let a = random(m * k, 100 + case as u64, 1.0);
+        let b = random(k * n, 200 + case as u64, 1.0);
+        let at = |i: usize, kk: usize| if ta { a[kk * m + i] } else { a[i * k + kk] };
+        let bt = |kk: usize, j: usize| if tb { b[j * k + kk] } else { b[kk * n + j] };
+        let opa = if ta { tr(&a, k, m) } else { mat(&a, m, k) };
+        let opb = if tb { tr(&b, n, k) } else { mat(&b, k, n) };
+        for (alpha, beta) in [(1.0f32, 0.0f32), (0.5, 1.0), (-2.0, 0.25)] {
+            let c0 = random(m * n, 300 + case as u64, 1.0);
+            let mut c = if beta == 0.0 {
+                vec![f32::NAN; m * n]
+            } else {
+                c0.clone()
+            };
+            gemm(alpha, opa, opb, beta, &mut c);
+            for i in 0..m {
+                for j in 0..n {
+                    let dot: f64 = (0..k).map(|kk| at(i, kk) as f64 * bt(kk, j) as f64).sum();
+                    let before = if beta == 0.0 {
+                        0.0
+                    } else {
+                        beta as f64 * c0[i * n + j] as f64
+                    };
+                    let want = alpha as f64 * dot + before;
+                    let got = c[i * n + j] as f64;
+                    let tol = 1e-5 * (k as f64).sqrt() * (1.0 + want.abs());
+                    assert!(
+                        (got - want).abs() <= tol,
+                        "{m}×{k}×{n} (aᵀ {ta}, bᵀ {tb}), α {alpha}, β {beta}: c[{i},{j}] = {got}, want {want}"
+                    );
+                }
+            }
+        }
+    }
+}
