@@ -74,6 +74,31 @@ pub struct TrainSection {
     /// Optional switch of all six multipliers at an iteration.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub switch: Option<SwitchSection>,
+    /// Optional last phase with a larger batch and a fixed learning rate.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refine: Option<RefineSection>,
+}
+
+impl TrainSection {
+    /// The `[train.refine]` phase if iteration `iteration` (1-based) is in it.
+    pub fn refine_at(&self, iteration: usize) -> Option<&RefineSection> {
+        self.refine.as_ref().filter(|r| iteration >= r.iter)
+    }
+
+    /// The training batch size at iteration `iteration`.
+    pub fn batch_size_at(&self, iteration: usize) -> usize {
+        self.refine_at(iteration)
+            .and_then(|r| r.n_train)
+            .unwrap_or(self.n_train)
+    }
+
+    /// The largest training batch of the run (what memory must hold).
+    pub fn largest_batch(&self) -> usize {
+        self.refine
+            .as_ref()
+            .and_then(|r| r.n_train)
+            .map_or(self.n_train, |n| n.max(self.n_train))
+    }
 }
 
 /// `[train.switch]`: from iteration `iter` on, train with these multipliers.
@@ -83,6 +108,19 @@ pub struct SwitchSection {
     pub iter: usize,
     pub alpha: [f32; 3],
     pub beta: [f32; 3],
+}
+
+/// `[train.refine]`: from iteration `iter` on, train on batches of `n_train` samples (default:
+/// `[train]`'s) at the fixed learning rate `lr` (default: the schedule's), without further decays
+/// or resets to the best parameters. The validation set stays the one drawn at the start.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RefineSection {
+    pub iter: usize,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub n_train: Option<usize>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr: Option<f64>,
 }
 
 mod defaults {
@@ -196,6 +234,31 @@ impl RunConfig {
             check_multipliers("train.switch.beta", s.beta)?;
             if s.iter == 0 {
                 return Err(key_error("train.switch.iter", "must be ≥ 1, got 0".into()));
+            }
+        }
+        if let Some(r) = &t.refine {
+            if r.iter == 0 {
+                return Err(key_error("train.refine.iter", "must be ≥ 1, got 0".into()));
+            }
+            if r.n_train == Some(0) {
+                return Err(key_error(
+                    "train.refine.n_train",
+                    "must be a whole number ≥ 1, got 0".into(),
+                ));
+            }
+            if let Some(lr) = r.lr
+                && !(lr.is_finite() && lr > 0.0)
+            {
+                return Err(key_error(
+                    "train.refine.lr",
+                    format!("must be > 0, got {lr}"),
+                ));
+            }
+            if r.n_train.is_none() && r.lr.is_none() {
+                return Err(key_error(
+                    "train.refine",
+                    "changes nothing: give n_train, lr or both".into(),
+                ));
             }
         }
         Ok(())

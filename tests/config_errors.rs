@@ -122,3 +122,32 @@ fn every_shipped_config_is_valid() {
         "configs/ holds the corridor and the swarm configs"
     );
 }
+
+#[test]
+fn a_bad_refinement_phase_names_its_key() {
+    let cases = [
+        (
+            "[train.refine]\niter = 0\nn_train = 64\n",
+            "train.refine.iter",
+        ),
+        (
+            "[train.refine]\niter = 5\nn_train = 0\n",
+            "train.refine.n_train",
+        ),
+        ("[train.refine]\niter = 5\nlr = -1e-4\n", "train.refine.lr"),
+        ("[train.refine]\niter = 5\n", "train.refine"),
+        ("[train.refine]\niter = 5\nbatch = 64\n", "batch"),
+    ];
+    for (section, key) in cases {
+        let err = error_of(&format!("{DEFAULT_CONFIG}\n{section}"));
+        assert!(
+            err.contains("configs/test.toml") && err.contains(key),
+            "{section}: {err}"
+        );
+    }
+    let ok = format!("{DEFAULT_CONFIG}\n[train.refine]\niter = 1500\nn_train = 2048\nlr = 1e-4\n");
+    let c = RunConfig::from_toml(&ok, "x").unwrap();
+    let t = &c.train;
+    assert_eq!((t.batch_size_at(1499), t.batch_size_at(1500)), (1024, 2048));
+    assert_eq!(t.largest_batch(), 2048);
+}

@@ -90,6 +90,57 @@ fn resuming_continues_exactly_where_the_run_stopped() {
 }
 
 #[test]
+fn a_refinement_phase_trains_on_its_batch_at_its_rate_and_resumes_exactly() {
+    // From iteration 7: 96 samples per batch (the batch is redrawn at once, between the redraws
+    // every 4) at a fixed rate; iteration 12 is a decay point of the schedule (every 6), which
+    // the phase ignores. Against one run of 14 iterations, runs stopped before and inside the
+    // phase and resumed continue bit for bit.
+    let mut config = small_config(14);
+    config.train.refine = Some(neural_oc::config::RefineSection {
+        iter: 7,
+        n_train: Some(96),
+        lr: Some(3e-3),
+    });
+    let mut whole = Trainer::new(config.clone(), &device()).unwrap();
+    for itr in 1..=14 {
+        let report = whole.step().unwrap();
+        let (rows, lr) = if itr < 7 {
+            (64, None)
+        } else {
+            (96, Some(3e-3))
+        };
+        assert_eq!(whole.batch_size(), Some(rows), "iteration {itr}");
+        if let Some(lr) = lr {
+            assert_eq!(report.lr, lr, "iteration {itr}");
+        } else {
+            assert!(
+                report.lr >= 1e-3,
+                "iteration {itr}: the schedule's rate, got {}",
+                report.lr
+            );
+        }
+    }
+    for stop in [5, 9] {
+        let dir = temp_dir(&format!("refine-{stop}"));
+        let mut half = config.clone();
+        half.train.iters = stop;
+        save_config(&half, &dir).unwrap();
+        let mut first = Trainer::new(half, &device()).unwrap();
+        first.run(&mut []).unwrap();
+        first.save_checkpoint(&dir).unwrap();
+        drop(first);
+        let mut second = Trainer::resume(&dir, Some(14), &device()).unwrap();
+        second.run(&mut []).unwrap();
+        assert_eq!(
+            parameters(&whole.model()),
+            parameters(&second.model()),
+            "stopped at {stop}"
+        );
+        assert_eq!(whole.best_val().to_bits(), second.best_val().to_bits());
+    }
+}
+
+#[test]
 fn a_checkpoint_of_another_shape_or_a_corrupt_one_is_a_clear_error() {
     let dir = temp_dir("mismatch");
     let config = small_config(1);

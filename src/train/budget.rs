@@ -87,7 +87,7 @@ pub fn training_bytes(config: &RunConfig, d: usize) -> Option<u64> {
         config.model.width as u64,
         config.model.depth as u64,
     );
-    let (n, nt) = (t.n_train as u64, t.nt as u64);
+    let (n, nt) = (t.largest_batch() as u64, t.nt as u64);
     let params = parameter_count(d, m, n_th)?.checked_mul(8 * F32)?;
     let per_sample = sum(&[product(&[2, m, n_th]), product(&[2, d.checked_add(1)?])])?;
     let tape = product(&[nt, 4, n, per_sample, F32])?;
@@ -193,8 +193,12 @@ pub fn check_training(config: &RunConfig, d: usize, origin: &str) -> Result<()> 
     let mut keys = model_keys(config, d);
     keys.extend([
         Key {
-            name: "train.n_train",
-            value: t.n_train as u64,
+            name: if t.largest_batch() > t.n_train {
+                "train.refine.n_train"
+            } else {
+                "train.n_train"
+            },
+            value: t.largest_batch() as u64,
             typical: 1024,
         },
         Key {

@@ -22,7 +22,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::lr_scheduler::LrSchedulerRecord;
-use burn::lr_scheduler::module_lr_scheduler::ModuleLrScheduler;
+use burn::lr_scheduler::module_lr_scheduler::{ModuleLearningRate, ModuleLrScheduler};
 use burn::lr_scheduler::step::StepLrSchedulerConfig;
 use burn::module::Module;
 use burn::optim::decay::WeightDecayConfig;
@@ -241,6 +241,11 @@ impl Trainer {
         self.iteration
     }
 
+    /// The number of samples in the current training batch (none drawn before the first step).
+    pub fn batch_size(&self) -> Option<usize> {
+        self.batch.as_ref().map(|(_, x)| x.dims()[0])
+    }
+
     /// The best validation loss so far.
     pub fn best_val(&self) -> f64 {
         self.best_val
@@ -313,19 +318,24 @@ impl Trainer {
         self.problem.set_multipliers(multipliers);
 
         let index = batch_index(itr, t.sample_freq);
-        if self.batch.as_ref().is_none_or(|(i, _)| *i != index) {
-            let x = training_batch(
-                self.problem.as_ref(),
-                t.n_train,
-                t.seed,
-                index,
-                &self.device,
-            );
+        let size = t.batch_size_at(itr);
+        if self
+            .batch
+            .as_ref()
+            .is_none_or(|(i, x)| *i != index || x.dims()[0] != size)
+        {
+            let x = training_batch(self.problem.as_ref(), size, t.seed, index, &self.device);
             self.batch = Some((index, x));
         }
         let x = self.batch.as_ref().expect("batch drawn").1.clone();
 
-        let lr = self.scheduler.step();
+        // The schedule steps in the refinement phase too, so that its state stays that of
+        // the iteration (checkpoints, resume); the phase's fixed rate replaces its value.
+        let scheduled = self.scheduler.step();
+        let lr = match t.refine_at(itr).and_then(|r| r.lr) {
+            Some(fixed) => ModuleLearningRate::from(fixed),
+            None => scheduled,
+        };
         let (train, grads) = data_parallel::loss_gradients(
             &self.model,
             self.problem.as_ref(),
@@ -367,6 +377,7 @@ impl Trainer {
             val = Some(summary);
         }
         if t.reset_to_best
+            && t.refine_at(itr).is_none()
             && itr.is_multiple_of(t.lr_freq)
             && itr < t.iters
             && self.best_val.is_finite()
