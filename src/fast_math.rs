@@ -89,10 +89,11 @@ fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
 }
 
 /// `fn NAME(args) -> R` that calls `BODY(args)` compiled with AVX-512F or AVX2 when the CPU has
-/// them (picked at run time), else for the x86-64 baseline: `BODY` is `#[inline(always)]`, so
+/// them (picked at run time), else for the x86-64 baseline: `BODY` (a function, generic ones with
+/// their parameters: `f::<2>`) is `#[inline(always)]`, so
 /// each copy of it vectorises its element-wise loops for its target.
 macro_rules! by_target_features {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident) => {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:expr) => {
         $(#[$doc])*
         fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]

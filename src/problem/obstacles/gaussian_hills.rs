@@ -109,7 +109,7 @@ by_target_features! {
         offset: usize,
         values: &mut [f32],
         grad: Option<&mut [f32]>,
-    ) = hills_plane_body
+    ) = hills_across::<2>
 }
 
 by_target_features! {
@@ -121,31 +121,7 @@ by_target_features! {
         offset: usize,
         values: &mut [f32],
         grad: Option<&mut [f32]>,
-    ) = hills_space_body
-}
-
-#[inline(always)]
-fn hills_plane_body(
-    hills: &GaussianHills,
-    z: &[f32],
-    d: usize,
-    offset: usize,
-    values: &mut [f32],
-    grad: Option<&mut [f32]>,
-) {
-    hills_across::<2>(hills, z, d, offset, values, grad)
-}
-
-#[inline(always)]
-fn hills_space_body(
-    hills: &GaussianHills,
-    z: &[f32],
-    d: usize,
-    offset: usize,
-    values: &mut [f32],
-    grad: Option<&mut [f32]>,
-) {
-    hills_across::<3>(hills, z, d, offset, values, grad)
+    ) = hills_across::<3>
 }
 
 /// Σ_c N(p_s; μ_c, Σ) for the position p_s = `z[s·d + offset ..][..Q]` of each state s, added
