@@ -276,6 +276,7 @@ fn train_config(workload: &str) -> Result<RunConfig> {
     config.train.iters = 1_000_000;
     config.train.val_freq = 1_000_000;
     config.train.switch = None;
+    config.train.refine = None;
     Ok(config)
 }
 

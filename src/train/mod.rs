@@ -1,7 +1,8 @@
 //! Training Φ (SPEC §4, paper Sec. IV): Adam on the rollout loss J over a cloud of initial
 //! states, a step-decayed learning rate with a reset to the best validated parameters at each
 //! decay, periodic redraws of the training batch, validation in evaluation mode, an optional
-//! switch of the multipliers, and checkpoints from which a run resumes exactly.
+//! switch of the multipliers, an optional last phase with a larger batch at a fixed rate
+//! (`[train.refine]`), and checkpoints from which a run resumes exactly.
 
 mod batches;
 pub mod budget;
