@@ -4,9 +4,10 @@
 //! The tensor formula ([`super::ValueFn::gradient_from`]) spends most of its time in the
 //! overhead of many small element-wise operations and in scalar `tanh`, `exp` and `log1p`
 //! calls, each done once forward and again in the backward pass. Here one pass over a batch
-//! evaluates σ(u) and tanh(u) from a single exponential, the matrix products go to
-//! `matrixmultiply`, the batch is split over the cores, and the backward pass is derived by hand
-//! (below) and reuses what the forward pass kept.
+//! evaluates σ(u) and tanh(u) from a single exponential, the matrix products go to the `gemm`
+//! crate (those with a side of at most 8 to the loops of `narrow`), the batch is split over the
+//! cores, and the backward pass is derived by hand (below) and reuses what the forward pass
+//! kept.
 //!
 //! # Forward (rows are samples, weights stored `[in, out]`)
 //!
@@ -40,6 +41,8 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
+#[cfg(target_arch = "x86_64")]
+use super::narrow;
 use super::{buffers, pool};
 use crate::fast_math::by_target_features;
 pub use crate::fast_math::{tanh, tanh_sigma};
@@ -168,11 +171,11 @@ impl Op<'_> {
     }
 }
 
-/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: the `gemm` crate (its AVX-512 kernels where
-/// the CPU has them), except products with a short inner dimension, which matrixmultiply does
-/// quicker. Measured per shape at m = 32, 512 rows (docs/performance.md): `gemm` 1.3-1.4x on the
-/// m × m products and 6x on the short-sided Aᵀ B of the input layer's gradients, which
-/// matrixmultiply packs at a cost of five times the arithmetic.
+/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: with AVX2 and FMA, products with a side of
+/// at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`], which run them 1.5–4×
+/// quicker than the libraries below (per shape in docs/performance.md); the others by the
+/// `gemm` crate (its AVX-512 kernels where the CPU has them), except short inner dimensions,
+/// which matrixmultiply does quicker than `gemm` (where `narrow` cannot run).
 fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     let (m, k) = a.shape();
     let (k2, n) = b.shape();
@@ -185,6 +188,20 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     if k == 0 {
         c.iter_mut().for_each(|v| *v *= beta);
         return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if narrow::usable() {
+        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
+        let short = narrow::SHORT;
+        if !a.transposed && k <= short {
+            return narrow::short_inner(alpha, a_data, k, b_data, n, b.transposed, beta, c);
+        }
+        if !a.transposed && n <= short {
+            return narrow::short_outer(alpha, a_data, k, b_data, n, b.transposed, beta, c);
+        }
+        if a.transposed && !b.transposed && m <= short && n <= short {
+            return narrow::short_sides(alpha, a_data, m, b_data, n, beta, c);
+        }
     }
     let (rsa, csa) = a.strides();
     let (rsb, csb) = b.strides();

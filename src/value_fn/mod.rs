@@ -14,6 +14,8 @@ mod buffers;
 mod fused;
 mod init;
 pub mod kernel;
+#[cfg(target_arch = "x86_64")]
+mod narrow;
 pub(crate) mod pool;
 
 pub use activation::{sigma, sigma_prime};
