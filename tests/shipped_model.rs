@@ -47,8 +47,10 @@ fn the_shipped_swarm_model_flies_without_collisions() {
     // Exactly 0: no agent inside a box and no pair closer than 2r at any evaluated time.
     assert_eq!(report.q, 0.0, "∫Q");
     assert_eq!(report.w, 0.0, "∫W");
-    // The authors' model: 1596.9; the bar for our CPU recipe (README, "The swarm on a CPU"): 1760.
-    assert!(report.l_plus_g <= 1760.0, "l+G = {}", report.l_plus_g);
+    // The authors' model: 1596.9; the bar for our CPU recipe (issue 15; README, "The swarm on
+    // a CPU"): 1620. The shipped model gives 1511.9; far below would mean a broken evaluation.
+    assert!(report.l_plus_g <= 1620.0, "l+G = {}", report.l_plus_g);
+    assert!(report.l_plus_g > 1400.0, "l+G = {}", report.l_plus_g);
 }
 
 #[test]
