@@ -14,7 +14,9 @@
 //!   outer products summed.
 //!
 //! They need AVX2 and FMA (checked at run time, [`usable`]); on other CPUs, and other
-//! architectures (where this module is not compiled), the kernel keeps `gemm`. The kernel's tests compare every shape routed here with a triple loop in f64.
+//! architectures (where this module is not compiled), the kernel keeps `gemm` and
+//! matrixmultiply. The kernel's tests compare every shape routed here with a triple loop in
+//! f64.
 
 /// The longest side that counts as short.
 pub const SHORT: usize = 8;
