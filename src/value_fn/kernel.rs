@@ -172,8 +172,9 @@ impl Op<'_> {
 }
 
 /// c ← α op(a) op(b) + β c, c row-major `[m, n]`: with AVX2 and FMA, products with a side of
-/// at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`], which run them 1.5–4×
-/// quicker than the libraries below (per shape in docs/performance.md); the others by the
+/// at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`], which run nine of the
+/// corridor's ten such shapes 1.4–4× quicker than the libraries below (per shape in
+/// docs/performance.md; (S A)Aᵀ added into ∇Φ is slower, 9.9 against 7.3 µs); the others by the
 /// `gemm` crate (its AVX-512 kernels where the CPU has them), except short inner dimensions,
 /// which matrixmultiply does quicker than `gemm` (where `narrow` cannot run).
 fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
