@@ -151,13 +151,16 @@ pub fn short_outer(
 ) {
     assert!(usable() && (1..=SHORT).contains(&n) && k > 0 && b.len() >= k * n);
     assert!(c.len().is_multiple_of(n) && a.len() >= c.len() / n * k);
-    let rows_of_bt: Vec<f32> = if b_transposed {
-        b[..k * n].to_vec()
+    // Bᵀ's rows as they are when B is stored transposed (the kernel's case), else a copy.
+    let copied: Vec<f32>;
+    let rows_of_bt: &[f32] = if b_transposed {
+        &b[..k * n]
     } else {
-        (0..k * n).map(|i| b[(i % k) * n + i / k]).collect()
+        copied = (0..k * n).map(|i| b[(i % k) * n + i / k]).collect();
+        &copied
     };
     // SAFETY: `usable` checked AVX2 and FMA; the asserts bound every index.
-    unsafe { by_length!(n, dot_rows, (alpha, a, k, &rows_of_bt, beta, c)) }
+    unsafe { by_length!(n, dot_rows, (alpha, a, k, rows_of_bt, beta, c)) }
 }
 
 #[target_feature(enable = "avx2,fma")]
