@@ -9,24 +9,68 @@ const ROUND: f32 = 12_582_912.0;
 const LN2_HI: f32 = 0.693_359_4;
 const LN2_LO: f32 = -2.121_944_4e-4;
 
+/// How the polynomials below evaluate a·x + b: [`Fused`] as one fused multiply-add (for code
+/// compiled where the CPU has FMA: one rounding, and half the instructions of the Horner
+/// chains), [`Plain`] as a multiplication and an addition (where FMA would be a slow library
+/// call). The public functions without a suffix are the [`Plain`] ones.
+pub trait MulAdd {
+    fn mul_add(a: f32, x: f32, b: f32) -> f32;
+}
+
+/// a·x + b with one rounding ([`f32::mul_add`]).
+pub enum Fused {}
+
+/// a·x + b as a multiplication, then an addition.
+pub enum Plain {}
+
+impl MulAdd for Fused {
+    #[inline(always)]
+    fn mul_add(a: f32, x: f32, b: f32) -> f32 {
+        a.mul_add(x, b)
+    }
+}
+
+impl MulAdd for Plain {
+    #[inline(always)]
+    fn mul_add(a: f32, x: f32, b: f32) -> f32 {
+        a * x + b
+    }
+}
+
+/// What code compiled for the target's baseline uses: AArch64 always has FMA, x86-64 does not.
+#[cfg(target_arch = "aarch64")]
+pub type Baseline = Fused;
+/// What code compiled for the target's baseline uses: AArch64 always has FMA, x86-64 does not.
+#[cfg(not(target_arch = "aarch64"))]
+pub type Baseline = Plain;
+
 /// e^y for y ≤ 0 (clamped at −87, where e^y ≈ 1.6e-38 is still normal); about 1 ulp, the
 /// Cephes `expf` polynomial. Branch-free and without float-to-int conversions, so that loops
 /// over it vectorise: adding 1.5·2²³ rounds y·log₂e to the integer n and leaves n in the low
 /// bits, from which 2ⁿ is assembled directly.
 #[inline(always)]
 pub fn exp_nonpositive(y: f32) -> f32 {
+    exp_nonpositive_with::<Plain>(y)
+}
+
+/// [`exp_nonpositive`] with its multiply-adds evaluated as `M` says.
+#[inline(always)]
+pub fn exp_nonpositive_with<M: MulAdd>(y: f32) -> f32 {
     let y = if y < -87.0 { -87.0 } else { y };
-    let shifted = y * LOG2E + ROUND;
+    let shifted = M::mul_add(y, LOG2E, ROUND);
     let n = shifted - ROUND;
-    let r = y - n * LN2_HI - n * LN2_LO;
-    let p = (((((1.987_569_2e-4 * r + 1.398_199_9e-3) * r + 8.333_452e-3) * r + 4.166_579_6e-2)
-        * r
-        + 1.666_666_5e-1)
-        * r
-        + 5e-1)
-        * (r * r)
-        + r
-        + 1.0;
+    let r = M::mul_add(n, -LN2_LO, M::mul_add(n, -LN2_HI, y));
+    let mut p = 1.987_569_2e-4;
+    for c in [
+        1.398_199_9e-3,
+        8.333_452e-3,
+        4.166_579_6e-2,
+        1.666_666_5e-1,
+        5e-1,
+    ] {
+        p = M::mul_add(p, r, c);
+    }
+    let p = M::mul_add(p, r * r, r) + 1.0;
     let n_bits = shifted.to_bits().wrapping_sub(ROUND.to_bits()); // n, two's complement
     p * f32::from_bits(n_bits.wrapping_add(127) << 23)
 }
@@ -35,54 +79,65 @@ pub fn exp_nonpositive(y: f32) -> f32 {
 /// f = e (exact, so tiny e keep their precision) or, above √2 − 1, 1 + e = 2(1 + f) with
 /// f = (e − 1)/2.
 #[inline(always)]
-fn ln_1p_unit(e: f32) -> f32 {
+fn ln_1p_unit<M: MulAdd>(e: f32) -> f32 {
     let hi = e > std::f32::consts::SQRT_2 - 1.0;
     let f = if hi { (e - 1.0) * 0.5 } else { e };
     let k = if hi { 1.0 } else { 0.0 };
     let z = f * f;
-    let p = ((((((((7.037_683_6e-2 * f - 1.151_461e-1) * f + 1.167_699_9e-1) * f
-        - 1.242_014_1e-1)
-        * f
-        + 1.424_932_3e-1)
-        * f
-        - 1.666_805_8e-1)
-        * f
-        + 2.000_071_4e-1)
-        * f
-        - 2.499_999_4e-1)
-        * f
-        + 3.333_333e-1)
-        * f
-        * z;
-    f + (p + k * LN2_LO - 0.5 * z) + k * LN2_HI
+    let mut p = 7.037_683_6e-2;
+    for c in [
+        -1.151_461e-1,
+        1.167_699_9e-1,
+        -1.242_014_1e-1,
+        1.424_932_3e-1,
+        -1.666_805_8e-1,
+        2.000_071_4e-1,
+        -2.499_999_4e-1,
+        3.333_333e-1,
+    ] {
+        p = M::mul_add(p, f, c);
+    }
+    let p = p * f * z;
+    f + (M::mul_add(k, LN2_LO, p) - 0.5 * z) + k * LN2_HI
 }
 
 /// (tanh u, σ(u)) with σ(u) = log(eᵘ + e⁻ᵘ) = |u| + ln(1 + e^{−2|u|}), sharing e^{−2|u|}.
 #[inline(always)]
 pub fn tanh_sigma(u: f32) -> (f32, f32) {
+    tanh_sigma_with::<Plain>(u)
+}
+
+/// [`tanh_sigma`] with its multiply-adds evaluated as `M` says.
+#[inline(always)]
+pub fn tanh_sigma_with<M: MulAdd>(u: f32) -> (f32, f32) {
     let x = u.abs();
-    let e = exp_nonpositive(-2.0 * x);
-    (tanh_from(u, x, e), x + ln_1p_unit(e))
+    let e = exp_nonpositive_with::<M>(-2.0 * x);
+    (tanh_from::<M>(u, x, e), x + ln_1p_unit::<M>(e))
 }
 
 /// tanh u alone (one exponential, no logarithm).
 #[inline(always)]
 pub fn tanh(u: f32) -> f32 {
+    tanh_with::<Plain>(u)
+}
+
+/// [`tanh`] with its multiply-adds evaluated as `M` says.
+#[inline(always)]
+pub fn tanh_with<M: MulAdd>(u: f32) -> f32 {
     let x = u.abs();
-    tanh_from(u, x, exp_nonpositive(-2.0 * x))
+    tanh_from::<M>(u, x, exp_nonpositive_with::<M>(-2.0 * x))
 }
 
 /// tanh u from x = |u| and e = e^{−2x}: (1 − e)/(1 + e), and below x = 0.625, where 1 − e
 /// would cancel, the Cephes odd polynomial.
 #[inline(always)]
-fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
+fn tanh_from<M: MulAdd>(u: f32, x: f32, e: f32) -> f32 {
     let z = x * x;
-    let small =
-        ((((-5.704_988_7e-3 * z + 2.063_909e-2) * z - 5.373_971_6e-2) * z + 1.333_144_2e-1) * z
-            - 3.333_328e-1)
-            * z
-            * x
-            + x;
+    let mut p = -5.704_988_7e-3;
+    for c in [2.063_909e-2, -5.373_971_6e-2, 1.333_144_2e-1, -3.333_328e-1] {
+        p = M::mul_add(p, z, c);
+    }
+    let small = M::mul_add(p * z, x, x);
     let large = (1.0 - e) / (1.0 + e);
     let th = if x < 0.625 { small } else { large };
     th.copysign(u)
@@ -90,32 +145,45 @@ fn tanh_from(u: f32, x: f32, e: f32) -> f32 {
 
 /// `fn NAME(args) -> R` that calls `BODY(args)` compiled with AVX-512F or AVX2 when the CPU has
 /// them (picked at run time), else for the x86-64 baseline: `BODY` (a function, generic ones with
-/// their parameters: `f::<2>`) is `#[inline(always)]`, so
-/// each copy of it vectorises its element-wise loops for its target.
+/// their parameters: `f::<2>`) is `#[inline(always)]`, so each copy of it vectorises its
+/// element-wise loops for its target. With `= BODY::<MulAdd>`, `BODY` is generic over
+/// [`MulAdd`]: the AVX-512 and AVX2 copies are compiled with FMA and call `BODY::<Fused>`, the
+/// baseline copy `BODY::<Baseline>`.
 macro_rules! by_target_features {
+    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident::<MulAdd>) => {
+        $crate::fast_math::by_target_features!(@copies $(#[$doc])* fn $name($($arg: $ty),*) $(-> $ret)?,
+            "avx512f,fma" => $body::<$crate::fast_math::Fused>,
+            "avx2,fma" => $body::<$crate::fast_math::Fused>,
+            $body::<$crate::fast_math::Baseline>);
+    };
     ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:expr) => {
+        $crate::fast_math::by_target_features!(@copies $(#[$doc])* fn $name($($arg: $ty),*) $(-> $ret)?,
+            "avx512f" => $body, "avx2" => $body, $body);
+    };
+    (@copies $(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)?,
+        $wide:literal => $wide_body:expr, $narrow:literal => $narrow_body:expr, $base_body:expr) => {
         $(#[$doc])*
         fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f")]
+                #[target_feature(enable = $wide)]
                 fn avx512($($arg: $ty),*) $(-> $ret)? {
-                    $body($($arg),*)
+                    $wide_body($($arg),*)
                 }
-                #[target_feature(enable = "avx2")]
+                #[target_feature(enable = $narrow)]
                 fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $body($($arg),*)
+                    $narrow_body($($arg),*)
                 }
-                if std::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU supports AVX-512F (checked just above).
+                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::is_x86_feature_detected!("avx2") {
-                    // SAFETY: the CPU supports AVX2 (checked just above).
+                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU supports AVX2 and FMA (checked just above).
                     return unsafe { avx2($($arg),*) };
                 }
             }
-            $body($($arg),*)
+            $base_body($($arg),*)
         }
     };
 }

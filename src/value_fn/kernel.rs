@@ -44,7 +44,7 @@ use std::sync::Mutex;
 #[cfg(target_arch = "x86_64")]
 use super::narrow;
 use super::{buffers, pool};
-use crate::fast_math::by_target_features;
+use crate::fast_math::{MulAdd, by_target_features, tanh_sigma_with, tanh_with};
 pub use crate::fast_math::{tanh, tanh_sigma};
 
 /// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
@@ -277,6 +277,7 @@ fn add_into(out: &mut [f32], x: &[f32]) {
 }
 
 /// acc `[len]` += scale · Σ_rows x `[rows, len]`.
+#[inline(always)]
 fn add_scaled_column_sums(acc: &mut [f32], x: &[f32], scale: f32) {
     let mut sums = vec![0.0f32; acc.len()];
     add_column_sums(&mut sums, x);
@@ -285,9 +286,24 @@ fn add_scaled_column_sums(acc: &mut [f32], x: &[f32], scale: f32) {
     }
 }
 
-/// acc `[len]` += Σ_rows x `[rows, len]`, rows in order.
+/// acc `[len]` += Σ_rows x `[rows, len]`: the rows in blocks of four, each block summed
+/// pairwise before it is added, so that the additions into `acc` (a chain through memory, one
+/// per row before) are a quarter as many. The order is fixed, so the sums do not depend on
+/// anything but `x`.
+#[inline(always)]
 fn add_column_sums(acc: &mut [f32], x: &[f32]) {
-    for row in x.chunks_exact(acc.len()) {
+    let len = acc.len();
+    let mut blocks = x.chunks_exact(4 * len);
+    for block in &mut blocks {
+        let (r01, r23) = block.split_at(2 * len);
+        let (r0, r1) = r01.split_at(len);
+        let (r2, r3) = r23.split_at(len);
+        let rows = r0.iter().zip(r1).zip(r2.iter().zip(r3));
+        for (a, ((v0, v1), (v2, v3))) in acc.iter_mut().zip(rows) {
+            *a += (v0 + v1) + (v2 + v3);
+        }
+    }
+    for row in blocks.remainder().chunks_exact(len) {
         for (a, v) in acc.iter_mut().zip(row) {
             *a += v;
         }
@@ -450,11 +466,11 @@ impl Tape {
 by_target_features! {
     /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`.
     fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkParts
-        = forward_chunk_body
+        = forward_chunk_body::<MulAdd>
 }
 
 #[inline(always)]
-fn forward_chunk_body(
+fn forward_chunk_body<M: MulAdd>(
     lay: &Layout,
     theta: &[f32],
     z: &[f32],
@@ -506,7 +522,7 @@ fn forward_chunk_body(
                 match prev {
                     None => {
                         for ((uv, bv), (tv, av)) in cols {
-                            let (tanh_u, sigma_u) = tanh_sigma(uv + bv);
+                            let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
                             *tv = tanh_u;
                             *av = sigma_u;
                         }
@@ -514,7 +530,7 @@ fn forward_chunk_body(
                     Some(prev) => {
                         let prow = &prev[row * m..(row + 1) * m];
                         for (((uv, bv), (tv, av)), pv) in cols.zip(prow) {
-                            let (tanh_u, sigma_u) = tanh_sigma(uv + bv);
+                            let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
                             *tv = tanh_u;
                             *av = pv + h * sigma_u;
                         }
@@ -525,7 +541,7 @@ fn forward_chunk_body(
         } else {
             for (urow, trow) in u.chunks_exact(m).zip(th.chunks_exact_mut(m)) {
                 for ((uv, bv), tv) in urow.iter().zip(bias).zip(trow.iter_mut()) {
-                    *tv = tanh(uv + bv);
+                    *tv = tanh_with::<M>(uv + bv);
                 }
             }
         }
@@ -671,12 +687,16 @@ fn backward_chunk_body(
             1.0,
             &mut theta_bar[lay.k(i)],
         );
-        let mut prev = a_bar.take().unwrap_or_else(|| buffers::zeroed(rows * m));
+        // Ā_{i−1} = Ā_i + Ū_i K_iᵀ, with Ā_L = 0 written over a buffer instead of added to.
+        let (mut prev, beta) = match a_bar.take() {
+            Some(ab) => (ab, 1.0),
+            None => (buffers::take(rows * m), 0.0),
+        };
         gemm(
             1.0,
             mat(&u_bar[i], rows, m),
             tr(&theta[lay.k(i)], m, m),
-            1.0,
+            beta,
             &mut prev,
         );
         a_bar = Some(prev);

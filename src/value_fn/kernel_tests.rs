@@ -4,6 +4,8 @@
 
 use super::*;
 
+use crate::fast_math::{Fused, Plain};
+
 use burn::tensor::{Device, Tensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,23 +32,32 @@ fn tanh_and_sigma_match_f64_to_a_few_ulp() {
     let neg: Vec<f32> = xs.iter().map(|x| -x).collect();
     xs.extend(neg);
     let eps = f32::EPSILON as f64;
-    for &x in &xs {
-        let (th, sg) = tanh_sigma(x);
+    // Both ways of evaluating the polynomials (`Fused` here through the library's fmaf), and
+    // tanh alone as the forward pass's last layer computes it.
+    type Way = (&'static str, fn(f32) -> (f32, f32));
+    let ways: [Way; 4] = [
+        ("plain", tanh_sigma_with::<Plain>),
+        ("fused", tanh_sigma_with::<Fused>),
+        ("plain tanh", |x| (tanh_with::<Plain>(x), tanh_sigma(x).1)),
+        ("fused tanh", |x| (tanh_with::<Fused>(x), tanh_sigma(x).1)),
+    ];
+    for (&x, (way, f)) in xs.iter().flat_map(|x| ways.iter().map(move |w| (x, *w))) {
+        let (th, sg) = f(x);
         let (th64, sg64) = ((x as f64).tanh(), sigma64(x as f64));
         let rel_s = ((sg as f64) - sg64).abs() / sg64;
         assert!(
             rel_s <= 3.0 * eps,
-            "σ({x}) = {sg}, f64 {sg64}, rel {rel_s:e}"
+            "{way}: σ({x}) = {sg}, f64 {sg64}, rel {rel_s:e}"
         );
         let err_t = ((th as f64) - th64).abs();
         assert!(
             err_t <= 3.0 * eps * th64.abs().max(1e-38),
-            "tanh({x}) = {th}, f64 {th64}, err {err_t:e}"
+            "{way}: tanh({x}) = {th}, f64 {th64}, err {err_t:e}"
         );
         assert_eq!(
             th.is_sign_negative(),
             x.is_sign_negative(),
-            "tanh({x}) sign"
+            "{way}: tanh({x}) sign"
         );
     }
 }
