@@ -41,9 +41,9 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
-#[cfg(target_arch = "x86_64")]
-use super::narrow;
 use super::{buffers, pool};
+#[cfg(target_arch = "x86_64")]
+use super::{narrow, square};
 use crate::fast_math::{MulAdd, by_target_features, tanh_sigma_with, tanh_with};
 pub use crate::fast_math::{tanh, tanh_sigma};
 
@@ -171,12 +171,14 @@ impl Op<'_> {
     }
 }
 
-/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: with AVX2 and FMA, products with a side of
-/// at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`], which run nine of the
-/// corridor's ten such shapes 1.4–4× quicker than the libraries below (per shape in
-/// docs/performance.md; (S A)Aᵀ added into ∇Φ is slower, 9.9 against 7.3 µs); the others by the
-/// `gemm` crate (its AVX-512 kernels where the CPU has them), except short inner dimensions,
-/// which matrixmultiply does quicker than `gemm` (where `narrow` cannot run).
+/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: with AVX-512, products whose output rows are
+/// 16–64 wide (the corridor's m = 32) by the register tiles of [`square`] (hot, 1024 × 32 × 32:
+/// 14–15 µs against `gemm`'s 16 µs; its B-transposed form 15 against 16); with AVX2 and FMA,
+/// products with a side of at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`],
+/// which run nine of the corridor's ten such shapes 1.4–4× quicker than the libraries below
+/// (per shape in docs/performance.md; (S A)Aᵀ added into ∇Φ is slower, 9.9 against 7.3 µs);
+/// the others by the `gemm` crate (its AVX-512 kernels where the CPU has them), except short
+/// inner dimensions, which matrixmultiply does quicker than `gemm` (where `narrow` cannot run).
 fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     let (m, k) = a.shape();
     let (k2, n) = b.shape();
@@ -189,6 +191,14 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
     if k == 0 {
         c.iter_mut().for_each(|v| *v *= beta);
         return;
+    }
+    #[cfg(target_arch = "x86_64")]
+    if square::usable() && square::fits(n) && !(a.transposed && b.transposed) {
+        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
+        if a.transposed {
+            return square::transposed_times(alpha, a_data, m, b_data, n, beta, c);
+        }
+        return square::rows_times(alpha, a_data, k, b_data, n, b.transposed, beta, c);
     }
     #[cfg(target_arch = "x86_64")]
     if narrow::usable() {

@@ -225,6 +225,17 @@ fn products_match_a_triple_loop_on_every_route() {
         (1024, 32, 32, false, false),
         (1024, 32, 32, false, true),
         (3, 9, 4, true, true),
+        // Output rows of 16 … 64 (value_fn/square.rs): row and tile remainders, every width.
+        (1037, 32, 32, false, false),
+        (1037, 32, 32, false, true),
+        (29, 3, 16, false, false),
+        (13, 70, 48, false, true),
+        (11, 64, 64, false, false),
+        (32, 1037, 32, true, false),
+        (5, 1024, 32, true, false),
+        (19, 37, 16, true, false),
+        (13, 40, 48, true, false),
+        (7, 33, 64, true, false),
     ];
     for (case, &(m, k, n, ta, tb)) in shapes.iter().enumerate() {
         let a = random(m * k, 100 + case as u64, 1.0);

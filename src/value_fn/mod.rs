@@ -17,6 +17,8 @@ pub mod kernel;
 #[cfg(target_arch = "x86_64")]
 mod narrow;
 pub(crate) mod pool;
+#[cfg(target_arch = "x86_64")]
+mod square;
 
 pub use activation::{sigma, sigma_prime};
 pub use init::ValueFnConfig;
