@@ -36,6 +36,7 @@
 //!
 //! and z̄ is the first d columns of S̄ (t is not differentiated).
 
+use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::Arc;
 
@@ -271,6 +272,144 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
 /// matrixmultiply (measured quicker there than `gemm` for k ≤ 5 at m = 32).
 const SHORT_INNER: usize = 8;
 
+/// What becomes of a product's rows: the forward pass's element-wise work on a product (σ and
+/// tanh of a layer, a row added) done while a tile of it is in L1 (`square`'s loops hand it
+/// over tile by tile), so that the product is neither written to memory nor read back.
+pub(super) trait Epilogue {
+    /// Rows `row0 …` of the product, `tile` `[rows, n]` row-major.
+    fn finish(&mut self, row0: usize, tile: &[f32]);
+}
+
+/// α op(a) op(b), `[rows, n]`, given to `epilogue`: tile by tile where `square` runs it, else
+/// whole from a buffer.
+fn product_then<E: Epilogue>(alpha: f32, a: Op, b: Op, epilogue: &mut E) {
+    let (rows, k) = a.shape();
+    let (k2, n) = b.shape();
+    assert_eq!(k, k2, "product_then: inner dimensions differ");
+    #[cfg(target_arch = "x86_64")]
+    if square::usable() && square::fits(n) && !a.transposed && k > 0 {
+        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
+        return square::rows_times_then(alpha, a_data, k, b_data, n, b.transposed, rows, epilogue);
+    }
+    let mut c = buffers::take(rows * n);
+    gemm(alpha, a, b, 0.0, &mut c);
+    epilogue.finish(0, &c);
+    buffers::give(c);
+}
+
+/// A hidden layer's T = tanh(U + b) and A = σ(U + b), or A_prev + h σ(U + b) after the first,
+/// from U = A_prev K (or z K₀ₓ), `[rows, m]` each.
+struct Activate<'a, M> {
+    bias: &'a [f32],
+    th: &'a mut [f32],
+    act: &'a mut [f32],
+    prev: Option<&'a [f32]>,
+    h: f32,
+    m: usize,
+    how: PhantomData<M>,
+}
+
+impl<M: MulAdd> Epilogue for Activate<'_, M> {
+    #[inline(always)]
+    fn finish(&mut self, row0: usize, tile: &[f32]) {
+        let (m, h) = (self.m, self.h);
+        let at = row0 * m..row0 * m + tile.len();
+        let outs = self.th[at.clone()]
+            .chunks_exact_mut(m)
+            .zip(self.act[at.clone()].chunks_exact_mut(m));
+        for (row, (urow, (trow, arow))) in tile.chunks_exact(m).zip(outs).enumerate() {
+            let cols = urow
+                .iter()
+                .zip(self.bias)
+                .zip(trow.iter_mut().zip(arow.iter_mut()));
+            match self.prev {
+                None => {
+                    for ((uv, bv), (tv, av)) in cols {
+                        let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
+                        *tv = tanh_u;
+                        *av = sigma_u;
+                    }
+                }
+                Some(prev) => {
+                    let prow = &prev[at.start + row * m..][..m];
+                    for (((uv, bv), (tv, av)), pv) in cols.zip(prow) {
+                        let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
+                        *tv = tanh_u;
+                        *av = pv + h * sigma_u;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The last layer's T_L = tanh(U + b), `[rows, m]`.
+struct TanhOnly<'a, M> {
+    bias: &'a [f32],
+    th: &'a mut [f32],
+    m: usize,
+    how: PhantomData<M>,
+}
+
+impl<M: MulAdd> Epilogue for TanhOnly<'_, M> {
+    #[inline(always)]
+    fn finish(&mut self, row0: usize, tile: &[f32]) {
+        let m = self.m;
+        let th = &mut self.th[row0 * m..row0 * m + tile.len()];
+        for (urow, trow) in tile.chunks_exact(m).zip(th.chunks_exact_mut(m)) {
+            for ((uv, bv), tv) in urow.iter().zip(self.bias).zip(trow.iter_mut()) {
+                *tv = tanh_with::<M>(uv + bv);
+            }
+        }
+    }
+}
+
+/// One step back through the ResNet, Z_{i−1} = Z_i + P for P = h (T_i ⊙ Z_i) K_iᵀ, with
+/// Z_i `[rows, m]` or one row (Z_L = w); at i = 1 also V₀ = Z₀ ⊙ T₀ into `v0`.
+struct BackStep<'a> {
+    z: &'a [f32],
+    next: &'a mut [f32],
+    v0: Option<(&'a [f32], &'a mut [f32])>,
+    m: usize,
+}
+
+impl Epilogue for BackStep<'_> {
+    #[inline(always)]
+    fn finish(&mut self, row0: usize, tile: &[f32]) {
+        let m = self.m;
+        let at = row0 * m..row0 * m + tile.len();
+        let next = &mut self.next[at.clone()];
+        if self.z.len() == m {
+            for (nrow, prow) in next.chunks_exact_mut(m).zip(tile.chunks_exact(m)) {
+                for ((o, p), zv) in nrow.iter_mut().zip(prow).zip(self.z) {
+                    *o = p + zv;
+                }
+            }
+        } else {
+            for ((o, p), zv) in next.iter_mut().zip(tile).zip(&self.z[at.clone()]) {
+                *o = p + zv;
+            }
+        }
+        if let Some((t0, v0)) = &mut self.v0 {
+            for ((v, zv), tv) in v0[at.clone()].iter_mut().zip(next.iter()).zip(&t0[at]) {
+                *v = zv * tv;
+            }
+        }
+    }
+}
+
+/// diag(w) K_Lᵀ as `[m, m]` row-major, so that (T_L ⊙ w) K_Lᵀ = T_L (diag(w) K_Lᵀ): K_L is
+/// `[m, m]` row-major.
+fn scaled_transpose(k: &[f32], w: &[f32], m: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; m * m];
+    for (j, krow) in k.chunks_exact(m).take(m).enumerate() {
+        for (kk, (&kv, &wv)) in krow.iter().zip(w).enumerate() {
+            out[kk * m + j] = wv * kv;
+        }
+    }
+    out
+}
+
 /// out `[rows, len]` += x, x either `[rows, len]` or one row `[len]` added to every row.
 fn add_into(out: &mut [f32], x: &[f32]) {
     if x.len() == out.len() {
@@ -494,7 +633,8 @@ fn forward_chunk_body<M: MulAdd>(
     let a_t = &theta[lay.a()];
 
     // S K₀ + b₀ = z K₀ₓ + (t k₀ₜ + b₀): the time row of K₀ folds into the bias, so the
-    // space-time points are never assembled.
+    // space-time points are never assembled. Each layer's σ and tanh are taken on the product's
+    // tiles as they come (the `Activate` and `TanhOnly` epilogues).
     let bias0: Vec<f32> = theta[lay.bias(0)]
         .iter()
         .zip(&k0[d * m..])
@@ -502,89 +642,78 @@ fn forward_chunk_body<M: MulAdd>(
         .collect();
     let mut tanhs: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
     let mut act: Vec<Vec<f32>> = Vec::with_capacity(l);
-    let mut u = buffers::take(rows * m);
-    gemm(1.0, mat(z, rows, d), mat(&k0[..d * m], d, m), 0.0, &mut u);
     for i in 0..=l {
         let bias: &[f32] = if i == 0 { &bias0 } else { &theta[lay.bias(i)] };
-        if i > 0 {
-            let prev: &[f32] = &act[i - 1];
-            gemm(
-                1.0,
-                mat(prev, rows, m),
-                mat(&theta[lay.k(i)], m, m),
-                0.0,
-                &mut u,
-            );
-        }
+        let input = if i == 0 {
+            (mat(z, rows, d), mat(&k0[..d * m], d, m))
+        } else {
+            (mat(&act[i - 1], rows, m), mat(&theta[lay.k(i)], m, m))
+        };
         let mut th = buffers::take(rows * m);
         if i < l {
             let mut a = buffers::take(rows * m);
-            let prev = (i > 0).then(|| act[i - 1].as_slice());
-            for (row, (urow, (trow, arow))) in u
-                .chunks_exact(m)
-                .zip(th.chunks_exact_mut(m).zip(a.chunks_exact_mut(m)))
-                .enumerate()
-            {
-                let cols = urow
-                    .iter()
-                    .zip(bias)
-                    .zip(trow.iter_mut().zip(arow.iter_mut()));
-                match prev {
-                    None => {
-                        for ((uv, bv), (tv, av)) in cols {
-                            let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
-                            *tv = tanh_u;
-                            *av = sigma_u;
-                        }
-                    }
-                    Some(prev) => {
-                        let prow = &prev[row * m..(row + 1) * m];
-                        for (((uv, bv), (tv, av)), pv) in cols.zip(prow) {
-                            let (tanh_u, sigma_u) = tanh_sigma_with::<M>(uv + bv);
-                            *tv = tanh_u;
-                            *av = pv + h * sigma_u;
-                        }
-                    }
-                }
-            }
+            let mut step = Activate::<M> {
+                bias,
+                th: &mut th,
+                act: &mut a,
+                prev: (i > 0).then(|| act[i - 1].as_slice()),
+                h,
+                m,
+                how: PhantomData,
+            };
+            product_then(1.0, input.0, input.1, &mut step);
             act.push(a);
         } else {
-            for (urow, trow) in u.chunks_exact(m).zip(th.chunks_exact_mut(m)) {
-                for ((uv, bv), tv) in urow.iter().zip(bias).zip(trow.iter_mut()) {
-                    *tv = tanh_with::<M>(uv + bv);
-                }
-            }
+            let mut step = TanhOnly::<M> {
+                bias,
+                th: &mut th,
+                m,
+                how: PhantomData,
+            };
+            product_then(1.0, input.0, input.1, &mut step);
         }
         tanhs.push(th);
     }
 
-    // Backwards through the ResNet: Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ.
+    // Backwards through the ResNet: Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, the first step (Z_L = w,
+    // one row) as T_L (diag(w) K_Lᵀ); the last also gives V₀ = T₀ ⊙ Z₀.
     let w = &theta[lay.w()];
     let mut zs: Vec<Vec<f32>> = vec![Vec::new(); l];
-    let mut y = u; // reuse as scratch
+    let mut v0 = buffers::take(rows * m);
+    let mut y = if l > 1 {
+        buffers::take(rows * m)
+    } else {
+        Vec::new()
+    };
     for i in (1..=l).rev() {
-        product_into(&mut y, z_at(&zs, w, i), &tanhs[i]);
         let mut next = buffers::take(rows * m);
-        gemm(
-            h,
-            mat(&y, rows, m),
-            tr(&theta[lay.k(i)], m, m),
-            0.0,
-            &mut next,
-        );
-        add_into(&mut next, z_at(&zs, w, i));
+        let (t0, rest) = tanhs.split_at(1);
+        let mut step = BackStep {
+            z: z_at(&zs, w, i),
+            next: &mut next,
+            v0: (i == 1).then(|| (t0[0].as_slice(), v0.as_mut_slice())),
+            m,
+        };
+        let ti = &rest[i - 1];
+        if i == l {
+            let kw = scaled_transpose(&theta[lay.k(i)], w, m);
+            product_then(h, mat(ti, rows, m), mat(&kw, m, m), &mut step);
+        } else {
+            product_into(&mut y, &zs[i], ti);
+            product_then(h, mat(&y, rows, m), tr(&theta[lay.k(i)], m, m), &mut step);
+        }
         zs[i - 1] = next;
     }
-    product_into(&mut y, z_at(&zs, w, 0), &tanhs[0]); // V₀ = T₀ ⊙ Z₀
 
     // S A = z Aₓ + t aₜ.
     let mut sa = buffers::take(rows * r);
     gemm(1.0, mat(z, rows, d), mat(&a_t[..d * r], d, r), 0.0, &mut sa);
     let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
     add_into(&mut sa, &a_time);
-    gemm(1.0, mat(&y, rows, m), tr(k0, d1, m), 0.0, out);
+    gemm(1.0, mat(&v0, rows, m), tr(k0, d1, m), 0.0, out);
     gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), 1.0, out);
     add_into(out, &theta[lay.b()]);
+    buffers::give(v0);
     buffers::give(y);
 
     ChunkParts {

@@ -69,8 +69,16 @@ fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {
         .collect()
 }
 
-/// The configurations: the corridor's, a deeper ResNet, and the swarm's dimension.
-const CONFIGS: [(usize, usize, usize); 4] = [(4, 32, 2), (3, 8, 4), (150, 48, 2), (1, 5, 3)];
+/// The configurations (d, m, n_th): the corridor's, deeper ResNets, the swarm's dimension, and
+/// widths that the square loops take (16–64, with their epilogues) and that they do not (8, 5).
+const CONFIGS: [(usize, usize, usize); 6] = [
+    (4, 32, 2),
+    (3, 8, 4),
+    (150, 48, 2),
+    (1, 5, 3),
+    (2, 16, 3),
+    (4, 64, 4),
+];
 
 fn max_abs(v: &[f32]) -> f32 {
     v.iter().fold(0.0f32, |m, x| m.max(x.abs()))

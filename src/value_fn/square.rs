@@ -19,6 +19,8 @@
 
 use std::arch::x86_64::*;
 
+use super::kernel::Epilogue;
+
 /// Whether this CPU runs the loops here (AVX-512F).
 pub fn usable() -> bool {
     std::is_x86_feature_detected!("avx512f")
@@ -61,13 +63,7 @@ pub fn rows_times(
     assert!(c.len().is_multiple_of(n) && a.len() >= c.len() / n * k);
     let copied: Vec<f32>;
     let b_rows: &[f32] = if b_transposed {
-        let mut rows = vec![0.0f32; k * n];
-        for (j, b_row) in b.chunks_exact(k).take(n).enumerate() {
-            for (kk, &v) in b_row.iter().enumerate() {
-                rows[kk * n + j] = v;
-            }
-        }
-        copied = rows;
+        copied = transpose(b, n, k);
         &copied
     } else {
         &b[..k * n]
@@ -81,6 +77,75 @@ pub fn rows_times(
             (alpha, a, k, b_rows, beta, c)
         )
     }
+}
+
+/// α A op(B) as in [`rows_times`], each tile of rows given to `epilogue` instead of stored.
+/// Needs [`usable`].
+#[allow(clippy::too_many_arguments)]
+pub fn rows_times_then<E: Epilogue>(
+    alpha: f32,
+    a: &[f32],
+    k: usize,
+    b: &[f32],
+    n: usize,
+    b_transposed: bool,
+    rows: usize,
+    epilogue: &mut E,
+) {
+    assert!(usable() && fits(n) && k > 0 && b.len() >= k * n && a.len() >= rows * k);
+    let copied: Vec<f32>;
+    let b_rows: &[f32] = if b_transposed {
+        copied = transpose(b, n, k);
+        &copied
+    } else {
+        &b[..k * n]
+    };
+    // SAFETY: `usable` checked AVX-512F; the asserts bound every index.
+    unsafe {
+        by_width!(
+            n,
+            rows_tiles_then,
+            [12, 12, 6, 5],
+            (alpha, a, k, b_rows, rows, epilogue)
+        )
+    }
+}
+
+/// The most values a tile holds (12 rows of 32): the size of the stack buffer an epilogue reads.
+const TILE_MAX: usize = 12 * 32;
+
+#[target_feature(enable = "avx512f,fma")]
+fn rows_tiles_then<const NV: usize, const R: usize>(
+    alpha: f32,
+    a: &[f32],
+    k: usize,
+    b: &[f32],
+    rows: usize,
+    epilogue: &mut impl Epilogue,
+) {
+    let n = 16 * NV;
+    assert!(R * n <= TILE_MAX);
+    let mut tile = [0.0f32; TILE_MAX];
+    let full = rows - rows % R;
+    for r0 in (0..full).step_by(R) {
+        rows_tile::<NV, R>(alpha, &a[r0 * k..(r0 + R) * k], k, b, 0.0, &mut tile);
+        epilogue.finish(r0, &tile[..R * n]);
+    }
+    for r0 in full..rows {
+        rows_tile::<NV, 1>(alpha, &a[r0 * k..(r0 + 1) * k], k, b, 0.0, &mut tile);
+        epilogue.finish(r0, &tile[..n]);
+    }
+}
+
+/// B `[n, k]` → Bᵀ `[k, n]`.
+fn transpose(b: &[f32], n: usize, k: usize) -> Vec<f32> {
+    let mut rows = vec![0.0f32; k * n];
+    for (j, b_row) in b.chunks_exact(k).take(n).enumerate() {
+        for (kk, &v) in b_row.iter().enumerate() {
+            rows[kk * n + j] = v;
+        }
+    }
+    rows
 }
 
 #[target_feature(enable = "avx512f")]
