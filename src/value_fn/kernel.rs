@@ -3,11 +3,13 @@
 //!
 //! The tensor formula ([`super::ValueFn::gradient_from`]) spends most of its time in the
 //! overhead of many small element-wise operations and in scalar `tanh`, `exp` and `log1p`
-//! calls, each done once forward and again in the backward pass. Here one pass over a batch
-//! evaluates σ(u) and tanh(u) from a single exponential, the matrix products go to the `gemm`
-//! crate (those with a side of at most 8 to the loops of `narrow`), the batch is split over the
-//! cores, and the backward pass is derived by hand (below) and reuses what the forward pass
-//! kept.
+//! calls, each done once forward and again in the backward pass. Here σ(u) and tanh(u) come
+//! from a single exponential, the matrix products go to register tiles of our own (`square`
+//! for output rows 16–64 wide, `narrow` for a side of at most 8) or the `gemm` crate, the
+//! element-wise work on a product is done on its tiles while they are in L1 (the
+//! `Epilogue`s: these loops are bound by moving buffers, not by arithmetic), the batch is
+//! split over the cores, and the backward pass is derived by hand (below) and reuses what the
+//! forward pass kept.
 //!
 //! # Forward (rows are samples, weights stored `[in, out]`)
 //!
@@ -398,6 +400,102 @@ impl Epilogue for BackStep<'_> {
     }
 }
 
+/// The reverse pass through T_i ⊙ Z_i from the tile Ȳ (h Z̄_{i−1} K_i, or Ḡ K₀ at i = 0):
+/// Ū_i = Ȳ ⊙ Z_i ⊙ (1 − T_i²) into `u_bar`, Z̄_i = Z̄_{i−1} + Ȳ ⊙ T_i (Ȳ ⊙ T₀ without a
+/// previous Z̄) into `z_bar`; with `sums`, the column sums of Z̄_i and Ū_i are added into them
+/// (w̄ and b̄_L at i = L, where Ū_L is final). `z` may be one row (Z_L = w).
+struct BackTanh<'a> {
+    z_bar_prev: Option<&'a [f32]>,
+    t: &'a [f32],
+    z: &'a [f32],
+    u_bar: &'a mut [f32],
+    z_bar: &'a mut [f32],
+    sums: Option<(&'a mut [f32], &'a mut [f32])>,
+    m: usize,
+}
+
+impl Epilogue for BackTanh<'_> {
+    #[inline(always)]
+    fn finish(&mut self, row0: usize, tile: &[f32]) {
+        let m = self.m;
+        let at = row0 * m..row0 * m + tile.len();
+        let rows = tile.len() / m;
+        let (u_bar, z_bar) = (&mut self.u_bar[at.clone()], &mut self.z_bar[at.clone()]);
+        let z = if self.z.len() == m {
+            self.z
+        } else {
+            &self.z[at.clone()]
+        };
+        let outs = z_bar.chunks_exact_mut(m).zip(u_bar.chunks_exact_mut(m));
+        let ins = tile.chunks_exact(m).zip(self.t[at.clone()].chunks_exact(m));
+        for (r, ((zb_row, u_row), (yb_row, t_row))) in outs.zip(ins).enumerate() {
+            let z_row = if z.len() == m {
+                z
+            } else {
+                &z[r * m..(r + 1) * m]
+            };
+            let cols = zb_row
+                .iter_mut()
+                .zip(u_row.iter_mut())
+                .zip(yb_row.iter().zip(t_row))
+                .zip(z_row);
+            match self.z_bar_prev {
+                Some(prev) => {
+                    let prev_row = &prev[at.start + r * m..][..m];
+                    for ((((zb, ub), (yb, tv)), zv), pv) in cols.zip(prev_row) {
+                        *ub = yb * zv * (1.0 - tv * tv);
+                        *zb = pv + yb * tv;
+                    }
+                }
+                None => {
+                    for (((zb, ub), (yb, tv)), zv) in cols {
+                        *ub = yb * zv * (1.0 - tv * tv);
+                        *zb = yb * tv;
+                    }
+                }
+            }
+        }
+        if let Some((z_sums, u_sums)) = &mut self.sums {
+            add_column_sums(z_sums, &z_bar[..rows * m]);
+            add_column_sums(u_sums, &u_bar[..rows * m]);
+        }
+    }
+}
+
+/// Back to the first layer from the tile Ū₁ K₁ᵀ: Ā₀ = Ā₁ + Ū₁ K₁ᵀ (Ā₁ = 0 when L = 1), then
+/// Ū₀ += Ā₀ ⊙ T₀ in place, and the column sums of the final Ū₀ added into `sums`.
+struct BackInput<'a> {
+    a_bar: Option<&'a [f32]>,
+    t0: &'a [f32],
+    u0: &'a mut [f32],
+    sums: &'a mut [f32],
+    m: usize,
+}
+
+impl Epilogue for BackInput<'_> {
+    #[inline(always)]
+    fn finish(&mut self, row0: usize, tile: &[f32]) {
+        let m = self.m;
+        let at = row0 * m..row0 * m + tile.len();
+        let u0 = &mut self.u0[at.clone()];
+        let t0 = &self.t0[at.clone()];
+        match self.a_bar {
+            Some(a_bar) => {
+                let a_bar = &a_bar[at];
+                for (((ub, p), ab), tv) in u0.iter_mut().zip(tile).zip(a_bar).zip(t0) {
+                    *ub += (ab + p) * tv;
+                }
+            }
+            None => {
+                for ((ub, p), tv) in u0.iter_mut().zip(tile).zip(t0) {
+                    *ub += p * tv;
+                }
+            }
+        }
+        add_column_sums(self.sums, u0);
+    }
+}
+
 /// diag(w) K_Lᵀ as `[m, m]` row-major, so that (T_L ⊙ w) K_Lᵀ = T_L (diag(w) K_Lᵀ): K_L is
 /// `[m, m]` row-major.
 fn scaled_transpose(k: &[f32], w: &[f32], m: usize) -> Vec<f32> {
@@ -470,45 +568,6 @@ fn product_into(out: &mut [f32], x: &[f32], y: &[f32]) {
             for ((o, a), b) in orow.iter_mut().zip(x).zip(yrow) {
                 *o = a * b;
             }
-        }
-    }
-}
-
-/// The rows of `x`, either `[rows, m]` or one row `[m]` repeated.
-fn row_views(x: &[f32], m: usize, rows: usize) -> impl Iterator<Item = &[f32]> {
-    let one = x.len() == m;
-    (0..rows).map(move |r| if one { x } else { &x[r * m..(r + 1) * m] })
-}
-
-/// The reverse pass through one product T ⊙ Z of the gradient layer, row by row over
-/// `[rows, m]` buffers: Ū = Ȳ ⊙ Z ⊙ (1 − T²) into `u_bar`, and Ȳ ⊙ T into `z_bar` (added to it
-/// when `accumulate`). `z` may be one row (Z_L = w), used for every row. Inlined, so that it
-/// is compiled with the target features of the chunk function that calls it.
-#[inline(always)]
-fn tanh_backward(
-    z_bar: &mut [f32],
-    u_bar: &mut [f32],
-    y_bar: &[f32],
-    t: &[f32],
-    z: &[f32],
-    m: usize,
-    accumulate: bool,
-) {
-    let rows = y_bar.len() / m;
-    let rows_iter = z_bar
-        .chunks_exact_mut(m)
-        .zip(u_bar.chunks_exact_mut(m))
-        .zip(y_bar.chunks_exact(m).zip(t.chunks_exact(m)))
-        .zip(row_views(z, m, rows));
-    for (((zb_row, u_row), (yb_row, t_row)), z_row) in rows_iter {
-        let cols = zb_row
-            .iter_mut()
-            .zip(u_row.iter_mut())
-            .zip(yb_row.iter().zip(t_row))
-            .zip(z_row);
-        for (((zb, ub), (yb, tv)), zv) in cols {
-            *ub = yb * zv * (1.0 - tv * tv);
-            *zb = if accumulate { *zb + yb * tv } else { yb * tv };
         }
     }
 }
@@ -765,9 +824,7 @@ fn backward_chunk_body(
     }
     gemm(1.0, mat(&ga, rows, r), tr(&a_t[..d * r], d, r), 0.0, z_bar);
 
-    // G = (T₀ ⊙ Z₀) K₀ᵀ.
-    let mut v_bar = buffers::take(rows * m);
-    gemm(1.0, mat(g_bar, rows, d1), mat(k0, d1, m), 0.0, &mut v_bar);
+    // G = (T₀ ⊙ Z₀) K₀ᵀ; V̄ = Ḡ K₀ goes through the `BackTanh` epilogue as it is formed.
     let mut scratch = buffers::take(rows * m);
     product_into(&mut scratch, z_at(&tape.zs, w, 0), &tape.tanh[0]);
     gemm(
@@ -780,45 +837,75 @@ fn backward_chunk_body(
     let mut u_bar: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
     let mut z_bar_cur = buffers::take(rows * m);
     let mut u0 = buffers::take(rows * m);
-    let z0 = z_at(&tape.zs, w, 0);
-    tanh_backward(&mut z_bar_cur, &mut u0, &v_bar, &tape.tanh[0], z0, m, false);
+    let mut first = BackTanh {
+        z_bar_prev: None,
+        t: &tape.tanh[0],
+        z: z_at(&tape.zs, w, 0),
+        u_bar: &mut u0,
+        z_bar: &mut z_bar_cur,
+        sums: None,
+        m,
+    };
+    product_then(1.0, mat(g_bar, rows, d1), mat(k0, d1, m), &mut first);
     u_bar.push(u0);
 
-    // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L.
-    let mut y_bar = v_bar; // reuse as scratch
+    // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L; at i = L, Z_L = w is one row, so
+    // h Z̄ᵀ(T_L ⊙ w) = h (Z̄ᵀ T_L) diag(w), and w̄ and b̄_L are summed in the epilogue.
+    let mut z_bar_next = buffers::take(rows * m);
+    let (mut w_bar, mut b_bar_last) = (vec![0.0f32; m], vec![0.0f32; m]);
     for i in 1..=l {
         let zi = z_at(&tape.zs, w, i);
         let ti = &tape.tanh[i];
-        product_into(&mut scratch, zi, ti);
-        gemm(
-            h,
-            tr(&z_bar_cur, rows, m),
-            mat(&scratch, rows, m),
-            1.0,
-            &mut theta_bar[lay.k(i)],
-        );
-        gemm(
-            h,
-            mat(&z_bar_cur, rows, m),
-            mat(&theta[lay.k(i)], m, m),
-            0.0,
-            &mut y_bar,
-        );
+        if i == l {
+            let mut p = vec![0.0f32; m * m];
+            gemm(h, tr(&z_bar_cur, rows, m), mat(ti, rows, m), 0.0, &mut p);
+            let k_bar = theta_bar[lay.k(i)].chunks_exact_mut(m);
+            for (k_row, p_row) in k_bar.zip(p.chunks_exact(m)) {
+                for ((kv, pv), wv) in k_row.iter_mut().zip(p_row).zip(w) {
+                    *kv += pv * wv;
+                }
+            }
+        } else {
+            product_into(&mut scratch, zi, ti);
+            gemm(
+                h,
+                tr(&z_bar_cur, rows, m),
+                mat(&scratch, rows, m),
+                1.0,
+                &mut theta_bar[lay.k(i)],
+            );
+        }
         let mut ui = buffers::take(rows * m);
-        tanh_backward(&mut z_bar_cur, &mut ui, &y_bar, ti, zi, m, true);
+        let mut step = BackTanh {
+            z_bar_prev: Some(&z_bar_cur),
+            t: ti,
+            z: zi,
+            u_bar: &mut ui,
+            z_bar: &mut z_bar_next,
+            sums: (i == l).then_some((w_bar.as_mut_slice(), b_bar_last.as_mut_slice())),
+            m,
+        };
+        let k_i = mat(&theta[lay.k(i)], m, m);
+        product_then(h, mat(&z_bar_cur, rows, m), k_i, &mut step);
+        std::mem::swap(&mut z_bar_cur, &mut z_bar_next);
         u_bar.push(ui);
     }
-    add_column_sums(&mut theta_bar[lay.w()], &z_bar_cur);
+    add_into(&mut theta_bar[lay.w()], &w_bar);
+    add_into(&mut theta_bar[lay.bias(l)], &b_bar_last);
 
-    // Back through the ResNet's forward pass.
+    // Back through the ResNet's forward pass; the last step (to the first layer) in the
+    // `BackInput` epilogue, which also sums b̄₀.
     let mut a_bar: Option<Vec<f32>> = None;
+    let mut sums0 = vec![0.0f32; m];
     for i in (1..=l).rev() {
-        if let Some(ab) = &a_bar {
-            for ((ub, av), tv) in u_bar[i].iter_mut().zip(ab).zip(&tape.tanh[i]) {
-                *ub += h * av * tv;
+        if i < l {
+            if let Some(ab) = &a_bar {
+                for ((ub, av), tv) in u_bar[i].iter_mut().zip(ab).zip(&tape.tanh[i]) {
+                    *ub += h * av * tv;
+                }
             }
+            add_column_sums(&mut theta_bar[lay.bias(i)], &u_bar[i]);
         }
-        add_column_sums(&mut theta_bar[lay.bias(i)], &u_bar[i]);
         gemm(
             1.0,
             tr(&tape.act[i - 1], rows, m),
@@ -826,30 +913,34 @@ fn backward_chunk_body(
             1.0,
             &mut theta_bar[lay.k(i)],
         );
-        // Ā_{i−1} = Ā_i + Ū_i K_iᵀ, with Ā_L = 0 written over a buffer instead of added to.
-        let (mut prev, beta) = match a_bar.take() {
-            Some(ab) => (ab, 1.0),
-            None => (buffers::take(rows * m), 0.0),
-        };
-        gemm(
-            1.0,
-            mat(&u_bar[i], rows, m),
-            tr(&theta[lay.k(i)], m, m),
-            beta,
-            &mut prev,
-        );
-        a_bar = Some(prev);
-    }
-    if let Some(ab) = &a_bar {
-        for ((ub, av), tv) in u_bar[0].iter_mut().zip(ab).zip(&tape.tanh[0]) {
-            *ub += av * tv;
+        let k_i_t = tr(&theta[lay.k(i)], m, m);
+        if i > 1 {
+            // Ā_{i−1} = Ā_i + Ū_i K_iᵀ, with Ā_L = 0 written over a buffer instead of added to.
+            let (mut prev, beta) = match a_bar.take() {
+                Some(ab) => (ab, 1.0),
+                None => (buffers::take(rows * m), 0.0),
+            };
+            gemm(1.0, mat(&u_bar[i], rows, m), k_i_t, beta, &mut prev);
+            a_bar = Some(prev);
+        } else {
+            let (u_first, u_rest) = u_bar.split_at_mut(1);
+            let mut step = BackInput {
+                a_bar: a_bar.as_deref(),
+                t0: &tape.tanh[0],
+                u0: &mut u_first[0],
+                sums: &mut sums0,
+                m,
+            };
+            product_then(1.0, mat(&u_rest[0], rows, m), k_i_t, &mut step);
         }
     }
-    add_column_sums(&mut theta_bar[lay.bias(0)], &u_bar[0]);
+    add_into(&mut theta_bar[lay.bias(0)], &sums0);
     {
         let (k0_bar_x, k0_bar_t) = theta_bar[lay.k(0)].split_at_mut(d * m);
         gemm(1.0, tr(z, rows, d), mat(&u_bar[0], rows, m), 1.0, k0_bar_x);
-        add_scaled_column_sums(k0_bar_t, &u_bar[0], t);
+        for (acc, v) in k0_bar_t.iter_mut().zip(&sums0) {
+            *acc += t * v;
+        }
     }
     gemm(
         1.0,
@@ -860,7 +951,7 @@ fn backward_chunk_body(
     );
     for v in u_bar
         .into_iter()
-        .chain([ga, y_bar, scratch, z_bar_cur])
+        .chain([ga, scratch, z_bar_cur, z_bar_next])
         .chain(a_bar)
     {
         buffers::give(v);
