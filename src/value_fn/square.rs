@@ -265,6 +265,9 @@ fn transposed_tiles<const NV: usize, const R: usize>(
     }
 }
 
+/// Rows ahead of the one being summed that [`transposed_tile`] asks the cache for.
+const AHEAD: usize = 16;
+
 /// Rows i0 … i0 + R − 1 of Aᵀ B into the first R rows of `c`.
 #[inline(always)]
 fn transposed_tile<const NV: usize, const R: usize>(
@@ -279,11 +282,21 @@ fn transposed_tile<const NV: usize, const R: usize>(
     let n = 16 * NV;
     let rows = a.len() / p;
     assert!(i0 + R <= p && b.len() >= rows * n && c.len() >= R * n);
-    // SAFETY (all loads and stores): s < rows, i0 + r < p and j < NV keep a at < rows·p, b at
-    // < rows·n and c at < R·n, asserted above; the callers compile this with AVX-512F.
+    // SAFETY (all loads, prefetches and stores): s < rows (s + AHEAD < rows for the
+    // prefetches), i0 + r < p and j < NV keep a at < rows·p, b at < rows·n and c at < R·n,
+    // asserted above; the callers compile this with AVX-512F.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); NV]; R];
         for s in 0..rows {
+            // A and B are read once per tile, row after row; in the backward pass one of them
+            // is often the tape (A_{i-1}, T_L), far out of cache: ask for rows ahead.
+            if s + AHEAD < rows {
+                _mm_prefetch::<_MM_HINT_T0>(a.as_ptr().add((s + AHEAD) * p + i0) as *const i8);
+                for j in 0..NV {
+                    let ahead = b.as_ptr().add((s + AHEAD) * n + 16 * j);
+                    _mm_prefetch::<_MM_HINT_T0>(ahead as *const i8);
+                }
+            }
             let mut bv = [_mm512_setzero_ps(); NV];
             for (j, v) in bv.iter_mut().enumerate() {
                 *v = _mm512_loadu_ps(b.as_ptr().add(s * n + 16 * j));
