@@ -283,7 +283,10 @@ pub(super) trait Epilogue {
 }
 
 /// α op(a) op(b), `[rows, n]`, given to `epilogue`: tile by tile where `square` runs it, else
-/// whole from a buffer.
+/// whole from a buffer. Inlined, so that the epilogue is compiled with the target features of
+/// the chunk function that calls it (else its loops would run unvectorised and
+/// `f32::mul_add` would be a library call).
+#[inline(always)]
 fn product_then<E: Epilogue>(alpha: f32, a: Op, b: Op, epilogue: &mut E) {
     let (rows, k) = a.shape();
     let (k2, n) = b.shape();
@@ -496,13 +499,13 @@ impl Epilogue for BackInput<'_> {
     }
 }
 
-/// diag(w) K_Lᵀ as `[m, m]` row-major, so that (T_L ⊙ w) K_Lᵀ = T_L (diag(w) K_Lᵀ): K_L is
-/// `[m, m]` row-major.
-fn scaled_transpose(k: &[f32], w: &[f32], m: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; m * m];
-    for (j, krow) in k.chunks_exact(m).take(m).enumerate() {
-        for (kk, (&kv, &wv)) in krow.iter().zip(w).enumerate() {
-            out[kk * m + j] = wv * kv;
+/// K_L with its columns scaled by w, `[m, m]` row-major like K_L: as the transposed operand it
+/// is diag(w) K_Lᵀ, so that (T_L ⊙ w) K_Lᵀ = T_L (diag(w) K_Lᵀ).
+fn columns_scaled(k: &[f32], w: &[f32], m: usize) -> Vec<f32> {
+    let mut out = buffers::take(m * m);
+    for (orow, krow) in out.chunks_exact_mut(m).zip(k.chunks_exact(m)) {
+        for ((o, kv), wv) in orow.iter_mut().zip(krow).zip(w) {
+            *o = kv * wv;
         }
     }
     out
@@ -755,8 +758,9 @@ fn forward_chunk_body<M: MulAdd>(
         };
         let ti = &rest[i - 1];
         if i == l {
-            let kw = scaled_transpose(&theta[lay.k(i)], w, m);
-            product_then(h, mat(ti, rows, m), mat(&kw, m, m), &mut step);
+            let kw = columns_scaled(&theta[lay.k(i)], w, m);
+            product_then(h, mat(ti, rows, m), tr(&kw, m, m), &mut step);
+            buffers::give(kw);
         } else {
             product_into(&mut y, &zs[i], ti);
             product_then(h, mat(&y, rows, m), tr(&theta[lay.k(i)], m, m), &mut step);
@@ -857,7 +861,7 @@ fn backward_chunk_body(
         let zi = z_at(&tape.zs, w, i);
         let ti = &tape.tanh[i];
         if i == l {
-            let mut p = vec![0.0f32; m * m];
+            let mut p = buffers::take(m * m);
             gemm(h, tr(&z_bar_cur, rows, m), mat(ti, rows, m), 0.0, &mut p);
             let k_bar = theta_bar[lay.k(i)].chunks_exact_mut(m);
             for (k_row, p_row) in k_bar.zip(p.chunks_exact(m)) {
@@ -865,6 +869,7 @@ fn backward_chunk_body(
                     *kv += pv * wv;
                 }
             }
+            buffers::give(p);
         } else {
             product_into(&mut scratch, zi, ti);
             gemm(
