@@ -11,13 +11,18 @@
 //! - [`rows_times`]: C = α A op(B) + β C with A `[rows, k]`, op(B) `[k, n]`: for each k, n/16
 //!   loads of B's row and one broadcast multiply-add per row of the tile (B stored
 //!   transposed is copied to `[k, n]` first, a few KiB);
+//! - [`rows_times_then`]: α A op(B) the same way, each finished tile handed to the kernel's
+//!   `Epilogue` (σ and tanh of a layer, a step of the reverse pass) while it is in L1, instead
+//!   of stored;
 //! - [`transposed_times`]: C = α Aᵀ B + β C with A `[rows, p]`, B `[rows, n]`, the inner
-//!   dimension the long one: a tile of C's rows accumulates the rows' outer products.
+//!   dimension the long one: a tile of C's rows accumulates the rows' outer products, asking
+//!   for A's and B's rows ahead (one of them is often the tape, far out of cache).
 //!
 //! They need AVX-512F (checked at run time, [`usable`]); elsewhere the kernel keeps `gemm`.
 //! The kernel's tests compare every shape routed here with a triple loop in f64.
 
 use std::arch::x86_64::*;
+use std::borrow::Cow;
 
 use super::kernel::Epilogue;
 
@@ -61,20 +66,14 @@ pub fn rows_times(
 ) {
     assert!(usable() && fits(n) && k > 0 && b.len() >= k * n);
     assert!(c.len().is_multiple_of(n) && a.len() >= c.len() / n * k);
-    let copied: Vec<f32>;
-    let b_rows: &[f32] = if b_transposed {
-        copied = transpose(b, n, k);
-        &copied
-    } else {
-        &b[..k * n]
-    };
+    let b_rows = as_rows(b, k, n, b_transposed);
     // SAFETY: `usable` checked AVX-512F; the asserts bound every index.
     unsafe {
         by_width!(
             n,
             rows_tiles,
             [12, 12, 6, 5],
-            (alpha, a, k, b_rows, beta, c)
+            (alpha, a, k, &b_rows, beta, c)
         )
     }
 }
@@ -93,20 +92,14 @@ pub fn rows_times_then<E: Epilogue>(
     epilogue: &mut E,
 ) {
     assert!(usable() && fits(n) && k > 0 && b.len() >= k * n && a.len() >= rows * k);
-    let copied: Vec<f32>;
-    let b_rows: &[f32] = if b_transposed {
-        copied = transpose(b, n, k);
-        &copied
-    } else {
-        &b[..k * n]
-    };
+    let b_rows = as_rows(b, k, n, b_transposed);
     // SAFETY: `usable` checked AVX-512F; the asserts bound every index.
     unsafe {
         by_width!(
             n,
             rows_tiles_then,
             [12, 12, 6, 5],
-            (alpha, a, k, b_rows, rows, epilogue)
+            (alpha, a, k, &b_rows, rows, epilogue)
         )
     }
 }
@@ -137,15 +130,18 @@ fn rows_tiles_then<const NV: usize, const R: usize>(
     }
 }
 
-/// B `[n, k]` → Bᵀ `[k, n]`.
-fn transpose(b: &[f32], n: usize, k: usize) -> Vec<f32> {
+/// op(B) `[k, n]` row-major: B itself, or B `[n, k]` transposed into a copy.
+fn as_rows(b: &[f32], k: usize, n: usize, b_transposed: bool) -> Cow<'_, [f32]> {
+    if !b_transposed {
+        return Cow::Borrowed(&b[..k * n]);
+    }
     let mut rows = vec![0.0f32; k * n];
     for (j, b_row) in b.chunks_exact(k).take(n).enumerate() {
         for (kk, &v) in b_row.iter().enumerate() {
             rows[kk * n + j] = v;
         }
     }
-    rows
+    Cow::Owned(rows)
 }
 
 #[target_feature(enable = "avx512f")]
