@@ -141,9 +141,10 @@ pub fn rollout(
 
     // At the final time ∇Φ goes through the same path as at the stages (the host kernel on the
     // CPU devices: its reverse pass is one operation instead of autodiff through the tensor
-    // formula's ResNet), Φ through the formula; without the kernel both share one forward pass.
+    // formula's ResNet), Φ through the formula with σ as one host operation; without the kernel
+    // both share one forward pass.
     let (phi, grad) = if grad_phi.is_fused() {
-        let phi = value_fn.value(space_time(z.clone(), opts.t1));
+        let phi = value_fn.value_fused(space_time(z.clone(), opts.t1));
         (phi, grad_phi.eval(z.clone(), opts.t1))
     } else {
         value_fn.value_and_gradient(space_time(z.clone(), opts.t1))

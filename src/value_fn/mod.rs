@@ -88,14 +88,24 @@ impl ValueFn {
     /// # Shapes
     /// - `s`: `[n, d+1]`
     pub fn forward_pass(&self, s: Tensor<2>) -> ForwardPass {
+        self.forward_pass_with(s, sigma)
+    }
+
+    /// [`ValueFn::forward_pass`] with σ computed by `activation` (the formula [`sigma`], or
+    /// [`activation::sigma_fused`]).
+    fn forward_pass_with(
+        &self,
+        s: Tensor<2>,
+        activation: fn(Tensor<2>) -> Tensor<2>,
+    ) -> ForwardPass {
         let h = self.step();
         let u0 = s.clone().matmul(self.k[0].val()) + self.k_bias[0].val(); // [n, m]
-        let mut a = sigma(u0.clone());
+        let mut a = activation(u0.clone());
         let mut pre = Vec::with_capacity(self.n_th);
         pre.push(u0);
         for i in 1..self.n_th {
             let u = a.clone().matmul(self.k[i].val()) + self.k_bias[i].val();
-            a = a + sigma(u.clone()).mul_scalar(h);
+            a = a + activation(u.clone()).mul_scalar(h);
             pre.push(u);
         }
         let quad = s.matmul(self.a.val()); // [n, r]
@@ -136,6 +146,14 @@ impl ValueFn {
     /// Φ(s), `[n, d+1]` → `[n, 1]`.
     pub fn value(&self, s: Tensor<2>) -> Tensor<2> {
         let pass = self.forward_pass(s.clone());
+        self.value_from(&pass, s)
+    }
+
+    /// Φ(s) as [`ValueFn::value`], with σ as one host operation on the CPU devices
+    /// ([`activation::sigma_fused`]): the same numbers to float rounding, a fraction of the
+    /// operations. For Φ alone, where ∇Φ comes from elsewhere (the final time of a rollout).
+    pub fn value_fused(&self, s: Tensor<2>) -> Tensor<2> {
+        let pass = self.forward_pass_with(s.clone(), activation::sigma_fused);
         self.value_from(&pass, s)
     }
 

@@ -183,6 +183,40 @@ fn sigma_is_finite_and_exact_up_to_100() {
     }
 }
 
+/// The host operation σ against the formula: values to a few ulp, and its gradient (tanh,
+/// from the operation's own reverse pass) against burn's autodiff of the formula.
+#[test]
+fn fused_sigma_matches_the_formula_in_values_and_gradients() {
+    let device = device().autodiff();
+    let mut xs: Vec<f32> = (0..590).map(|i| -30.0 + 0.1 * i as f32 + 0.0137).collect();
+    xs.extend([
+        0.0, 1e-6, -1e-6, 0.624, 0.625, 0.626, 44.0, -45.0, 89.0, -100.0,
+    ]);
+    let weights: Vec<f32> = (0..600).map(|i| 1.0 + (i % 7) as f32).collect();
+    let x1 = matrix(xs.clone(), 20, 30, &device).require_grad();
+    let x2 = matrix(xs.clone(), 20, 30, &device).require_grad();
+    let w = matrix(weights, 20, 30, &device);
+    let (a, b) = (activation::sigma_fused(x1.clone()), sigma(x2.clone()));
+    let (va, vb) = (values(a.clone()), values(b.clone()));
+    for ((&x, &got), &want) in xs.iter().zip(&va).zip(&vb) {
+        let rel = (got - want).abs() / want;
+        assert!(
+            rel <= 4.0 * f32::EPSILON,
+            "σ({x}): {got} against the formula's {want}"
+        );
+    }
+    let ga = (a * w.clone()).sum().backward();
+    let gb = (b * w).sum().backward();
+    let ga = values(Tensor::from_inner(x1.grad(&ga).expect("grad")));
+    let gb = values(Tensor::from_inner(x2.grad(&gb).expect("grad")));
+    for ((&x, &got), &want) in xs.iter().zip(&ga).zip(&gb) {
+        assert!(
+            (got - want).abs() <= 4.0 * f32::EPSILON * want.abs().max(1.0),
+            "dσ/dx at {x}: {got} against autodiff's {want}"
+        );
+    }
+}
+
 #[test]
 fn sigma_special_values() {
     let device = device();
