@@ -44,9 +44,9 @@ use std::sync::Arc;
 
 use std::sync::Mutex;
 
-use super::{buffers, pool};
 #[cfg(target_arch = "x86_64")]
-use super::{narrow, square};
+use super::{amx, narrow, square};
+use super::{buffers, pool};
 use crate::fast_math::{MulAdd, by_target_features, tanh_sigma_with, tanh_with};
 pub use crate::fast_math::{tanh, tanh_sigma};
 
@@ -129,13 +129,15 @@ impl Layout {
 // Matrix products
 // ---------------------------------------------------------------------------------------------
 
-/// A row-major `[rows, cols]` matrix used as itself or transposed.
+/// A row-major `[rows, cols]` matrix used as itself or transposed; `weights` when it is made
+/// of one θ's values alone (see [`Op::weights`]).
 #[derive(Clone, Copy)]
 struct Op<'a> {
     data: &'a [f32],
     rows: usize,
     cols: usize,
     transposed: bool,
+    weights: Option<(&'a Arc<[f32]>, usize)>,
 }
 
 fn mat(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
@@ -144,6 +146,7 @@ fn mat(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
         rows,
         cols,
         transposed: false,
+        weights: None,
     }
 }
 
@@ -153,6 +156,25 @@ fn tr(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
         rows,
         cols,
         transposed: true,
+        weights: None,
+    }
+}
+
+impl<'a> Op<'a> {
+    /// The same operand, marked as weights of `theta`: values of θ, or (outside θ's memory)
+    /// the one operand made from θ alone (diag(w) K_Lᵀ). The tile unit keeps its packing for
+    /// the other stages with the same θ, told apart by where in θ the values are.
+    fn weights(self, theta: &'a Arc<[f32]>) -> Op<'a> {
+        let offset = (self.data.as_ptr() as usize).wrapping_sub(theta.as_ptr() as usize) / 4;
+        let id = if offset < theta.len() {
+            offset
+        } else {
+            usize::MAX
+        };
+        Op {
+            weights: Some((theta, id)),
+            ..self
+        }
     }
 }
 
@@ -202,6 +224,12 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
             return square::transposed_times(alpha, a_data, m, b_data, n, beta, c);
         }
         return square::rows_times(alpha, a_data, k, b_data, n, b.transposed, beta, c);
+    }
+    #[cfg(target_arch = "x86_64")]
+    if amx::worth(m, k, n) && amx::usable() {
+        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
+        let (b_op, shape) = ((b_data, b.transposed, b.weights), (m, k, n));
+        return amx::times(alpha, a_data, a.transposed, b_op, shape, beta, c);
     }
     #[cfg(target_arch = "x86_64")]
     if narrow::usable() {
@@ -676,14 +704,20 @@ impl Tape {
 
 by_target_features! {
     /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`.
-    fn forward_chunk(lay: &Layout, theta: &[f32], z: &[f32], t: f32, out: &mut [f32]) -> ChunkParts
+    fn forward_chunk(
+        lay: &Layout,
+        theta: &Arc<[f32]>,
+        z: &[f32],
+        t: f32,
+        out: &mut [f32],
+    ) -> ChunkParts
         = forward_chunk_body::<MulAdd>
 }
 
 #[inline(always)]
 fn forward_chunk_body<M: MulAdd>(
     lay: &Layout,
-    theta: &[f32],
+    theta: &Arc<[f32]>,
     z: &[f32],
     t: f32,
     out: &mut [f32],
@@ -707,9 +741,12 @@ fn forward_chunk_body<M: MulAdd>(
     for i in 0..=l {
         let bias: &[f32] = if i == 0 { &bias0 } else { &theta[lay.bias(i)] };
         let input = if i == 0 {
-            (mat(z, rows, d), mat(&k0[..d * m], d, m))
+            (mat(z, rows, d), mat(&k0[..d * m], d, m).weights(theta))
         } else {
-            (mat(&act[i - 1], rows, m), mat(&theta[lay.k(i)], m, m))
+            (
+                mat(&act[i - 1], rows, m),
+                mat(&theta[lay.k(i)], m, m).weights(theta),
+            )
         };
         let mut th = buffers::take(rows * m);
         if i < l {
@@ -759,11 +796,12 @@ fn forward_chunk_body<M: MulAdd>(
         let ti = &rest[i - 1];
         if i == l {
             let kw = columns_scaled(&theta[lay.k(i)], w, m);
-            product_then(h, mat(ti, rows, m), tr(&kw, m, m), &mut step);
+            product_then(h, mat(ti, rows, m), tr(&kw, m, m).weights(theta), &mut step);
             buffers::give(kw);
         } else {
             product_into(&mut y, &zs[i], ti);
-            product_then(h, mat(&y, rows, m), tr(&theta[lay.k(i)], m, m), &mut step);
+            let k_i = tr(&theta[lay.k(i)], m, m).weights(theta);
+            product_then(h, mat(&y, rows, m), k_i, &mut step);
         }
         zs[i - 1] = next;
     }
@@ -773,7 +811,13 @@ fn forward_chunk_body<M: MulAdd>(
     gemm(1.0, mat(z, rows, d), mat(&a_t[..d * r], d, r), 0.0, &mut sa);
     let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
     add_into(&mut sa, &a_time);
-    gemm(1.0, mat(&v0, rows, m), tr(k0, d1, m), 0.0, out);
+    gemm(
+        1.0,
+        mat(&v0, rows, m),
+        tr(k0, d1, m).weights(theta),
+        0.0,
+        out,
+    );
     gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), 1.0, out);
     add_into(out, &theta[lay.b()]);
     buffers::give(v0);
@@ -791,7 +835,7 @@ by_target_features! {
     /// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
     fn backward_chunk(
         lay: &Layout,
-        theta: &[f32],
+        theta: &Arc<[f32]>,
         tape: &ChunkTape,
         g_bar: &[f32],
         z_bar: &mut [f32],
@@ -802,7 +846,7 @@ by_target_features! {
 #[inline(always)]
 fn backward_chunk_body(
     lay: &Layout,
-    theta: &[f32],
+    theta: &Arc<[f32]>,
     tape: &ChunkTape,
     g_bar: &[f32],
     z_bar: &mut [f32],
@@ -850,7 +894,12 @@ fn backward_chunk_body(
         sums: None,
         m,
     };
-    product_then(1.0, mat(g_bar, rows, d1), mat(k0, d1, m), &mut first);
+    product_then(
+        1.0,
+        mat(g_bar, rows, d1),
+        mat(k0, d1, m).weights(theta),
+        &mut first,
+    );
     u_bar.push(u0);
 
     // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L; at i = L, Z_L = w is one row, so
@@ -890,7 +939,7 @@ fn backward_chunk_body(
             sums: (i == l).then_some((w_bar.as_mut_slice(), b_bar_last.as_mut_slice())),
             m,
         };
-        let k_i = mat(&theta[lay.k(i)], m, m);
+        let k_i = mat(&theta[lay.k(i)], m, m).weights(theta);
         product_then(h, mat(&z_bar_cur, rows, m), k_i, &mut step);
         std::mem::swap(&mut z_bar_cur, &mut z_bar_next);
         u_bar.push(ui);
@@ -918,7 +967,7 @@ fn backward_chunk_body(
             1.0,
             &mut theta_bar[lay.k(i)],
         );
-        let k_i_t = tr(&theta[lay.k(i)], m, m);
+        let k_i_t = tr(&theta[lay.k(i)], m, m).weights(theta);
         if i > 1 {
             // Ā_{i−1} = Ā_i + Ū_i K_iᵀ, with Ā_L = 0 written over a buffer instead of added to.
             let (mut prev, beta) = match a_bar.take() {
@@ -950,7 +999,7 @@ fn backward_chunk_body(
     gemm(
         1.0,
         mat(&u_bar[0], rows, m),
-        tr(&k0[..d * m], d, m),
+        tr(&k0[..d * m], d, m).weights(theta),
         1.0,
         z_bar,
     );

@@ -244,6 +244,14 @@ fn products_match_a_triple_loop_on_every_route() {
         (19, 37, 16, true, false),
         (13, 40, 48, true, false),
         (7, 33, 64, true, false),
+        // Every side at least 64 (value_fn/amx.rs where the CPU has the tile unit): block and
+        // k-step remainders, each operand as itself and transposed.
+        (64, 64, 64, false, false),
+        (151, 97, 83, false, true),
+        (70, 151, 512, false, false),
+        (83, 130, 151, true, false),
+        (96, 65, 70, true, true),
+        (64, 300, 64, true, false),
     ];
     for (case, &(m, k, n, ta, tb)) in shapes.iter().enumerate() {
         let a = random(m * k, 100 + case as u64, 1.0);
@@ -252,7 +260,7 @@ fn products_match_a_triple_loop_on_every_route() {
         let bt = |kk: usize, j: usize| if tb { b[j * k + kk] } else { b[kk * n + j] };
         let opa = if ta { tr(&a, k, m) } else { mat(&a, m, k) };
         let opb = if tb { tr(&b, n, k) } else { mat(&b, k, n) };
-        for (alpha, beta) in [(1.0f32, 0.0f32), (0.5, 1.0), (-2.0, 0.25)] {
+        for (alpha, beta) in [(1.0f32, 0.0f32), (1.0, 1.0), (0.5, 1.0), (-2.0, 0.25)] {
             let c0 = random(m * n, 300 + case as u64, 1.0);
             let mut c = if beta == 0.0 {
                 vec![f32::NAN; m * n]
@@ -278,5 +286,71 @@ fn products_match_a_triple_loop_on_every_route() {
                 }
             }
         }
+    }
+}
+
+/// An operand marked as weights of a θ gives the product of that θ's values: when the same
+/// θ comes back (its packing kept by the tile unit, value_fn/amx.rs; elsewhere the mark changes
+/// nothing), when a new θ takes the place of a dropped one, and past the store of kept
+/// packings.
+#[test]
+fn weight_operands_give_the_product_of_their_theta() {
+    let (m, k, n) = (96, 130, 70);
+    let a = random(m * k, 1, 1.0);
+    let product = |theta: &Arc<[f32]>, weights: bool| {
+        let mut c = vec![f32::NAN; m * n];
+        let b = tr(&theta[k..k + k * n], n, k);
+        let b = if weights { b.weights(theta) } else { b };
+        gemm(1.0, mat(&a, m, k), b, 0.0, &mut c);
+        c
+    };
+    let mut thetas: Vec<Arc<[f32]>> = (0..12)
+        .map(|i| random(k * n + 2 * k, 10 + i, 1.0).into())
+        .collect();
+    for round in 0..3u64 {
+        for (i, theta) in thetas.iter_mut().enumerate() {
+            if round == 1 && i % 3 == 0 {
+                // A new θ, likely where the dropped one was.
+                let values = random(k * n + 2 * k, 100 * round + i as u64, 1.0);
+                *theta = Arc::from(values);
+            }
+            let fresh = product(theta, false);
+            assert_eq!(product(theta, true), fresh, "round {round}, θ {i}");
+            assert_eq!(product(theta, true), fresh, "round {round}, θ {i} again");
+        }
+    }
+}
+
+/// Products large enough for the tile unit (value_fn/amx.rs, where the CPU has one; else
+/// `gemm`) are as accurate as f32 arithmetic: their largest error against f64 is at most
+/// twice that of a dot product summed in f32 one term at a time (a product that left out one of
+/// the six part products, or rounded the parts, would be far off).
+#[test]
+fn large_products_are_as_accurate_as_f32_sums() {
+    for (case, &(m, k, n, ta)) in [(64, 512, 96, false), (96, 300, 64, true)]
+        .iter()
+        .enumerate()
+    {
+        let a = random(m * k, 500 + case as u64, 1.0);
+        let b = random(k * n, 600 + case as u64, 1.0);
+        let at = |i: usize, kk: usize| if ta { a[kk * m + i] } else { a[i * k + kk] };
+        let opa = if ta { tr(&a, k, m) } else { mat(&a, m, k) };
+        let mut c = vec![0.0f32; m * n];
+        gemm(1.0, opa, mat(&b, k, n), 0.0, &mut c);
+        let (mut err, mut err_f32) = (0.0f64, 0.0f64);
+        for i in 0..m {
+            for j in 0..n {
+                let exact: f64 = (0..k)
+                    .map(|kk| at(i, kk) as f64 * b[kk * n + j] as f64)
+                    .sum();
+                let f32_sum = (0..k).fold(0.0f32, |s, kk| s + at(i, kk) * b[kk * n + j]);
+                err = err.max((c[i * n + j] as f64 - exact).abs());
+                err_f32 = err_f32.max((f32_sum as f64 - exact).abs());
+            }
+        }
+        assert!(
+            err <= 2.0 * err_f32,
+            "{m}×{k}×{n}: largest error {err:e}, an f32 sum's {err_f32:e}"
+        );
     }
 }

@@ -10,6 +10,8 @@
 //! respect to θ.
 
 mod activation;
+#[cfg(target_arch = "x86_64")]
+mod amx;
 mod buffers;
 mod fused;
 mod init;

@@ -1,0 +1,712 @@
+//! Large matrix products on the AMX tile unit (Intel Xeon 4th generation and later), to f32
+//! accuracy: the swarm's m = 512 products.
+//!
+//! The unit multiplies bfloat16 values (8 significant bits) into f32 sums, 16 times the
+//! AVX-512 multiply-add rate of a core. Each f32 is split exactly into three bfloat16 parts,
+//! x = x₁ + x₂ + x₃, each rounded to nearest from what the ones before left (|x₂| ≤ 2⁻⁸|x|,
+//! |x₃| ≤ 2⁻¹⁶|x|), and a product a·b is taken as the six products of parts
+//!
+//! ```text
+//!     a₁b₁ + a₁b₂ + a₂b₂ + a₂b₁ + a₃b₁ + a₁b₃
+//! ```
+//!
+//! each exact in the unit and summed in f32. The three left out (a₂b₃, a₃b₂, a₃b₃) add to at
+//! most about 2⁻²³|a||b|, below the rounding of the f32 sums themselves, so a product here
+//! agrees with an f32 `gemm` as closely as two f32 `gemm`s with different summation orders do
+//! (the kernel's tests hold it to a triple loop in f64 with the same tolerance as the others).
+//!
+//! Layout: the unit's registers ("tiles") hold 16 rows of 64 bytes. Here every tile is 16 × 32
+//! bfloat16 (an operand) or 16 × 16 f32 (a sum); a block of 32 × 32 of C is four sums, and per
+//! 32 values of the inner dimension each of its six part products is four tile products. A is
+//! packed per block of 32 rows, B once per call, into tiles of 1 KiB that lie one after the
+//! other (the three parts of a tile side by side), so every load is of 16 consecutive lines;
+//! B's tiles are in the unit's pairwise layout (row q holds the inner indices 2q and 2q + 1 of
+//! each column, interleaved).
+//!
+//! Linux x86-64 only: the process asks the kernel for the tile state once ([`usable`]);
+//! `NEURAL_OC_AMX=0` keeps these products on `gemm` (for comparisons).
+
+use std::arch::asm;
+use std::arch::x86_64::*;
+use std::cell::RefCell;
+use std::sync::{Arc, OnceLock};
+
+/// Rows of a tile, and bfloat16 values in one of its rows (64 bytes).
+const TILE_ROWS: usize = 16;
+const TILE_K: usize = 32;
+/// C is done in blocks of `BLOCK` × `BLOCK` (2 × 2 tiles of sums), the inner dimension in steps
+/// of `TILE_K`.
+const BLOCK: usize = 32;
+/// The parts an f32 is split into.
+const PARTS: usize = 3;
+/// Bytes from one part of a tile to the next, and from a k-step's three parts to the next's.
+const TILE_BYTES: usize = TILE_ROWS * 64;
+const STEP_BYTES: usize = PARTS * TILE_BYTES;
+
+/// One row of a tile: 32 bfloat16 values, on a cache line of its own.
+#[derive(Clone, Copy)]
+#[repr(C, align(64))]
+struct Line([u16; TILE_K]);
+
+const ZERO: Line = Line([0; TILE_K]);
+
+/// The tile configuration: palette 1, all eight tiles 16 rows of 64 bytes.
+#[repr(C, align(64))]
+struct Config([u8; 64]);
+
+static CONFIG: Config = {
+    let mut c = [0u8; 64];
+    c[0] = 1;
+    let mut t = 0;
+    while t < 8 {
+        c[16 + 2 * t] = 64;
+        c[48 + t] = TILE_ROWS as u8;
+        t += 1;
+    }
+    Config(c)
+};
+
+/// Whether products go to the tile unit: the CPU has AMX-TILE and AMX-BF16 (and AVX-512 with
+/// its bfloat16 conversions, for the packing), Linux granted the
+/// process the tile state, and `NEURAL_OC_AMX` is not `0`. Asked once per process.
+pub fn usable() -> bool {
+    static USABLE: OnceLock<bool> = OnceLock::new();
+    *USABLE.get_or_init(|| {
+        let off = std::env::var("NEURAL_OC_AMX").is_ok_and(|v| v.trim() == "0");
+        let vectors =
+            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bf16");
+        !off && vectors && cpu_has_amx() && permission()
+    })
+}
+
+/// Whether a product m × k × n is large enough here: every side at least 64, so that the
+/// packing (linear in the operands) is small beside the product (cubic).
+pub fn worth(m: usize, k: usize, n: usize) -> bool {
+    m >= 64 && k >= 64 && n >= 64
+}
+
+fn cpu_has_amx() -> bool {
+    // CPUID leaf 7, sub-leaf 0: EDX bit 22 AMX-BF16, bit 24 AMX-TILE (zeros on CPUs without
+    // the leaf, which reads as "no AMX").
+    let leaf = __cpuid_count(7, 0);
+    (leaf.edx >> 22) & 1 == 1 && (leaf.edx >> 24) & 1 == 1
+}
+
+#[cfg(target_os = "linux")]
+fn permission() -> bool {
+    const ARCH_REQ_XCOMP_PERM: libc::c_long = 0x1023;
+    const XFEATURE_XTILEDATA: libc::c_long = 18;
+    // SAFETY: arch_prctl with ARCH_REQ_XCOMP_PERM only changes which state components the
+    // process may use; it fails (non-zero) where the kernel does not manage the tile state.
+    unsafe {
+        libc::syscall(
+            libc::SYS_arch_prctl,
+            ARCH_REQ_XCOMP_PERM,
+            XFEATURE_XTILEDATA,
+        ) == 0
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn permission() -> bool {
+    false
+}
+
+#[cfg(test)]
+/// The bfloat16 nearest x (ties to even), as its bits and as an f32; NaN stays NaN.
+#[inline(always)]
+fn nearest(x: f32) -> (u16, f32) {
+    let bits = x.to_bits();
+    let rounded = bits.wrapping_add(0x7FFF + ((bits >> 16) & 1)) & 0xFFFF_0000;
+    let rounded = if x.is_nan() { 0x7FC0_0000 } else { rounded };
+    ((rounded >> 16) as u16, f32::from_bits(rounded))
+}
+
+#[cfg(test)]
+/// x = x₁ + x₂ + x₃ exactly, each part a bfloat16.
+#[inline(always)]
+fn split(x: f32) -> [u16; PARTS] {
+    let (p1, f1) = nearest(x);
+    let r1 = x - f1;
+    let (p2, f2) = nearest(r1);
+    let (p3, _) = nearest(r1 - f2);
+    [p1, p2, p3]
+}
+
+thread_local! {
+    /// The packed operands, kept between calls.
+    static PACKS: RefCell<Packs> = const {
+        RefCell::new(Packs { a: Vec::new(), b: Vec::new(), kept: Vec::new(), clock: 0 })
+    };
+}
+
+/// A thread's packing buffers: A's block of rows, a B packed for one call, and the weights
+/// kept for reuse.
+struct Packs {
+    a: Vec<Line>,
+    b: Vec<Line>,
+    kept: Vec<Kept>,
+    clock: u64,
+}
+
+/// How many packed B's a thread keeps (the swarm's stages use eight of Φ's weights as B).
+const KEPT: usize = 8;
+
+/// Which of Φ's weights a B is: its θ (the host copy of an iteration's parameters, shared by
+/// all RK4 stages) and a number that tells the operands taken from that θ apart.
+pub type WeightKey<'a> = (&'a Arc<[f32]>, usize);
+
+/// A packed op(B) kept for reuse, with the θ it comes from: holding θ keeps its address from
+/// being reused for other values while the packing is kept.
+struct Kept {
+    theta: Arc<[f32]>,
+    id: usize,
+    shape: (usize, usize, bool),
+    packed: Vec<Line>,
+    used: u64,
+}
+
+/// op(B) packed, from the kept ones when the same weights of the same θ were packed before,
+/// else packed into the least recently used place.
+fn kept<'k>(
+    kept: &'k mut Vec<Kept>,
+    clock: &mut u64,
+    (theta, id): WeightKey,
+    b: &Operand,
+    steps: usize,
+) -> &'k [Line] {
+    *clock += 1;
+    let shape = (b.rows, b.cols, b.transposed);
+    let same = |e: &Kept| Arc::ptr_eq(&e.theta, theta) && e.id == id && e.shape == shape;
+    let at = match kept.iter().position(same) {
+        Some(at) => at,
+        None => {
+            let entry = Kept {
+                theta: theta.clone(),
+                id,
+                shape,
+                packed: Vec::new(),
+                used: 0,
+            };
+            let at = if kept.len() < KEPT {
+                kept.push(entry);
+                kept.len() - 1
+            } else {
+                let at = (0..kept.len()).min_by_key(|&i| kept[i].used).unwrap_or(0);
+                let packed = std::mem::take(&mut kept[at].packed);
+                kept[at] = Kept { packed, ..entry };
+                at
+            };
+            pack_b(b, steps, &mut kept[at].packed);
+            at
+        }
+    };
+    kept[at].used = *clock;
+    &kept[at].packed
+}
+
+/// C `[m, n]` ← α op(A) op(B) + β C: op(A) `[m, k]` is A `[m, k]` row-major or, when
+/// `a_transposed`, Aᵀ for A `[k, m]`; op(B) `[k, n]` is B `[k, n]` or, when `b_transposed`,
+/// Bᵀ for B `[n, k]`. C is not read when β = 0. With a `b_key`, B is one of Φ's weights,
+/// whose packing is kept for the next products with the same key. Needs [`usable`].
+#[allow(clippy::too_many_arguments)]
+pub fn times(
+    alpha: f32,
+    a: &[f32],
+    a_transposed: bool,
+    (b, b_transposed, b_key): (&[f32], bool, Option<WeightKey>),
+    (m, k, n): (usize, usize, usize),
+    beta: f32,
+    c: &mut [f32],
+) {
+    assert!(usable(), "amx::times needs the tile unit");
+    assert!(a.len() >= m * k && b.len() >= k * n && c.len() == m * n);
+    if m == 0 || n == 0 || k == 0 {
+        if k == 0 {
+            scale(c, beta);
+        }
+        return;
+    }
+    let steps = k.div_ceil(TILE_K);
+    PACKS.with(|packs| {
+        let Packs {
+            a: a_block,
+            b: b_once,
+            kept: b_kept_all,
+            clock,
+        } = &mut *packs.borrow_mut();
+        let b_op = Operand::new(b, k, n, b_transposed);
+        let b_all: &[Line] = match b_key {
+            Some(key) => kept(b_kept_all, clock, key, &b_op, steps),
+            None => {
+                pack_b(&b_op, steps, b_once);
+                b_once
+            }
+        };
+        let a_op = Operand::new(a, m, k, a_transposed);
+        let tile_bytes = steps * STEP_BYTES;
+        // Full blocks go straight to C (the tiles start from C when β = 1) where α = 1 and
+        // β is 0 or 1; the others through a block of sums.
+        let straight = alpha == 1.0 && (beta == 0.0 || beta == 1.0);
+        let mut sums = Sums([0.0; BLOCK * BLOCK]);
+        // SAFETY: the configuration is valid for palette 1 (`usable` checked the unit); every
+        // tile access below is inside the packed buffers, C or the sums (see `block`), and the
+        // tiles are released before returning.
+        unsafe { asm!("ldtilecfg [{}]", in(reg) CONFIG.0.as_ptr(), options(nostack)) };
+        for i0 in (0..m).step_by(BLOCK) {
+            pack_a_block(&a_op, i0, steps, a_block);
+            for (jb, j0) in (0..n).step_by(BLOCK).enumerate() {
+                let full = i0 + BLOCK <= m && j0 + BLOCK <= n;
+                // SAFETY: A's block and B's column block `jb` each hold 2 tiles of `steps`
+                // k-steps, `tile_bytes` apart. C's block at (i0, j0) is 32 rows of 32 values
+                // inside C when `full`; the sums are 32 rows of 32.
+                unsafe {
+                    let a0 = a_block.as_ptr() as *const u8;
+                    let b0 = (b_all.as_ptr() as *const u8).add(jb * 2 * tile_bytes);
+                    let (c0, row_bytes, first) = if straight && full {
+                        let c0 = c.as_mut_ptr().add(i0 * n + j0) as *mut u8;
+                        (c0, n * 4, beta == 0.0)
+                    } else {
+                        (sums.0.as_mut_ptr() as *mut u8, BLOCK * 4, true)
+                    };
+                    let tiles = Tiles {
+                        a: [a0, a0.add(tile_bytes)],
+                        b: [b0, b0.add(tile_bytes)],
+                        sums: [c0, c0.add(TILE_ROWS * row_bytes)],
+                        row_bytes,
+                    };
+                    block(&tiles, steps, first);
+                }
+                if !(straight && full) {
+                    write_block(&sums, i0, j0, (m, n), alpha, beta, c);
+                }
+            }
+        }
+        // SAFETY: releases the tile state configured above.
+        unsafe { asm!("tilerelease", options(nostack)) };
+    });
+}
+
+fn scale(c: &mut [f32], beta: f32) {
+    if beta == 0.0 {
+        c.fill(0.0);
+    } else {
+        c.iter_mut().for_each(|v| *v *= beta);
+    }
+}
+
+/// A `[rows, cols]` matrix given as itself (row-major `data`) or as the transpose of a
+/// row-major `[cols, rows]` one.
+struct Operand<'a> {
+    data: &'a [f32],
+    rows: usize,
+    cols: usize,
+    transposed: bool,
+}
+
+impl<'a> Operand<'a> {
+    fn new(data: &'a [f32], rows: usize, cols: usize, transposed: bool) -> Self {
+        Operand {
+            data,
+            rows,
+            cols,
+            transposed,
+        }
+    }
+}
+
+/// Resizes `buf` to `lines` lines, all zero when `padded` (the packing then leaves lines or
+/// parts of lines unwritten: op(A) or op(B) ends inside a tile); else every line is written
+/// over and what the last call left is kept.
+fn sized(buf: &mut Vec<Line>, lines: usize, padded: bool) {
+    if padded {
+        buf.clear();
+    }
+    buf.resize(lines, ZERO);
+}
+
+/// [`split`] of 16 values, by the CPU's conversion to bfloat16 (ties to even; it reads
+/// subnormal values as zero, which moves a product by less than 2⁻¹²⁶).
+#[target_feature(enable = "avx512f,avx512bf16")]
+#[inline]
+fn split16(x: __m512) -> [__m256i; PARTS] {
+    let p1 = _mm512_cvtneps_pbh(x);
+    let r1 = _mm512_sub_ps(x, _mm512_cvtpbh_ps(p1));
+    let p2 = _mm512_cvtneps_pbh(r1);
+    let p3 = _mm512_cvtneps_pbh(_mm512_sub_ps(r1, _mm512_cvtpbh_ps(p2)));
+    // SAFETY: both are 16 × 16 bits.
+    unsafe { [p1, p2, p3].map(|p| std::mem::transmute::<__m256bh, __m256i>(p)) }
+}
+
+/// Up to 16 values from `src` (zeros past its end).
+///
+/// # Safety
+/// AVX-512F.
+#[inline(always)]
+unsafe fn load16(src: &[f32]) -> __m512 {
+    let len = src.len().min(16);
+    let mask = ((1u32 << len) - 1) as u16;
+    // SAFETY: the mask covers only the first `len` values, all inside `src`.
+    unsafe { _mm512_maskz_loadu_ps(mask, src.as_ptr()) }
+}
+
+/// 16 bfloat16 parts into `dst[..16]`.
+///
+/// # Safety
+/// AVX.
+#[inline(always)]
+unsafe fn store16(dst: &mut [u16], parts: __m256i) {
+    assert!(dst.len() >= 16);
+    // SAFETY: 16 u16 values fit `dst`.
+    unsafe { _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, parts) }
+}
+
+/// Rows i0 … i0 + 31 of op(A) into `out`: for each of the two row tiles, for each k-step, the
+/// three parts' tiles (16 lines of 32 values), zero past op(A)'s edge.
+fn pack_a_block(a: &Operand, i0: usize, steps: usize, out: &mut Vec<Line>) {
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let padded = a.rows - i0 < BLOCK || !a.cols.is_multiple_of(TILE_K);
+    sized(out, 2 * tile_lines, padded);
+    // SAFETY: the tile unit comes with AVX-512F (checked by `usable`'s callers' CPU).
+    unsafe { pack_a_block_avx512(a, i0, steps, out) }
+}
+
+#[target_feature(enable = "avx512f,avx512bf16")]
+fn pack_a_block_avx512(a: &Operand, i0: usize, steps: usize, out: &mut [Line]) {
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let (m, k) = (a.rows, a.cols);
+    let rows = BLOCK.min(m - i0);
+    let line_of = |row: usize, step: usize, part: usize| {
+        (row / TILE_ROWS) * tile_lines + (step * PARTS + part) * TILE_ROWS + row % TILE_ROWS
+    };
+    if !a.transposed {
+        for step in 0..steps {
+            let kk = step * TILE_K..((step + 1) * TILE_K).min(k);
+            for row in 0..rows {
+                let chunk = &a.data[(i0 + row) * k..][kk.clone()];
+                for (half, piece) in chunk.chunks(16).enumerate() {
+                    // SAFETY: AVX-512F is enabled here.
+                    let parts = split16(unsafe { load16(piece) });
+                    for (p, lanes) in parts.into_iter().enumerate() {
+                        let line = &mut out[line_of(row, step, p)].0;
+                        unsafe { store16(&mut line[16 * half..], lanes) };
+                    }
+                }
+            }
+        }
+        return;
+    }
+    // op(A) = Aᵀ, A `[k, m]`: the block's 32 values of each of A's rows are split, then put
+    // across the lines (a transpose through a 32 × 32 buffer per part and k-step).
+    let mut buf = [[[0u16; BLOCK]; TILE_K]; PARTS];
+    for step in 0..steps {
+        let kk0 = step * TILE_K;
+        let depth = TILE_K.min(k - kk0);
+        for (c, a_row) in a.data[kk0 * m..].chunks(m).take(depth).enumerate() {
+            let src = &a_row[i0..i0 + rows];
+            for (half, piece) in src.chunks(16).enumerate() {
+                // SAFETY: AVX-512F is enabled here.
+                let parts = split16(unsafe { load16(piece) });
+                for (p, lanes) in parts.into_iter().enumerate() {
+                    unsafe { store16(&mut buf[p][c][16 * half..], lanes) };
+                }
+            }
+        }
+        for (p, part) in buf.iter().enumerate() {
+            for row in 0..rows {
+                let line = &mut out[line_of(row, step, p)].0;
+                for (c, v) in line.iter_mut().enumerate().take(depth) {
+                    *v = part[c][row];
+                }
+            }
+        }
+    }
+}
+
+/// All of op(B) `[k, n]` into `out`: for each block of 32 columns, its two column tiles, each
+/// as `pack_a_block` lays out A's, with line q of a tile holding, for its 16 columns j, the
+/// values (2q, j) and (2q + 1, j) of the k-step side by side (as one 32-bit word).
+fn pack_b(b: &Operand, steps: usize, out: &mut Vec<Line>) {
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let padded = !b.rows.is_multiple_of(TILE_K) || !b.cols.is_multiple_of(BLOCK);
+    sized(out, b.cols.div_ceil(BLOCK) * 2 * tile_lines, padded);
+    // SAFETY: as in `pack_a_block`.
+    unsafe { pack_b_avx512(b, steps, out) }
+}
+
+#[target_feature(enable = "avx512f,avx512bf16")]
+fn pack_b_avx512(b: &Operand, steps: usize, out: &mut [Line]) {
+    let (k, n) = (b.rows, b.cols);
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let line_of = |tile: usize, step: usize, part: usize, q: usize| {
+        tile * tile_lines + (step * PARTS + part) * TILE_ROWS + q
+    };
+    let tiles = n.div_ceil(TILE_ROWS);
+    if !b.transposed {
+        // Rows 2q and 2q + 1 of B, 16 columns at a time, interleaved into line q.
+        for tile in 0..tiles {
+            let cols = tile * TILE_ROWS..((tile + 1) * TILE_ROWS).min(n);
+            for kk in (0..k).step_by(2) {
+                let (step, q) = (kk / TILE_K, (kk % TILE_K) / 2);
+                // SAFETY: AVX-512F is enabled here.
+                let even = split16(unsafe { load16(&b.data[kk * n..][cols.clone()]) });
+                let odd = if kk + 1 < k {
+                    split16(unsafe { load16(&b.data[(kk + 1) * n..][cols.clone()]) })
+                } else {
+                    [_mm256_setzero_si256(); PARTS]
+                };
+                for p in 0..PARTS {
+                    let (e, o) = (
+                        _mm512_cvtepu16_epi32(even[p]),
+                        _mm512_cvtepu16_epi32(odd[p]),
+                    );
+                    let pair = _mm512_or_si512(e, _mm512_slli_epi32::<16>(o));
+                    let line = &mut out[line_of(tile, step, p, q)].0;
+                    // SAFETY: a line is 64 bytes, 16 words.
+                    unsafe { _mm512_store_si512(line.as_mut_ptr() as *mut __m512i, pair) };
+                }
+            }
+        }
+        return;
+    }
+    // op(B) = Bᵀ, B `[n, k]`: row j of B holds column j of op(B), its pairs (2q, 2q + 1)
+    // adjacent; split, they are the words of column j of lines q = 0 … 15 (a transpose of
+    // 16 × 16 words per tile, part and k-step).
+    for step in 0..steps {
+        let kk = step * TILE_K..((step + 1) * TILE_K).min(k);
+        for tile in 0..tiles {
+            let mut buf = [[[0u32; TILE_ROWS]; TILE_ROWS]; PARTS];
+            let cols = (tile * TILE_ROWS..((tile + 1) * TILE_ROWS).min(n)).enumerate();
+            for (j, col) in cols {
+                let src = &b.data[col * k..][kk.clone()];
+                let mut words = [[0u16; TILE_K]; PARTS];
+                for (half, piece) in src.chunks(16).enumerate() {
+                    // SAFETY: AVX-512F is enabled here.
+                    let parts = split16(unsafe { load16(piece) });
+                    for (p, lanes) in parts.into_iter().enumerate() {
+                        unsafe { store16(&mut words[p][16 * half..], lanes) };
+                    }
+                }
+                for (p, w) in words.iter().enumerate() {
+                    for (q, pair) in w.chunks_exact(2).enumerate() {
+                        buf[p][j][q] = (pair[0] as u32) | ((pair[1] as u32) << 16);
+                    }
+                }
+            }
+            for (p, part) in buf.iter().enumerate() {
+                for q in 0..TILE_ROWS {
+                    let line = &mut out[line_of(tile, step, p, q)].0;
+                    for (j, pair) in line.chunks_exact_mut(2).enumerate() {
+                        pair[0] = part[j][q] as u16;
+                        pair[1] = (part[j][q] >> 16) as u16;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// A 32 × 32 block of sums, row-major (4 KiB).
+#[repr(C, align(64))]
+struct Sums([f32; BLOCK * BLOCK]);
+
+/// Where [`block`] reads and adds: A's two row tiles and B's two column tiles at a k-step,
+/// and the sums' two tile rows of 16 × 32 (rows `row_bytes` apart).
+struct Tiles {
+    a: [*const u8; 2],
+    b: [*const u8; 2],
+    sums: [*mut u8; 2],
+    row_bytes: usize,
+}
+
+/// Adds A's two row tiles times B's two column tiles over `steps` k-steps (six part products
+/// per step) into the sums' 32 × 32 block, or writes them there when `first`.
+///
+/// # Safety
+/// The tiles are configured (`ldtilecfg` with [`CONFIG`]); each of `tiles.a` and `tiles.b`
+/// points at `steps` k-steps of three 1 KiB tiles, 64-byte aligned; each of `tiles.sums` at 16
+/// rows of 64 bytes, `row_bytes` apart.
+unsafe fn block(tiles: &Tiles, steps: usize, first: bool) {
+    macro_rules! run {
+        ($start:literal) => {
+            asm!(
+                $start,
+                "2:",
+                // a₁b₁
+                "tileloadd tmm4, [{a0} + {s}*1]",
+                "tileloadd tmm5, [{a1} + {s}*1]",
+                "tileloadd tmm6, [{b0} + {s}*1]",
+                "tileloadd tmm7, [{b1} + {s}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₁b₂
+                "tileloadd tmm6, [{b0} + {s}*1 + 1024]",
+                "tileloadd tmm7, [{b1} + {s}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₂b₂
+                "tileloadd tmm4, [{a0} + {s}*1 + 1024]",
+                "tileloadd tmm5, [{a1} + {s}*1 + 1024]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₂b₁
+                "tileloadd tmm6, [{b0} + {s}*1]",
+                "tileloadd tmm7, [{b1} + {s}*1]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₃b₁
+                "tileloadd tmm4, [{a0} + {s}*1 + 2048]",
+                "tileloadd tmm5, [{a1} + {s}*1 + 2048]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₁b₃
+                "tileloadd tmm4, [{a0} + {s}*1]",
+                "tileloadd tmm5, [{a1} + {s}*1]",
+                "tileloadd tmm6, [{b0} + {s}*1 + 2048]",
+                "tileloadd tmm7, [{b1} + {s}*1 + 2048]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                "add {a0}, {step}",
+                "add {a1}, {step}",
+                "add {b0}, {step}",
+                "add {b1}, {step}",
+                "dec {n}",
+                "jnz 2b",
+                "tilestored [{c0} + {cs}*1], tmm0",
+                "tilestored [{c0} + {cs}*1 + 64], tmm1",
+                "tilestored [{c1} + {cs}*1], tmm2",
+                "tilestored [{c1} + {cs}*1 + 64], tmm3",
+                a0 = inout(reg) tiles.a[0] => _,
+                a1 = inout(reg) tiles.a[1] => _,
+                b0 = inout(reg) tiles.b[0] => _,
+                b1 = inout(reg) tiles.b[1] => _,
+                n = inout(reg) steps => _,
+                s = in(reg) 64usize,
+                cs = in(reg) tiles.row_bytes,
+                c0 = in(reg) tiles.sums[0],
+                c1 = in(reg) tiles.sums[1],
+                step = const STEP_BYTES,
+                options(nostack),
+            )
+        };
+    }
+    debug_assert!(steps > 0);
+    // SAFETY: as the caller promises; each step reads 3 KiB at each of the four operand
+    // pointers and advances them by that.
+    unsafe {
+        if first {
+            run!("tilezero tmm0\ntilezero tmm1\ntilezero tmm2\ntilezero tmm3");
+        } else {
+            run!(
+                "tileloadd tmm0, [{c0} + {cs}*1]\ntileloadd tmm1, [{c0} + {cs}*1 + 64]\ntileloadd tmm2, [{c1} + {cs}*1]\ntileloadd tmm3, [{c1} + {cs}*1 + 64]"
+            );
+        }
+    }
+}
+
+/// C's block at (i0, j0) ← α sums + β C, inside C's `[m, n]`.
+fn write_block(
+    sums: &Sums,
+    i0: usize,
+    j0: usize,
+    (m, n): (usize, usize),
+    alpha: f32,
+    beta: f32,
+    c: &mut [f32],
+) {
+    let cols = BLOCK.min(n - j0);
+    for (row, src) in sums
+        .0
+        .chunks_exact(BLOCK)
+        .take(BLOCK.min(m - i0))
+        .enumerate()
+    {
+        let dst = &mut c[(i0 + row) * n + j0..(i0 + row) * n + j0 + cols];
+        if beta == 0.0 {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = alpha * s;
+            }
+        } else {
+            for (d, s) in dst.iter_mut().zip(src) {
+                *d = alpha * s + beta * *d;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The three parts of an f32 add up to it exactly, each is the bfloat16 nearest what the
+    /// parts before it left (so |x₂| ≤ 2⁻⁸|x|, |x₃| ≤ 2⁻¹⁶|x|), and the vector split agrees
+    /// with the scalar definition bit for bit; NaN stays NaN.
+    #[test]
+    fn parts_add_up_to_the_value_exactly() {
+        if !usable() {
+            eprintln!("skipped: this CPU has no AMX tile unit (or NEURAL_OC_AMX=0)");
+            return;
+        }
+        let mut xs: Vec<f32> = vec![0.0, -0.0, 1.0, -1.0, 1.0 + f32::EPSILON, 3.0e-30, 7.5e29];
+        xs.extend([
+            f32::MAX / 2.0,
+            1.0 / 3.0,
+            -2.0 / 3.0,
+            65_535.0,
+            1.0 - f32::EPSILON / 2.0,
+        ]);
+        let mut state = 0x2545_f491_4f6c_dd1d_u64;
+        while xs.len() < 16 * 4096 {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            // Sign, an exponent in 2⁻¹⁰⁰ … 2¹⁰⁰ and all 23 mantissa bits at random.
+            let bits = ((state >> 40) as u32 & 0x807F_FFFF) | ((27 + (state % 200) as u32) << 23);
+            xs.push(f32::from_bits(bits));
+        }
+        xs.push(f32::NAN);
+        xs.resize(xs.len().next_multiple_of(16), 0.5);
+        for chunk in xs.chunks_exact(16) {
+            let mut parts = [[0u16; 16]; PARTS];
+            // SAFETY: `usable` checked AVX-512F and its bfloat16 conversions.
+            unsafe {
+                let lanes = split16(_mm512_loadu_ps(chunk.as_ptr()));
+                for (p, v) in parts.iter_mut().zip(lanes) {
+                    store16(p, v);
+                }
+            }
+            for (i, &x) in chunk.iter().enumerate() {
+                let vector = [parts[0][i], parts[1][i], parts[2][i]];
+                let as_f32 = vector.map(|p| f32::from_bits((p as u32) << 16));
+                if x.is_nan() {
+                    assert!(as_f32[0].is_nan(), "NaN split into {as_f32:?}");
+                    continue;
+                }
+                assert_eq!(vector, split(x), "{x:e}: vector and scalar splits differ");
+                let sum: f64 = as_f32.iter().map(|&p| p as f64).sum();
+                assert_eq!(sum, x as f64, "{x:e} = {as_f32:?} does not add up");
+                let size = x.abs() as f64;
+                assert!(
+                    (as_f32[1].abs() as f64) <= size / 256.0 * (1.0 + 1e-6),
+                    "{x:e}"
+                );
+                assert!(
+                    (as_f32[2].abs() as f64) <= size / 65_536.0 * (1.0 + 1e-5),
+                    "{x:e}"
+                );
+            }
+        }
+    }
+}
