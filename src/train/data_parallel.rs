@@ -2,7 +2,8 @@
 //!
 //! J is the batch mean of per-sample costs, so over shards of n_s samples each
 //! J = Σ_s (n_s/n) J_s and ∂J/∂θ = Σ_s (n_s/n) ∂J_s/∂θ. Each shard runs its whole rollout and
-//! backward pass on a thread of its own, on a copy of Φ whose parameters are separate autodiff
+//! backward pass on a thread of its own (the calling thread and the kernels' pool workers,
+//! [`pool::run`]), on a copy of Φ whose parameters are separate autodiff
 //! leaves with the same ids ([`ValueFn::leaf_copy`]), with the host kernels serial inside it
 //! ([`pool::serial`]). Everything in the step then runs in parallel, not only ∇Φ's kernels
 //! (the problem's terms, RK4's combinations, the autodiff bookkeeping), and the threads meet
@@ -19,6 +20,7 @@
 //! [`RETRY_AFTER`] steps run the shards one after the other on the calling thread, and then a
 //! parallel step checks whether the cores are free again.
 
+use std::sync::Mutex;
 use std::time::Instant;
 
 use burn::optim::GradientsParams;
@@ -115,6 +117,9 @@ impl ShardThreads {
     }
 }
 
+/// A shard's gradients with its wall and CPU seconds.
+type Timed = (Part, (f64, Option<f64>));
+
 /// [`loss_gradients`] over a given number of shards, side by side (one thread each) or one
 /// after the other; also returns each shard's wall and CPU seconds.
 fn loss_gradients_over(
@@ -141,26 +146,23 @@ fn loss_gradients_over(
         let cpu = cpu_started.zip(thread_cpu_seconds()).map(|(a, b)| b - a);
         (part, (started.elapsed().as_secs_f64(), cpu))
     };
-    let timed: Vec<(Part, (f64, Option<f64>))> = if side_by_side {
-        std::thread::scope(|scope| {
-            let handles: Vec<_> = (1..shards)
-                .map(|i| {
-                    std::thread::Builder::new()
-                        .name(format!("neural-oc-shard-{i}"))
-                        .stack_size(64 << 20)
-                        .spawn_scoped(scope, move || run(i))
-                        .expect("a shard thread starts")
-                })
-                .collect();
-            let mut timed = vec![run(0)];
-            for handle in handles {
-                match handle.join() {
-                    Ok(part) => timed.push(part),
-                    Err(payload) => std::panic::resume_unwind(payload),
-                }
-            }
-            timed
-        })
+    let timed: Vec<Timed> = if side_by_side {
+        // On the kernels' pool: its workers are started once and keep their buffers
+        // (value_fn/buffers.rs) from step to step; a shard no worker has begun when the
+        // calling thread is free runs there (a busy core holds back nothing).
+        let results: Vec<Mutex<Option<Timed>>> = (0..shards).map(|_| Mutex::new(None)).collect();
+        pool::run(shards, &|i| {
+            let value = run(i);
+            *results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(value);
+        });
+        results
+            .into_iter()
+            .map(|r| {
+                r.into_inner()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .expect("every shard ran")
+            })
+            .collect()
     } else {
         (0..shards).map(run).collect()
     };

@@ -9,33 +9,68 @@
 //!
 //! [`take`] hands out a buffer whose contents are unspecified (old values, always initialised):
 //! the caller overwrites every entry. [`zeroed`] is for buffers that are accumulated into.
+//!
+//! Each thread keeps what it gives back on a list of its own first (up to [`LOCAL_KEPT`]) and
+//! takes from it first, then from the shared list: a training step's shards each run on a
+//! thread of their own (`train/data_parallel.rs`), and a buffer that goes back to the thread
+//! that last wrote it is in that core's caches and memory. Through one shared list the two
+//! shards' buffers changed threads every step, and each shard ran 12 % slower beside the
+//! other than alone (perf, the m × m products with their epilogues).
 
+use std::cell::RefCell;
 use std::collections::HashMap;
 use std::sync::Mutex;
 
-/// At most this many `f32`s are kept on the free lists (1 GiB); beyond it, buffers are freed.
+/// At most this many `f32`s are kept on the shared free lists (1 GiB); beyond it, buffers are
+/// freed.
 const MAX_KEPT: usize = 1 << 28;
+/// At most this many `f32`s (256 MiB) are kept on a thread's own lists; beyond it, what a
+/// thread gives back goes to the shared lists (where threads that take more than they give,
+/// like the kernel's chunk workers, find it).
+const LOCAL_KEPT: usize = 1 << 26;
 
+#[derive(Default)]
 struct FreeLists {
     by_len: HashMap<usize, Vec<Vec<f32>>>,
     kept: usize,
 }
 
+impl FreeLists {
+    fn pop(&mut self, len: usize) -> Option<Vec<f32>> {
+        let v = self.by_len.get_mut(&len)?.pop()?;
+        self.kept -= len;
+        Some(v)
+    }
+
+    /// Keeps `v` unless that would pass `limit`; else hands it back.
+    fn push(&mut self, v: Vec<f32>, limit: usize) -> Option<Vec<f32>> {
+        let len = v.len();
+        if self.kept + len > limit {
+            return Some(v);
+        }
+        self.kept += len;
+        self.by_len.entry(len).or_default().push(v);
+        None
+    }
+}
+
 static FREE: Mutex<Option<FreeLists>> = Mutex::new(None);
+
+thread_local! {
+    static LOCAL: RefCell<FreeLists> = RefCell::new(FreeLists::default());
+}
 
 /// A buffer of `len` values, every one of which the caller overwrites.
 pub fn take(len: usize) -> Vec<f32> {
     if len == 0 {
         return Vec::new();
     }
-    let recycled = {
+    // `try_with`: a thread's lists are gone while it exits (buffers dropped then are freed).
+    let local = LOCAL.try_with(|l| l.borrow_mut().pop(len)).ok().flatten();
+    let recycled = local.or_else(|| {
         let mut free = FREE.lock().unwrap_or_else(|e| e.into_inner());
-        free.as_mut().and_then(|f| {
-            let v = f.by_len.get_mut(&len)?.pop()?;
-            f.kept -= len;
-            Some(v)
-        })
-    };
+        free.as_mut().and_then(|f| f.pop(len))
+    });
     recycled.unwrap_or_else(|| vec![0.0; len])
 }
 
@@ -52,14 +87,17 @@ pub fn give(v: Vec<f32>) {
     if len == 0 || v.capacity() != len {
         return;
     }
-    let mut free = FREE.lock().unwrap_or_else(|e| e.into_inner());
-    let f = free.get_or_insert_with(|| FreeLists {
-        by_len: HashMap::new(),
-        kept: 0,
-    });
-    if f.kept + len <= MAX_KEPT {
-        f.kept += len;
-        f.by_len.entry(len).or_default().push(v);
+    // The thread's own lists first; what they cannot keep goes to the shared lists. A thread
+    // that is exiting has no lists, and its buffers are freed.
+    let rest = match LOCAL.try_with(move |l| l.borrow_mut().push(v, LOCAL_KEPT)) {
+        Ok(rest) => rest,
+        Err(_) => return,
+    };
+    if let Some(v) = rest {
+        let mut free = FREE.lock().unwrap_or_else(|e| e.into_inner());
+        let _ = free
+            .get_or_insert_with(FreeLists::default)
+            .push(v, MAX_KEPT);
     }
 }
 

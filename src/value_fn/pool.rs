@@ -84,6 +84,9 @@ fn pool() -> &'static Pool {
                 let theirs = slot.clone();
                 std::thread::Builder::new()
                     .name("neural-oc-kernel".into())
+                    // Training steps' shards run here (train/data_parallel.rs): the backward
+                    // pass of a whole rollout recurses deeper than the default 2 MiB allow.
+                    .stack_size(64 << 20)
                     .spawn(move || worker(&theirs))
                     .ok()
                     .map(|_| slot)
