@@ -253,15 +253,24 @@ pub fn times(
         // tile access below is inside the packed buffers, C or the sums (see `block`), and the
         // tiles are released before returning.
         unsafe { asm!("ldtilecfg [{}]", in(reg) CONFIG.0.as_ptr(), options(nostack)) };
-        for i0 in (0..m).step_by(BLOCK) {
-            pack_a_block(&a_op, i0, steps, a_block);
+        // op(A) = Aᵀ is packed whole (its rows are spread over all of A), A block by block.
+        if a_transposed {
+            pack_a_transposed(&a_op, steps, a_block);
+        }
+        for (ib, i0) in (0..m).step_by(BLOCK).enumerate() {
+            let a_lines = if a_transposed {
+                &a_block[ib * 2 * steps * PARTS * TILE_ROWS..]
+            } else {
+                pack_a_block(&a_op, i0, steps, a_block);
+                &a_block[..]
+            };
             for (jb, j0) in (0..n).step_by(BLOCK).enumerate() {
                 let full = i0 + BLOCK <= m && j0 + BLOCK <= n;
                 // SAFETY: A's block and B's column block `jb` each hold 2 tiles of `steps`
                 // k-steps, `tile_bytes` apart. C's block at (i0, j0) is 32 rows of 32 values
                 // inside C when `full`; the sums are 32 rows of 32.
                 unsafe {
-                    let a0 = a_block.as_ptr() as *const u8;
+                    let a0 = a_lines.as_ptr() as *const u8;
                     let b0 = (b_all.as_ptr() as *const u8).add(jb * 2 * tile_bytes);
                     let (c0, row_bytes, first) = if straight && full {
                         let c0 = c.as_mut_ptr().add(i0 * n + j0) as *mut u8;
@@ -361,147 +370,153 @@ unsafe fn store16(dst: &mut [u16], parts: __m256i) {
     unsafe { _mm256_storeu_si256(dst.as_mut_ptr() as *mut __m256i, parts) }
 }
 
-/// Rows i0 … i0 + 31 of op(A) into `out`: for each of the two row tiles, for each k-step, the
-/// three parts' tiles (16 lines of 32 values), zero past op(A)'s edge.
-fn pack_a_block(a: &Operand, i0: usize, steps: usize, out: &mut Vec<Line>) {
-    let tile_lines = steps * PARTS * TILE_ROWS;
-    let padded = a.rows - i0 < BLOCK || !a.cols.is_multiple_of(TILE_K);
-    sized(out, 2 * tile_lines, padded);
-    // SAFETY: the tile unit comes with AVX-512F (checked by `usable`'s callers' CPU).
-    unsafe { pack_a_block_avx512(a, i0, steps, out) }
-}
-
+/// Rows `first … first + rows − 1` of a row-major `[·, k]` matrix (`a` is its `[rows, k]`
+/// part from row `first`) into `out`, laid out as an A operand: for each tile of 16 rows, for
+/// each k-step, the three parts' tiles (16 lines of 32 values, line r holding row r's values).
+/// Lines past the rows' or k's end are not written. Each row is read from start to end, so the
+/// reads stream from memory.
 #[target_feature(enable = "avx512f,avx512bf16")]
-fn pack_a_block_avx512(a: &Operand, i0: usize, steps: usize, out: &mut [Line]) {
+fn pack_rows_avx512(a: &[f32], (rows, k): (usize, usize), steps: usize, out: &mut [Line]) {
     let tile_lines = steps * PARTS * TILE_ROWS;
-    let (m, k) = (a.rows, a.cols);
-    let rows = BLOCK.min(m - i0);
-    let line_of = |row: usize, step: usize, part: usize| {
-        (row / TILE_ROWS) * tile_lines + (step * PARTS + part) * TILE_ROWS + row % TILE_ROWS
-    };
-    if !a.transposed {
-        for step in 0..steps {
-            let kk = step * TILE_K..((step + 1) * TILE_K).min(k);
-            for row in 0..rows {
-                let chunk = &a.data[(i0 + row) * k..][kk.clone()];
-                for (half, piece) in chunk.chunks(16).enumerate() {
-                    // SAFETY: AVX-512F is enabled here.
-                    let parts = split16(unsafe { load16(piece) });
-                    for (p, lanes) in parts.into_iter().enumerate() {
-                        let line = &mut out[line_of(row, step, p)].0;
-                        unsafe { store16(&mut line[16 * half..], lanes) };
-                    }
-                }
-            }
-        }
-        return;
-    }
-    // op(A) = Aᵀ, A `[k, m]`: the block's 32 values of each of A's rows are split, then put
-    // across the lines (a transpose through a 32 × 32 buffer per part and k-step).
-    let mut buf = [[[0u16; BLOCK]; TILE_K]; PARTS];
-    for step in 0..steps {
-        let kk0 = step * TILE_K;
-        let depth = TILE_K.min(k - kk0);
-        for (c, a_row) in a.data[kk0 * m..].chunks(m).take(depth).enumerate() {
-            let src = &a_row[i0..i0 + rows];
-            for (half, piece) in src.chunks(16).enumerate() {
+    for (row, values) in a.chunks_exact(k).take(rows).enumerate() {
+        let first_line = (row / TILE_ROWS) * tile_lines + row % TILE_ROWS;
+        for (step, chunk) in values.chunks(TILE_K).enumerate() {
+            for (half, piece) in chunk.chunks(16).enumerate() {
                 // SAFETY: AVX-512F is enabled here.
                 let parts = split16(unsafe { load16(piece) });
                 for (p, lanes) in parts.into_iter().enumerate() {
-                    unsafe { store16(&mut buf[p][c][16 * half..], lanes) };
-                }
-            }
-        }
-        for (p, part) in buf.iter().enumerate() {
-            for row in 0..rows {
-                let line = &mut out[line_of(row, step, p)].0;
-                for (c, v) in line.iter_mut().enumerate().take(depth) {
-                    *v = part[c][row];
+                    let line = &mut out[first_line + (step * PARTS + p) * TILE_ROWS].0;
+                    unsafe { store16(&mut line[16 * half..], lanes) };
                 }
             }
         }
     }
 }
 
-/// All of op(B) `[k, n]` into `out`: for each block of 32 columns, its two column tiles, each
-/// as `pack_a_block` lays out A's, with line q of a tile holding, for its 16 columns j, the
-/// values (2q, j) and (2q + 1, j) of the k-step side by side (as one 32-bit word).
-fn pack_b(b: &Operand, steps: usize, out: &mut Vec<Line>) {
-    let tile_lines = steps * PARTS * TILE_ROWS;
-    let padded = !b.rows.is_multiple_of(TILE_K) || !b.cols.is_multiple_of(BLOCK);
-    sized(out, b.cols.div_ceil(BLOCK) * 2 * tile_lines, padded);
-    // SAFETY: as in `pack_a_block`.
-    unsafe { pack_b_avx512(b, steps, out) }
-}
-
+/// A row-major `[k, n]` matrix into `out`, laid out as a B operand: for each tile of 16
+/// columns, for each k-step, the three parts' tiles, line q holding for each of the 16 columns
+/// the values of rows 2q and 2q + 1 of the step side by side (as one 32-bit word). Read two
+/// rows at a time from start to end (a column tile at a time down the rows would start a new
+/// page every row or two, each a miss the prefetcher does not see coming).
 #[target_feature(enable = "avx512f,avx512bf16")]
-fn pack_b_avx512(b: &Operand, steps: usize, out: &mut [Line]) {
-    let (k, n) = (b.rows, b.cols);
+fn pack_pairs_avx512(b: &[f32], (k, n): (usize, usize), steps: usize, out: &mut [Line]) {
     let tile_lines = steps * PARTS * TILE_ROWS;
-    let line_of = |tile: usize, step: usize, part: usize, q: usize| {
-        tile * tile_lines + (step * PARTS + part) * TILE_ROWS + q
-    };
     let tiles = n.div_ceil(TILE_ROWS);
-    if !b.transposed {
-        // Rows 2q and 2q + 1 of B, 16 columns at a time, interleaved into line q.
+    for kk in (0..k).step_by(2) {
+        let (step, q) = (kk / TILE_K, (kk % TILE_K) / 2);
+        let even_row = &b[kk * n..(kk + 1) * n];
+        let odd_row = (kk + 1 < k).then(|| &b[(kk + 1) * n..(kk + 2) * n]);
         for tile in 0..tiles {
             let cols = tile * TILE_ROWS..((tile + 1) * TILE_ROWS).min(n);
-            for kk in (0..k).step_by(2) {
-                let (step, q) = (kk / TILE_K, (kk % TILE_K) / 2);
-                // SAFETY: AVX-512F is enabled here.
-                let even = split16(unsafe { load16(&b.data[kk * n..][cols.clone()]) });
-                let odd = if kk + 1 < k {
-                    split16(unsafe { load16(&b.data[(kk + 1) * n..][cols.clone()]) })
-                } else {
-                    [_mm256_setzero_si256(); PARTS]
-                };
-                for p in 0..PARTS {
-                    let (e, o) = (
-                        _mm512_cvtepu16_epi32(even[p]),
-                        _mm512_cvtepu16_epi32(odd[p]),
-                    );
-                    let pair = _mm512_or_si512(e, _mm512_slli_epi32::<16>(o));
-                    let line = &mut out[line_of(tile, step, p, q)].0;
-                    // SAFETY: a line is 64 bytes, 16 words.
-                    unsafe { _mm512_store_si512(line.as_mut_ptr() as *mut __m512i, pair) };
-                }
+            // SAFETY: AVX-512F is enabled here.
+            let even = split16(unsafe { load16(&even_row[cols.clone()]) });
+            let odd = match odd_row {
+                Some(row) => split16(unsafe { load16(&row[cols]) }),
+                None => [_mm256_setzero_si256(); PARTS],
+            };
+            for p in 0..PARTS {
+                let (e, o) = (
+                    _mm512_cvtepu16_epi32(even[p]),
+                    _mm512_cvtepu16_epi32(odd[p]),
+                );
+                let pair = _mm512_or_si512(e, _mm512_slli_epi32::<16>(o));
+                let line = &mut out[tile * tile_lines + (step * PARTS + p) * TILE_ROWS + q].0;
+                // SAFETY: a line is 64 bytes, 16 words, 64-byte aligned.
+                unsafe { _mm512_store_si512(line.as_mut_ptr() as *mut __m512i, pair) };
             }
         }
-        return;
     }
-    // op(B) = Bᵀ, B `[n, k]`: row j of B holds column j of op(B), its pairs (2q, 2q + 1)
-    // adjacent; split, they are the words of column j of lines q = 0 … 15 (a transpose of
-    // 16 × 16 words per tile, part and k-step).
-    for step in 0..steps {
-        let kk = step * TILE_K..((step + 1) * TILE_K).min(k);
-        for tile in 0..tiles {
-            let mut buf = [[[0u32; TILE_ROWS]; TILE_ROWS]; PARTS];
-            let cols = (tile * TILE_ROWS..((tile + 1) * TILE_ROWS).min(n)).enumerate();
-            for (j, col) in cols {
-                let src = &b.data[col * k..][kk.clone()];
-                let mut words = [[0u16; TILE_K]; PARTS];
-                for (half, piece) in src.chunks(16).enumerate() {
-                    // SAFETY: AVX-512F is enabled here.
-                    let parts = split16(unsafe { load16(piece) });
-                    for (p, lanes) in parts.into_iter().enumerate() {
-                        unsafe { store16(&mut words[p][16 * half..], lanes) };
-                    }
-                }
-                for (p, w) in words.iter().enumerate() {
-                    for (q, pair) in w.chunks_exact(2).enumerate() {
-                        buf[p][j][q] = (pair[0] as u32) | ((pair[1] as u32) << 16);
-                    }
-                }
+}
+
+/// Transposes every tile of `lines` (each 16 consecutive lines, as 16 × 16 words of 32 bits):
+/// turns the pairwise B layout of a matrix into the A layout of its transpose, and back.
+#[target_feature(enable = "avx512f")]
+fn transpose_tiles_avx512(lines: &mut [Line]) {
+    for tile in lines.chunks_exact_mut(TILE_ROWS) {
+        let ptr = tile.as_mut_ptr() as *mut __m512i;
+        // SAFETY: 16 lines of 64 bytes, 64-byte aligned.
+        let r: [__m512i; 16] = std::array::from_fn(|i| unsafe { _mm512_load_si512(ptr.add(i)) });
+        // Within each 128-bit lane: words of rows 2i, 2i + 1, then of rows 4i … 4i + 3.
+        let t: [__m512i; 16] = std::array::from_fn(|i| {
+            let (a, b) = (r[i & !1], r[i | 1]);
+            if i % 2 == 0 {
+                _mm512_unpacklo_epi32(a, b)
+            } else {
+                _mm512_unpackhi_epi32(a, b)
             }
-            for (p, part) in buf.iter().enumerate() {
-                for q in 0..TILE_ROWS {
-                    let line = &mut out[line_of(tile, step, p, q)].0;
-                    for (j, pair) in line.chunks_exact_mut(2).enumerate() {
-                        pair[0] = part[j][q] as u16;
-                        pair[1] = (part[j][q] >> 16) as u16;
-                    }
-                }
+        });
+        // u[4g + e], lane l: rows 4g … 4g + 3 of column 4l + e.
+        let u: [__m512i; 16] = std::array::from_fn(|i| {
+            let (g, e) = (i / 4, i % 4);
+            let (a, b) = (t[4 * g + (e / 2)], t[4 * g + 2 + (e / 2)]);
+            if e % 2 == 0 {
+                _mm512_unpacklo_epi64(a, b)
+            } else {
+                _mm512_unpackhi_epi64(a, b)
             }
+        });
+        // Column 4l + e gathers lane l of u[e], u[4 + e], u[8 + e], u[12 + e].
+        for e in 0..4 {
+            let x0 = _mm512_shuffle_i32x4::<0x44>(u[e], u[4 + e]);
+            let x1 = _mm512_shuffle_i32x4::<0xEE>(u[e], u[4 + e]);
+            let x2 = _mm512_shuffle_i32x4::<0x44>(u[8 + e], u[12 + e]);
+            let x3 = _mm512_shuffle_i32x4::<0xEE>(u[8 + e], u[12 + e]);
+            let columns = [
+                _mm512_shuffle_i32x4::<0x88>(x0, x2),
+                _mm512_shuffle_i32x4::<0xDD>(x0, x2),
+                _mm512_shuffle_i32x4::<0x88>(x1, x3),
+                _mm512_shuffle_i32x4::<0xDD>(x1, x3),
+            ];
+            for (l, column) in columns.into_iter().enumerate() {
+                // SAFETY: as above.
+                unsafe { _mm512_store_si512(ptr.add(4 * l + e), column) };
+            }
+        }
+    }
+}
+
+/// Rows i0 … i0 + 31 of op(A) into `out` (two row tiles of `steps` k-steps each) when op(A)
+/// is A itself.
+fn pack_a_block(a: &Operand, i0: usize, steps: usize, out: &mut Vec<Line>) {
+    debug_assert!(!a.transposed);
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let rows = BLOCK.min(a.rows - i0);
+    let padded = rows < BLOCK || !a.cols.is_multiple_of(TILE_K);
+    sized(out, 2 * tile_lines, padded);
+    // SAFETY: the tile unit comes with AVX-512F (checked by `usable`'s callers' CPU).
+    unsafe { pack_rows_avx512(&a.data[i0 * a.cols..], (rows, a.cols), steps, out) }
+}
+
+/// All of op(A) `[m, k]` into `out`, block after block of 32 rows, when op(A) is Aᵀ: A `[k, m]`
+/// packed as a B (pairs of its rows, which stream from memory), then each tile transposed.
+fn pack_a_transposed(a: &Operand, steps: usize, out: &mut Vec<Line>) {
+    debug_assert!(a.transposed);
+    let (m, k) = (a.rows, a.cols);
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let padded = !k.is_multiple_of(TILE_K) || !m.is_multiple_of(BLOCK);
+    sized(out, m.div_ceil(BLOCK) * 2 * tile_lines, padded);
+    // SAFETY: as in `pack_a_block`.
+    unsafe {
+        pack_pairs_avx512(a.data, (k, m), steps, out);
+        transpose_tiles_avx512(out);
+    }
+}
+
+/// All of op(B) `[k, n]` into `out`: for each block of 32 columns, its two column tiles in
+/// the pairwise layout (see [`pack_pairs_avx512`]). When op(B) is Bᵀ, B `[n, k]` is packed as
+/// an A (its rows stream from memory) and each tile transposed.
+fn pack_b(b: &Operand, steps: usize, out: &mut Vec<Line>) {
+    let (k, n) = (b.rows, b.cols);
+    let tile_lines = steps * PARTS * TILE_ROWS;
+    let padded = !k.is_multiple_of(TILE_K) || !n.is_multiple_of(BLOCK);
+    sized(out, n.div_ceil(BLOCK) * 2 * tile_lines, padded);
+    // SAFETY: as in `pack_a_block`.
+    unsafe {
+        if b.transposed {
+            pack_rows_avx512(b.data, (n, k), steps, out);
+            transpose_tiles_avx512(out);
+        } else {
+            pack_pairs_avx512(b.data, (k, n), steps, out);
         }
     }
 }
@@ -708,5 +723,38 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Every 16 lines are transposed as 16 × 16 words of 32 bits, and twice is the identity.
+    #[test]
+    fn tiles_transpose_as_words() {
+        if !usable() {
+            eprintln!("skipped: this CPU has no AMX tile unit (or NEURAL_OC_AMX=0)");
+            return;
+        }
+        let word = |tile: usize, r: usize, w: usize| ((tile << 20) | (r << 8) | w) as u32;
+        let mut lines = vec![ZERO; 3 * TILE_ROWS];
+        for (i, line) in lines.iter_mut().enumerate() {
+            for w in 0..16 {
+                let v = word(i / TILE_ROWS, i % TILE_ROWS, w);
+                line.0[2 * w] = v as u16;
+                line.0[2 * w + 1] = (v >> 16) as u16;
+            }
+        }
+        let before: Vec<[u16; TILE_K]> = lines.iter().map(|l| l.0).collect();
+        // SAFETY: `usable` checked AVX-512F.
+        unsafe { transpose_tiles_avx512(&mut lines) };
+        for (i, line) in lines.iter().enumerate() {
+            for w in 0..16 {
+                let got = line.0[2 * w] as u32 | ((line.0[2 * w + 1] as u32) << 16);
+                assert_eq!(
+                    got,
+                    word(i / TILE_ROWS, w, i % TILE_ROWS),
+                    "line {i}, word {w}"
+                );
+            }
+        }
+        unsafe { transpose_tiles_avx512(&mut lines) };
+        assert!(lines.iter().zip(&before).all(|(l, b)| l.0 == *b));
     }
 }
