@@ -101,6 +101,35 @@ pub fn give(v: Vec<f32>) {
     }
 }
 
+/// Asks the C allocator (glibc's malloc, where it is the one) to keep memory that is freed
+/// for the next allocations instead of handing it back to the kernel at once: below 32 MiB
+/// an allocation comes from the heap, whose top is trimmed only past 256 MiB free, and grows
+/// 64 MiB at a time. The tensors a training step allocates and frees outside these lists
+/// otherwise moved the heap's top down and up again hundreds of times per swarm step (each
+/// fall a TLB shootdown across the cores, each rise page faults on zeroed pages): 3 % of
+/// swarm-train. Peak memory is unchanged (what is kept is reused by the next step). Called
+/// once by the command line; `MALLOC_*` or `GLIBC_TUNABLES` in the environment still
+/// override it (they are read first, and a setting given there is left alone).
+pub fn keep_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let tuned = |name: &str| {
+            std::env::var_os(name).is_some()
+                || std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc."))
+        };
+        if tuned("MALLOC_MMAP_THRESHOLD_") || tuned("MALLOC_TRIM_THRESHOLD_") {
+            return;
+        }
+        // SAFETY: mallopt only changes the allocator's parameters; it is called before the
+        // command starts any thread.
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+            libc::mallopt(libc::M_TRIM_THRESHOLD, 256 << 20);
+            libc::mallopt(libc::M_TOP_PAD, 64 << 20);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

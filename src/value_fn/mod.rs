@@ -12,7 +12,7 @@
 mod activation;
 #[cfg(target_arch = "x86_64")]
 mod amx;
-mod buffers;
+pub(crate) mod buffers;
 mod fused;
 mod init;
 pub mod kernel;
