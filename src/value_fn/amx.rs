@@ -547,48 +547,47 @@ unsafe fn block(tiles: &Tiles, steps: usize, first: bool) {
             asm!(
                 $start,
                 "2:",
-                // a₁b₁
-                "tileloadd tmm4, [{a0} + {s}*1]",
-                "tileloadd tmm5, [{a1} + {s}*1]",
+                // a₃b₁, a₂b₁, a₂b₂, a₁b₂, a₁b₃, a₁b₁: one operand changes from each to the next
+                // a₃b₁
+                "tileloadd tmm4, [{a0} + {s}*1 + 2048]",
+                "tileloadd tmm5, [{a1} + {s}*1 + 2048]",
                 "tileloadd tmm6, [{b0} + {s}*1]",
                 "tileloadd tmm7, [{b1} + {s}*1]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                // a₁b₂
-                "tileloadd tmm6, [{b0} + {s}*1 + 1024]",
-                "tileloadd tmm7, [{b1} + {s}*1 + 1024]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
-                // a₂b₂
+                // a₂b₁
                 "tileloadd tmm4, [{a0} + {s}*1 + 1024]",
                 "tileloadd tmm5, [{a1} + {s}*1 + 1024]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                // a₂b₁
-                "tileloadd tmm6, [{b0} + {s}*1]",
-                "tileloadd tmm7, [{b1} + {s}*1]",
+                // a₂b₂
+                "tileloadd tmm6, [{b0} + {s}*1 + 1024]",
+                "tileloadd tmm7, [{b1} + {s}*1 + 1024]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
-                // a₃b₁
-                "tileloadd tmm4, [{a0} + {s}*1 + 2048]",
-                "tileloadd tmm5, [{a1} + {s}*1 + 2048]",
+                // a₁b₂
+                "tileloadd tmm4, [{a0} + {s}*1]",
+                "tileloadd tmm5, [{a1} + {s}*1]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
                 "tdpbf16ps tmm3, tmm5, tmm7",
                 // a₁b₃
-                "tileloadd tmm4, [{a0} + {s}*1]",
-                "tileloadd tmm5, [{a1} + {s}*1]",
                 "tileloadd tmm6, [{b0} + {s}*1 + 2048]",
                 "tileloadd tmm7, [{b1} + {s}*1 + 2048]",
+                "tdpbf16ps tmm0, tmm4, tmm6",
+                "tdpbf16ps tmm1, tmm4, tmm7",
+                "tdpbf16ps tmm2, tmm5, tmm6",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+                // a₁b₁
+                "tileloadd tmm6, [{b0} + {s}*1]",
+                "tileloadd tmm7, [{b1} + {s}*1]",
                 "tdpbf16ps tmm0, tmm4, tmm6",
                 "tdpbf16ps tmm1, tmm4, tmm7",
                 "tdpbf16ps tmm2, tmm5, tmm6",
