@@ -395,34 +395,41 @@ fn pack_rows_avx512(a: &[f32], (rows, k): (usize, usize), steps: usize, out: &mu
 
 /// A row-major `[k, n]` matrix into `out`, laid out as a B operand: for each tile of 16
 /// columns, for each k-step, the three parts' tiles, line q holding for each of the 16 columns
-/// the values of rows 2q and 2q + 1 of the step side by side (as one 32-bit word). Read two
-/// rows at a time from start to end (a column tile at a time down the rows would start a new
-/// page every row or two, each a miss the prefetcher does not see coming).
+/// the values of rows 2q and 2q + 1 of the step side by side (as one 32-bit word). A k-step's
+/// 32 rows are read tile by tile (they lie together, 64 KiB for n = 512, and stay in L2), and
+/// each tile's 48 lines are written one after the other. (Down all rows a column tile at a time,
+/// every row or two started a new page, a miss the prefetcher does not see coming; two rows at
+/// a time across all tiles wrote 96 lines 48 KiB apart, all in the same few L1 sets.)
 #[target_feature(enable = "avx512f,avx512bf16")]
 fn pack_pairs_avx512(b: &[f32], (k, n): (usize, usize), steps: usize, out: &mut [Line]) {
     let tile_lines = steps * PARTS * TILE_ROWS;
     let tiles = n.div_ceil(TILE_ROWS);
-    for kk in (0..k).step_by(2) {
-        let (step, q) = (kk / TILE_K, (kk % TILE_K) / 2);
-        let even_row = &b[kk * n..(kk + 1) * n];
-        let odd_row = (kk + 1 < k).then(|| &b[(kk + 1) * n..(kk + 2) * n]);
+    for step in 0..steps {
         for tile in 0..tiles {
             let cols = tile * TILE_ROWS..((tile + 1) * TILE_ROWS).min(n);
-            // SAFETY: AVX-512F is enabled here.
-            let even = split16(unsafe { load16(&even_row[cols.clone()]) });
-            let odd = match odd_row {
-                Some(row) => split16(unsafe { load16(&row[cols]) }),
-                None => [_mm256_setzero_si256(); PARTS],
-            };
-            for p in 0..PARTS {
-                let (e, o) = (
-                    _mm512_cvtepu16_epi32(even[p]),
-                    _mm512_cvtepu16_epi32(odd[p]),
-                );
-                let pair = _mm512_or_si512(e, _mm512_slli_epi32::<16>(o));
-                let line = &mut out[tile * tile_lines + (step * PARTS + p) * TILE_ROWS + q].0;
-                // SAFETY: a line is 64 bytes, 16 words, 64-byte aligned.
-                unsafe { _mm512_store_si512(line.as_mut_ptr() as *mut __m512i, pair) };
+            let first = tile * tile_lines + step * PARTS * TILE_ROWS;
+            for q in 0..TILE_ROWS {
+                let kk = step * TILE_K + 2 * q;
+                if kk >= k {
+                    break;
+                }
+                // SAFETY: AVX-512F is enabled here.
+                let even = split16(unsafe { load16(&b[kk * n..][cols.clone()]) });
+                let odd = if kk + 1 < k {
+                    split16(unsafe { load16(&b[(kk + 1) * n..][cols.clone()]) })
+                } else {
+                    [_mm256_setzero_si256(); PARTS]
+                };
+                for p in 0..PARTS {
+                    let (e, o) = (
+                        _mm512_cvtepu16_epi32(even[p]),
+                        _mm512_cvtepu16_epi32(odd[p]),
+                    );
+                    let pair = _mm512_or_si512(e, _mm512_slli_epi32::<16>(o));
+                    let line = &mut out[first + p * TILE_ROWS + q].0;
+                    // SAFETY: a line is 64 bytes, 16 words, 64-byte aligned.
+                    unsafe { _mm512_store_si512(line.as_mut_ptr() as *mut __m512i, pair) };
+                }
             }
         }
     }
