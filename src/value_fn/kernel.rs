@@ -302,6 +302,11 @@ fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
 /// matrixmultiply (measured quicker there than `gemm` for k ≤ 5 at m = 32).
 const SHORT_INNER: usize = 8;
 
+/// Rows of the strips in which [`product_then`] runs products on the tile unit: 128 rows of
+/// m = 512 are 256 KiB (swarm-train 1.57–1.58 s against 1.54–1.56 s, and 1.55–1.62 with 256).
+#[cfg(target_arch = "x86_64")]
+const STRIP_ROWS: usize = 128;
+
 /// What becomes of a product's rows: the forward pass's element-wise work on a product (σ and
 /// tanh of a layer, a row added) done while a tile of it is in L1 (`square`'s loops hand it
 /// over tile by tile), so that the product is neither written to memory nor read back.
@@ -323,6 +328,29 @@ fn product_then<E: Epilogue>(alpha: f32, a: Op, b: Op, epilogue: &mut E) {
     if square::usable() && square::fits(n) && !a.transposed && k > 0 {
         let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
         return square::rows_times_then(alpha, a_data, k, b_data, n, b.transposed, rows, epilogue);
+    }
+    // On the tile unit, with B one of Φ's weights (packed once, kept), in strips of rows: the
+    // epilogue reads each strip from L2 instead of the whole product from memory.
+    #[cfg(target_arch = "x86_64")]
+    if !a.transposed
+        && b.weights.is_some()
+        && rows > STRIP_ROWS
+        && amx::worth(STRIP_ROWS, k, n)
+        && amx::usable()
+    {
+        let mut c = buffers::take(STRIP_ROWS * n);
+        for row0 in (0..rows).step_by(STRIP_ROWS) {
+            let r = STRIP_ROWS.min(rows - row0);
+            let strip = Op {
+                data: &a.data[row0 * k..(row0 + r) * k],
+                rows: r,
+                ..a
+            };
+            gemm(alpha, strip, b, 0.0, &mut c[..r * n]);
+            epilogue.finish(row0, &c[..r * n]);
+        }
+        buffers::give(c);
+        return;
     }
     let mut c = buffers::take(rows * n);
     gemm(alpha, a, b, 0.0, &mut c);

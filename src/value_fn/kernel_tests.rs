@@ -71,14 +71,21 @@ fn random(n: usize, seed: u64, scale: f32) -> Vec<f32> {
 
 /// The configurations (d, m, n_th): the corridor's, deeper ResNets, the swarm's dimension, and
 /// widths that the square loops take (16–64, with their epilogues) and that they do not (8, 5).
-const CONFIGS: [(usize, usize, usize); 6] = [
+const CONFIGS: [(usize, usize, usize); 7] = [
     (4, 32, 2),
     (3, 8, 4),
     (150, 48, 2),
     (1, 5, 3),
     (2, 16, 3),
     (4, 64, 4),
+    (6, 96, 2),
 ];
+
+/// Rows for the kernel tests of a width: wider than 64 (the tile unit's products, where the
+/// CPU has it, in strips of 128 rows), enough rows for chunks of more than one strip.
+fn test_rows(m: usize, narrow: usize) -> usize {
+    if m > 64 { 600 } else { narrow }
+}
 
 fn max_abs(v: &[f32]) -> f32 {
     v.iter().fold(0.0f32, |m, x| m.max(x.abs()))
@@ -102,7 +109,7 @@ fn kernel_gradient_matches_tensor_formula() {
         let cfg = ValueFnConfig { d, m, n_th };
         let f = perturbed(cfg, ci as u64, &device);
         // 100 rows: more than one chunk on two threads; 1 row: the controller's case.
-        for n in [100usize, 1] {
+        for n in [test_rows(m, 100), 1] {
             let z = random(n * d, 7 + ci as u64, 2.0);
             let t = 0.37;
             let theta = values(f.packed());
@@ -126,7 +133,7 @@ fn kernel_backward_matches_autodiff_of_tensor_formula() {
     for (ci, &(d, m, n_th)) in CONFIGS.iter().enumerate() {
         let cfg = ValueFnConfig { d, m, n_th };
         let f = perturbed(cfg, 10 + ci as u64, &ad);
-        let n = 77;
+        let n = test_rows(m, 77);
         let z = random(n * d, 20 + ci as u64, 2.0);
         let weights = random(n * (d + 1), 30 + ci as u64, 1.0);
         let t = 0.81;
