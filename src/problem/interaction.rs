@@ -67,43 +67,124 @@ impl SamplePenalty for PairInteraction {
         self.layout.state_dim()
     }
 
-    fn sample(&self, x: &[f32], mut grad: Option<&mut [f32]>) -> f32 {
-        let (c2, scale) = (
-            self.cutoff * self.cutoff,
-            -0.5 / (self.radius * self.radius),
-        );
-        let lay = self.layout;
-        let q = lay.dim;
-        let mut diff = [0.0f32; 3];
-        let mut w = 0.0f32;
-        for i in 0..lay.count {
-            let pi = lay.position(x, i);
-            for j in i + 1..lay.count {
-                let pj = lay.position(x, j);
-                let mut d2 = 0.0f32;
-                for k in 0..q {
-                    diff[k] = pi[k] - pj[k];
-                    d2 += diff[k] * diff[k];
-                }
-                // Skip `d2 ≥ c²` rather than keep `d2 < c²`: a NaN distance counts, as in the
-                // tensor formula's mask (NaN ≥ c² is false, so the pair is not masked out).
-                if d2 >= c2 {
-                    continue;
-                }
-                let e = crate::fast_math::exp_nonpositive(d2 * scale);
-                w += e;
-                if let Some(g) = grad.as_deref_mut() {
-                    let f = 2.0 * scale * e;
-                    let (oi, oj) = (lay.offset(i), lay.offset(j));
-                    for k in 0..q {
-                        g[oi + k] += f * diff[k];
-                        g[oj + k] -= f * diff[k];
-                    }
-                }
+    fn sample(&self, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
+        if (LANES..=MAX_LANE_AGENTS).contains(&self.layout.count) {
+            pairs_found_in_lanes(self, x, grad)
+        } else {
+            pairs_one_by_one(self, x, grad)
+        }
+    }
+}
+
+/// W of one sample, its derivative added to `grad`, pair after pair.
+fn pairs_one_by_one(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f32]>) -> f32 {
+    let lay = pen.layout;
+    let mut w = 0.0f32;
+    for i in 0..lay.count {
+        for j in i + 1..lay.count {
+            pair(pen, x, (i, j), &mut w, grad.as_deref_mut());
+        }
+    }
+    w
+}
+
+/// Adds pair (i, j)'s share of W to `w` and of ∂W to `grad`, if the pair is inside the cut-off.
+#[inline(always)]
+fn pair(
+    pen: &PairInteraction,
+    x: &[f32],
+    (i, j): (usize, usize),
+    w: &mut f32,
+    grad: Option<&mut [f32]>,
+) {
+    let (c2, scale) = (pen.cutoff * pen.cutoff, -0.5 / (pen.radius * pen.radius));
+    let lay = pen.layout;
+    let (pi, pj) = (lay.position(x, i), lay.position(x, j));
+    let mut diff = [0.0f32; 3];
+    let mut d2 = 0.0f32;
+    for k in 0..lay.dim {
+        diff[k] = pi[k] - pj[k];
+        d2 += diff[k] * diff[k];
+    }
+    // Skip `d2 ≥ c²` rather than keep `d2 < c²`: a NaN distance counts, as in the tensor
+    // formula's mask (NaN ≥ c² is false, so the pair is not masked out).
+    if d2 >= c2 {
+        return;
+    }
+    let e = crate::fast_math::exp_nonpositive(d2 * scale);
+    *w += e;
+    if let Some(g) = grad {
+        let f = 2.0 * scale * e;
+        let (oi, oj) = (lay.offset(i), lay.offset(j));
+        for k in 0..lay.dim {
+            g[oi + k] += f * diff[k];
+            g[oj + k] -= f * diff[k];
+        }
+    }
+}
+
+/// Partners j tested together for one agent i in [`pairs_found_in_lanes`] (an AVX-512
+/// register); scenarios with fewer agents go pair by pair.
+const LANES: usize = 16;
+/// Agents up to which [`pairs_found_in_lanes`] keeps the positions on the stack (more go pair
+/// by pair).
+const MAX_LANE_AGENTS: usize = 256;
+
+/// [`pairs_one_by_one`], the same numbers bit for bit, with the pairs inside the cut-off found
+/// 16 at a time where the CPU has AVX-512 (else pair by pair): in the swarm's training few of
+/// the 1225 pairs are inside, and the test of each, one by one, was most of the term's time.
+fn pairs_found_in_lanes(pen: &PairInteraction, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has AVX-512F (checked just above).
+        return unsafe { pairs_found_avx512(pen, x, grad) };
+    }
+    pairs_one_by_one(pen, x, grad)
+}
+
+/// The positions are copied into one array per coordinate; agent i's squared distances to 16
+/// partners are computed in a register with the operations of [`pair`], in its order (a third
+/// coordinate of 0 in the plane adds +0), and the partners inside the cut-off (or at a NaN
+/// distance) are handed to [`pair`] in the order of the loop.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn pairs_found_avx512(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f32]>) -> f32 {
+    use std::arch::x86_64::*;
+    let lay = pen.layout;
+    let count = lay.count;
+    assert!(count <= MAX_LANE_AGENTS);
+    let padded = count.div_ceil(LANES) * LANES;
+    let mut p = [[0.0f32; MAX_LANE_AGENTS]; 3];
+    for (k, coordinate) in p.iter_mut().enumerate().take(lay.dim) {
+        for (i, v) in coordinate.iter_mut().enumerate().take(count) {
+            *v = x[lay.offset(i) + k];
+        }
+    }
+    let c2 = _mm512_set1_ps(pen.cutoff * pen.cutoff);
+    let mut w = 0.0f32;
+    for i in 0..count {
+        let pi = [0, 1, 2].map(|k| _mm512_set1_ps(p[k][i]));
+        for j0 in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
+            let mut d2 = _mm512_setzero_ps();
+            for k in 0..3 {
+                // SAFETY: j0 + 16 ≤ padded ≤ MAX_LANE_AGENTS.
+                let pj = unsafe { _mm512_loadu_ps(p[k].as_ptr().add(j0)) };
+                let d = _mm512_sub_ps(pi[k], pj);
+                d2 = _mm512_add_ps(d2, _mm512_mul_ps(d, d));
+            }
+            // Not d² ≥ c² (true for NaN), for the partners j0 + l with i < j < count.
+            let outside_not = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(d2, c2) as u32;
+            let (first, end) = ((i + 1).saturating_sub(j0), (count - j0).min(LANES));
+            let partners = ((1u32 << end) - 1) & !((1u32 << first) - 1);
+            let mut inside = outside_not & partners;
+            while inside != 0 {
+                let j = j0 + inside.trailing_zeros() as usize;
+                inside &= inside - 1;
+                pair(pen, x, (i, j), &mut w, grad.as_deref_mut());
             }
         }
-        w
     }
+    w
 }
 
 /// The squared distances |p_i − p_j|² between all agents of each sample.
@@ -148,4 +229,54 @@ pub fn pair_interaction(p: Tensor<3>, radius: f32, cutoff: f32) -> Tensor<2> {
         .mask_fill(far, 0.0)
         .triu(1); // unordered pairs i < j
     w.reshape([n, agents * agents]).sum_dim(1)
+}
+
+#[cfg(test)]
+mod tests {
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+
+    /// The pairs found in lanes give what the pairs one by one give, bit for bit, in the plane
+    /// with velocities between the positions and in space, with pairs inside and outside the
+    /// cut-off, and with a NaN and an infinite coordinate.
+    #[test]
+    fn pairs_found_in_lanes_are_the_pairs_one_by_one() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let layouts = [(50, 3, 3), (21, 2, 4), (16, 2, 2), (33, 3, 6)];
+        for (count, dim, stride) in layouts {
+            let lay = AgentLayout { count, dim, stride };
+            let pen = PairInteraction {
+                layout: lay,
+                radius: 0.4,
+                cutoff: 0.88,
+            };
+            for case in 0..6 {
+                let mut x: Vec<f32> = (0..lay.state_dim())
+                    .map(|_| rng.random_range(-1.5..1.5f32))
+                    .collect();
+                match case {
+                    4 => x[lay.offset(7)] = f32::NAN,
+                    5 => x[lay.offset(3) + 1] = f32::INFINITY,
+                    _ => {}
+                }
+                let mut g_lanes = vec![0.25f32; x.len()];
+                let mut g_pairs = g_lanes.clone();
+                let lanes = pairs_found_in_lanes(&pen, &x, Some(&mut g_lanes));
+                let pairs = pairs_one_by_one(&pen, &x, Some(&mut g_pairs));
+                let what = format!("{count} agents in {dim} dimensions, case {case}");
+                assert!(pairs > 0.0 || pairs.is_nan(), "{what}: no pair inside");
+                assert_eq!(
+                    lanes.to_bits(),
+                    pairs.to_bits(),
+                    "{what}: W {lanes} vs {pairs}"
+                );
+                let values_only = pairs_found_in_lanes(&pen, &x, None);
+                assert_eq!(values_only.to_bits(), pairs.to_bits(), "{what}: W alone");
+                let bits = |v: &[f32]| v.iter().map(|g| g.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&g_lanes), bits(&g_pairs), "{what}: ∂W");
+            }
+        }
+    }
 }
