@@ -17,11 +17,14 @@
 //!
 //! Layout: the unit's registers ("tiles") hold 16 rows of 64 bytes. Here every tile is 16 × 32
 //! bfloat16 (an operand) or 16 × 16 f32 (a sum); a block of 32 × 32 of C is four sums, and per
-//! 32 values of the inner dimension each of its six part products is four tile products. A is
-//! packed per block of 32 rows, B once per call, into tiles of 1 KiB that lie one after the
-//! other (the three parts of a tile side by side), so every load is of 16 consecutive lines;
-//! B's tiles are in the unit's pairwise layout (row q holds the inner indices 2q and 2q + 1 of
-//! each column, interleaved).
+//! 32 values of the inner dimension each of its six part products is four tile products (in an
+//! order that changes one operand from each to the next: 14 tile loads per step). A is packed
+//! per block of 32 rows, B once per call (or once per θ, for Φ's weights), into tiles of 1 KiB
+//! that lie one after the other (the three parts of a tile side by side), so every load is of
+//! 16 consecutive lines; B's tiles are in the unit's pairwise layout (row q holds the inner
+//! indices 2q and 2q + 1 of each column, interleaved). Every packing reads its operand row by
+//! row; an operand given transposed is packed in the other layout (Aᵀ as a B, Bᵀ as an A) and
+//! each tile transposed in registers, as 16 × 16 words of 32 bits.
 //!
 //! Linux x86-64 only: the process asks the kernel for the tile state once ([`usable`]);
 //! `NEURAL_OC_AMX=0` keeps these products on `gemm` (for comparisons).
