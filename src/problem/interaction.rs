@@ -173,10 +173,10 @@ fn pairs_found_avx512(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f
                 d2 = _mm512_add_ps(d2, _mm512_mul_ps(d, d));
             }
             // Not d² ≥ c² (true for NaN), for the partners j0 + l with i < j < count.
-            let outside_not = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(d2, c2) as u32;
+            let not_outside = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(d2, c2) as u32;
             let (first, end) = ((i + 1).saturating_sub(j0), (count - j0).min(LANES));
             let partners = ((1u32 << end) - 1) & !((1u32 << first) - 1);
-            let mut inside = outside_not & partners;
+            let mut inside = not_outside & partners;
             while inside != 0 {
                 let j = j0 + inside.trailing_zeros() as usize;
                 inside &= inside - 1;

@@ -113,11 +113,14 @@ pub fn give(v: Vec<f32>) {
 pub fn keep_freed_memory() {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        let tuned = |name: &str| {
-            std::env::var_os(name).is_some()
-                || std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc."))
-        };
-        if tuned("MALLOC_MMAP_THRESHOLD_") || tuned("MALLOC_TRIM_THRESHOLD_") {
+        let variables = [
+            "MALLOC_MMAP_THRESHOLD_",
+            "MALLOC_TRIM_THRESHOLD_",
+            "MALLOC_TOP_PAD_",
+        ];
+        let tuned = variables.iter().any(|v| std::env::var_os(v).is_some())
+            || std::env::var("GLIBC_TUNABLES").is_ok_and(|t| t.contains("glibc.malloc."));
+        if tuned {
             return;
         }
         // SAFETY: mallopt only changes the allocator's parameters; it is called before the
