@@ -552,6 +552,18 @@ struct Tiles {
 /// points at `steps` k-steps of three 1 KiB tiles, 64-byte aligned; each of `tiles.sums` at 16
 /// rows of 64 bytes, `row_bytes` apart.
 unsafe fn block(tiles: &Tiles, steps: usize, first: bool) {
+    // One part product: the four sums += A's row tiles (tmm4, tmm5) times B's column tiles
+    // (tmm6, tmm7).
+    macro_rules! sums_plus_a_times_b {
+        () => {
+            concat!(
+                "tdpbf16ps tmm0, tmm4, tmm6\n",
+                "tdpbf16ps tmm1, tmm4, tmm7\n",
+                "tdpbf16ps tmm2, tmm5, tmm6\n",
+                "tdpbf16ps tmm3, tmm5, tmm7",
+            )
+        };
+    }
     macro_rules! run {
         ($start:literal) => {
             asm!(
@@ -563,45 +575,27 @@ unsafe fn block(tiles: &Tiles, steps: usize, first: bool) {
                 "tileloadd tmm5, [{a1} + {s}*1 + 2048]",
                 "tileloadd tmm6, [{b0} + {s}*1]",
                 "tileloadd tmm7, [{b1} + {s}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 // a₂b₁
                 "tileloadd tmm4, [{a0} + {s}*1 + 1024]",
                 "tileloadd tmm5, [{a1} + {s}*1 + 1024]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 // a₂b₂
                 "tileloadd tmm6, [{b0} + {s}*1 + 1024]",
                 "tileloadd tmm7, [{b1} + {s}*1 + 1024]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 // a₁b₂
                 "tileloadd tmm4, [{a0} + {s}*1]",
                 "tileloadd tmm5, [{a1} + {s}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 // a₁b₃
                 "tileloadd tmm6, [{b0} + {s}*1 + 2048]",
                 "tileloadd tmm7, [{b1} + {s}*1 + 2048]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 // a₁b₁
                 "tileloadd tmm6, [{b0} + {s}*1]",
                 "tileloadd tmm7, [{b1} + {s}*1]",
-                "tdpbf16ps tmm0, tmm4, tmm6",
-                "tdpbf16ps tmm1, tmm4, tmm7",
-                "tdpbf16ps tmm2, tmm5, tmm6",
-                "tdpbf16ps tmm3, tmm5, tmm7",
+                sums_plus_a_times_b!(),
                 "add {a0}, {step}",
                 "add {a1}, {step}",
                 "add {b0}, {step}",
