@@ -62,6 +62,16 @@ pub struct PairInteraction {
     pub cutoff: f32,
 }
 
+impl PairInteraction {
+    /// (c², −1/(2r²)): the squared cut-off and the exponent's factor of d².
+    fn cut(&self) -> (f32, f32) {
+        (
+            self.cutoff * self.cutoff,
+            -0.5 / (self.radius * self.radius),
+        )
+    }
+}
+
 impl SamplePenalty for PairInteraction {
     fn state_dim(&self) -> usize {
         self.layout.state_dim()
@@ -78,11 +88,11 @@ impl SamplePenalty for PairInteraction {
 
 /// W of one sample, its derivative added to `grad`, pair after pair.
 fn pairs_one_by_one(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f32]>) -> f32 {
-    let lay = pen.layout;
+    let (lay, cut) = (pen.layout, pen.cut());
     let mut w = 0.0f32;
     for i in 0..lay.count {
         for j in i + 1..lay.count {
-            pair(pen, x, (i, j), &mut w, grad.as_deref_mut());
+            pair(pen, cut, x, (i, j), &mut w, grad.as_deref_mut());
         }
     }
     w
@@ -92,12 +102,12 @@ fn pairs_one_by_one(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f32
 #[inline(always)]
 fn pair(
     pen: &PairInteraction,
+    (c2, scale): (f32, f32),
     x: &[f32],
     (i, j): (usize, usize),
     w: &mut f32,
     grad: Option<&mut [f32]>,
 ) {
-    let (c2, scale) = (pen.cutoff * pen.cutoff, -0.5 / (pen.radius * pen.radius));
     let lay = pen.layout;
     let (pi, pj) = (lay.position(x, i), lay.position(x, j));
     let mut diff = [0.0f32; 3];
@@ -160,7 +170,8 @@ fn pairs_found_avx512(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f
             *v = x[lay.offset(i) + k];
         }
     }
-    let c2 = _mm512_set1_ps(pen.cutoff * pen.cutoff);
+    let cut = pen.cut();
+    let c2 = _mm512_set1_ps(cut.0);
     let mut w = 0.0f32;
     for i in 0..count {
         let pi = [0, 1, 2].map(|k| _mm512_set1_ps(p[k][i]));
@@ -180,7 +191,7 @@ fn pairs_found_avx512(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f
             while inside != 0 {
                 let j = j0 + inside.trailing_zeros() as usize;
                 inside &= inside - 1;
-                pair(pen, x, (i, j), &mut w, grad.as_deref_mut());
+                pair(pen, cut, x, (i, j), &mut w, grad.as_deref_mut());
             }
         }
     }
