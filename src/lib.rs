@@ -12,16 +12,14 @@
 
 pub mod baseline;
 pub mod cli;
-pub mod columns;
 pub mod config;
 pub mod controller;
 pub mod device;
 pub mod error;
 pub mod eval;
 pub mod experiments;
-pub mod fast_math;
-pub mod host;
 pub mod interop;
+pub mod ops;
 pub mod plot;
 pub mod problem;
 pub mod rollout;

@@ -163,7 +163,7 @@ pub struct AblationArgs {
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
-    crate::value_fn::buffers::keep_freed_memory();
+    neural_oc_kernels::buffers::keep_freed_memory();
     match cli.command {
         Command::Train(args) => train::run(args),
         Command::Eval(args) => eval::run(args),

@@ -26,14 +26,16 @@ use std::path::Path;
 use std::sync::Arc;
 
 use burn::tensor::Device;
+use neural_oc_kernels::math::{MulAdd, tanh, tanh_sigma};
+use neural_oc_kernels::simd::{Vectorised, dispatch};
 
 use crate::error::{Error, Result};
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{ControlAffine, Problem};
 use crate::tensor_io::values;
 use crate::train::RunDir;
+use crate::value_fn::Layout;
 use crate::value_fn::ValueFn;
-use crate::value_fn::kernel::{Layout, tanh, tanh_sigma};
 
 /// Feedback control and closed-loop RK4 steps of one state, from a trained Φ.
 #[derive(Debug, Clone)]
@@ -199,21 +201,13 @@ impl Controller {
         }
     }
 
-    /// ∇ₛΦ(x, t) into the workspace. The loops are compiled twice, for the x86-64 baseline and
-    /// with AVX2, picked at run time.
+    /// ∇ₛΦ(x, t) into the workspace, its loops compiled for the CPU's widest instruction set.
     fn eval_gradient(&mut self, t: f32, x: &[f32]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked just above).
-            return unsafe { self.eval_gradient_avx2(t, x) };
-        }
-        self.eval_gradient_body(t, x)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2")]
-    fn eval_gradient_avx2(&mut self, t: f32, x: &[f32]) {
-        self.eval_gradient_body(t, x)
+        dispatch(EvalGradient {
+            controller: self,
+            t,
+            x,
+        })
     }
 
     /// ∇ₛΦ(x, t) into the workspace: SPEC §1 with loops, weights stored `[in, out]`.
@@ -308,6 +302,22 @@ fn dot(a: &[f32], b: &[f32]) -> f32 {
         }
     }
     acc.iter().sum::<f32>() + tail
+}
+
+/// [`Controller::eval_gradient_body`] as a computation compiled per instruction set.
+struct EvalGradient<'a> {
+    controller: &'a mut Controller,
+    t: f32,
+    x: &'a [f32],
+}
+
+impl Vectorised for EvalGradient<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<M: MulAdd>(self) {
+        self.controller.eval_gradient_body(self.t, self.x)
+    }
 }
 
 #[cfg(test)]

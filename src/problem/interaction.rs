@@ -12,6 +12,8 @@
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
+use neural_oc_kernels::pairs::{MAX_POINTS, MIN_POINTS, Points, pairs_within, pairs_within_on};
+
 use super::Mode;
 use super::geometry::AgentLayout;
 use super::penalty_kernel::SamplePenalty;
@@ -78,8 +80,8 @@ impl SamplePenalty for PairInteraction {
     }
 
     fn sample(&self, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
-        if (LANES..=MAX_LANE_AGENTS).contains(&self.layout.count) {
-            pairs_found_in_lanes(self, x, grad)
+        if (MIN_POINTS..=MAX_POINTS).contains(&self.layout.count) {
+            pairs_found(self, x, grad, None)
         } else {
             pairs_one_by_one(self, x, grad)
         }
@@ -121,7 +123,7 @@ fn pair(
     if d2 >= c2 {
         return;
     }
-    let e = crate::fast_math::exp_nonpositive(d2 * scale);
+    let e = neural_oc_kernels::math::exp_nonpositive(d2 * scale);
     *w += e;
     if let Some(g) = grad {
         let f = 2.0 * scale * e;
@@ -133,67 +135,29 @@ fn pair(
     }
 }
 
-/// Partners j tested together for one agent i in [`pairs_found_in_lanes`] (an AVX-512
-/// register); scenarios with fewer agents go pair by pair.
-const LANES: usize = 16;
-/// Agents up to which [`pairs_found_in_lanes`] keeps the positions on the stack (more go pair
-/// by pair).
-const MAX_LANE_AGENTS: usize = 256;
-
 /// [`pairs_one_by_one`], the same numbers bit for bit, with the pairs inside the cut-off found
-/// 16 at a time where the CPU has AVX-512 (else pair by pair): in the swarm's training few of
-/// the 1225 pairs are inside, and the test of each, one by one, was most of the term's time.
-fn pairs_found_in_lanes(pen: &PairInteraction, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
-    #[cfg(target_arch = "x86_64")]
-    if std::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU has AVX-512F (checked just above).
-        return unsafe { pairs_found_avx512(pen, x, grad) };
-    }
-    pairs_one_by_one(pen, x, grad)
-}
-
-/// The positions are copied into one array per coordinate; agent i's squared distances to 16
-/// partners are computed in a register with the operations of [`pair`], in its order (a third
-/// coordinate of 0 in the plane adds +0), and the partners inside the cut-off (or at a NaN
-/// distance) are handed to [`pair`] in the order of the loop.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-fn pairs_found_avx512(pen: &PairInteraction, x: &[f32], mut grad: Option<&mut [f32]>) -> f32 {
-    use std::arch::x86_64::*;
+/// by the kernels' search ([`neural_oc_kernels::pairs`]: 16 at a time where the CPU has
+/// AVX-512): in the swarm's training few of the 1225 pairs are inside, and the test of each,
+/// one by one, was most of the term's time. The search computes each pair's squared distance
+/// with the operations of [`pair`], in its order (a third coordinate of 0 in the plane adds
+/// +0), so it finds exactly the pairs that [`pair`] keeps; `vector` picks its route (tests).
+fn pairs_found(
+    pen: &PairInteraction,
+    x: &[f32],
+    mut grad: Option<&mut [f32]>,
+    vector: Option<bool>,
+) -> f32 {
     let lay = pen.layout;
-    let count = lay.count;
-    assert!(count <= MAX_LANE_AGENTS);
-    let padded = count.div_ceil(LANES) * LANES;
-    let mut p = [[0.0f32; MAX_LANE_AGENTS]; 3];
-    for (k, coordinate) in p.iter_mut().enumerate().take(lay.dim) {
-        for (i, v) in coordinate.iter_mut().enumerate().take(count) {
-            *v = x[lay.offset(i) + k];
-        }
+    let mut points = Points::new(lay.count).expect("at most MAX_POINTS agents");
+    for i in 0..lay.count {
+        points.set(i, lay.position(x, i));
     }
     let cut = pen.cut();
-    let c2 = _mm512_set1_ps(cut.0);
     let mut w = 0.0f32;
-    for i in 0..count {
-        let pi = [0, 1, 2].map(|k| _mm512_set1_ps(p[k][i]));
-        for j0 in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
-            let mut d2 = _mm512_setzero_ps();
-            for k in 0..3 {
-                // SAFETY: j0 + 16 ≤ padded ≤ MAX_LANE_AGENTS.
-                let pj = unsafe { _mm512_loadu_ps(p[k].as_ptr().add(j0)) };
-                let d = _mm512_sub_ps(pi[k], pj);
-                d2 = _mm512_add_ps(d2, _mm512_mul_ps(d, d));
-            }
-            // Not d² ≥ c² (true for NaN), for the partners j0 + l with i < j < count.
-            let not_outside = _mm512_cmp_ps_mask::<_CMP_NGE_UQ>(d2, c2) as u32;
-            let (first, end) = ((i + 1).saturating_sub(j0), (count - j0).min(LANES));
-            let partners = ((1u32 << end) - 1) & !((1u32 << first) - 1);
-            let mut inside = not_outside & partners;
-            while inside != 0 {
-                let j = j0 + inside.trailing_zeros() as usize;
-                inside &= inside - 1;
-                pair(pen, cut, x, (i, j), &mut w, grad.as_deref_mut());
-            }
-        }
+    let mut found = |i: usize, j: usize| pair(pen, cut, x, (i, j), &mut w, grad.as_deref_mut());
+    match vector {
+        None => pairs_within(&points, cut.0, &mut found),
+        Some(v) => assert!(pairs_within_on(v, &points, cut.0, &mut found), "route ran"),
     }
     w
 }
@@ -249,11 +213,22 @@ mod tests {
 
     use super::*;
 
-    /// The pairs found in lanes give what the pairs one by one give, bit for bit, in the plane
-    /// with velocities between the positions and in space, with pairs inside and outside the
-    /// cut-off, and with a NaN and an infinite coordinate.
+    /// The pairs found by either route of the search (the vector one where the CPU has it)
+    /// give what the pairs one by one give, bit for bit, in the plane with velocities between
+    /// the positions and in space, with pairs inside and outside the cut-off, and with a NaN
+    /// and an infinite coordinate.
     #[test]
-    fn pairs_found_in_lanes_are_the_pairs_one_by_one() {
+    fn pairs_found_are_the_pairs_one_by_one() {
+        let vector = neural_oc_kernels::simd::Isa::Avx512.available();
+        if !vector {
+            eprintln!("skipped (vector route): this CPU has no AVX-512F");
+        }
+        for route in [false, true].into_iter().filter(|&v| !v || vector) {
+            check_route(route);
+        }
+    }
+
+    fn check_route(route: bool) {
         let mut rng = ChaCha8Rng::seed_from_u64(5);
         let layouts = [(50, 3, 3), (21, 2, 4), (16, 2, 2), (33, 3, 6)];
         for (count, dim, stride) in layouts {
@@ -274,16 +249,17 @@ mod tests {
                 }
                 let mut g_lanes = vec![0.25f32; x.len()];
                 let mut g_pairs = g_lanes.clone();
-                let lanes = pairs_found_in_lanes(&pen, &x, Some(&mut g_lanes));
+                let lanes = pairs_found(&pen, &x, Some(&mut g_lanes), Some(route));
                 let pairs = pairs_one_by_one(&pen, &x, Some(&mut g_pairs));
-                let what = format!("{count} agents in {dim} dimensions, case {case}");
+                let what =
+                    format!("{count} agents in {dim} dimensions, case {case}, vector {route}");
                 assert!(pairs > 0.0 || pairs.is_nan(), "{what}: no pair inside");
                 assert_eq!(
                     lanes.to_bits(),
                     pairs.to_bits(),
                     "{what}: W {lanes} vs {pairs}"
                 );
-                let values_only = pairs_found_in_lanes(&pen, &x, None);
+                let values_only = pairs_found(&pen, &x, None, Some(route));
                 assert_eq!(values_only.to_bits(), pairs.to_bits(), "{what}: W alone");
                 let bits = |v: &[f32]| v.iter().map(|g| g.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(&g_lanes), bits(&g_pairs), "{what}: ∂W");

@@ -22,7 +22,7 @@ use super::penalty_kernel::{SamplePenalty, host_penalty};
 use super::point_stage::{PointStage, point_stage_integrands};
 use super::scenario::{AgentKind, FirstBatch, Scenario};
 use super::{Mode, Multipliers, Problem, ShockSpec, StageTerms, sample_around, stage_formula};
-use crate::host::supports_host_kernels;
+use crate::ops::supports_host_kernels;
 
 /// A multi-agent scenario as an optimal control problem.
 #[derive(Debug, Clone)]
@@ -191,7 +191,7 @@ impl Problem for MultiAgent {
             alpha_interaction: self.multipliers.alpha[2],
         };
         StageTerms {
-            velocity: crate::columns::scaled_columns(grad.clone(), 0, d, -1.0),
+            velocity: crate::ops::scaled_columns(grad.clone(), 0, d, -1.0),
             integrands: point_stage_integrands(z, grad, stage),
         }
     }

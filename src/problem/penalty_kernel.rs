@@ -10,21 +10,12 @@
 //! [`super::obstacles`], the pair term of [`super::interaction`]). Other devices, or
 //! `NEURAL_OC_TENSOR_PATH=1`, keep the tensor formulas; tests pin the two.
 
-// burn-ndarray is deprecated upstream, but it is this crate's default device.
-#![allow(deprecated)]
-
 use std::sync::{Arc, Mutex};
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, TensorMetadata, backend_extension};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
+use neural_oc_kernels::pool;
 
-use crate::host::host_values;
-use crate::value_fn::pool;
+use crate::ops::{HostOp, HostTensor, InputBar, OutputBar, Saved, apply};
 
 /// A penalty of one sample's whole state, with its derivative: what the host kernel runs for
 /// every sample of a batch (the obstacle term Q and the interaction term W).
@@ -47,10 +38,6 @@ pub trait SamplePenalty: std::fmt::Debug + Send + Sync {
     }
 }
 
-/// A shared [`SamplePenalty`], the argument of the custom operation.
-#[derive(Debug, Clone)]
-pub struct Penalty(pub Arc<dyn SamplePenalty>);
-
 /// Samples below which a batch is not split over threads.
 const MIN_SAMPLES_PER_TASK: usize = 16;
 
@@ -63,7 +50,8 @@ pub fn penalty(
 ) -> (Vec<f32>, Option<Vec<f32>>) {
     let d = kind.state_dim().max(1);
     let n = z.len() / d;
-    let per_task = n.div_ceil(pool::threads()).max(MIN_SAMPLES_PER_TASK);
+    let par = crate::ops::parallelism();
+    let per_task = n.div_ceil(par.threads()).max(MIN_SAMPLES_PER_TASK);
     let tasks = n.div_ceil(per_task).max(1);
     let mut value = vec![0.0f32; n];
     let mut derivative = with_derivative.then(|| vec![0.0f32; n * d]);
@@ -72,7 +60,7 @@ pub fn penalty(
         let derivatives: Option<Vec<Mutex<&mut [f32]>>> = derivative
             .as_mut()
             .map(|g| g.chunks_mut(per_task * d).map(Mutex::new).collect());
-        pool::run(tasks.min(values.len()), &|task| {
+        pool::run(par, tasks.min(values.len()), &|task| {
             let first = task * per_task;
             let mut out = values[task].lock().unwrap_or_else(|e| e.into_inner());
             let mut grad = derivatives
@@ -86,82 +74,29 @@ pub fn penalty(
     (value, derivative)
 }
 
-/// A per-sample penalty as one operation on a backend.
-#[backend_extension(
-    NdArray: cfg(feature = "ndarray"),
-    Flex: cfg(feature = "flex"),
-    Autodiff
-)]
-pub trait PenaltyOps: Backend {
-    /// The penalty `kind` of each sample of `z` `[n, d]` → `[n, 1]`.
-    fn sample_penalty(z: FloatTensor<Self>, kind: Penalty) -> FloatTensor<Self> {
-        let device = z.device();
-        let zs = host_values::<Self>(z);
-        let (value, _) = penalty(kind.0.as_ref(), &zs, false);
-        let n = value.len();
-        Self::float_from_data(TensorData::new(value, [n, 1]), &device)
-    }
-}
-
-#[cfg(feature = "ndarray")]
-impl PenaltyOps for burn::backend::NdArray {}
-
-#[cfg(feature = "flex")]
-impl PenaltyOps for burn::backend::Flex {}
-
-/// What the reverse pass needs: ∂penalty/∂z `[n, d]`.
-#[derive(Debug, Clone)]
-struct PenaltyState<B: Backend> {
-    derivative: Arc<Vec<f32>>,
-    device: B::Device,
-}
-
+/// The penalty of each sample `[n, 1]` of the states `[n, d]`; the reverse pass scales each
+/// sample's derivative by the incoming gradient.
 #[derive(Debug)]
-struct PenaltyBackward;
+struct PenaltyOp(Arc<dyn SamplePenalty>);
 
-impl<B: Backend> Backward<B, 1> for PenaltyBackward {
-    type State = PenaltyState<B>;
-
-    fn backward(self, ops: Ops<Self::State, 1>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_z] = ops.parents;
-        let upstream = host_values::<B>(grads.consume::<B>(&ops.node)); // [n]
-        let PenaltyState { derivative, device } = ops.state;
-        if let Some(node) = node_z {
-            let n = upstream.len();
-            let d = derivative.len() / n.max(1);
-            let mut z_bar = derivative.as_ref().clone();
-            for (row, &u) in z_bar.chunks_exact_mut(d.max(1)).zip(&upstream) {
-                row.iter_mut().for_each(|g| *g *= u);
-            }
-            let data = TensorData::new(z_bar, [n, d]);
-            grads.register::<B>(node.id, B::float_from_data(data, &device));
-        }
+impl HostOp for PenaltyOp {
+    fn forward(&self, inputs: Vec<HostTensor>, record: bool) -> (HostTensor, Option<Saved>) {
+        let (value, derivative) = penalty(self.0.as_ref(), &inputs[0].values, record);
+        let n = value.len();
+        let saved = derivative.map(|g| Arc::new(g) as Saved);
+        (HostTensor::new(value, vec![n, 1]), saved)
     }
-}
 
-impl<B: Backend + PenaltyOps, C: CheckpointStrategy> PenaltyOps for Autodiff<B, C> {
-    fn sample_penalty(z: FloatTensor<Self>, kind: Penalty) -> FloatTensor<Self> {
-        let device = z.primitive().device();
-        let zs = host_values::<B>(z.primitive().clone());
-        let output = |value: Vec<f32>| {
-            let n = value.len();
-            B::float_from_data(TensorData::new(value, [n, 1]), &device)
-        };
-        match PenaltyBackward
-            .prepare::<C>([z.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let (value, derivative) = penalty(kind.0.as_ref(), &zs, true);
-                let state = PenaltyState {
-                    derivative: Arc::new(derivative.expect("asked for")),
-                    device: device.clone(),
-                };
-                prep.finish(state, output(value))
-            }
-            OpsKind::UnTracked(prep) => prep.finish(output(penalty(kind.0.as_ref(), &zs, false).0)),
+    fn backward(&self, saved: &Saved, up: &OutputBar, _: &[bool]) -> Vec<Option<InputBar>> {
+        let derivative = saved.downcast_ref::<Vec<f32>>().expect("∂penalty/∂z");
+        let upstream = &up.host().values; // [n]
+        let n = upstream.len();
+        let d = derivative.len() / n.max(1);
+        let mut z_bar = derivative.clone();
+        for (row, &u) in z_bar.chunks_exact_mut(d.max(1)).zip(upstream) {
+            row.iter_mut().for_each(|g| *g *= u);
         }
+        vec![Some(InputBar::Host(HostTensor::new(z_bar, vec![n, d])))]
     }
 }
 
@@ -170,9 +105,7 @@ impl<B: Backend + PenaltyOps, C: CheckpointStrategy> PenaltyOps for Autodiff<B, 
 /// # Shapes
 /// - `z`: `[n, d]`; returns `[n, 1]`
 pub fn host_penalty(z: Tensor<2>, kind: Arc<dyn SamplePenalty>) -> Tensor<2> {
-    let out =
-        <burn::backend::Dispatch as PenaltyOps>::sample_penalty(z.into_dispatch(), Penalty(kind));
-    Tensor::from_dispatch(out)
+    apply(Arc::new(PenaltyOp(kind)), vec![z])
 }
 
 #[cfg(test)]

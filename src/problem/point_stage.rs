@@ -11,21 +11,12 @@
 //! ∂/∂p = (ḡ_L − ḡ_HJ σ) p, ∂/∂(∂ₜΦ) = ḡ_HJ σ, and
 //! ∂/∂z = ((ḡ_L + ḡ_HJ σ) α₂ + ḡ_Q) ∇Q + ((ḡ_L + ḡ_HJ σ) α₃ + ḡ_W) ∇W.
 
-// burn-ndarray is deprecated upstream, but it is this crate's default device.
-#![allow(deprecated)]
-
 use std::sync::Arc;
 
-use burn::backend::autodiff::checkpoint::base::Checkpointer;
-use burn::backend::autodiff::checkpoint::strategy::CheckpointStrategy;
-use burn::backend::autodiff::grads::Gradients;
-use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
-use burn::backend::tensor::FloatTensor;
-use burn::backend::{Autodiff, Backend, TensorMetadata, backend_extension};
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 
 use super::penalty_kernel::{SamplePenalty, penalty};
-use crate::host::host_values;
+use crate::ops::{HostOp, HostTensor, InputBar, OutputBar, Saved, apply};
 
 /// The columns of a stage's integrands: L, |∂ₜΦ − H|, Q, W.
 pub const STAGE_INTEGRANDS: usize = 4;
@@ -141,99 +132,27 @@ fn reverse(stage: &PointStage, tape: &Tape, upstream: &[f32]) -> (Vec<f32>, Opti
     (grad_bar, z_bar)
 }
 
-/// A point-agent stage as one operation on a backend.
-#[backend_extension(
-    NdArray: cfg(feature = "ndarray"),
-    Flex: cfg(feature = "flex"),
-    Autodiff
-)]
-pub trait PointStageOps: Backend {
-    /// The integrands `[n, 4]` from z `[n, d]` and ∇ₛΦ `[n, d+1]`.
-    fn point_stage(
-        z: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        stage: PointStage,
-    ) -> FloatTensor<Self> {
-        let (device, d1) = (grad.device(), grad.shape().dims::<2>()[1]);
-        let zs = host_values::<Self>(z);
-        let (out, _) = integrands(&stage, &zs, host_values::<Self>(grad), d1, false);
-        let n = out.len() / STAGE_INTEGRANDS;
-        Self::float_from_data(TensorData::new(out, [n, STAGE_INTEGRANDS]), &device)
-    }
-}
-
-#[cfg(feature = "ndarray")]
-impl PointStageOps for burn::backend::NdArray {}
-
-#[cfg(feature = "flex")]
-impl PointStageOps for burn::backend::Flex {}
-
-#[derive(Debug, Clone)]
-struct StageState<B: Backend> {
-    stage: PointStage,
-    tape: Arc<Tape>,
-    device: B::Device,
-}
-
+/// The stage's integrands `[n, 4]` of the inputs [z `[n, d]`, ∇ₛΦ `[n, d+1]`].
 #[derive(Debug)]
-struct StageBackward;
+struct StageOp(PointStage);
 
-impl<B: Backend> Backward<B, 2> for StageBackward {
-    type State = StageState<B>;
-
-    fn backward(self, ops: Ops<Self::State, 2>, grads: &mut Gradients, _: &mut Checkpointer) {
-        let [node_z, node_grad] = ops.parents;
-        let upstream = host_values::<B>(grads.consume::<B>(&ops.node));
-        let StageState {
-            stage,
-            tape,
-            device,
-        } = ops.state;
-        let (grad_bar, z_bar) = reverse(&stage, &tape, &upstream);
-        let rows = tape.sign.len();
-        if let Some(node) = node_grad {
-            let data = TensorData::new(grad_bar, [rows, tape.d1]);
-            grads.register::<B>(node.id, B::float_from_data(data, &device));
-        }
-        if let (Some(node), Some(z_bar)) = (node_z, z_bar) {
-            let data = TensorData::new(z_bar, [rows, tape.d1 - 1]);
-            grads.register::<B>(node.id, B::float_from_data(data, &device));
-        }
+impl HostOp for StageOp {
+    fn forward(&self, inputs: Vec<HostTensor>, record: bool) -> (HostTensor, Option<Saved>) {
+        let [z, grad] = <[HostTensor; 2]>::try_from(inputs).expect("z and ∇ₛΦ");
+        let d1 = grad.cols();
+        let (out, tape) = integrands(&self.0, &z.values, grad.values, d1, record);
+        let n = out.len() / STAGE_INTEGRANDS;
+        let saved = tape.map(|t| Arc::new(t) as Saved);
+        (HostTensor::new(out, vec![n, STAGE_INTEGRANDS]), saved)
     }
-}
 
-impl<B: Backend + PointStageOps, C: CheckpointStrategy> PointStageOps for Autodiff<B, C> {
-    fn point_stage(
-        z: FloatTensor<Self>,
-        grad: FloatTensor<Self>,
-        stage: PointStage,
-    ) -> FloatTensor<Self> {
-        let device = grad.primitive().device();
-        let d1 = grad.primitive().shape().dims::<2>()[1];
-        let zs = host_values::<B>(z.primitive().clone());
-        let gs = host_values::<B>(grad.primitive().clone());
-        let output = |out: Vec<f32>| {
-            let n = out.len() / STAGE_INTEGRANDS;
-            B::float_from_data(TensorData::new(out, [n, STAGE_INTEGRANDS]), &device)
-        };
-        match StageBackward
-            .prepare::<C>([z.node(), grad.node()])
-            .compute_bound()
-            .stateful()
-        {
-            OpsKind::Tracked(prep) => {
-                let (out, tape) = integrands(&stage, &zs, gs, d1, true);
-                let state = StageState {
-                    stage,
-                    tape: Arc::new(tape.expect("asked for")),
-                    device: device.clone(),
-                };
-                prep.finish(state, output(out))
-            }
-            OpsKind::UnTracked(prep) => {
-                prep.finish(output(integrands(&stage, &zs, gs, d1, false).0))
-            }
-        }
+    fn backward(&self, saved: &Saved, up: &OutputBar, _: &[bool]) -> Vec<Option<InputBar>> {
+        let tape = saved.downcast_ref::<Tape>().expect("the stage's tape");
+        let (grad_bar, z_bar) = reverse(&self.0, tape, &up.host().values);
+        let rows = tape.sign.len();
+        let z_bar = z_bar.map(|z| InputBar::Host(HostTensor::new(z, vec![rows, tape.d1 - 1])));
+        let grad_bar = HostTensor::new(grad_bar, vec![rows, tape.d1]);
+        vec![z_bar, Some(InputBar::Host(grad_bar))]
     }
 }
 
@@ -245,12 +164,7 @@ pub fn point_stage_integrands(z: Tensor<2>, grad: Tensor<2>, stage: PointStage) 
     // Without Q and W the states do not enter: an untracked z gives the reverse pass no parent
     // to owe a gradient to.
     let z = if stage.has_penalties() { z } else { z.detach() };
-    let out = <burn::backend::Dispatch as PointStageOps>::point_stage(
-        z.into_dispatch(),
-        grad.into_dispatch(),
-        stage,
-    );
-    Tensor::from_dispatch(out)
+    apply(Arc::new(StageOp(stage)), vec![z, grad])
 }
 
 #[cfg(test)]

@@ -124,7 +124,7 @@ fn host_stage_without_penalties_is_the_control_cost_and_the_hjb_residual() {
         alpha_interaction: 11.0,
     };
     let host = |z: Tensor<2>, g: Tensor<2>| {
-        let v = crate::columns::scaled_columns(g.clone(), 0, d, -1.0);
+        let v = crate::ops::scaled_columns(g.clone(), 0, d, -1.0);
         (v, point_stage_integrands(z, g, stage.clone()))
     };
     let hand = |_z: Tensor<2>, g: Tensor<2>| {

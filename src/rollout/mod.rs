@@ -14,7 +14,7 @@ pub use rk4::{Derivative, rk4, rk4_step};
 
 use burn::tensor::Tensor;
 
-use crate::columns::columns;
+use crate::ops::columns;
 
 use crate::problem::{Mode, Problem, STAGE_INTEGRANDS};
 use crate::value_fn::{GradientAt, ValueFn};

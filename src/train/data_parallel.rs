@@ -5,7 +5,7 @@
 //! backward pass on a thread of its own (the calling thread and the kernels' pool workers,
 //! [`pool::run`]), on a copy of Φ whose parameters are separate autodiff
 //! leaves with the same ids ([`ValueFn::leaf_copy`]), with the host kernels serial inside it
-//! ([`pool::serial`]). Everything in the step then runs in parallel, not only ∇Φ's kernels
+//! ([`crate::ops::serially`]). Everything in the step then runs in parallel, not only ∇Φ's kernels
 //! (the problem's terms, RK4's combinations, the autodiff bookkeeping), and the threads meet
 //! once per step instead of twice per RK4 stage. On one thread, or for a small batch, the
 //! step runs whole on the calling thread as before.
@@ -28,7 +28,10 @@ use burn::tensor::{Tensor, s};
 
 use crate::problem::{Multipliers, Problem};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
-use crate::value_fn::{ValueFn, pool};
+use neural_oc_kernels::Parallelism;
+use neural_oc_kernels::pool::{self, thread_cpu_seconds};
+
+use crate::value_fn::ValueFn;
 
 /// Samples below which a shard is not worth its thread.
 const MIN_SHARD_ROWS: usize = 64;
@@ -141,8 +144,9 @@ fn loss_gradients_over(
         let (start, end) = shard_rows(n, shards, i);
         let rows = x.clone().slice(s![start..end]);
         let weight = (end - start) as f64 / n as f64;
-        let part =
-            pool::serial(|| shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight));
+        let part = crate::ops::serially(|| {
+            shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
+        });
         let cpu = cpu_started.zip(thread_cpu_seconds()).map(|(a, b)| b - a);
         (part, (started.elapsed().as_secs_f64(), cpu))
     };
@@ -151,7 +155,7 @@ fn loss_gradients_over(
         // (value_fn/buffers.rs) from step to step; a shard no worker has begun when the
         // calling thread is free runs there (a busy core holds back nothing).
         let results: Vec<Mutex<Option<Timed>>> = (0..shards).map(|_| Mutex::new(None)).collect();
-        pool::run(shards, &|i| {
+        pool::run(Parallelism::Pool, shards, &|i| {
             let value = run(i);
             *results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(value);
         });
@@ -168,24 +172,6 @@ fn loss_gradients_over(
     };
     let (parts, times): (Vec<Part>, Vec<(f64, Option<f64>)>) = timed.into_iter().unzip();
     (merge(model, parts), times)
-}
-
-/// The CPU time the calling thread has used, in seconds (where the platform says).
-fn thread_cpu_seconds() -> Option<f64> {
-    #[cfg(unix)]
-    {
-        let mut ts = libc::timespec {
-            tv_sec: 0,
-            tv_nsec: 0,
-        };
-        // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
-        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-        (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
-    }
-    #[cfg(not(unix))]
-    {
-        None
-    }
 }
 
 /// A shard's weighted columns and gradients.

@@ -10,29 +10,22 @@
 //! respect to θ.
 
 mod activation;
-#[cfg(target_arch = "x86_64")]
-mod amx;
-pub(crate) mod buffers;
 mod fused;
+pub mod host_gradient;
 mod init;
-pub mod kernel;
-#[cfg(target_arch = "x86_64")]
-mod narrow;
-pub(crate) mod pool;
-#[cfg(target_arch = "x86_64")]
-mod square;
+mod layout;
 
 pub use activation::{sigma, sigma_prime};
 pub use init::ValueFnConfig;
 #[cfg(test)]
 pub(crate) use init::perturbed;
+pub use layout::{Layout, PackedTheta};
 
 use std::sync::Arc;
 
 use burn::module::{Module, Param};
 use burn::tensor::Tensor;
-
-use kernel::Layout;
+use neural_oc_kernels::Parallelism;
 
 /// Φ(s; θ) as a burn module.
 ///
@@ -237,21 +230,25 @@ impl ValueFn {
 }
 
 /// ∇ₛΦ(z, t) at many times for the same parameters, as a rollout needs it: on the CPU devices
-/// one fused operation per call on θ packed once (see [`kernel`]); elsewhere, or with
+/// one fused operation per call on θ packed once (see [`host_gradient`]); elsewhere, or with
 /// `NEURAL_OC_TENSOR_PATH=1`, the tensor formula [`ValueFn::gradient`].
 pub struct GradientAt<'a> {
     value_fn: &'a ValueFn,
-    /// The packing, θ packed (the input gradients flow to) and a host copy of its values.
-    fused: Option<(Layout, Tensor<1>, Arc<[f32]>)>,
+    /// θ packed as a tensor `[1, len]` (the input gradients flow to), its values packed for the host
+    /// kernel, and how the kernel spreads its work.
+    fused: Option<(Tensor<2>, Arc<PackedTheta>, Parallelism)>,
 }
 
 impl<'a> GradientAt<'a> {
-    /// Prepares ∇Φ of `value_fn` for states on `device`.
+    /// Prepares ∇Φ of `value_fn` for states on `device`; the host kernel spreads its work as
+    /// [`crate::ops::parallelism`] says on this thread now.
     pub fn new(value_fn: &'a ValueFn, device: &burn::tensor::Device) -> Self {
-        let fused = crate::host::supports_host_kernels(device).then(|| {
+        let fused = crate::ops::supports_host_kernels(device).then(|| {
             let theta = value_fn.packed();
-            let host: Arc<[f32]> = crate::tensor_io::values(theta.clone().detach()).into();
-            (value_fn.layout(), theta, host)
+            let host = crate::tensor_io::values(theta.clone().detach());
+            let theta = theta.reshape([1, host.len()]); // [1, len]: the operation's inputs are matrices
+            let packed = Arc::new(PackedTheta::new(value_fn.layout(), host));
+            (theta, packed, crate::ops::parallelism())
         });
         GradientAt { value_fn, fused }
     }
@@ -267,8 +264,8 @@ impl<'a> GradientAt<'a> {
     /// - `z`: `[n, d]`; returns `[n, d+1]`: ∇ₓΦ in the first d columns, ∂ₜΦ in the last
     pub fn eval(&self, z: Tensor<2>, t: f32) -> Tensor<2> {
         match &self.fused {
-            Some((layout, theta, host)) => {
-                fused::value_fn_gradient(layout, theta.clone(), host.clone(), z, t)
+            Some((theta, packed, par)) => {
+                fused::value_fn_gradient(theta.clone(), packed.clone(), z, t, *par)
             }
             None => {
                 let n = z.dims()[0];

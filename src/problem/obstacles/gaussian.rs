@@ -35,7 +35,7 @@ impl Gaussian {
             }
             e += dk * sk;
         }
-        let density = crate::fast_math::exp_nonpositive(e * -0.5) * norm;
+        let density = neural_oc_kernels::math::exp_nonpositive(e * -0.5) * norm;
         if let Some(g) = grad {
             for (k, gk) in g.iter_mut().enumerate().take(p.len()) {
                 let sk = scaled

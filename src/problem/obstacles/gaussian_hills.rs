@@ -5,7 +5,8 @@ use burn::tensor::Tensor;
 
 use super::gaussian::{Gaussian, sum_formula};
 use super::{HardRegion, Mode, Obstacle};
-use crate::fast_math::{by_target_features, exp_nonpositive};
+use neural_oc_kernels::math::{MulAdd, exp_nonpositive};
+use neural_oc_kernels::simd::{Vectorised, dispatch};
 
 /// Hills of one shared diagonal covariance.
 #[derive(Debug, Clone)]
@@ -81,8 +82,22 @@ impl Obstacle for GaussianHills {
         );
         assert!(grad.as_ref().is_none_or(|g| g.len() >= rows * d));
         match dim {
-            2 => hills_plane(self, z, d, offset, values, grad),
-            3 => hills_space(self, z, d, offset, values, grad),
+            2 => dispatch(HillsAcross::<2> {
+                hills: self,
+                z,
+                d,
+                offset,
+                values,
+                grad,
+            }),
+            3 => dispatch(HillsAcross::<3> {
+                hills: self,
+                z,
+                d,
+                offset,
+                values,
+                grad,
+            }),
             _ => super::agent_values_one_by_one(self, z, d, offset, dim, values, grad, mode),
         }
     }
@@ -100,28 +115,31 @@ impl Obstacle for GaussianHills {
 /// sums of 64 states) stays in the first-level cache.
 const BLOCK: usize = 64;
 
-by_target_features! {
-    /// [`hills_across`] for positions in the plane.
-    fn hills_plane(
-        hills: &GaussianHills,
-        z: &[f32],
-        d: usize,
-        offset: usize,
-        values: &mut [f32],
-        grad: Option<&mut [f32]>,
-    ) = hills_across::<2>
+/// [`hills_across`] for positions of `Q` coordinates, compiled for the CPU's widest
+/// instruction set.
+struct HillsAcross<'a, const Q: usize> {
+    hills: &'a GaussianHills,
+    z: &'a [f32],
+    d: usize,
+    offset: usize,
+    values: &'a mut [f32],
+    grad: Option<&'a mut [f32]>,
 }
 
-by_target_features! {
-    /// [`hills_across`] for positions in space.
-    fn hills_space(
-        hills: &GaussianHills,
-        z: &[f32],
-        d: usize,
-        offset: usize,
-        values: &mut [f32],
-        grad: Option<&mut [f32]>,
-    ) = hills_across::<3>
+impl<const Q: usize> Vectorised for HillsAcross<'_, Q> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<M: MulAdd>(self) {
+        hills_across::<Q>(
+            self.hills,
+            self.z,
+            self.d,
+            self.offset,
+            self.values,
+            self.grad,
+        )
+    }
 }
 
 /// Σ_c N(p_s; μ_c, Σ) for the position p_s = `z[s·d + offset ..][..Q]` of each state s, added

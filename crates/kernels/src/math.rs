@@ -143,48 +143,5 @@ fn tanh_from<M: MulAdd>(u: f32, x: f32, e: f32) -> f32 {
     th.copysign(u)
 }
 
-/// `fn NAME(args) -> R` that calls `BODY(args)` compiled with AVX-512F or AVX2 when the CPU has
-/// them (picked at run time), else for the x86-64 baseline: `BODY` (a function, generic ones with
-/// their parameters: `f::<2>`) is `#[inline(always)]`, so each copy of it vectorises its
-/// element-wise loops for its target. With `= BODY::<MulAdd>`, `BODY` is generic over
-/// [`MulAdd`]: the AVX-512 and AVX2 copies are compiled with FMA and call `BODY::<Fused>`, the
-/// baseline copy `BODY::<Baseline>`.
-macro_rules! by_target_features {
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:ident::<MulAdd>) => {
-        $crate::fast_math::by_target_features!(@copies $(#[$doc])* fn $name($($arg: $ty),*) $(-> $ret)?,
-            "avx512f,fma" => $body::<$crate::fast_math::Fused>,
-            "avx2,fma" => $body::<$crate::fast_math::Fused>,
-            $body::<$crate::fast_math::Baseline>);
-    };
-    ($(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),* $(,)?) $(-> $ret:ty)? = $body:expr) => {
-        $crate::fast_math::by_target_features!(@copies $(#[$doc])* fn $name($($arg: $ty),*) $(-> $ret)?,
-            "avx512f" => $body, "avx2" => $body, $body);
-    };
-    (@copies $(#[$doc:meta])* fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)?,
-        $wide:literal => $wide_body:expr, $narrow:literal => $narrow_body:expr, $base_body:expr) => {
-        $(#[$doc])*
-        fn $name($($arg: $ty),*) $(-> $ret)? {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = $wide)]
-                fn avx512($($arg: $ty),*) $(-> $ret)? {
-                    $wide_body($($arg),*)
-                }
-                #[target_feature(enable = $narrow)]
-                fn avx2($($arg: $ty),*) $(-> $ret)? {
-                    $narrow_body($($arg),*)
-                }
-                if std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU supports AVX-512F and FMA (checked just above).
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-                    // SAFETY: the CPU supports AVX2 and FMA (checked just above).
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $base_body($($arg),*)
-        }
-    };
-}
-pub(crate) use by_target_features;
+#[cfg(test)]
+mod tests;

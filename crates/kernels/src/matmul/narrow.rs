@@ -173,6 +173,7 @@ fn dot_rows<const N: usize>(alpha: f32, a: &[f32], k: usize, bt: &[f32], beta: f
             // SAFETY: start + 8 ≤ full ≤ k, the length of `arow` and of each row of `bt`.
             let x = unsafe { _mm256_loadu_ps(arow.as_ptr().add(start)) };
             for (j, acc_j) in acc.iter_mut().enumerate() {
+                // SAFETY: j < N rows of `bt`, each k long, and start + 8 ≤ k.
                 let y = unsafe { _mm256_loadu_ps(bt.as_ptr().add(j * k + start)) };
                 *acc_j = _mm256_fmadd_ps(x, y, *acc_j);
             }

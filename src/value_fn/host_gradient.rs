@@ -40,322 +40,34 @@
 
 use std::marker::PhantomData;
 use std::ops::Range;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
-use std::sync::Mutex;
+use neural_oc_kernels::buffers;
+use neural_oc_kernels::math::{MulAdd, tanh_sigma_with, tanh_with};
+use neural_oc_kernels::matmul::{Accum, Epilogue, MatMut, MatRef, Rhs, matmul, matmul_then};
+use neural_oc_kernels::pool::{self, Parallelism};
+use neural_oc_kernels::simd::{Isa, Vectorised, dispatch_on};
 
-#[cfg(target_arch = "x86_64")]
-use super::{amx, narrow, square};
-use super::{buffers, pool};
-use crate::fast_math::{MulAdd, by_target_features, tanh_sigma_with, tanh_with};
-pub use crate::fast_math::{tanh, tanh_sigma};
+use super::layout::{Layout, PackedTheta};
 
-/// Where each parameter of Φ sits in the packed vector θ: for each layer i = 0 … n_th−1, K_i
-/// `[fan_in, m]` then b_i `[m]`; then w `[m]`, Aᵀ `[d+1, r]` and b `[d+1]`, all row-major
-/// (c does not enter ∇Φ).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct Layout {
-    pub d: usize,
-    pub m: usize,
-    pub n_th: usize,
-    pub r: usize,
+/// `data` as a row-major `[rows, cols]` matrix.
+fn mat(data: &[f32], rows: usize, cols: usize) -> MatRef<'_> {
+    MatRef::new(data, rows, cols)
 }
 
-impl Layout {
-    /// d + 1, the width of a space-time point.
-    pub fn d1(&self) -> usize {
-        self.d + 1
-    }
-
-    /// The ResNet step h = 1/(n_th − 1).
-    pub fn h(&self) -> f32 {
-        1.0 / (self.n_th as f32 - 1.0)
-    }
-
-    fn fan_in(&self, i: usize) -> usize {
-        if i == 0 { self.d + 1 } else { self.m }
-    }
-
-    fn layer_start(&self, i: usize) -> usize {
-        if i == 0 {
-            0
-        } else {
-            (self.d1() + 1) * self.m + (i - 1) * (self.m + 1) * self.m
-        }
-    }
-
-    /// K_i, `[fan_in, m]`.
-    pub fn k(&self, i: usize) -> Range<usize> {
-        let s = self.layer_start(i);
-        s..s + self.fan_in(i) * self.m
-    }
-
-    /// b_i, `[m]`.
-    pub fn bias(&self, i: usize) -> Range<usize> {
-        let s = self.k(i).end;
-        s..s + self.m
-    }
-
-    /// w, `[m]`.
-    pub fn w(&self) -> Range<usize> {
-        let s = self.layer_start(self.n_th);
-        s..s + self.m
-    }
-
-    /// Aᵀ, `[d+1, r]`.
-    pub fn a(&self) -> Range<usize> {
-        let s = self.w().end;
-        s..s + self.d1() * self.r
-    }
-
-    /// b, `[d+1]`.
-    pub fn b(&self) -> Range<usize> {
-        let s = self.a().end;
-        s..s + self.d1()
-    }
-
-    /// The length of θ.
-    pub fn len(&self) -> usize {
-        self.b().end
-    }
-
-    /// Whether θ is empty (never, for a valid Φ).
-    pub fn is_empty(&self) -> bool {
-        self.len() == 0
-    }
+/// The transpose of `data` as a row-major `[rows, cols]` matrix.
+fn tr(data: &[f32], rows: usize, cols: usize) -> MatRef<'_> {
+    MatRef::new(data, rows, cols).t()
 }
 
-// ---------------------------------------------------------------------------------------------
-// Matrix products
-// ---------------------------------------------------------------------------------------------
-
-/// A row-major `[rows, cols]` matrix used as itself or transposed; `weights` when it is made
-/// of one θ's values alone (see [`Op::weights`]).
-#[derive(Clone, Copy)]
-struct Op<'a> {
-    data: &'a [f32],
-    rows: usize,
-    cols: usize,
-    transposed: bool,
-    weights: Option<(&'a Arc<[f32]>, usize)>,
-}
-
-fn mat(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
-    Op {
-        data,
-        rows,
-        cols,
-        transposed: false,
-        weights: None,
-    }
-}
-
-fn tr(data: &[f32], rows: usize, cols: usize) -> Op<'_> {
-    Op {
-        data,
-        rows,
-        cols,
-        transposed: true,
-        weights: None,
-    }
-}
-
-impl<'a> Op<'a> {
-    /// The same operand, marked as weights of `theta`: values of θ, or (outside θ's memory)
-    /// the one operand made from θ alone (diag(w) K_Lᵀ). The tile unit keeps its packing for
-    /// the other stages with the same θ, told apart by where in θ the values are.
-    fn weights(self, theta: &'a Arc<[f32]>) -> Op<'a> {
-        let offset = (self.data.as_ptr() as usize).wrapping_sub(theta.as_ptr() as usize) / 4;
-        let id = if offset < theta.len() {
-            offset
-        } else {
-            usize::MAX
-        };
-        Op {
-            weights: Some((theta, id)),
-            ..self
-        }
-    }
-}
-
-impl Op<'_> {
-    fn shape(&self) -> (usize, usize) {
-        if self.transposed {
-            (self.cols, self.rows)
-        } else {
-            (self.rows, self.cols)
-        }
-    }
-
-    fn strides(&self) -> (isize, isize) {
-        if self.transposed {
-            (1, self.cols as isize)
-        } else {
-            (self.cols as isize, 1)
-        }
-    }
-}
-
-/// c ← α op(a) op(b) + β c, c row-major `[m, n]`: with AVX-512, products whose output rows are
-/// 16–64 wide (the corridor's m = 32) by the register tiles of [`square`] (hot, 1024 × 32 × 32:
-/// 14–15 µs against `gemm`'s 16 µs; its B-transposed form 15 against 16); with AVX2 and FMA,
-/// products with a side of at most 8 (the corridor's d + 1 and r) by the loops of [`narrow`],
-/// which run nine of the corridor's ten such shapes 1.4–4× quicker than the libraries below
-/// (per shape in docs/performance.md; (S A)Aᵀ added into ∇Φ is slower, 9.9 against 7.3 µs);
-/// the others by the `gemm` crate (its AVX-512 kernels where the CPU has them), except short
-/// inner dimensions, which matrixmultiply does quicker than `gemm` (where `narrow` cannot run).
-fn gemm(alpha: f32, a: Op, b: Op, beta: f32, c: &mut [f32]) {
-    let (m, k) = a.shape();
-    let (k2, n) = b.shape();
-    assert_eq!(k, k2, "gemm: inner dimensions differ");
-    assert!(a.data.len() >= a.rows * a.cols && b.data.len() >= b.rows * b.cols);
-    assert_eq!(c.len(), m * n, "gemm: wrong output size");
-    if m == 0 || n == 0 {
-        return;
-    }
-    if k == 0 {
-        c.iter_mut().for_each(|v| *v *= beta);
-        return;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if square::usable() && square::fits(n) && !(a.transposed && b.transposed) {
-        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
-        if a.transposed {
-            return square::transposed_times(alpha, a_data, m, b_data, n, beta, c);
-        }
-        return square::rows_times(alpha, a_data, k, b_data, n, b.transposed, beta, c);
-    }
-    #[cfg(target_arch = "x86_64")]
-    if amx::worth(m, k, n) && amx::usable() {
-        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
-        let (b_op, shape) = ((b_data, b.transposed, b.weights), (m, k, n));
-        return amx::times(alpha, a_data, a.transposed, b_op, shape, beta, c);
-    }
-    #[cfg(target_arch = "x86_64")]
-    if narrow::usable() {
-        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
-        let short = narrow::SHORT;
-        if !a.transposed && k <= short {
-            return narrow::short_inner(alpha, a_data, k, b_data, n, b.transposed, beta, c);
-        }
-        if !a.transposed && n <= short {
-            return narrow::short_outer(alpha, a_data, k, b_data, n, b.transposed, beta, c);
-        }
-        if a.transposed && !b.transposed && m <= short && n <= short {
-            return narrow::short_sides(alpha, a_data, m, b_data, n, beta, c);
-        }
-    }
-    let (rsa, csa) = a.strides();
-    let (rsb, csb) = b.strides();
-    if k <= SHORT_INNER && !b.transposed {
-        // z K₀ₓ-like products with a short inner dimension: matrixmultiply is quicker there.
-        // SAFETY: the asserts above keep every index of op(a) (< m·k), op(b) (< k·n) and c
-        // (< m·n) inside its slice; c is a unique borrow, so it aliases neither input.
-        unsafe {
-            matrixmultiply::sgemm(
-                m,
-                k,
-                n,
-                alpha,
-                a.data.as_ptr(),
-                rsa,
-                csa,
-                b.data.as_ptr(),
-                rsb,
-                csb,
-                beta,
-                c.as_mut_ptr(),
-                n as isize,
-                1,
-            );
-        }
-        return;
-    }
-    // SAFETY: as above. `gemm::gemm` computes dst ← α·dst + β·lhs·rhs (its α and β are the
-    // other way round from BLAS), reading dst only when asked to.
-    unsafe {
-        gemm::gemm(
-            m,
-            n,
-            k,
-            c.as_mut_ptr(),
-            1,
-            n as isize,
-            beta != 0.0,
-            a.data.as_ptr(),
-            csa,
-            rsa,
-            b.data.as_ptr(),
-            csb,
-            rsb,
-            beta,
-            alpha,
-            false,
-            false,
-            false,
-            gemm::Parallelism::None,
-        );
-    }
-}
-
-/// Inner dimensions up to which a product with an untransposed right operand goes to
-/// matrixmultiply (measured quicker there than `gemm` for k ≤ 5 at m = 32).
-const SHORT_INNER: usize = 8;
-
-/// Rows of the strips in which [`product_then`] runs products on the tile unit: 128 rows of
-/// m = 512 are 256 KiB (swarm-train 1.57–1.58 s against 1.54–1.56 s, and 1.55–1.62 with 256).
-#[cfg(target_arch = "x86_64")]
-const STRIP_ROWS: usize = 128;
-
-/// What becomes of a product's rows: the forward pass's element-wise work on a product (σ and
-/// tanh of a layer, a row added) done while a tile of it is in L1 (`square`'s loops hand it
-/// over tile by tile), so that the product is neither written to memory nor read back.
-pub(super) trait Epilogue {
-    /// Rows `row0 …` of the product, `tile` `[rows, n]` row-major.
-    fn finish(&mut self, row0: usize, tile: &[f32]);
-}
-
-/// α op(a) op(b), `[rows, n]`, given to `epilogue`: tile by tile where `square` runs it, else
-/// whole from a buffer. Inlined, so that the epilogue is compiled with the target features of
-/// the chunk function that calls it (else its loops would run unvectorised and
-/// `f32::mul_add` would be a library call).
-#[inline(always)]
-fn product_then<E: Epilogue>(alpha: f32, a: Op, b: Op, epilogue: &mut E) {
-    let (rows, k) = a.shape();
-    let (k2, n) = b.shape();
-    assert_eq!(k, k2, "product_then: inner dimensions differ");
-    #[cfg(target_arch = "x86_64")]
-    if square::usable() && square::fits(n) && !a.transposed && k > 0 {
-        let (a_data, b_data) = (&a.data[..a.rows * a.cols], &b.data[..b.rows * b.cols]);
-        return square::rows_times_then(alpha, a_data, k, b_data, n, b.transposed, rows, epilogue);
-    }
-    // On the tile unit, with B one of Φ's weights (packed once, kept), in strips of rows: the
-    // epilogue reads each strip from L2 instead of the whole product from memory.
-    #[cfg(target_arch = "x86_64")]
-    if !a.transposed
-        && b.weights.is_some()
-        && rows > STRIP_ROWS
-        && amx::worth(STRIP_ROWS, k, n)
-        && amx::usable()
-    {
-        let mut c = buffers::take(STRIP_ROWS * n);
-        for row0 in (0..rows).step_by(STRIP_ROWS) {
-            let r = STRIP_ROWS.min(rows - row0);
-            let strip = Op {
-                data: &a.data[row0 * k..(row0 + r) * k],
-                rows: r,
-                ..a
-            };
-            gemm(alpha, strip, b, 0.0, &mut c[..r * n]);
-            epilogue.finish(row0, &c[..r * n]);
-        }
-        buffers::give(c);
-        return;
-    }
-    let mut c = buffers::take(rows * n);
-    gemm(alpha, a, b, 0.0, &mut c);
-    epilogue.finish(0, &c);
-    buffers::give(c);
+/// c `[m, n]` ← α op(A) op(B) (+ c with [`Accum::Add`]).
+fn gemm<'b>(alpha: f32, a: MatRef, b: impl Into<Rhs<'b>>, accum: Accum, c: &mut [f32]) {
+    let b = b.into();
+    let n = match b {
+        Rhs::Mat(m) => m.ncols(),
+        Rhs::Weights(w) => w.as_ref().ncols(),
+    };
+    matmul(MatMut::new(c, a.nrows(), n), accum, alpha, a, b);
 }
 
 /// A hidden layer's T = tanh(U + b) and A = σ(U + b), or A_prev + h σ(U + b) after the first,
@@ -555,18 +267,6 @@ impl Epilogue for BackInput<'_> {
     }
 }
 
-/// K_L with its columns scaled by w, `[m, m]` row-major like K_L: as the transposed operand it
-/// is diag(w) K_Lᵀ, so that (T_L ⊙ w) K_Lᵀ = T_L (diag(w) K_Lᵀ).
-fn columns_scaled(k: &[f32], w: &[f32], m: usize) -> Vec<f32> {
-    let mut out = buffers::take(m * m);
-    for (orow, krow) in out.chunks_exact_mut(m).zip(k.chunks_exact(m)) {
-        for ((o, kv), wv) in orow.iter_mut().zip(krow).zip(w) {
-            *o = kv * wv;
-        }
-    }
-    out
-}
-
 /// out `[rows, len]` += x, x either `[rows, len]` or one row `[len]` added to every row.
 fn add_into(out: &mut [f32], x: &[f32]) {
     if x.len() == out.len() {
@@ -643,14 +343,14 @@ fn z_at<'a>(zs: &'a [Vec<f32>], w: &'a [f32], i: usize) -> &'a [f32] {
 /// Rows below which a batch is not split over threads.
 const MIN_ROWS_PER_THREAD: usize = 32;
 
-fn rows_per_chunk(n: usize) -> usize {
-    n.div_ceil(pool::threads()).max(MIN_ROWS_PER_THREAD).max(1)
+fn rows_per_chunk(n: usize, par: Parallelism) -> usize {
+    n.div_ceil(par.threads()).max(MIN_ROWS_PER_THREAD).max(1)
 }
 
-/// `f(0) … f(chunks − 1)` over the cores, results in order.
-fn map_chunks<T: Send>(chunks: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
+/// `f(0) … f(chunks − 1)` spread as `par` says, results in order.
+fn map_chunks<T: Send>(par: Parallelism, chunks: usize, f: impl Fn(usize) -> T + Sync) -> Vec<T> {
     let results: Vec<Mutex<Option<T>>> = (0..chunks).map(|_| Mutex::new(None)).collect();
-    pool::run(chunks, &|i| {
+    pool::run(par, chunks, &|i| {
         let value = f(i);
         *results[i].lock().unwrap_or_else(|e| e.into_inner()) = Some(value);
     });
@@ -713,15 +413,16 @@ struct ChunkParts {
 /// A forward pass of [`gradient`], kept for [`gradient_backward`].
 #[derive(Debug)]
 pub struct Tape {
-    layout: Layout,
-    theta: Arc<[f32]>,
+    theta: Arc<PackedTheta>,
+    par: Parallelism,
+    isa: Isa,
     chunks: Vec<ChunkTape>,
 }
 
 impl Tape {
     /// The packing of θ the tape was recorded with.
     pub fn layout(&self) -> &Layout {
-        &self.layout
+        self.theta.layout()
     }
 
     /// The number of rows of the batch.
@@ -730,26 +431,31 @@ impl Tape {
     }
 }
 
-by_target_features! {
-    /// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`.
-    fn forward_chunk(
-        lay: &Layout,
-        theta: &Arc<[f32]>,
-        z: &[f32],
-        t: f32,
-        out: &mut [f32],
-    ) -> ChunkParts
-        = forward_chunk_body::<MulAdd>
+/// ∇ₛΦ at the points (z, t) of one chunk of rows; writes `out` `[rows, d+1]`.
+struct ForwardChunk<'a> {
+    packed: &'a PackedTheta,
+    z: &'a [f32],
+    t: f32,
+    out: &'a mut [f32],
+}
+
+impl Vectorised for ForwardChunk<'_> {
+    type Output = ChunkParts;
+
+    #[inline(always)]
+    fn run<M: MulAdd>(self) -> ChunkParts {
+        forward_chunk_body::<M>(self.packed, self.z, self.t, self.out)
+    }
 }
 
 #[inline(always)]
 fn forward_chunk_body<M: MulAdd>(
-    lay: &Layout,
-    theta: &Arc<[f32]>,
+    packed: &PackedTheta,
     z: &[f32],
     t: f32,
     out: &mut [f32],
 ) -> ChunkParts {
+    let (lay, theta) = (packed.layout(), packed.values());
     let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
     let h = lay.h();
     let rows = out.len() / d1;
@@ -769,12 +475,9 @@ fn forward_chunk_body<M: MulAdd>(
     for i in 0..=l {
         let bias: &[f32] = if i == 0 { &bias0 } else { &theta[lay.bias(i)] };
         let input = if i == 0 {
-            (mat(z, rows, d), mat(&k0[..d * m], d, m).weights(theta))
+            (mat(z, rows, d), &packed.k0x)
         } else {
-            (
-                mat(&act[i - 1], rows, m),
-                mat(&theta[lay.k(i)], m, m).weights(theta),
-            )
+            (mat(&act[i - 1], rows, m), &packed.k[i - 1])
         };
         let mut th = buffers::take(rows * m);
         if i < l {
@@ -788,7 +491,7 @@ fn forward_chunk_body<M: MulAdd>(
                 m,
                 how: PhantomData,
             };
-            product_then(1.0, input.0, input.1, &mut step);
+            matmul_then(1.0, input.0, input.1, &mut step);
             act.push(a);
         } else {
             let mut step = TanhOnly::<M> {
@@ -797,7 +500,7 @@ fn forward_chunk_body<M: MulAdd>(
                 m,
                 how: PhantomData,
             };
-            product_then(1.0, input.0, input.1, &mut step);
+            matmul_then(1.0, input.0, input.1, &mut step);
         }
         tanhs.push(th);
     }
@@ -823,30 +526,27 @@ fn forward_chunk_body<M: MulAdd>(
         };
         let ti = &rest[i - 1];
         if i == l {
-            let kw = columns_scaled(&theta[lay.k(i)], w, m);
-            product_then(h, mat(ti, rows, m), tr(&kw, m, m).weights(theta), &mut step);
-            buffers::give(kw);
+            matmul_then(h, mat(ti, rows, m), &packed.kw_t, &mut step);
         } else {
             product_into(&mut y, &zs[i], ti);
-            let k_i = tr(&theta[lay.k(i)], m, m).weights(theta);
-            product_then(h, mat(&y, rows, m), k_i, &mut step);
+            matmul_then(h, mat(&y, rows, m), &packed.k_t[i - 1], &mut step);
         }
         zs[i - 1] = next;
     }
 
     // S A = z Aₓ + t aₜ.
     let mut sa = buffers::take(rows * r);
-    gemm(1.0, mat(z, rows, d), mat(&a_t[..d * r], d, r), 0.0, &mut sa);
-    let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
-    add_into(&mut sa, &a_time);
     gemm(
         1.0,
-        mat(&v0, rows, m),
-        tr(k0, d1, m).weights(theta),
-        0.0,
-        out,
+        mat(z, rows, d),
+        mat(&a_t[..d * r], d, r),
+        Accum::Replace,
+        &mut sa,
     );
-    gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), 1.0, out);
+    let a_time: Vec<f32> = a_t[d * r..].iter().map(|a| t * a).collect();
+    add_into(&mut sa, &a_time);
+    gemm(1.0, mat(&v0, rows, m), &packed.k0_t, Accum::Replace, out);
+    gemm(1.0, mat(&sa, rows, r), tr(a_t, d1, r), Accum::Add, out);
     add_into(out, &theta[lay.b()]);
     buffers::give(v0);
     buffers::give(y);
@@ -859,46 +559,75 @@ fn forward_chunk_body<M: MulAdd>(
     }
 }
 
-by_target_features! {
-    /// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
-    fn backward_chunk(
-        lay: &Layout,
-        theta: &Arc<[f32]>,
-        tape: &ChunkTape,
-        g_bar: &[f32],
-        z_bar: &mut [f32],
-        theta_bar: &mut [f32],
-    ) = backward_chunk_body
+/// The backward pass of one chunk: writes z̄ `[rows, d]` and adds θ̄ into `theta_bar`.
+struct BackwardChunk<'a> {
+    packed: &'a PackedTheta,
+    tape: &'a ChunkTape,
+    g_bar: &'a [f32],
+    z_bar: &'a mut [f32],
+    theta_bar: &'a mut [f32],
+}
+
+impl Vectorised for BackwardChunk<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run<M: MulAdd>(self) {
+        backward_chunk_body(
+            self.packed,
+            self.tape,
+            self.g_bar,
+            self.z_bar,
+            self.theta_bar,
+        )
+    }
 }
 
 #[inline(always)]
 fn backward_chunk_body(
-    lay: &Layout,
-    theta: &Arc<[f32]>,
+    packed: &PackedTheta,
     tape: &ChunkTape,
     g_bar: &[f32],
     z_bar: &mut [f32],
     theta_bar: &mut [f32],
 ) {
+    let (lay, theta) = (packed.layout(), packed.values());
     let (d, d1, m, r, l) = (lay.d, lay.d1(), lay.m, lay.r, lay.n_th - 1);
     let h = lay.h();
     let (rows, z, t) = (tape.rows, &tape.z[tape.z_range.clone()], tape.t);
     let w = &theta[lay.w()];
-    let k0 = &theta[lay.k(0)];
     let a_t = &theta[lay.a()];
 
     // Linear and quadratic terms; S = (z, t), so Sᵀ X = (zᵀX, t Σ_rows X) and z̄ = (S̄)ₓ.
     add_column_sums(&mut theta_bar[lay.b()], g_bar);
     let mut ga = buffers::take(rows * r);
-    gemm(1.0, mat(g_bar, rows, d1), mat(a_t, d1, r), 0.0, &mut ga);
+    gemm(
+        1.0,
+        mat(g_bar, rows, d1),
+        mat(a_t, d1, r),
+        Accum::Replace,
+        &mut ga,
+    );
     {
         let a_bar = &mut theta_bar[lay.a()];
-        gemm(1.0, tr(g_bar, rows, d1), mat(&tape.sa, rows, r), 1.0, a_bar);
+        gemm(
+            1.0,
+            tr(g_bar, rows, d1),
+            mat(&tape.sa, rows, r),
+            Accum::Add,
+            a_bar,
+        );
         let (a_bar_x, a_bar_t) = a_bar.split_at_mut(d * r);
-        gemm(1.0, tr(z, rows, d), mat(&ga, rows, r), 1.0, a_bar_x);
+        gemm(1.0, tr(z, rows, d), mat(&ga, rows, r), Accum::Add, a_bar_x);
         add_scaled_column_sums(a_bar_t, &ga, t);
     }
-    gemm(1.0, mat(&ga, rows, r), tr(&a_t[..d * r], d, r), 0.0, z_bar);
+    gemm(
+        1.0,
+        mat(&ga, rows, r),
+        tr(&a_t[..d * r], d, r),
+        Accum::Replace,
+        z_bar,
+    );
 
     // G = (T₀ ⊙ Z₀) K₀ᵀ; V̄ = Ḡ K₀ goes through the `BackTanh` epilogue as it is formed.
     let mut scratch = buffers::take(rows * m);
@@ -907,7 +636,7 @@ fn backward_chunk_body(
         1.0,
         tr(g_bar, rows, d1),
         mat(&scratch, rows, m),
-        1.0,
+        Accum::Add,
         &mut theta_bar[lay.k(0)],
     );
     let mut u_bar: Vec<Vec<f32>> = Vec::with_capacity(l + 1);
@@ -922,12 +651,7 @@ fn backward_chunk_body(
         sums: None,
         m,
     };
-    product_then(
-        1.0,
-        mat(g_bar, rows, d1),
-        mat(k0, d1, m).weights(theta),
-        &mut first,
-    );
+    matmul_then(1.0, mat(g_bar, rows, d1), &packed.k0, &mut first);
     u_bar.push(u0);
 
     // Z_{i−1} = Z_i + h (T_i ⊙ Z_i) K_iᵀ, i = 1 … L; at i = L, Z_L = w is one row, so
@@ -939,7 +663,13 @@ fn backward_chunk_body(
         let ti = &tape.tanh[i];
         if i == l {
             let mut p = buffers::take(m * m);
-            gemm(h, tr(&z_bar_cur, rows, m), mat(ti, rows, m), 0.0, &mut p);
+            gemm(
+                h,
+                tr(&z_bar_cur, rows, m),
+                mat(ti, rows, m),
+                Accum::Replace,
+                &mut p,
+            );
             let k_bar = theta_bar[lay.k(i)].chunks_exact_mut(m);
             for (k_row, p_row) in k_bar.zip(p.chunks_exact(m)) {
                 for ((kv, pv), wv) in k_row.iter_mut().zip(p_row).zip(w) {
@@ -953,7 +683,7 @@ fn backward_chunk_body(
                 h,
                 tr(&z_bar_cur, rows, m),
                 mat(&scratch, rows, m),
-                1.0,
+                Accum::Add,
                 &mut theta_bar[lay.k(i)],
             );
         }
@@ -967,8 +697,7 @@ fn backward_chunk_body(
             sums: (i == l).then_some((w_bar.as_mut_slice(), b_bar_last.as_mut_slice())),
             m,
         };
-        let k_i = mat(&theta[lay.k(i)], m, m).weights(theta);
-        product_then(h, mat(&z_bar_cur, rows, m), k_i, &mut step);
+        matmul_then(h, mat(&z_bar_cur, rows, m), &packed.k[i - 1], &mut step);
         std::mem::swap(&mut z_bar_cur, &mut z_bar_next);
         u_bar.push(ui);
     }
@@ -992,17 +721,17 @@ fn backward_chunk_body(
             1.0,
             tr(&tape.act[i - 1], rows, m),
             mat(&u_bar[i], rows, m),
-            1.0,
+            Accum::Add,
             &mut theta_bar[lay.k(i)],
         );
-        let k_i_t = tr(&theta[lay.k(i)], m, m).weights(theta);
+        let k_i_t = &packed.k_t[i - 1];
         if i > 1 {
             // Ā_{i−1} = Ā_i + Ū_i K_iᵀ, with Ā_L = 0 written over a buffer instead of added to.
-            let (mut prev, beta) = match a_bar.take() {
-                Some(ab) => (ab, 1.0),
-                None => (buffers::take(rows * m), 0.0),
+            let (mut prev, accum) = match a_bar.take() {
+                Some(ab) => (ab, Accum::Add),
+                None => (buffers::take(rows * m), Accum::Replace),
             };
-            gemm(1.0, mat(&u_bar[i], rows, m), k_i_t, beta, &mut prev);
+            gemm(1.0, mat(&u_bar[i], rows, m), k_i_t, accum, &mut prev);
             a_bar = Some(prev);
         } else {
             let (u_first, u_rest) = u_bar.split_at_mut(1);
@@ -1013,13 +742,19 @@ fn backward_chunk_body(
                 sums: &mut sums0,
                 m,
             };
-            product_then(1.0, mat(&u_rest[0], rows, m), k_i_t, &mut step);
+            matmul_then(1.0, mat(&u_rest[0], rows, m), k_i_t, &mut step);
         }
     }
     add_into(&mut theta_bar[lay.bias(0)], &sums0);
     {
         let (k0_bar_x, k0_bar_t) = theta_bar[lay.k(0)].split_at_mut(d * m);
-        gemm(1.0, tr(z, rows, d), mat(&u_bar[0], rows, m), 1.0, k0_bar_x);
+        gemm(
+            1.0,
+            tr(z, rows, d),
+            mat(&u_bar[0], rows, m),
+            Accum::Add,
+            k0_bar_x,
+        );
         for (acc, v) in k0_bar_t.iter_mut().zip(&sums0) {
             *acc += t * v;
         }
@@ -1027,8 +762,8 @@ fn backward_chunk_body(
     gemm(
         1.0,
         mat(&u_bar[0], rows, m),
-        tr(&k0[..d * m], d, m).weights(theta),
-        1.0,
+        &packed.k0x_t,
+        Accum::Add,
         z_bar,
     );
     for v in u_bar
@@ -1041,42 +776,63 @@ fn backward_chunk_body(
 }
 
 /// ∇ₛΦ(z, t) for a batch: returns G `[n, d+1]` (∇ₓΦ then ∂ₜΦ) and, when `record`, the tape
-/// for [`gradient_backward`].
+/// for [`gradient_backward`]. The rows are split into chunks spread as `par` says; the tape's
+/// reverse pass is spread the same way.
 ///
 /// # Shapes
-/// - `theta`: `[layout.len()]`, packed as [`Layout`] says
+/// - `theta`: packed as its [`Layout`] says
 /// - `z`: `[n, d]`, row-major
+///
+/// # Panics
+/// If `z` is not `[n, d]`.
 pub fn gradient(
-    layout: &Layout,
-    theta: Arc<[f32]>,
+    theta: Arc<PackedTheta>,
     z: Arc<Vec<f32>>,
     t: f32,
     record: bool,
+    par: Parallelism,
 ) -> (Vec<f32>, Option<Tape>) {
-    assert_eq!(theta.len(), layout.len(), "θ has the wrong length");
-    assert!(
-        layout.d > 0 && layout.n_th >= 2,
-        "Φ needs d ≥ 1 and n_th ≥ 2"
-    );
+    gradient_on(Isa::best(), theta, z, t, record, par)
+}
+
+/// [`gradient`] with its loops (and those of its reverse pass) compiled for `isa`, which the
+/// CPU runs: for the tests, which check every copy.
+pub(crate) fn gradient_on(
+    isa: Isa,
+    theta: Arc<PackedTheta>,
+    z: Arc<Vec<f32>>,
+    t: f32,
+    record: bool,
+    par: Parallelism,
+) -> (Vec<f32>, Option<Tape>) {
+    assert!(isa.available(), "this CPU does not run {isa:?}");
+    let layout = *theta.layout();
     let (d, d1) = (layout.d, layout.d1());
     assert_eq!(z.len() % d, 0, "z is not [n, d]");
     let n = z.len() / d;
     let mut out = vec![0.0f32; n * d1];
     if n == 0 {
         let tape = record.then(|| Tape {
-            layout: *layout,
             theta,
+            par,
+            isa,
             chunks: Vec::new(),
         });
         return (out, tape);
     }
-    let rows = rows_per_chunk(n);
+    let rows = rows_per_chunk(n, par);
     let count = n.div_ceil(rows);
     let outs = pieces(&mut out, rows * d1);
-    let chunks: Vec<ChunkTape> = map_chunks(count, |i| {
+    let chunks: Vec<ChunkTape> = map_chunks(par, count, |i| {
         let mut o = outs[i].lock().unwrap_or_else(|e| e.into_inner());
         let z_range = i * rows * d..((i + 1) * rows).min(n) * d;
-        let parts = forward_chunk(layout, &theta, &z[z_range.clone()], t, &mut o);
+        let chunk = ForwardChunk {
+            packed: &theta,
+            z: &z[z_range.clone()],
+            t,
+            out: &mut o,
+        };
+        let parts = dispatch_on(isa, chunk).expect("the CPU runs the copy");
         ChunkTape {
             rows: z_range.len() / d,
             z: z.clone(),
@@ -1090,8 +846,9 @@ pub fn gradient(
     });
     drop(outs);
     let tape = record.then_some(Tape {
-        layout: *layout,
         theta,
+        par,
+        isa,
         chunks,
     });
     (out, tape)
@@ -1100,8 +857,11 @@ pub fn gradient(
 /// The reverse pass of [`gradient`]: from Ḡ = ∂J/∂G `[n, d+1]`, returns (z̄ `[n, d]`,
 /// θ̄ `[layout.len()]`). Partial sums over the chunks are added in a fixed order, so the result
 /// does not depend on thread scheduling.
+///
+/// # Panics
+/// If Ḡ is not `[n, d+1]` for the tape's n.
 pub fn gradient_backward(tape: &Tape, g_bar: &[f32]) -> (Vec<f32>, Vec<f32>) {
-    let lay = &tape.layout;
+    let lay = *tape.layout();
     let (d, d1) = (lay.d, lay.d1());
     let n = tape.rows();
     assert_eq!(g_bar.len(), n * d1, "Ḡ has the wrong shape");
@@ -1112,11 +872,18 @@ pub fn gradient_backward(tape: &Tape, g_bar: &[f32]) -> (Vec<f32>, Vec<f32>) {
     }
     let rows = tape.chunks[0].rows;
     let z_bars = pieces(&mut z_bar, rows * d);
-    let partials: Vec<Vec<f32>> = map_chunks(tape.chunks.len(), |i| {
+    let partials: Vec<Vec<f32>> = map_chunks(tape.par, tape.chunks.len(), |i| {
         let mut zb = z_bars[i].lock().unwrap_or_else(|e| e.into_inner());
         let gb = &g_bar[i * rows * d1..((i + 1) * rows).min(n) * d1];
         let mut part = buffers::zeroed(lay.len());
-        backward_chunk(lay, &tape.theta, &tape.chunks[i], gb, &mut zb, &mut part);
+        let chunk = BackwardChunk {
+            packed: &tape.theta,
+            tape: &tape.chunks[i],
+            g_bar: gb,
+            z_bar: &mut zb,
+            theta_bar: &mut part,
+        };
+        dispatch_on(tape.isa, chunk).expect("the CPU runs the copy");
         part
     });
     drop(z_bars);
@@ -1130,5 +897,4 @@ pub fn gradient_backward(tape: &Tape, g_bar: &[f32]) -> (Vec<f32>, Vec<f32>) {
 }
 
 #[cfg(test)]
-#[path = "kernel_tests.rs"]
 mod tests;

@@ -1,4 +1,4 @@
-//! A fork-join over the cores for the host kernel, with workers that spin briefly between jobs.
+//! A fork-join over the cores for the kernels, with workers that spin briefly between jobs.
 //!
 //! The kernel's jobs are short (tens to hundreds of microseconds per RK4 stage) and arrive
 //! every few hundred microseconds, between the tensor operations of the rollout. A worker that
@@ -14,7 +14,7 @@
 //! withdrawn rather than waited for, and every wait yields the core after [`SPIN_HOT`] so a
 //! worker and the caller sharing one core take turns instead of spinning against each other.
 
-use std::cell::{Cell, UnsafeCell};
+use std::cell::UnsafeCell;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::atomic::{AtomicBool, AtomicU8, AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, OnceLock, TryLockError};
@@ -56,6 +56,8 @@ struct Slot {
 // bumped, after `finished` caught up) and read by the worker only in between; the atomics
 // order those accesses. The task behind the pointer is `Sync`.
 unsafe impl Sync for Slot {}
+// SAFETY: the pointers in `job` are only dereferenced under the protocol above, whichever
+// thread holds the slot; everything else in it is `Send`.
 unsafe impl Send for Slot {}
 
 struct Pool {
@@ -142,6 +144,8 @@ fn worker(slot: &Slot) {
             // keeps the task and its counter alive until this worker sets the state back to
             // IDLE; a withdrawn job (state not POSTED) is never read.
             if let Some((task, next, tasks)) = unsafe { *slot.job.get() } {
+                // SAFETY: as just said: `run` made both pointers from references it keeps alive
+                // until this worker is back to IDLE.
                 let (task, next) = unsafe { (&*task, &*next) };
                 loop {
                     let index = next.fetch_add(1, Ordering::AcqRel);
@@ -166,48 +170,46 @@ fn configured_threads() -> Option<usize> {
     value.trim().parse().ok().filter(|&n: &usize| n > 0)
 }
 
-/// The number of threads [`run`] spreads tasks over (1 inside [`serial`]).
-pub fn threads() -> usize {
-    if SERIAL.get() {
-        1
-    } else {
-        pool().slots.len() + 1
+/// How a job's tasks are spread: a caller that already keeps every core busy with threads of
+/// its own (the data-parallel shards of a training step) runs its kernels [`Serial`], so that
+/// a kernel job never waits for a worker that another shard uses.
+///
+/// [`Serial`]: Parallelism::Serial
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Parallelism {
+    /// Every task on the calling thread.
+    Serial,
+    /// The pool's workers and the calling thread together.
+    #[default]
+    Pool,
+}
+
+impl Parallelism {
+    /// The number of threads [`run`] spreads tasks over: 1 for [`Parallelism::Serial`], else
+    /// [`cores`].
+    pub fn threads(self) -> usize {
+        match self {
+            Parallelism::Serial => 1,
+            Parallelism::Pool => cores(),
+        }
     }
 }
 
-/// The number of threads the pool was sized to, whether or not this thread is in [`serial`]:
-/// how many shards a data-parallel caller can run side by side.
+/// The number of threads the pool was sized to (the caller and the workers): how many shards
+/// a data-parallel caller can run side by side.
 pub fn cores() -> usize {
     pool().slots.len() + 1
 }
 
-thread_local! {
-    /// Whether [`run`] on this thread runs every task itself.
-    static SERIAL: Cell<bool> = const { Cell::new(false) };
-}
-
-/// Runs `f` with every [`run`] on this thread done by this thread alone, for callers that
-/// already keep every core busy with threads of their own (the data-parallel shards of a
-/// training step): a kernel job there must not wait for a worker that another shard uses.
-pub fn serial<T>(f: impl FnOnce() -> T) -> T {
-    struct Restore(bool);
-    impl Drop for Restore {
-        fn drop(&mut self) {
-            SERIAL.set(self.0);
-        }
-    }
-    let _restore = Restore(SERIAL.replace(true));
-    f()
-}
-
-/// Runs `task(0) … task(tasks − 1)`, on the workers and the calling thread together, and
-/// returns when all have finished. With more tasks than threads, or while another caller uses
-/// the workers, the calling thread runs the rest itself.
+/// Runs `task(0) … task(tasks − 1)` and returns when all have finished: with
+/// [`Parallelism::Pool`] on the workers and the calling thread together (with more tasks than
+/// threads, or while another caller uses the workers, the calling thread runs the rest
+/// itself), with [`Parallelism::Serial`] in order on the calling thread.
 ///
 /// # Panics
 /// If a task panics (after all tasks have finished).
-pub fn run(tasks: usize, task: &(dyn Fn(usize) + Sync)) {
-    if SERIAL.get() {
+pub fn run(par: Parallelism, tasks: usize, task: &(dyn Fn(usize) + Sync)) {
+    if par == Parallelism::Serial {
         (0..tasks).for_each(task);
         return;
     }
@@ -276,51 +278,24 @@ pub fn run(tasks: usize, task: &(dyn Fn(usize) + Sync)) {
     );
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use std::sync::atomic::AtomicUsize;
-
-    #[test]
-    fn every_task_runs_once() {
-        for tasks in [0usize, 1, 2, 3, 17] {
-            let counts: Vec<AtomicUsize> = (0..tasks).map(|_| AtomicUsize::new(0)).collect();
-            for _ in 0..50 {
-                run(tasks, &|i| {
-                    counts[i].fetch_add(1, Ordering::Relaxed);
-                });
-            }
-            for (i, c) in counts.iter().enumerate() {
-                assert_eq!(c.load(Ordering::Relaxed), 50, "task {i} of {tasks}");
-            }
-        }
+/// The CPU time the calling thread has used, in seconds (where the platform says): a caller
+/// compares it with the wall clock to notice that another process shares its core.
+pub fn thread_cpu_seconds() -> Option<f64> {
+    #[cfg(unix)]
+    {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: `ts` is a valid, writable timespec; the call only writes it.
+        let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+        (rc == 0).then_some(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
     }
-
-    #[test]
-    fn concurrent_callers_and_panics() {
-        let handles: Vec<_> = (0..4)
-            .map(|_| {
-                std::thread::spawn(|| {
-                    let sum = AtomicUsize::new(0);
-                    for _ in 0..200 {
-                        run(3, &|i| {
-                            sum.fetch_add(i + 1, Ordering::Relaxed);
-                        });
-                    }
-                    sum.load(Ordering::Relaxed)
-                })
-            })
-            .collect();
-        for h in handles {
-            assert_eq!(h.join().expect("no panic"), 200 * 6);
-        }
-        let result = std::panic::catch_unwind(|| run(2, &|i| assert!(i != 1, "task 1 fails")));
-        assert!(result.is_err());
-        // The workers survive a panicking task.
-        let sum = AtomicUsize::new(0);
-        run(2, &|i| {
-            sum.fetch_add(i + 1, Ordering::Relaxed);
-        });
-        assert_eq!(sum.load(Ordering::Relaxed), 3);
+    #[cfg(not(unix))]
+    {
+        None
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -19,7 +19,7 @@
 //! bfloat16 (an operand) or 16 × 16 f32 (a sum); a block of 32 × 32 of C is four sums, and per
 //! 32 values of the inner dimension each of its six part products is four tile products (in an
 //! order that changes one operand from each to the next: 14 tile loads per step). A is packed
-//! per block of 32 rows, B once per call (or once per θ, for Φ's weights), into tiles of 1 KiB
+//! per block of 32 rows, B once per call (or once for many, a `Weights`), into tiles of 1 KiB
 //! that lie one after the other (the three parts of a tile side by side), so every load is of
 //! 16 consecutive lines; B's tiles are in the unit's pairwise layout (row q holds the inner
 //! indices 2q and 2q + 1 of each column, interleaved). Every packing reads its operand row by
@@ -32,7 +32,7 @@
 use std::arch::asm;
 use std::arch::x86_64::*;
 use std::cell::RefCell;
-use std::sync::{Arc, OnceLock};
+use std::sync::OnceLock;
 
 /// Rows of a tile, and bfloat16 values in one of its rows (64 bytes).
 const TILE_ROWS: usize = 16;
@@ -72,7 +72,7 @@ static CONFIG: Config = {
 /// Whether products go to the tile unit: the CPU has AMX-TILE and AMX-BF16 (and AVX-512 with
 /// its bfloat16 conversions, for the packing), Linux granted the
 /// process the tile state, and `NEURAL_OC_AMX` is not `0`. Asked once per process.
-pub fn usable() -> bool {
+pub(super) fn usable() -> bool {
     static USABLE: OnceLock<bool> = OnceLock::new();
     *USABLE.get_or_init(|| {
         let off = std::env::var("NEURAL_OC_AMX").is_ok_and(|v| v.trim() == "0");
@@ -84,7 +84,7 @@ pub fn usable() -> bool {
 
 /// Whether a product m × k × n is large enough here: every side at least 64, so that the
 /// packing (linear in the operands) is small beside the product (cubic).
-pub fn worth(m: usize, k: usize, n: usize) -> bool {
+pub(super) fn worth(m: usize, k: usize, n: usize) -> bool {
     m >= 64 && k >= 64 && n >= 64
 }
 
@@ -137,93 +137,60 @@ fn split(x: f32) -> [u16; PARTS] {
 }
 
 thread_local! {
-    /// The packed operands, kept between calls.
-    static PACKS: RefCell<Packs> = const {
-        RefCell::new(Packs { a: Vec::new(), b: Vec::new(), kept: Vec::new(), clock: 0 })
-    };
+    /// A thread's packing buffers, kept between calls: A's block of rows and a B packed for
+    /// one call.
+    static PACKS: RefCell<(Vec<Line>, Vec<Line>)> = const { RefCell::new((Vec::new(), Vec::new())) };
 }
 
-/// A thread's packing buffers: A's block of rows, a B packed for one call, and the weights
-/// kept for reuse.
-struct Packs {
-    a: Vec<Line>,
-    b: Vec<Line>,
-    kept: Vec<Kept>,
-    clock: u64,
+/// op(B) for [`times`]: as stored, or packed once by [`pack_operand`] (a [`super::Weights`]).
+#[derive(Clone, Copy)]
+pub(super) enum Right<'a> {
+    /// B `[k, n]` row-major, or Bᵀ for B `[n, k]` when the flag is set.
+    Plain(&'a [f32], bool),
+    /// op(B) packed by [`pack_operand`] for the same (k, n).
+    Packed(&'a PackedRight),
 }
 
-/// How many packed B's a thread keeps (the swarm's stages use eight of Φ's weights as B).
-const KEPT: usize = 8;
-
-/// Which of Φ's weights a B is: its θ (the host copy of an iteration's parameters, shared by
-/// all RK4 stages) and a number that tells the operands taken from that θ apart.
-pub type WeightKey<'a> = (&'a Arc<[f32]>, usize);
-
-/// A packed op(B) kept for reuse, with the θ it comes from: holding θ keeps its address from
-/// being reused for other values while the packing is kept.
-struct Kept {
-    theta: Arc<[f32]>,
-    id: usize,
-    shape: (usize, usize, bool),
-    packed: Vec<Line>,
-    used: u64,
+/// op(B) `[k, n]` in the tile unit's layout, made once for many products.
+pub(super) struct PackedRight {
+    lines: Vec<Line>,
+    k: usize,
+    n: usize,
 }
 
-/// op(B) packed, from the kept ones when the same weights of the same θ were packed before,
-/// else packed into the least recently used place.
-fn kept<'k>(
-    kept: &'k mut Vec<Kept>,
-    clock: &mut u64,
-    (theta, id): WeightKey,
-    b: &Operand,
-    steps: usize,
-) -> &'k [Line] {
-    *clock += 1;
-    let shape = (b.rows, b.cols, b.transposed);
-    let same = |e: &Kept| Arc::ptr_eq(&e.theta, theta) && e.id == id && e.shape == shape;
-    let at = match kept.iter().position(same) {
-        Some(at) => at,
-        None => {
-            let entry = Kept {
-                theta: theta.clone(),
-                id,
-                shape,
-                packed: Vec::new(),
-                used: 0,
-            };
-            let at = if kept.len() < KEPT {
-                kept.push(entry);
-                kept.len() - 1
-            } else {
-                let at = (0..kept.len()).min_by_key(|&i| kept[i].used).unwrap_or(0);
-                let packed = std::mem::take(&mut kept[at].packed);
-                kept[at] = Kept { packed, ..entry };
-                at
-            };
-            pack_b(b, steps, &mut kept[at].packed);
-            at
-        }
-    };
-    kept[at].used = *clock;
-    &kept[at].packed
+/// op(B) `[k, n]` packed for [`times`] (B `[k, n]` row-major, or Bᵀ for B `[n, k]` when
+/// `transposed`). Needs [`usable`].
+pub(super) fn pack_operand(b: &[f32], (k, n): (usize, usize), transposed: bool) -> PackedRight {
+    assert!(usable(), "amx::pack_operand needs the tile unit");
+    assert!(b.len() >= k * n);
+    let mut lines = Vec::new();
+    pack_b(
+        &Operand::new(b, k, n, transposed),
+        k.div_ceil(TILE_K),
+        &mut lines,
+    );
+    PackedRight { lines, k, n }
 }
 
 /// C `[m, n]` ← α op(A) op(B) + β C: op(A) `[m, k]` is A `[m, k]` row-major or, when
 /// `a_transposed`, Aᵀ for A `[k, m]`; op(B) `[k, n]` is B `[k, n]` or, when `b_transposed`,
-/// Bᵀ for B `[n, k]`. C is not read when β = 0. With a `b_key`, B is one of Φ's weights,
-/// whose packing is kept for the next products with the same key. Needs [`usable`].
-#[allow(clippy::too_many_arguments)]
-pub fn times(
+/// Bᵀ for B `[n, k]`, or packed once before ([`Right::Packed`]). C is not read when β = 0.
+/// Needs [`usable`].
+pub(super) fn times(
     alpha: f32,
     a: &[f32],
     a_transposed: bool,
-    (b, b_transposed, b_key): (&[f32], bool, Option<WeightKey>),
+    b: Right,
     (m, k, n): (usize, usize, usize),
     beta: f32,
     c: &mut [f32],
 ) {
     assert!(usable(), "amx::times needs the tile unit");
-    assert!(a.len() >= m * k && b.len() >= k * n && c.len() == m * n);
+    assert!(a.len() >= m * k && c.len() == m * n);
+    match b {
+        Right::Plain(b, _) => assert!(b.len() >= k * n),
+        Right::Packed(p) => assert!(p.k == k && p.n == n, "packed for another shape"),
+    }
     if m == 0 || n == 0 || k == 0 {
         if k == 0 {
             scale(c, beta);
@@ -232,17 +199,11 @@ pub fn times(
     }
     let steps = k.div_ceil(TILE_K);
     PACKS.with(|packs| {
-        let Packs {
-            a: a_block,
-            b: b_once,
-            kept: b_kept_all,
-            clock,
-        } = &mut *packs.borrow_mut();
-        let b_op = Operand::new(b, k, n, b_transposed);
-        let b_all: &[Line] = match b_key {
-            Some(key) => kept(b_kept_all, clock, key, &b_op, steps),
-            None => {
-                pack_b(&b_op, steps, b_once);
+        let (a_block, b_once) = &mut *packs.borrow_mut();
+        let b_all: &[Line] = match b {
+            Right::Packed(p) => &p.lines,
+            Right::Plain(b, b_transposed) => {
+                pack_b(&Operand::new(b, k, n, b_transposed), steps, b_once);
                 b_once
             }
         };
@@ -389,6 +350,7 @@ fn pack_rows_avx512(a: &[f32], (rows, k): (usize, usize), steps: usize, out: &mu
                 let parts = split16(unsafe { load16(piece) });
                 for (p, lanes) in parts.into_iter().enumerate() {
                     let line = &mut out[first_line + (step * PARTS + p) * TILE_ROWS].0;
+                    // SAFETY: AVX is enabled here; `store16` checks that 16 words fit.
                     unsafe { store16(&mut line[16 * half..], lanes) };
                 }
             }
@@ -419,6 +381,7 @@ fn pack_pairs_avx512(b: &[f32], (k, n): (usize, usize), steps: usize, out: &mut 
                 // SAFETY: AVX-512F is enabled here.
                 let even = split16(unsafe { load16(&b[kk * n..][cols.clone()]) });
                 let odd = if kk + 1 < k {
+                    // SAFETY: AVX-512F is enabled here.
                     split16(unsafe { load16(&b[(kk + 1) * n..][cols.clone()]) })
                 } else {
                     [_mm256_setzero_si256(); PARTS]
@@ -665,99 +628,4 @@ fn write_block(
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// The three parts of an f32 add up to it exactly, each is the bfloat16 nearest what the
-    /// parts before it left (so |x₂| ≤ 2⁻⁸|x|, |x₃| ≤ 2⁻¹⁶|x|), and the vector split agrees
-    /// with the scalar definition bit for bit; NaN stays NaN.
-    #[test]
-    fn parts_add_up_to_the_value_exactly() {
-        if !usable() {
-            eprintln!("skipped: this CPU has no AMX tile unit (or NEURAL_OC_AMX=0)");
-            return;
-        }
-        let mut xs: Vec<f32> = vec![0.0, -0.0, 1.0, -1.0, 1.0 + f32::EPSILON, 3.0e-30, 7.5e29];
-        xs.extend([
-            f32::MAX / 2.0,
-            1.0 / 3.0,
-            -2.0 / 3.0,
-            65_535.0,
-            1.0 - f32::EPSILON / 2.0,
-        ]);
-        let mut state = 0x2545_f491_4f6c_dd1d_u64;
-        while xs.len() < 16 * 4096 {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            // Sign, an exponent in 2⁻¹⁰⁰ … 2¹⁰⁰ and all 23 mantissa bits at random.
-            let bits = ((state >> 40) as u32 & 0x807F_FFFF) | ((27 + (state % 200) as u32) << 23);
-            xs.push(f32::from_bits(bits));
-        }
-        xs.push(f32::NAN);
-        xs.resize(xs.len().next_multiple_of(16), 0.5);
-        for chunk in xs.chunks_exact(16) {
-            let mut parts = [[0u16; 16]; PARTS];
-            // SAFETY: `usable` checked AVX-512F and its bfloat16 conversions.
-            unsafe {
-                let lanes = split16(_mm512_loadu_ps(chunk.as_ptr()));
-                for (p, v) in parts.iter_mut().zip(lanes) {
-                    store16(p, v);
-                }
-            }
-            for (i, &x) in chunk.iter().enumerate() {
-                let vector = [parts[0][i], parts[1][i], parts[2][i]];
-                let as_f32 = vector.map(|p| f32::from_bits((p as u32) << 16));
-                if x.is_nan() {
-                    assert!(as_f32[0].is_nan(), "NaN split into {as_f32:?}");
-                    continue;
-                }
-                assert_eq!(vector, split(x), "{x:e}: vector and scalar splits differ");
-                let sum: f64 = as_f32.iter().map(|&p| p as f64).sum();
-                assert_eq!(sum, x as f64, "{x:e} = {as_f32:?} does not add up");
-                let size = x.abs() as f64;
-                assert!(
-                    (as_f32[1].abs() as f64) <= size / 256.0 * (1.0 + 1e-6),
-                    "{x:e}"
-                );
-                assert!(
-                    (as_f32[2].abs() as f64) <= size / 65_536.0 * (1.0 + 1e-5),
-                    "{x:e}"
-                );
-            }
-        }
-    }
-
-    /// Every 16 lines are transposed as 16 × 16 words of 32 bits, and twice is the identity.
-    #[test]
-    fn tiles_transpose_as_words() {
-        if !usable() {
-            eprintln!("skipped: this CPU has no AMX tile unit (or NEURAL_OC_AMX=0)");
-            return;
-        }
-        let word = |tile: usize, r: usize, w: usize| ((tile << 20) | (r << 8) | w) as u32;
-        let mut lines = vec![ZERO; 3 * TILE_ROWS];
-        for (i, line) in lines.iter_mut().enumerate() {
-            for w in 0..16 {
-                let v = word(i / TILE_ROWS, i % TILE_ROWS, w);
-                line.0[2 * w] = v as u16;
-                line.0[2 * w + 1] = (v >> 16) as u16;
-            }
-        }
-        let before: Vec<[u16; TILE_K]> = lines.iter().map(|l| l.0).collect();
-        // SAFETY: `usable` checked AVX-512F.
-        unsafe { transpose_tiles_avx512(&mut lines) };
-        for (i, line) in lines.iter().enumerate() {
-            for w in 0..16 {
-                let got = line.0[2 * w] as u32 | ((line.0[2 * w + 1] as u32) << 16);
-                assert_eq!(
-                    got,
-                    word(i / TILE_ROWS, w, i % TILE_ROWS),
-                    "line {i}, word {w}"
-                );
-            }
-        }
-        unsafe { transpose_tiles_avx512(&mut lines) };
-        assert!(lines.iter().zip(&before).all(|(l, b)| l.0 == *b));
-    }
-}
+mod tests;

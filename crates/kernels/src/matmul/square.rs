@@ -24,7 +24,7 @@
 use std::arch::x86_64::*;
 use std::borrow::Cow;
 
-use super::kernel::Epilogue;
+use super::Epilogue;
 
 /// Whether this CPU runs the loops here (AVX-512F).
 pub fn usable() -> bool {
@@ -190,7 +190,7 @@ fn rows_tile<const NV: usize, const R: usize>(
 ) {
     let n = 16 * NV;
     assert!(a.len() >= R * k && b.len() >= k * n && c.len() >= R * n);
-    // SAFETY (all loads and stores): r < R, kk < k and j < NV keep a at < R·k, b at < k·n and
+    // SAFETY: all loads and stores: r < R, kk < k and j < NV keep a at < R·k, b at < k·n and
     // c at < R·n, the lengths asserted above; the callers compile this with AVX-512F.
     unsafe {
         let mut acc = [[_mm512_setzero_ps(); NV]; R];
@@ -278,7 +278,7 @@ fn transposed_tile<const NV: usize, const R: usize>(
     let n = 16 * NV;
     let rows = a.len() / p;
     assert!(i0 + R <= p && b.len() >= rows * n && c.len() >= R * n);
-    // SAFETY (all loads, prefetches and stores): s < rows (s + AHEAD < rows for the
+    // SAFETY: all loads, prefetches and stores: s < rows (s + AHEAD < rows for the
     // prefetches), i0 + r < p and j < NV keep a at < rows·p, b at < rows·n and c at < R·n,
     // asserted above; the callers compile this with AVX-512F.
     unsafe {
