@@ -5,8 +5,10 @@ use std::path::PathBuf;
 /// Result with the crate's [`Error`].
 pub type Result<T> = std::result::Result<T, Error>;
 
-/// Everything that can go wrong in the library, with context.
+/// Everything that can go wrong in the library, with context. Non-exhaustive, so that a new kind
+/// of failure is a new variant without breaking a caller's `match`.
 #[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
 pub enum Error {
     #[error("{path}: {message}")]
     Config { path: String, message: String },
@@ -89,10 +91,6 @@ pub enum Error {
         advice: String,
     },
 
-    /// Standard output was closed by its reader (`… | head`): the command ends quietly.
-    #[error("standard output was closed")]
-    StdoutClosed,
-
     #[error("{path}: {source}")]
     Io {
         path: PathBuf,
@@ -105,16 +103,6 @@ pub enum Error {
 }
 
 impl Error {
-    /// The exit status of the command that ends with this error: 130 for an interrupt (as a
-    /// shell reports SIGINT), 0 when the reader of stdout went away, 1 otherwise.
-    pub fn exit_code(&self) -> i32 {
-        match self {
-            Error::Interrupted { .. } => 130,
-            Error::StdoutClosed => 0,
-            _ => 1,
-        }
-    }
-
     /// An I/O error on `path`.
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
         Error::Io {

@@ -14,7 +14,7 @@ use std::path::PathBuf;
 use clap::{Args, Parser, Subcommand};
 
 use crate::device::default_device_name;
-use crate::error::Result;
+use crate::error::{Error, Result};
 
 /// Solve high-dimensional optimal control problems with a neural value function
 /// (Onken et al., ECC 2021).
@@ -174,5 +174,15 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Baseline(args) => baseline::run(args),
         Command::Compare(args) => compare::run(args),
         Command::Plot(args) => plot::run(args),
+    }
+}
+
+/// The exit status of a command that ends with `error`: 130 for an interrupt (as a shell reports
+/// SIGINT), 0 when the reader of stdout went away ([`crate::stdout::is_closed`]), 1 otherwise.
+pub fn exit_code(error: &Error) -> i32 {
+    match error {
+        Error::Interrupted { .. } => 130,
+        e if crate::stdout::is_closed(e) => 0,
+        _ => 1,
     }
 }

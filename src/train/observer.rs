@@ -86,7 +86,7 @@ impl ConsoleLog {
             None if self.stdout_closed => {}
             None => match crate::stdout::line(line) {
                 Ok(()) => {}
-                Err(Error::StdoutClosed) => {
+                Err(e) if crate::stdout::is_closed(&e) => {
                     self.stdout_closed = true;
                     eprintln!(
                         "stdout was closed; training goes on without the log on stdout \
