@@ -25,6 +25,7 @@ pub mod interop;
 pub mod plot;
 pub mod problem;
 pub mod rollout;
+pub mod stage;
 pub mod stdout;
 pub mod tensor_io;
 pub mod train;

@@ -34,6 +34,8 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
+use crate::stage::{StageTerms, split_gradient};
+
 /// Training mode uses slightly inflated radii in some penalties; evaluation mode the true ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Mode {
@@ -57,15 +59,6 @@ pub struct ClosedLoop {
     pub interaction: Option<Tensor<2>>,
 }
 
-/// What one RK4 stage of the rollout integrates: ż and the running integrands.
-pub struct StageTerms {
-    /// ż = f(t, z, u*), `[n, d]`.
-    pub velocity: Tensor<2>,
-    /// [L, |∂ₜΦ − H|, Q, W] `[n, 4]` ([`STAGE_INTEGRANDS`]); Q and W are 0 where the problem
-    /// has none.
-    pub integrands: Tensor<2>,
-}
-
 /// A rollout stage by the tensor formulas of [`Problem::closed_loop`]: the definition, which
 /// every problem's [`Problem::rollout_stage`] computes.
 ///
@@ -80,7 +73,7 @@ pub fn stage_formula<P: Problem + ?Sized>(
 ) -> StageTerms {
     let d = problem.state_dim();
     let n = z.dims()[0];
-    let (p, dt_phi) = crate::rollout::split_gradient(grad, d);
+    let (p, dt_phi) = split_gradient(grad, d);
     let device = z.device();
     let cl = problem.closed_loop(t, z, p, mode);
     let zeros = || Tensor::<2>::zeros([n, 1], &device);

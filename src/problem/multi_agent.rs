@@ -21,8 +21,9 @@ use super::obstacles::{Obstacle, ObstacleTerm};
 use super::penalty_kernel::{SamplePenalty, host_penalty};
 use super::point_stage::{PointStage, point_stage_integrands};
 use super::scenario::{AgentKind, FirstBatch, Scenario};
-use super::{Mode, Multipliers, Problem, ShockSpec, StageTerms, sample_around, stage_formula};
+use super::{Mode, Multipliers, Problem, ShockSpec, sample_around, stage_formula};
 use crate::host::supports_host_kernels;
+use crate::stage::StageTerms;
 
 /// A multi-agent scenario as an optimal control problem.
 #[derive(Debug, Clone)]

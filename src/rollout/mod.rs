@@ -15,8 +15,8 @@ pub use rk4::{Derivative, rk4, rk4_step};
 use burn::tensor::Tensor;
 
 use crate::columns::columns;
-
 use crate::problem::{Mode, Problem, STAGE_INTEGRANDS};
+use crate::stage::split_gradient;
 use crate::value_fn::{GradientAt, ValueFn};
 
 /// What to integrate: the time span, the number of RK4 steps and the problem's mode.
@@ -84,11 +84,6 @@ pub fn space_time(z: Tensor<2>, t: f32) -> Tensor<2> {
     let n = z.dims()[0];
     let tcol = Tensor::full([n, 1], t, &z.device());
     Tensor::cat(vec![z, tcol], 1)
-}
-
-/// ∇ₓΦ `[n, d]` and ∂ₜΦ `[n, 1]` from ∇ₛΦ `[n, d+1]`.
-pub fn split_gradient(grad: Tensor<2>, d: usize) -> (Tensor<2>, Tensor<2>) {
-    (columns(grad.clone(), 0, d), columns(grad, d, 1))
 }
 
 /// The feedback control u*(t, z, ∇ₓΦ(z, t)), `[n, d]` → `[n, control_dim]`.
