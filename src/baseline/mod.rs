@@ -165,8 +165,9 @@ impl<'a> DiscreteProblem<'a> {
 
     /// ℓ `[1, 1]`, G `[1, 1]` and the states z⁽⁰⁾ … z⁽ⁿᵗ⁾ (`[n_t + 1, d]`) of the controls
     /// `u`, on u's device. For an autonomous problem L is evaluated on all n_t grid points in
-    /// one call (the same numbers, several times faster under autodiff); otherwise step by
-    /// step at each s⁽ᵏ⁾.
+    /// one call (the same numbers with one set of operations on the autodiff tape instead of
+    /// n_t; see `docs/performance.md`, "Figures that were in code comments"); otherwise step
+    /// by step at each s⁽ᵏ⁾.
     ///
     /// # Shapes
     /// - `u`: `[n_t, control_dim]`

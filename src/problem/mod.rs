@@ -140,7 +140,8 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     }
 
     /// Whether f and L do not depend on t. Then the baseline evaluates L on its whole time
-    /// grid in one call (rows of different times), which is several times faster.
+    /// grid in one call (rows of different times) instead of one call per step, for speed (see
+    /// `docs/performance.md`, "Figures that were in code comments").
     fn is_autonomous(&self) -> bool {
         self.system().is_autonomous()
     }

@@ -90,7 +90,8 @@ pub fn path_str(path: &Path) -> &str {
 
 /// A small corridor config as TOML (width 8, 64 samples, 4 RK4 steps, a row in `metrics.jsonl`
 /// every iteration, validation every 3 and a checkpoint every `checkpoint_freq`): the real code
-/// path, about a tenth of a second per iteration.
+/// path, small enough for a test to train it for many iterations (see `docs/performance.md`,
+/// "Figures that were in code comments").
 pub fn small_config_toml(iters: usize, checkpoint_freq: usize) -> String {
     let mut c = neural_oc::config::RunConfig::default_corridor();
     c.model.width = 8;
