@@ -24,9 +24,6 @@
 
 pub mod lbfgs;
 
-#[cfg(test)]
-mod tests;
-
 use std::time::Instant;
 
 use burn::tensor::{Device, Tensor};
@@ -488,3 +485,6 @@ impl Baseline {
         })
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -186,5 +186,4 @@ pub fn certify(
 }
 
 #[cfg(test)]
-#[path = "certificate_tests.rs"]
 mod tests;

@@ -25,9 +25,6 @@ mod space;
 mod style;
 mod trajectories;
 
-#[cfg(test)]
-mod tests;
-
 use std::path::{Path, PathBuf};
 
 use plotters::coord::Shift;
@@ -373,3 +370,6 @@ pub fn table_one_figures_sized(
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests;

@@ -368,10 +368,6 @@ fn draw_controls<DB: DrawingBackend>(
     Ok(())
 }
 
-#[cfg(test)]
-#[path = "quadcopter_tests.rs"]
-mod tests;
-
 /// What the 3-D view and the three orthographic views draw alike: the paths, the bodies at
 /// [`body_indices`], the starts and the targets, with positions mapped by `project`.
 fn draw_marks<DB: DrawingBackend, CT: CoordTranslate>(
@@ -430,3 +426,6 @@ where
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests;

@@ -184,5 +184,4 @@ pub fn rollout(
 }
 
 #[cfg(test)]
-#[path = "pinning_tests.rs"]
-mod pinning_tests;
+mod tests;

@@ -77,5 +77,4 @@ where
 }
 
 #[cfg(test)]
-#[path = "rk4_tests.rs"]
 mod tests;

@@ -184,5 +184,4 @@ impl ControlAffine for Quadcopter {
 }
 
 #[cfg(test)]
-#[path = "quadcopter_tests.rs"]
 mod tests;
