@@ -24,6 +24,7 @@ mod scene;
 mod space;
 mod style;
 mod trajectories;
+mod views;
 
 use std::path::{Path, PathBuf};
 

@@ -6,12 +6,10 @@
 
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::Scene;
-use super::style::{
-    self, Drawn, Glyph, INK, PLUM, SHOCK, Sizes, agent_colour, equal_aspect, text, tick,
-};
+use super::style::{self, Drawn, Glyph, INK, PLUM, SHOCK, Sizes, agent_colour, text, tick};
+use super::views::{self, Look, VIEWS, Window, caption};
 use crate::problem::dynamics::quadcopter::{QUAD_CONTROL_DIM, QUAD_STATE_DIM};
 use crate::rollout::Trajectory;
 use crate::tensor_io::values;
@@ -74,7 +72,21 @@ const TORQUE_COLOURS: [RGBColor; 3] = [
 /// Bodies drawn along a static figure's path.
 const BODIES: usize = 10;
 
-type Window = [(f64, f64); 3];
+/// The quadcopter figure's proportions of the four panels (smaller than the swarm's: the
+/// controls panel takes a third of the height).
+const LOOK: Look = Look {
+    caption_strip: 1.6,
+    caption_top: 0.3,
+    caption_size: 0.9,
+    scale_3d: 0.9,
+    tick_3d: 0.75,
+    ticks_3d: 4,
+    margin: (6.0, 14.0),
+    label_areas: (34.0, 40.0),
+    axis_name: 0.8,
+    tick: 0.8,
+    ticks: 5,
+};
 
 /// The body frame of Euler angles (ψ, θ, φ): the columns of R = R_z(ψ) R_y(θ) R_x(φ), whose
 /// third column is the thrust axis (f₇, f₈, f₉) of the dynamics.
@@ -167,12 +179,8 @@ pub fn draw<DB: DrawingBackend>(
     let arm = 0.06 * win.iter().map(|e| e.1 - e.0).fold(0.0, f64::max);
     let panels = paths.split_evenly((2, 2));
     draw_3d(&panels[0], scene, frame, &sizes, &win, arm)?;
-    for (panel, axes, name) in [
-        (&panels[1], (0, 1), "top view (x–y)"),
-        (&panels[2], (0, 2), "front view (x–z)"),
-        (&panels[3], (1, 2), "side view (y–z)"),
-    ] {
-        draw_projection(panel, scene, frame, &sizes, &win, axes, name, arm)?;
+    for (panel, view) in panels[1..].iter().zip(VIEWS) {
+        draw_projection(panel, scene, frame, &sizes, &win, view, arm)?;
     }
     draw_controls(&controls, scene, frame, &sizes)?;
     let n = scene.agents.count;
@@ -194,24 +202,6 @@ pub fn draw<DB: DrawingBackend>(
     style::legend(&legend_area, &sizes, &[entries])
 }
 
-/// Writes a panel's name centred at its top; returns the area below.
-fn caption<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    sizes: &Sizes,
-    name: &str,
-) -> Result<DrawingArea<DB, Shift>, DrawingAreaErrorKind<DB::ErrorType>> {
-    let (w, _) = area.dim_in_pixel();
-    let (top, rest) = area.split_vertically((sizes.subtitle * 1.6).round() as u32);
-    style::put_text(
-        &top,
-        sizes,
-        name,
-        ((w / 2) as i32, (sizes.subtitle * 0.3) as i32),
-        &text(sizes.subtitle * 0.9, INK).pos(Pos::new(HPos::Center, VPos::Top)),
-    )?;
-    Ok(rest)
-}
-
 fn draw_3d<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     scene: &Scene,
@@ -220,74 +210,27 @@ fn draw_3d<DB: DrawingBackend>(
     win: &Window,
     arm: f64,
 ) -> Drawn<DB> {
-    // plotters' 3-D chart has its y axis up: (x, z, y) puts z up.
-    let [wx, wy, wz] = *win;
-    let area = &caption(area, sizes, "3-D view")?;
-    let mut chart = ChartBuilder::on(area)
-        .margin(sizes.px(6.0))
-        .build_cartesian_3d(wx.0..wx.1, wz.0..wz.1, wy.0..wy.1)?;
-    chart.with_projection(|mut pb| {
-        pb.yaw = 0.75;
-        pb.pitch = 0.28;
-        pb.scale = 0.9;
-        pb.into_matrix()
-    });
-    chart
-        .configure_axes()
-        .label_style(text(sizes.tick * 0.75, INK))
-        .x_formatter(&tick)
-        .y_formatter(&tick)
-        .z_formatter(&tick)
-        .x_labels(4)
-        .y_labels(4)
-        .z_labels(4)
-        .max_light_lines(0)
-        .bold_grid_style(BLACK.mix(0.08))
-        .axis_panel_style(RGBColor(246, 246, 246).mix(0.6))
-        .draw()?;
-    draw_marks(&mut chart, |p| (p[0], p[2], p[1]), scene, frame, sizes, arm)
+    // Positions go in as (x, z, y): z is the height.
+    views::in_3d_view(area, sizes, win, &LOOK, |chart| {
+        draw_marks(chart, |p| (p[0], p[2], p[1]), scene, frame, sizes, arm)
+    })
 }
 
-/// One orthographic view: coordinates `a` (across) and `b` (up) of the positions, with the
-/// bodies projected.
-#[allow(clippy::too_many_arguments)]
+/// One orthographic view ([`VIEWS`]: coordinates `a` across and `b` up, and its name) of the
+/// positions, with the bodies projected.
 fn draw_projection<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     scene: &Scene,
     frame: Option<(usize, usize)>,
     sizes: &Sizes,
     win: &Window,
-    (a, b): (usize, usize),
-    name: &str,
+    view: ((usize, usize), &str),
     arm: f64,
 ) -> Drawn<DB> {
-    const AXES: [&str; 3] = ["x", "y", "z"];
-    let area = &caption(area, sizes, name)?;
-    let build = |x: (f64, f64), y: (f64, f64)| {
-        ChartBuilder::on(area)
-            .margin(sizes.px(6.0))
-            .margin_right(sizes.px(14.0))
-            .x_label_area_size(sizes.px(34.0))
-            .y_label_area_size(sizes.px(40.0))
-            .build_cartesian_2d(x.0..x.1, y.0..y.1)
-    };
-    let pixels = build(win[a], win[b])?.plotting_area().dim_in_pixel();
-    let (x, y, _) = equal_aspect(win[a], win[b], pixels);
-    let mut chart = build(x, y)?;
-    chart
-        .configure_mesh()
-        .x_desc(AXES[a])
-        .y_desc(AXES[b])
-        .axis_desc_style(text(sizes.label * 0.8, INK))
-        .label_style(text(sizes.tick * 0.8, INK))
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .x_labels(5)
-        .y_labels(5)
-        .bold_line_style(BLACK.mix(0.08))
-        .light_line_style(TRANSPARENT)
-        .draw()?;
-    draw_marks(&mut chart, |p| (p[a], p[b]), scene, frame, sizes, arm)
+    let ((a, b), _) = view;
+    views::in_view(area, sizes, win, view, &LOOK, |chart| {
+        draw_marks(chart, |p| (p[a], p[b]), scene, frame, sizes, arm)
+    })
 }
 
 /// Thrust (solid, each quadcopter's colour) and torques (τ₁ τ₂ τ₃) against time; in an
@@ -298,7 +241,7 @@ fn draw_controls<DB: DrawingBackend>(
     frame: Option<(usize, usize)>,
     sizes: &Sizes,
 ) -> Drawn<DB> {
-    let area = &caption(area, sizes, "thrust u and torques τ against time")?;
+    let area = &caption(area, sizes, "thrust u and torques τ against time", &LOOK)?;
     let Some(track) = scene.controls.as_ref().filter(|c| !c.values.is_empty()) else {
         return Ok(());
     };

@@ -10,11 +10,24 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::scene::{Scene, Track};
 use super::style::{
     self, BASELINE, Drawn, Glyph, INK, OBSTACLE_EDGE, OBSTACLE_FACE, SHOCK, Sizes, agent_colour,
-    circle_points, equal_aspect, text, tick,
+    circle_points, text,
 };
+use super::views::{self, Look, VIEWS, Window};
 
-/// The drawn ranges of x, y and z.
-type Window = [(f64, f64); 3];
+/// The swarm figure's proportions of the four panels.
+const LOOK: Look = Look {
+    caption_strip: 1.8,
+    caption_top: 0.4,
+    caption_size: 1.0,
+    scale_3d: 0.88,
+    tick_3d: 0.8,
+    ticks_3d: 5,
+    margin: (8.0, 16.0),
+    label_areas: (40.0, 44.0),
+    axis_name: 0.85,
+    tick: 0.85,
+    ticks: 6,
+};
 
 /// Draws `scene` on `root` as four panels; with `frame` = (leg, k), the state at that grid point
 /// of the network's trajectory and the paths up to it.
@@ -38,12 +51,8 @@ pub fn draw<DB: DrawingBackend>(
     let window = window(scene);
     let panels = main.split_evenly((2, 2));
     draw_3d(&panels[0], scene, frame, &sizes, &window)?;
-    for (panel, (a, b), name) in [
-        (&panels[1], (0, 1), "top view (x–y)"),
-        (&panels[2], (0, 2), "front view (x–z)"),
-        (&panels[3], (1, 2), "side view (y–z)"),
-    ] {
-        draw_projection(panel, scene, frame, &sizes, &window, (a, b), name)?;
+    for (panel, view) in panels[1..].iter().zip(VIEWS) {
+        draw_projection(panel, scene, frame, &sizes, &window, view)?;
     }
     let n = scene.agents.count;
     let mut entries = vec![
@@ -128,24 +137,6 @@ fn sphere_rings(c: [f64; 3], r: f64) -> Vec<Vec<[f64; 3]>> {
     rings
 }
 
-/// Writes a panel's name centred at its top; returns the area below.
-fn caption<DB: DrawingBackend>(
-    area: &DrawingArea<DB, Shift>,
-    sizes: &Sizes,
-    name: &str,
-) -> Result<DrawingArea<DB, Shift>, DrawingAreaErrorKind<DB::ErrorType>> {
-    let (w, _) = area.dim_in_pixel();
-    let (top, rest) = area.split_vertically((sizes.subtitle * 1.8).round() as u32);
-    style::put_text(
-        &top,
-        sizes,
-        name,
-        ((w / 2) as i32, (sizes.subtitle * 0.4) as i32),
-        &text(sizes.subtitle, INK).pos(Pos::new(HPos::Center, VPos::Top)),
-    )?;
-    Ok(rest)
-}
-
 /// The states of each network leg up to the frame (all when not animating).
 fn shown_legs(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<&[Vec<f64>]> {
     scene
@@ -185,239 +176,194 @@ fn draw_3d<DB: DrawingBackend>(
     sizes: &Sizes,
     win: &Window,
 ) -> Drawn<DB> {
-    // plotters' 3-D chart has its y axis up: we pass (x, z, y) so that z is the height.
-    let [wx, wy, wz] = *win;
-    let area = &caption(area, sizes, "3-D view")?;
-    let mut chart = ChartBuilder::on(area)
-        .margin(sizes.px(6.0))
-        .build_cartesian_3d(wx.0..wx.1, wz.0..wz.1, wy.0..wy.1)?;
-    chart.with_projection(|mut pb| {
-        pb.yaw = 0.75;
-        pb.pitch = 0.28;
-        pb.scale = 0.88;
-        pb.into_matrix()
-    });
-    chart
-        .configure_axes()
-        .label_style(text(sizes.tick * 0.8, INK))
-        .x_formatter(&tick)
-        .y_formatter(&tick)
-        .z_formatter(&tick)
-        .x_labels(5)
-        .y_labels(5)
-        .z_labels(5)
-        .max_light_lines(0)
-        .bold_grid_style(BLACK.mix(0.08))
-        .axis_panel_style(RGBColor(246, 246, 246).mix(0.6))
-        .draw()?;
-    let label = text(sizes.label * 0.85, INK).pos(Pos::new(HPos::Center, VPos::Center));
-    let (cx, cz) = ((wx.0 + wx.1) / 2.0, (wz.0 + wz.1) / 2.0);
-    // The tick labels sit on the edges nearest the viewer: x along y = max, y along x = max,
-    // z up the corner (x, y) = (min, max); the axis names go just outside them.
-    let (sx, sy) = (wx.1 - wx.0, wy.1 - wy.0);
-    chart.draw_series(
-        [
-            ("x", (cx, wz.0, wy.1 + 0.3 * sy)),
-            ("y", (wx.1 + 0.3 * sx, wz.0, (wy.0 + wy.1) / 2.0)),
-            ("z", (wx.0, cz, wy.1 + 0.22 * sy)),
-        ]
-        .map(|(s, p)| Text::new(s, p, label.clone())),
-    )?;
+    views::in_3d_view(area, sizes, win, &LOOK, |chart| {
+        // Positions go in as (x, z, y): z is the height.
+        let [wx, wy, wz] = *win;
+        let label = text(sizes.label * 0.85, INK).pos(Pos::new(HPos::Center, VPos::Center));
+        let (cx, cz) = ((wx.0 + wx.1) / 2.0, (wz.0 + wz.1) / 2.0);
+        // The tick labels sit on the edges nearest the viewer: x along y = max, y along x = max,
+        // z up the corner (x, y) = (min, max); the axis names go just outside them.
+        let (sx, sy) = (wx.1 - wx.0, wy.1 - wy.0);
+        chart.draw_series(
+            [
+                ("x", (cx, wz.0, wy.1 + 0.3 * sy)),
+                ("y", (wx.1 + 0.3 * sx, wz.0, (wy.0 + wy.1) / 2.0)),
+                ("z", (wx.0, cz, wy.1 + 0.22 * sy)),
+            ]
+            .map(|(s, p)| Text::new(s, p, label.clone())),
+        )?;
 
-    let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
-    for b in &scene.agents.boxes {
-        let [bx, by, bz] = clipped(b, win);
-        chart.draw_series(std::iter::once(Cubiod::new(
-            [(bx.0, bz.0, by.0), (bx.1, bz.1, by.1)],
-            OBSTACLE_FACE.mix(0.35),
-            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    for (c, r) in &scene.agents.balls {
-        for ring in sphere_rings([c[0], c[1], c[2]], *r) {
-            chart.draw_series(LineSeries::new(
-                ring.into_iter().map(p3),
-                OBSTACLE_EDGE.mix(0.8).stroke_width(sizes.px(1.0)),
-            ))?;
+        let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
+        for b in &scene.agents.boxes {
+            let [bx, by, bz] = clipped(b, win);
+            chart.draw_series(std::iter::once(Cubiod::new(
+                [(bx.0, bz.0, by.0), (bx.1, bz.1, by.1)],
+                OBSTACLE_FACE.mix(0.35),
+                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+            )))?;
         }
-    }
-    let agents = &scene.agents;
-    let n = agents.count;
-    let now = frame.map(|(l, k)| scene.nn[l].times[k]);
-    for track in &scene.baseline {
-        let states = baseline_until(track, now);
+        for (c, r) in &scene.agents.balls {
+            for ring in sphere_rings([c[0], c[1], c[2]], *r) {
+                chart.draw_series(LineSeries::new(
+                    ring.into_iter().map(p3),
+                    OBSTACLE_EDGE.mix(0.8).stroke_width(sizes.px(1.0)),
+                ))?;
+            }
+        }
+        let agents = &scene.agents;
+        let n = agents.count;
+        let now = frame.map(|(l, k)| scene.nn[l].times[k]);
+        for track in &scene.baseline {
+            let states = baseline_until(track, now);
+            for i in 0..n {
+                let pts = states.iter().map(|z| p3(agents.position(z, i)));
+                chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
+            }
+        }
+        for states in shown_legs(scene, frame) {
+            for i in 0..n {
+                let pts = states.iter().map(|z| p3(agents.position(z, i)));
+                chart.draw_series(LineSeries::new(
+                    pts,
+                    agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
+                ))?;
+            }
+        }
+        for s in &scene.shocks {
+            for i in 0..n {
+                let (a, b) = (agents.position(&s.from, i), agents.position(&s.to, i));
+                chart.draw_series(LineSeries::new(
+                    [p3(a), p3(b)],
+                    SHOCK.stroke_width(sizes.px(2.0)),
+                ))?;
+            }
+        }
+        let start = scene.nn.first().map(|t| t.first().to_vec());
         for i in 0..n {
-            let pts = states.iter().map(|z| p3(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
-        }
-    }
-    for states in shown_legs(scene, frame) {
-        for i in 0..n {
-            let pts = states.iter().map(|z| p3(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(
-                pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-            ))?;
-        }
-    }
-    for s in &scene.shocks {
-        for i in 0..n {
-            let (a, b) = (agents.position(&s.from, i), agents.position(&s.to, i));
-            chart.draw_series(LineSeries::new(
-                [p3(a), p3(b)],
-                SHOCK.stroke_width(sizes.px(2.0)),
-            ))?;
-        }
-    }
-    let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
-        if let Some(z) = &start {
-            chart.draw_series(std::iter::once(Circle::new(
-                p3(agents.position(z, i)),
-                sizes.px(3.0),
+            let colour = agent_colour(i, n);
+            if let Some(z) = &start {
+                chart.draw_series(std::iter::once(Circle::new(
+                    p3(agents.position(z, i)),
+                    sizes.px(3.0),
+                    colour.stroke_width(sizes.px(1.5)),
+                )))?;
+            }
+            chart.draw_series(std::iter::once(Cross::new(
+                p3(agents.position(&scene.targets, i)),
+                sizes.px(3.5) as i32,
                 colour.stroke_width(sizes.px(1.5)),
             )))?;
         }
-        chart.draw_series(std::iter::once(Cross::new(
-            p3(agents.position(&scene.targets, i)),
-            sizes.px(3.5) as i32,
-            colour.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    if let Some(z) = now_state(scene, frame).filter(|_| frame.is_some()) {
-        chart.draw_series((0..n).map(|i| {
-            Circle::new(
-                p3(agents.position(z, i)),
-                sizes.px(4.0),
-                agent_colour(i, n).filled(),
-            )
-        }))?;
-    }
-    Ok(())
+        if let Some(z) = now_state(scene, frame).filter(|_| frame.is_some()) {
+            chart.draw_series((0..n).map(|i| {
+                Circle::new(
+                    p3(agents.position(z, i)),
+                    sizes.px(4.0),
+                    agent_colour(i, n).filled(),
+                )
+            }))?;
+        }
+        Ok(())
+    })
 }
 
-/// One orthographic view: coordinates `a` (across) and `b` (up) of the agents' positions.
+/// One orthographic view ([`VIEWS`]: coordinates `a` across and `b` up, and its name) of the
+/// agents' positions.
 fn draw_projection<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
     scene: &Scene,
     frame: Option<(usize, usize)>,
     sizes: &Sizes,
     win: &Window,
-    (a, b): (usize, usize),
-    name: &str,
+    view: ((usize, usize), &str),
 ) -> Drawn<DB> {
-    const AXES: [&str; 3] = ["x", "y", "z"];
-    let area = &caption(area, sizes, name)?;
-    let build = |x: (f64, f64), y: (f64, f64)| {
-        ChartBuilder::on(area)
-            .margin(sizes.px(8.0))
-            .margin_right(sizes.px(16.0))
-            .x_label_area_size(sizes.px(40.0))
-            .y_label_area_size(sizes.px(44.0))
-            .build_cartesian_2d(x.0..x.1, y.0..y.1)
-    };
-    let pixels = build(win[a], win[b])?.plotting_area().dim_in_pixel();
-    let (x, y, _) = equal_aspect(win[a], win[b], pixels);
-    let mut chart = build(x, y)?;
-    chart
-        .configure_mesh()
-        .x_desc(AXES[a])
-        .y_desc(AXES[b])
-        .axis_desc_style(text(sizes.label * 0.85, INK))
-        .label_style(text(sizes.tick * 0.85, INK))
-        .x_label_formatter(&tick)
-        .y_label_formatter(&tick)
-        .x_labels(6)
-        .y_labels(6)
-        .bold_line_style(BLACK.mix(0.08))
-        .light_line_style(TRANSPARENT)
-        .draw()?;
-
-    for bx in &scene.agents.boxes {
-        let c = clipped(bx, win);
-        let rect = [(c[a].0, c[b].0), (c[a].1, c[b].1)];
-        chart.draw_series(std::iter::once(Rectangle::new(
-            rect,
-            OBSTACLE_FACE.mix(0.45).filled(),
-        )))?;
-        chart.draw_series(std::iter::once(Rectangle::new(
-            rect,
-            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    for (c, r) in &scene.agents.balls {
-        let ring = circle_points((c[a], c[b]), *r);
-        chart.draw_series(std::iter::once(Polygon::new(
-            ring.clone(),
-            OBSTACLE_FACE.mix(0.45).filled(),
-        )))?;
-        chart.draw_series(std::iter::once(PathElement::new(
-            ring,
-            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    let agents = &scene.agents;
-    let n = agents.count;
-    let p2 = |p: [f64; 3]| (p[a], p[b]);
-    let now = frame.map(|(l, k)| scene.nn[l].times[k]);
-    for track in &scene.baseline {
-        let states = baseline_until(track, now);
-        for i in 0..n {
-            let pts = states.iter().map(|z| p2(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
+    let ((a, b), _) = view;
+    views::in_view(area, sizes, win, view, &LOOK, |chart| {
+        for bx in &scene.agents.boxes {
+            let c = clipped(bx, win);
+            let rect = [(c[a].0, c[b].0), (c[a].1, c[b].1)];
+            chart.draw_series(std::iter::once(Rectangle::new(
+                rect,
+                OBSTACLE_FACE.mix(0.45).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(Rectangle::new(
+                rect,
+                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+            )))?;
         }
-    }
-    for states in shown_legs(scene, frame) {
-        for i in 0..n {
-            let pts = states.iter().map(|z| p2(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(
-                pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-            ))?;
+        for (c, r) in &scene.agents.balls {
+            let ring = circle_points((c[a], c[b]), *r);
+            chart.draw_series(std::iter::once(Polygon::new(
+                ring.clone(),
+                OBSTACLE_FACE.mix(0.45).filled(),
+            )))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                ring,
+                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+            )))?;
         }
-    }
-    for s in &scene.shocks {
-        for i in 0..n {
-            let (p, q) = (agents.position(&s.from, i), agents.position(&s.to, i));
-            chart.draw_series(LineSeries::new(
-                [p2(p), p2(q)],
-                SHOCK.stroke_width(sizes.px(2.0)),
-            ))?;
+        let agents = &scene.agents;
+        let n = agents.count;
+        let p2 = |p: [f64; 3]| (p[a], p[b]);
+        let now = frame.map(|(l, k)| scene.nn[l].times[k]);
+        for track in &scene.baseline {
+            let states = baseline_until(track, now);
+            for i in 0..n {
+                let pts = states.iter().map(|z| p2(agents.position(z, i)));
+                chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
+            }
         }
-    }
-    let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
-        if let Some(z) = &start {
-            chart.draw_series(std::iter::once(Circle::new(
-                p2(agents.position(z, i)),
-                sizes.px(3.0),
+        for states in shown_legs(scene, frame) {
+            for i in 0..n {
+                let pts = states.iter().map(|z| p2(agents.position(z, i)));
+                chart.draw_series(LineSeries::new(
+                    pts,
+                    agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
+                ))?;
+            }
+        }
+        for s in &scene.shocks {
+            for i in 0..n {
+                let (p, q) = (agents.position(&s.from, i), agents.position(&s.to, i));
+                chart.draw_series(LineSeries::new(
+                    [p2(p), p2(q)],
+                    SHOCK.stroke_width(sizes.px(2.0)),
+                ))?;
+            }
+        }
+        let start = scene.nn.first().map(|t| t.first().to_vec());
+        for i in 0..n {
+            let colour = agent_colour(i, n);
+            if let Some(z) = &start {
+                chart.draw_series(std::iter::once(Circle::new(
+                    p2(agents.position(z, i)),
+                    sizes.px(3.0),
+                    colour.stroke_width(sizes.px(1.5)),
+                )))?;
+            }
+            chart.draw_series(std::iter::once(Cross::new(
+                p2(agents.position(&scene.targets, i)),
+                sizes.px(3.5) as i32,
                 colour.stroke_width(sizes.px(1.5)),
             )))?;
         }
-        chart.draw_series(std::iter::once(Cross::new(
-            p2(agents.position(&scene.targets, i)),
-            sizes.px(3.5) as i32,
-            colour.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    // The boxes' edges again, over the paths, so the obstacles stay visible.
-    for bx in &scene.agents.boxes {
-        let c = clipped(bx, win);
-        chart.draw_series(std::iter::once(Rectangle::new(
-            [(c[a].0, c[b].0), (c[a].1, c[b].1)],
-            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    // The agents' extent r, now (animation) or at t = T.
-    if let Some(z) = now_state(scene, frame).filter(|_| agents.radius > 0.0) {
-        for i in 0..n {
-            let colour = agent_colour(i, n);
-            let ring = circle_points(p2(agents.position(z, i)), agents.radius);
-            let alpha = if frame.is_some() { 0.7 } else { 0.3 };
-            chart.draw_series(std::iter::once(Polygon::new(ring, colour.mix(alpha))))?;
+        // The boxes' edges again, over the paths, so the obstacles stay visible.
+        for bx in &scene.agents.boxes {
+            let c = clipped(bx, win);
+            chart.draw_series(std::iter::once(Rectangle::new(
+                [(c[a].0, c[b].0), (c[a].1, c[b].1)],
+                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+            )))?;
         }
-    }
-    Ok(())
+        // The agents' extent r, now (animation) or at t = T.
+        if let Some(z) = now_state(scene, frame).filter(|_| agents.radius > 0.0) {
+            for i in 0..n {
+                let colour = agent_colour(i, n);
+                let ring = circle_points(p2(agents.position(z, i)), agents.radius);
+                let alpha = if frame.is_some() { 0.7 } else { 0.3 };
+                chart.draw_series(std::iter::once(Polygon::new(ring, colour.mix(alpha))))?;
+            }
+        }
+        Ok(())
+    })
 }

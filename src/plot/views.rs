@@ -1,0 +1,150 @@
+//! The four panels of agents in space, which the swarm's figure ([`super::space`]) and the
+//! quadcopters' ([`super::quadcopter`]) share: a projected 3-D view and the top (x–y), front
+//! (x–z) and side (y–z) views, each under its name. The charts are set up here, once, in each
+//! figure's proportions ([`Look`]); what goes into them is each figure's own.
+
+use plotters::coord::Shift;
+use plotters::coord::cartesian::Cartesian3d;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::*;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+
+use super::style::{self, Drawn, INK, Sizes, equal_aspect, text, tick};
+
+/// The drawn ranges of x, y and z.
+pub type Window = [(f64, f64); 3];
+
+/// The orthographic views: the coordinates across and up, and the view's name.
+pub const VIEWS: [((usize, usize), &str); 3] = [
+    ((0, 1), "top view (x–y)"),
+    ((0, 2), "front view (x–z)"),
+    ((1, 2), "side view (y–z)"),
+];
+
+/// The chart of the 3-D view: plotters' axes are (x, z, y), its y axis being up.
+pub type Chart3d<'a, DB> =
+    ChartContext<'a, DB, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
+
+/// The chart of an orthographic view.
+pub type Chart2d<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
+
+/// A figure's proportions of the panels: sizes in units of [`Sizes`] (`subtitle`, `tick`,
+/// `label`, or pixels at unit scale through [`Sizes::px`]) and tick counts.
+pub struct Look {
+    /// The caption strip's height, in subtitle sizes.
+    pub caption_strip: f64,
+    /// The name's distance from the top of the strip, in subtitle sizes.
+    pub caption_top: f64,
+    /// The name's size, in subtitle sizes.
+    pub caption_size: f64,
+    /// The 3-D projection's scale.
+    pub scale_3d: f64,
+    /// The 3-D view's tick labels, in tick sizes.
+    pub tick_3d: f64,
+    /// Tick labels per axis in the 3-D view.
+    pub ticks_3d: usize,
+    /// An orthographic view's margin and right margin, in pixels at unit scale.
+    pub margin: (f64, f64),
+    /// An orthographic view's x and y label areas, in pixels at unit scale.
+    pub label_areas: (f64, f64),
+    /// An orthographic view's axis names, in label sizes.
+    pub axis_name: f64,
+    /// An orthographic view's tick labels, in tick sizes.
+    pub tick: f64,
+    /// Tick labels per axis in an orthographic view.
+    pub ticks: usize,
+}
+
+/// Writes a panel's name centred at its top; returns the area below.
+pub fn caption<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    sizes: &Sizes,
+    name: &str,
+    look: &Look,
+) -> Result<DrawingArea<DB, Shift>, DrawingAreaErrorKind<DB::ErrorType>> {
+    let (w, _) = area.dim_in_pixel();
+    let (top, rest) = area.split_vertically((sizes.subtitle * look.caption_strip).round() as u32);
+    style::put_text(
+        &top,
+        sizes,
+        name,
+        ((w / 2) as i32, (sizes.subtitle * look.caption_top) as i32),
+        &text(sizes.subtitle * look.caption_size, INK).pos(Pos::new(HPos::Center, VPos::Top)),
+    )?;
+    Ok(rest)
+}
+
+/// The 3-D view on `area`, named and with the axes of `win` drawn, then `draw` in it. Positions
+/// go in as (x, z, y), so that z is the height.
+pub fn in_3d_view<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    sizes: &Sizes,
+    win: &Window,
+    look: &Look,
+    draw: impl FnOnce(&mut Chart3d<'_, DB>) -> Drawn<DB>,
+) -> Drawn<DB> {
+    let [wx, wy, wz] = *win;
+    let area = &caption(area, sizes, "3-D view", look)?;
+    let mut chart = ChartBuilder::on(area)
+        .margin(sizes.px(6.0))
+        .build_cartesian_3d(wx.0..wx.1, wz.0..wz.1, wy.0..wy.1)?;
+    chart.with_projection(|mut pb| {
+        pb.yaw = 0.75;
+        pb.pitch = 0.28;
+        pb.scale = look.scale_3d;
+        pb.into_matrix()
+    });
+    chart
+        .configure_axes()
+        .label_style(text(sizes.tick * look.tick_3d, INK))
+        .x_formatter(&tick)
+        .y_formatter(&tick)
+        .z_formatter(&tick)
+        .x_labels(look.ticks_3d)
+        .y_labels(look.ticks_3d)
+        .z_labels(look.ticks_3d)
+        .max_light_lines(0)
+        .bold_grid_style(BLACK.mix(0.08))
+        .axis_panel_style(RGBColor(246, 246, 246).mix(0.6))
+        .draw()?;
+    draw(&mut chart)
+}
+
+/// One orthographic view on `area` under `name`: coordinates `a` (across) and `b` (up) of `win`,
+/// widened to an equal aspect, with the mesh drawn; then `draw` in it.
+pub fn in_view<DB: DrawingBackend>(
+    area: &DrawingArea<DB, Shift>,
+    sizes: &Sizes,
+    win: &Window,
+    ((a, b), name): ((usize, usize), &str),
+    look: &Look,
+    draw: impl FnOnce(&mut Chart2d<'_, DB>) -> Drawn<DB>,
+) -> Drawn<DB> {
+    const AXES: [&str; 3] = ["x", "y", "z"];
+    let area = &caption(area, sizes, name, look)?;
+    let build = |x: (f64, f64), y: (f64, f64)| {
+        ChartBuilder::on(area)
+            .margin(sizes.px(look.margin.0))
+            .margin_right(sizes.px(look.margin.1))
+            .x_label_area_size(sizes.px(look.label_areas.0))
+            .y_label_area_size(sizes.px(look.label_areas.1))
+            .build_cartesian_2d(x.0..x.1, y.0..y.1)
+    };
+    let pixels = build(win[a], win[b])?.plotting_area().dim_in_pixel();
+    let (x, y, _) = equal_aspect(win[a], win[b], pixels);
+    let mut chart = build(x, y)?;
+    chart
+        .configure_mesh()
+        .x_desc(AXES[a])
+        .y_desc(AXES[b])
+        .axis_desc_style(text(sizes.label * look.axis_name, INK))
+        .label_style(text(sizes.tick * look.tick, INK))
+        .x_label_formatter(&tick)
+        .y_label_formatter(&tick)
+        .x_labels(look.ticks)
+        .y_labels(look.ticks)
+        .bold_line_style(BLACK.mix(0.08))
+        .light_line_style(TRANSPARENT)
+        .draw()?;
+    draw(&mut chart)
+}
