@@ -132,21 +132,6 @@ fn body_indices(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<(usize, usi
     out
 }
 
-/// The states of each network leg up to the frame.
-fn shown(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<&[Vec<f64>]> {
-    scene
-        .nn
-        .iter()
-        .enumerate()
-        .filter_map(|(l, t)| match frame {
-            None => Some(&t.states[..]),
-            Some((fl, _)) if l < fl => Some(&t.states[..]),
-            Some((fl, k)) if l == fl => Some(&t.states[..=k]),
-            _ => None,
-        })
-        .collect()
-}
-
 fn window(scene: &Scene) -> Window {
     let ext = scene.extent();
     let side = ext.iter().map(|e| e.1 - e.0).fold(1.0, f64::max);
@@ -162,17 +147,7 @@ pub fn draw<DB: DrawingBackend>(
     frame: Option<(usize, usize)>,
     raster: bool,
 ) -> Drawn<DB> {
-    root.fill(&WHITE)?;
-    let (w, h) = root.dim_in_pixel();
-    let sizes = Sizes::of(w, h).raster(raster);
-    let title = match frame {
-        Some((l, k)) => format!("{}   t = {:.2}", scene.title, scene.nn[l].times[k]),
-        None => scene.title.clone(),
-    };
-    let rest = style::title_strip(root, &sizes, &title, scene.subtitle.as_deref())?;
-    let (_, rest_h) = rest.dim_in_pixel();
-    let legend_h = (sizes.legend * 3.0).round() as u32;
-    let (main, legend_area) = rest.split_vertically(rest_h.saturating_sub(legend_h));
+    let (sizes, main, legend_area) = views::figure_areas(root, scene, frame, raster)?;
     let (_, main_h) = main.dim_in_pixel();
     let (paths, controls) = main.split_vertically((main_h as f64 * 0.68).round() as u32);
     let win = window(scene);
@@ -324,17 +299,8 @@ fn draw_marks<DB: DrawingBackend, CT: CoordTranslate>(
 where
     CT::From: Clone + 'static,
 {
-    let agents = &scene.agents;
-    let n = agents.count;
-    for states in shown(scene, frame) {
-        for i in 0..n {
-            let pts = states.iter().map(|z| project(agents.position(z, i)));
-            chart.draw_series(LineSeries::new(
-                pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-            ))?;
-        }
-    }
+    views::draw_paths(chart, &project, scene, frame, sizes)?;
+    let n = scene.agents.count;
     for (l, k) in body_indices(scene, frame) {
         let z = &scene.nn[l].states[k];
         for i in 0..n {
@@ -351,23 +317,7 @@ where
             ))?;
         }
     }
-    let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
-        if let Some(z) = &start {
-            chart.draw_series(std::iter::once(Circle::new(
-                project(agents.position(z, i)),
-                sizes.px(4.0),
-                colour.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
-        chart.draw_series(std::iter::once(Cross::new(
-            project(agents.position(&scene.targets, i)),
-            sizes.px(4.0) as i32,
-            colour.stroke_width(sizes.px(1.5)),
-        )))?;
-    }
-    Ok(())
+    views::draw_starts_and_targets(chart, project, scene, sizes, (4.0, 4.0))
 }
 
 #[cfg(test)]

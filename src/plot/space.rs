@@ -37,17 +37,7 @@ pub fn draw<DB: DrawingBackend>(
     frame: Option<(usize, usize)>,
     raster: bool,
 ) -> Drawn<DB> {
-    root.fill(&WHITE)?;
-    let (w, h) = root.dim_in_pixel();
-    let sizes = Sizes::of(w, h).raster(raster);
-    let title = match frame {
-        Some((l, k)) => format!("{}   t = {:.2}", scene.title, scene.nn[l].times[k]),
-        None => scene.title.clone(),
-    };
-    let rest = style::title_strip(root, &sizes, &title, scene.subtitle.as_deref())?;
-    let (_, rest_h) = rest.dim_in_pixel();
-    let legend_h = (sizes.legend * 3.0).round() as u32;
-    let (main, legend_area) = rest.split_vertically(rest_h.saturating_sub(legend_h));
+    let (sizes, main, legend_area) = views::figure_areas(root, scene, frame, raster)?;
     let window = window(scene);
     let panels = main.split_evenly((2, 2));
     draw_3d(&panels[0], scene, frame, &sizes, &window)?;
@@ -137,19 +127,40 @@ fn sphere_rings(c: [f64; 3], r: f64) -> Vec<Vec<[f64; 3]>> {
     rings
 }
 
-/// The states of each network leg up to the frame (all when not animating).
-fn shown_legs(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<&[Vec<f64>]> {
-    scene
-        .nn
-        .iter()
-        .enumerate()
-        .filter_map(|(l, t)| match frame {
-            None => Some(&t.states[..]),
-            Some((fl, _)) if l < fl => Some(&t.states[..]),
-            Some((fl, k)) if l == fl => Some(&t.states[..=k]),
-            _ => None,
-        })
-        .collect()
+/// What the 3-D view and the orthographic views draw alike, with positions mapped by `project`:
+/// the baseline's paths, the network's, the shocks, the starts and the targets (up to the time
+/// of `frame` when animating).
+fn draw_tracks<DB: DrawingBackend, CT: CoordTranslate>(
+    chart: &mut ChartContext<'_, DB, CT>,
+    project: impl Fn([f64; 3]) -> CT::From + Copy,
+    scene: &Scene,
+    frame: Option<(usize, usize)>,
+    sizes: &Sizes,
+) -> Drawn<DB>
+where
+    CT::From: Clone + 'static,
+{
+    let agents = &scene.agents;
+    let n = agents.count;
+    let now = frame.map(|(l, k)| scene.nn[l].times[k]);
+    for track in &scene.baseline {
+        let states = baseline_until(track, now);
+        for i in 0..n {
+            let pts = states.iter().map(|z| project(agents.position(z, i)));
+            chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
+        }
+    }
+    views::draw_paths(chart, project, scene, frame, sizes)?;
+    for s in &scene.shocks {
+        for i in 0..n {
+            let (a, b) = (agents.position(&s.from, i), agents.position(&s.to, i));
+            chart.draw_series(LineSeries::new(
+                [project(a), project(b)],
+                SHOCK.stroke_width(sizes.px(2.0)),
+            ))?;
+        }
+    }
+    views::draw_starts_and_targets(chart, project, scene, sizes, (3.0, 3.5))
 }
 
 fn baseline_until(track: &Track, now: Option<f64>) -> &[Vec<f64>] {
@@ -212,48 +223,7 @@ fn draw_3d<DB: DrawingBackend>(
         }
         let agents = &scene.agents;
         let n = agents.count;
-        let now = frame.map(|(l, k)| scene.nn[l].times[k]);
-        for track in &scene.baseline {
-            let states = baseline_until(track, now);
-            for i in 0..n {
-                let pts = states.iter().map(|z| p3(agents.position(z, i)));
-                chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
-            }
-        }
-        for states in shown_legs(scene, frame) {
-            for i in 0..n {
-                let pts = states.iter().map(|z| p3(agents.position(z, i)));
-                chart.draw_series(LineSeries::new(
-                    pts,
-                    agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-                ))?;
-            }
-        }
-        for s in &scene.shocks {
-            for i in 0..n {
-                let (a, b) = (agents.position(&s.from, i), agents.position(&s.to, i));
-                chart.draw_series(LineSeries::new(
-                    [p3(a), p3(b)],
-                    SHOCK.stroke_width(sizes.px(2.0)),
-                ))?;
-            }
-        }
-        let start = scene.nn.first().map(|t| t.first().to_vec());
-        for i in 0..n {
-            let colour = agent_colour(i, n);
-            if let Some(z) = &start {
-                chart.draw_series(std::iter::once(Circle::new(
-                    p3(agents.position(z, i)),
-                    sizes.px(3.0),
-                    colour.stroke_width(sizes.px(1.5)),
-                )))?;
-            }
-            chart.draw_series(std::iter::once(Cross::new(
-                p3(agents.position(&scene.targets, i)),
-                sizes.px(3.5) as i32,
-                colour.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
+        draw_tracks(chart, p3, scene, frame, sizes)?;
         if let Some(z) = now_state(scene, frame).filter(|_| frame.is_some()) {
             chart.draw_series((0..n).map(|i| {
                 Circle::new(
@@ -305,48 +275,7 @@ fn draw_projection<DB: DrawingBackend>(
         let agents = &scene.agents;
         let n = agents.count;
         let p2 = |p: [f64; 3]| (p[a], p[b]);
-        let now = frame.map(|(l, k)| scene.nn[l].times[k]);
-        for track in &scene.baseline {
-            let states = baseline_until(track, now);
-            for i in 0..n {
-                let pts = states.iter().map(|z| p2(agents.position(z, i)));
-                chart.draw_series(LineSeries::new(pts, BASELINE.stroke_width(sizes.px(1.0))))?;
-            }
-        }
-        for states in shown_legs(scene, frame) {
-            for i in 0..n {
-                let pts = states.iter().map(|z| p2(agents.position(z, i)));
-                chart.draw_series(LineSeries::new(
-                    pts,
-                    agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
-                ))?;
-            }
-        }
-        for s in &scene.shocks {
-            for i in 0..n {
-                let (p, q) = (agents.position(&s.from, i), agents.position(&s.to, i));
-                chart.draw_series(LineSeries::new(
-                    [p2(p), p2(q)],
-                    SHOCK.stroke_width(sizes.px(2.0)),
-                ))?;
-            }
-        }
-        let start = scene.nn.first().map(|t| t.first().to_vec());
-        for i in 0..n {
-            let colour = agent_colour(i, n);
-            if let Some(z) = &start {
-                chart.draw_series(std::iter::once(Circle::new(
-                    p2(agents.position(z, i)),
-                    sizes.px(3.0),
-                    colour.stroke_width(sizes.px(1.5)),
-                )))?;
-            }
-            chart.draw_series(std::iter::once(Cross::new(
-                p2(agents.position(&scene.targets, i)),
-                sizes.px(3.5) as i32,
-                colour.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
+        draw_tracks(chart, p2, scene, frame, sizes)?;
         // The boxes' edges again, over the paths, so the obstacles stay visible.
         for bx in &scene.agents.boxes {
             let c = clipped(bx, win);

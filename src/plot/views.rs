@@ -1,7 +1,8 @@
 //! The four panels of agents in space, which the swarm's figure ([`super::space`]) and the
 //! quadcopters' ([`super::quadcopter`]) share: a projected 3-D view and the top (x–y), front
 //! (x–z) and side (y–z) views, each under its name. The charts are set up here, once, in each
-//! figure's proportions ([`Look`]); what goes into them is each figure's own.
+//! figure's proportions ([`Look`]); so are the marks both figures draw in every view (the
+//! network's paths, the starts and the targets). The rest is each figure's own.
 
 use plotters::coord::Shift;
 use plotters::coord::cartesian::Cartesian3d;
@@ -9,7 +10,8 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::style::{self, Drawn, INK, Sizes, equal_aspect, text, tick};
+use super::scene::Scene;
+use super::style::{self, Drawn, INK, Sizes, agent_colour, equal_aspect, text, tick};
 
 /// The drawn ranges of x, y and z.
 pub type Window = [(f64, f64); 3];
@@ -53,6 +55,33 @@ pub struct Look {
     pub tick: f64,
     /// Tick labels per axis in an orthographic view.
     pub ticks: usize,
+}
+
+/// Clears `root` and writes the scene's title (with the time of the animation frame `frame` =
+/// (leg, k)) and subtitle at its top; returns the sizes of `root`, the area for the panels and a
+/// strip at the bottom for a legend of three lines.
+#[allow(clippy::type_complexity)]
+pub fn figure_areas<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    scene: &Scene,
+    frame: Option<(usize, usize)>,
+    raster: bool,
+) -> Result<
+    (Sizes, DrawingArea<DB, Shift>, DrawingArea<DB, Shift>),
+    DrawingAreaErrorKind<DB::ErrorType>,
+> {
+    root.fill(&WHITE)?;
+    let (w, h) = root.dim_in_pixel();
+    let sizes = Sizes::of(w, h).raster(raster);
+    let title = match frame {
+        Some((l, k)) => format!("{}   t = {:.2}", scene.title, scene.nn[l].times[k]),
+        None => scene.title.clone(),
+    };
+    let rest = style::title_strip(root, &sizes, &title, scene.subtitle.as_deref())?;
+    let (_, rest_h) = rest.dim_in_pixel();
+    let legend_h = (sizes.legend * 3.0).round() as u32;
+    let (main, legend_area) = rest.split_vertically(rest_h.saturating_sub(legend_h));
+    Ok((sizes, main, legend_area))
 }
 
 /// Writes a panel's name centred at its top; returns the area below.
@@ -147,4 +176,78 @@ pub fn in_view<DB: DrawingBackend>(
         .light_line_style(TRANSPARENT)
         .draw()?;
     draw(&mut chart)
+}
+
+/// The states of each network leg up to the frame (all when not animating).
+pub fn shown_legs(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<&[Vec<f64>]> {
+    scene
+        .nn
+        .iter()
+        .enumerate()
+        .filter_map(|(l, t)| match frame {
+            None => Some(&t.states[..]),
+            Some((fl, _)) if l < fl => Some(&t.states[..]),
+            Some((fl, k)) if l == fl => Some(&t.states[..=k]),
+            _ => None,
+        })
+        .collect()
+}
+
+/// Each agent's path along the network's legs up to the frame, in its colour, with positions
+/// mapped by `project`.
+pub fn draw_paths<DB: DrawingBackend, CT: CoordTranslate>(
+    chart: &mut ChartContext<'_, DB, CT>,
+    project: impl Fn([f64; 3]) -> CT::From,
+    scene: &Scene,
+    frame: Option<(usize, usize)>,
+    sizes: &Sizes,
+) -> Drawn<DB>
+where
+    CT::From: Clone + 'static,
+{
+    let agents = &scene.agents;
+    let n = agents.count;
+    for states in shown_legs(scene, frame) {
+        for i in 0..n {
+            let pts = states.iter().map(|z| project(agents.position(z, i)));
+            chart.draw_series(LineSeries::new(
+                pts,
+                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// Each agent's start (a ring of radius `ring`, when there is a network trajectory) and target
+/// (a cross of size `cross`), in pixels at unit scale, with positions mapped by `project`.
+pub fn draw_starts_and_targets<DB: DrawingBackend, CT: CoordTranslate>(
+    chart: &mut ChartContext<'_, DB, CT>,
+    project: impl Fn([f64; 3]) -> CT::From,
+    scene: &Scene,
+    sizes: &Sizes,
+    (ring, cross): (f64, f64),
+) -> Drawn<DB>
+where
+    CT::From: Clone + 'static,
+{
+    let agents = &scene.agents;
+    let n = agents.count;
+    let start = scene.nn.first().map(|t| t.first().to_vec());
+    for i in 0..n {
+        let colour = agent_colour(i, n);
+        if let Some(z) = &start {
+            chart.draw_series(std::iter::once(Circle::new(
+                project(agents.position(z, i)),
+                sizes.px(ring),
+                colour.stroke_width(sizes.px(1.5)),
+            )))?;
+        }
+        chart.draw_series(std::iter::once(Cross::new(
+            project(agents.position(&scene.targets, i)),
+            sizes.px(cross) as i32,
+            colour.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    Ok(())
 }
