@@ -147,7 +147,11 @@ pub fn draw<DB: DrawingBackend>(
     frame: Option<(usize, usize)>,
     raster: bool,
 ) -> Drawn<DB> {
-    let (sizes, main, legend_area) = views::figure_areas(root, scene, frame, raster)?;
+    let views::FigureAreas {
+        sizes,
+        main,
+        legend: legend_area,
+    } = views::figure_areas(root, scene, frame, raster)?;
     let (_, main_h) = main.dim_in_pixel();
     let (paths, controls) = main.split_vertically((main_h as f64 * 0.68).round() as u32);
     let win = window(scene);

@@ -37,7 +37,11 @@ pub fn draw<DB: DrawingBackend>(
     frame: Option<(usize, usize)>,
     raster: bool,
 ) -> Drawn<DB> {
-    let (sizes, main, legend_area) = views::figure_areas(root, scene, frame, raster)?;
+    let views::FigureAreas {
+        sizes,
+        main,
+        legend: legend_area,
+    } = views::figure_areas(root, scene, frame, raster)?;
     let window = window(scene);
     let panels = main.split_evenly((2, 2));
     draw_3d(&panels[0], scene, frame, &sizes, &window)?;

@@ -27,6 +27,9 @@ pub const VIEWS: [((usize, usize), &str); 3] = [
 pub type Chart3d<'a, DB> =
     ChartContext<'a, DB, Cartesian3d<RangedCoordf64, RangedCoordf64, RangedCoordf64>>;
 
+/// A panel, or the whole figure.
+pub type Area<DB> = DrawingArea<DB, Shift>;
+
 /// The chart of an orthographic view.
 pub type Chart2d<'a, DB> = ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>;
 
@@ -57,19 +60,24 @@ pub struct Look {
     pub ticks: usize,
 }
 
+/// What [`figure_areas`] leaves of a figure.
+pub struct FigureAreas<DB: DrawingBackend> {
+    /// The figure's sizes.
+    pub sizes: Sizes,
+    /// The area for the panels, between the title and the legend.
+    pub main: Area<DB>,
+    /// The strip at the bottom for a legend of three lines.
+    pub legend: Area<DB>,
+}
+
 /// Clears `root` and writes the scene's title (with the time of the animation frame `frame` =
-/// (leg, k)) and subtitle at its top; returns the sizes of `root`, the area for the panels and a
-/// strip at the bottom for a legend of three lines.
-#[allow(clippy::type_complexity)]
+/// (leg, k)) and subtitle at its top; returns what is left, and the sizes.
 pub fn figure_areas<DB: DrawingBackend>(
-    root: &DrawingArea<DB, Shift>,
+    root: &Area<DB>,
     scene: &Scene,
     frame: Option<(usize, usize)>,
     raster: bool,
-) -> Result<
-    (Sizes, DrawingArea<DB, Shift>, DrawingArea<DB, Shift>),
-    DrawingAreaErrorKind<DB::ErrorType>,
-> {
+) -> Result<FigureAreas<DB>, DrawingAreaErrorKind<DB::ErrorType>> {
     root.fill(&WHITE)?;
     let (w, h) = root.dim_in_pixel();
     let sizes = Sizes::of(w, h).raster(raster);
@@ -81,7 +89,11 @@ pub fn figure_areas<DB: DrawingBackend>(
     let (_, rest_h) = rest.dim_in_pixel();
     let legend_h = (sizes.legend * 3.0).round() as u32;
     let (main, legend_area) = rest.split_vertically(rest_h.saturating_sub(legend_h));
-    Ok((sizes, main, legend_area))
+    Ok(FigureAreas {
+        sizes,
+        main,
+        legend: legend_area,
+    })
 }
 
 /// Writes a panel's name centred at its top; returns the area below.
