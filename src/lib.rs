@@ -23,6 +23,7 @@ pub mod ops;
 pub mod plot;
 pub mod problem;
 pub mod rollout;
+pub mod stage;
 pub mod stdout;
 pub mod tensor_io;
 pub mod train;

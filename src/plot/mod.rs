@@ -24,9 +24,7 @@ mod scene;
 mod space;
 mod style;
 mod trajectories;
-
-#[cfg(test)]
-mod tests;
+mod views;
 
 use std::path::{Path, PathBuf};
 
@@ -373,3 +371,6 @@ pub fn table_one_figures_sized(
     }
     Ok(written)
 }
+
+#[cfg(test)]
+mod tests;

@@ -25,7 +25,6 @@ pub use geometry::{AgentLayout, AxisBox, Geometry, HardRegion};
 pub use lq::LinearQuadratic;
 pub use multi_agent::MultiAgent;
 pub use multipliers::Multipliers;
-pub use point_stage::STAGE_INTEGRANDS;
 pub use registry::{ProblemSpec, build_problem, named_problem};
 pub use scenario::{AgentKind, ProblemSection, ShockSpec, problem_names};
 
@@ -33,6 +32,8 @@ use burn::tensor::Tensor;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
+
+use crate::stage::{StageTerms, split_gradient};
 
 /// Training mode uses slightly inflated radii in some penalties; evaluation mode the true ones.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -57,15 +58,6 @@ pub struct ClosedLoop {
     pub interaction: Option<Tensor<2>>,
 }
 
-/// What one RK4 stage of the rollout integrates: ż and the running integrands.
-pub struct StageTerms {
-    /// ż = f(t, z, u*), `[n, d]`.
-    pub velocity: Tensor<2>,
-    /// [L, |∂ₜΦ − H|, Q, W] `[n, 4]` ([`STAGE_INTEGRANDS`]); Q and W are 0 where the problem
-    /// has none.
-    pub integrands: Tensor<2>,
-}
-
 /// A rollout stage by the tensor formulas of [`Problem::closed_loop`]: the definition, which
 /// every problem's [`Problem::rollout_stage`] computes.
 ///
@@ -80,7 +72,7 @@ pub fn stage_formula<P: Problem + ?Sized>(
 ) -> StageTerms {
     let d = problem.state_dim();
     let n = z.dims()[0];
-    let (p, dt_phi) = crate::rollout::split_gradient(grad, d);
+    let (p, dt_phi) = split_gradient(grad, d);
     let device = z.device();
     let cl = problem.closed_loop(t, z, p, mode);
     let zeros = || Tensor::<2>::zeros([n, 1], &device);
@@ -147,7 +139,8 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
     }
 
     /// Whether f and L do not depend on t. Then the baseline evaluates L on its whole time
-    /// grid in one call (rows of different times), which is several times faster.
+    /// grid in one call (rows of different times) instead of one call per step, for speed (see
+    /// `docs/performance.md`, "Figures that were in code comments").
     fn is_autonomous(&self) -> bool {
         self.system().is_autonomous()
     }

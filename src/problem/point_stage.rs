@@ -17,9 +17,7 @@ use burn::tensor::Tensor;
 
 use super::penalty_kernel::{SamplePenalty, penalty};
 use crate::ops::{HostOp, HostTensor, InputBar, OutputBar, Saved, apply};
-
-/// The columns of a stage's integrands: L, |∂ₜΦ − H|, Q, W.
-pub const STAGE_INTEGRANDS: usize = 4;
+use crate::stage::STAGE_INTEGRANDS;
 
 /// What a point-agent stage evaluates besides ∇Φ: the obstacle term Q and the interaction term
 /// W (each when the scenario has it) and their multipliers α₂, α₃.
