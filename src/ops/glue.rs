@@ -361,7 +361,7 @@ fn ready<F: Future>(future: F) -> F::Output {
 pub(crate) fn host_values<B: Backend>(tensor: FloatTensor<B>) -> Vec<f32> {
     // x·1 (exact) is a fresh buffer that nothing else shares, which the ndarray backend hands
     // over as it is; a shared one it would copy element by element through a generic iterator,
-    // several times slower than the whole kernel for small states.
+    // which for small states took longer than the whole kernel.
     let tensor = B::float_mul_scalar(tensor, 1.0.into());
     ready(B::float_into_data(tensor))
         .expect("a CPU backend reads its float tensors back")

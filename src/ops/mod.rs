@@ -38,7 +38,7 @@ thread_local! {
 
 /// How the host kernels called from this thread spread their work over the cores:
 /// [`Parallelism::Pool`], or [`Parallelism::Serial`] inside [`serially`]. Read where a
-/// computation on tensors hands work to the kernels ([`crate::value_fn::GradientAt::new`], the
+/// computation on tensors hands work to the kernels (`value_fn::GradientAt::new`, the
 /// penalty operation), which pass it on explicitly; the kernels crate itself has no such state.
 pub fn parallelism() -> Parallelism {
     PARALLELISM.get()

@@ -109,5 +109,4 @@ pub fn host_penalty(z: Tensor<2>, kind: Arc<dyn SamplePenalty>) -> Tensor<2> {
 }
 
 #[cfg(test)]
-#[path = "penalty_kernel_tests.rs"]
 mod tests;

@@ -166,5 +166,4 @@ pub fn point_stage_integrands(z: Tensor<2>, grad: Tensor<2>, stage: PointStage) 
 }
 
 #[cfg(test)]
-#[path = "point_stage_tests.rs"]
 mod tests;

@@ -14,8 +14,8 @@
 //! takes from it first, then from the shared list: a training step's shards each run on a
 //! thread of their own (`train/data_parallel.rs`), and a buffer that goes back to the thread
 //! that last wrote it is in that core's caches and memory. Through one shared list the two
-//! shards' buffers changed threads every step, and each shard ran 12 % slower beside the
-//! other than alone (perf, the m × m products with their epilogues).
+//! shards' buffers changed threads every step, and each shard ran measurably slower beside the
+//! other than alone (docs/performance.md, "Figures that were in code comments").
 
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -106,8 +106,8 @@ pub fn give(v: Vec<f32>) {
 /// an allocation comes from the heap, whose top is trimmed only past 256 MiB free, and grows
 /// 64 MiB at a time. The tensors a training step allocates and frees outside these lists
 /// otherwise moved the heap's top down and up again hundreds of times per swarm step (each
-/// fall a TLB shootdown across the cores, each rise page faults on zeroed pages): 3 % of
-/// swarm-train. Peak memory is unchanged (what is kept is reused by the next step). Called
+/// fall a TLB shootdown across the cores, each rise page faults on zeroed pages), a few per
+/// cent of swarm-train (docs/performance.md, round six). Peak memory is unchanged (what is kept is reused by the next step). Called
 /// once by the command line; `MALLOC_*` or `GLIBC_TUNABLES` in the environment still
 /// override it (they are read first, and a setting given there is left alone).
 pub fn keep_freed_memory() {

@@ -2,9 +2,9 @@
 //!
 //! The kernel's jobs are short (tens to hundreds of microseconds per RK4 stage) and arrive
 //! every few hundred microseconds, between the tensor operations of the rollout. A worker that
-//! goes to sleep between them takes longer to wake up on a virtual machine (measured: about
-//! 100 µs per call with rayon on the 2-core developer machine) than the job itself, and then
-//! two threads are no faster than one. So each worker here spins for up to [`SPIN`] after a job
+//! goes to sleep between them takes longer to wake up on a virtual machine (measured with rayon
+//! on the 2-core developer machine: docs/performance.md, "Figures that were in code comments")
+//! than the job itself, and then two threads are no faster than one. So each worker here spins for up to [`SPIN`] after a job
 //! before it parks; during a training iteration it stays awake, and between runs it sleeps.
 //! Only one caller uses the workers at a time; a concurrent caller runs its tasks itself.
 //!

@@ -24,6 +24,7 @@
 
 #[cfg(target_arch = "x86_64")]
 mod amx;
+mod epilogue;
 #[cfg(target_arch = "x86_64")]
 mod narrow;
 #[cfg(target_arch = "x86_64")]
@@ -31,6 +32,8 @@ mod square;
 
 #[cfg(target_arch = "x86_64")]
 use std::sync::OnceLock;
+
+pub use epilogue::Epilogue;
 
 use crate::buffers;
 
@@ -486,14 +489,6 @@ fn run_route(route: Route, dst: MatMut, accum: Accum, alpha: f32, a: MatRef, rhs
             }
         }
     }
-}
-
-/// What becomes of a product's rows in [`matmul_then`]: element-wise work on the product (σ
-/// and tanh of a layer, a row added) done while a tile of it is in L1, so that the product is
-/// neither written to memory nor read back.
-pub trait Epilogue {
-    /// Rows `row0 …` of the product, `tile` `[rows, n]` row-major.
-    fn finish(&mut self, row0: usize, tile: &[f32]);
 }
 
 /// α op(A) op(B), `[m, n]`, handed to `epilogue` in tiles of whole rows, in order: tile by tile

@@ -1,10 +1,9 @@
 //! Matrix products with a short side (at most 8: the corridor's d + 1 = 5 and rank r = 5), for
 //! the ∇Φ kernel of low-dimensional problems.
 //!
-//! Timed per shape inside a corridor iteration (docs/performance.md), the ten such products of
-//! an RK4 stage took 7–18 µs each for 1024 rows in `gemm` and matrixmultiply (3–37 GFLOP/s),
-//! almost half of all the products' time: both pack the operands for tiles made for square
-//! products. Here the short side is one 8-lane AVX register (zero-padded), with the length a
+//! Timed per shape inside a corridor iteration (docs/performance.md, round four), the ten such
+//! products of an RK4 stage ran far below a core's peak in `gemm` and matrixmultiply, almost
+//! half of all the products' time: both pack the operands for tiles made for square products. Here the short side is one 8-lane AVX register (zero-padded), with the length a
 //! compile-time constant so that the accumulators stay in registers:
 //!
 //! - [`short_inner`]: C = α A op(B) + β C with A `[rows, k]`, k ≤ 8: each row k broadcast

@@ -2,9 +2,9 @@
 //! registers): the ∇Φ kernel's m × m products for the widths the paper's problems use below
 //! the swarm (m = 32 for the corridor).
 //!
-//! Timed per shape inside a corridor iteration (docs/performance.md), `gemm` ran the
-//! 1024 × 32 × 32 products at 87–124 GFLOP/s, a little over half this core's peak: at these
-//! sizes its packing and dispatch are a large part of each call. Here the output's row width is
+//! Timed per shape inside a corridor iteration (docs/performance.md, round five), `gemm` ran
+//! the 1024 × 32 × 32 products at about half a core's peak: at these sizes its packing and
+//! dispatch are a large part of each call. Here the output's row width is
 //! a compile-time number of registers, so a tile of rows × width accumulates in registers
 //! while one operand streams from L1:
 //!
@@ -24,7 +24,7 @@
 use std::arch::x86_64::*;
 use std::borrow::Cow;
 
-use super::Epilogue;
+use super::epilogue::Epilogue;
 
 /// Whether this CPU runs the loops here (AVX-512F).
 pub fn usable() -> bool {
