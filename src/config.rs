@@ -106,7 +106,9 @@ impl TrainSection {
 #[serde(deny_unknown_fields)]
 pub struct SwitchSection {
     pub iter: usize,
+    #[serde(deserialize_with = "crate::problem::multipliers::three")]
     pub alpha: [f32; 3],
+    #[serde(deserialize_with = "crate::problem::multipliers::three")]
     pub beta: [f32; 3],
 }
 

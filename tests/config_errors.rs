@@ -151,3 +151,53 @@ fn a_bad_refinement_phase_names_its_key() {
     assert_eq!((t.batch_size_at(1499), t.batch_size_at(1500)), (1024, 2048));
     assert_eq!(t.largest_batch(), 2048);
 }
+
+/// α and β are exactly three finite numbers ≥ 0, in `[problem]` and in `[train.switch]`: a
+/// longer array is not cut to its first three (it was: six multipliers trained with the
+/// shipped β), and a bad fourth entry is not dropped with it.
+#[test]
+fn multipliers_are_exactly_three_numbers() {
+    let alpha = "alpha = [100.0, 10000.0, 300.0]";
+    let beta = "beta = [0.02, 0.02, 0.02]";
+    let switch = "\n[train.switch]\niter = 10\nalpha = [1.0, 1.0, 1.0]\nbeta = [1.0, 1.0, 1.0]\n";
+    let cases = [
+        (
+            with(alpha, "alpha = [50.0, 10000.0, 300.0, 0.0, 0.0, 0.0]"),
+            "alpha",
+            "6",
+        ),
+        (
+            with(beta, "beta = [0.1, 0.2, 0.3, \"x\"]"),
+            "beta",
+            "string",
+        ),
+        (with(beta, "beta = [0.1, 0.2, 0.3, nan]"), "beta", "4"),
+        (with(beta, "beta = [0.1, 0.2]"), "beta", "2"),
+        (with(beta, "beta = [0.1, nan, 0.3]"), "beta", "finite"),
+        (
+            format!(
+                "{DEFAULT_CONFIG}{}",
+                switch.replace("alpha = [1.0, 1.0, 1.0]", "alpha = [1.0, 1.0, 1.0, 5.0]")
+            ),
+            "alpha",
+            "4",
+        ),
+        (
+            format!(
+                "{DEFAULT_CONFIG}{}",
+                switch.replace("beta = [1.0, 1.0, 1.0]", "beta = [1.0, 1.0, \"x\"]")
+            ),
+            "beta",
+            "string",
+        ),
+    ];
+    for (text, key, what) in cases {
+        let err = error_of(&text);
+        assert!(
+            err.contains("configs/test.toml") && err.contains(key) && err.contains(what),
+            "{key}: {err}"
+        );
+    }
+    let ok = format!("{DEFAULT_CONFIG}{switch}");
+    RunConfig::from_toml(&ok, "configs/test.toml").expect("three numbers each are fine");
+}

@@ -13,7 +13,7 @@ pub mod geometry;
 pub mod interaction;
 mod lq;
 pub mod multi_agent;
-mod multipliers;
+pub(crate) mod multipliers;
 pub mod obstacles;
 pub mod penalty_kernel;
 pub mod point_stage;

@@ -1,12 +1,29 @@
 //! The multipliers α (terminal, obstacle, interaction) and β (the three HJB penalties).
 
-use serde::{Deserialize, Serialize};
+use serde::de::Error as _;
+use serde::{Deserialize, Deserializer, Serialize};
 
 /// α = (α₁, α₂, α₃) weigh G, Q and W; β = (β₁, β₂, β₃) weigh c_HJt, c_HJfin and c_HJgrad.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Multipliers {
+    #[serde(deserialize_with = "three")]
     pub alpha: [f32; 3],
+    #[serde(deserialize_with = "three")]
     pub beta: [f32; 3],
+}
+
+/// Exactly three numbers, for `deserialize_with`: serde reads a `[f32; 3]` from the first three
+/// entries of a longer TOML array and drops the rest without a word (`alpha = [50, 1e4, 300,
+/// 0, 0, 0]` trained with the shipped β), so the whole array is read and its length checked.
+pub fn three<'de, D: Deserializer<'de>>(d: D) -> Result<[f32; 3], D::Error> {
+    let v = Vec::<f32>::deserialize(d)?;
+    <[f32; 3]>::try_from(v.as_slice())
+        .map_err(|_| D::Error::invalid_length(v.len(), &"exactly three numbers"))
+}
+
+/// [`three`] for an optional key (with `#[serde(default)]`).
+pub fn three_or_none<'de, D: Deserializer<'de>>(d: D) -> Result<Option<[f32; 3]>, D::Error> {
+    three(d).map(Some)
 }
 
 impl Multipliers {

@@ -71,10 +71,18 @@ pub struct ProblemSection {
     /// `softcorridor`), `lq` (the test oracle), or the name of a new scenario.
     pub name: String,
     /// α₁ α₂ α₃: weights of G, Q and W.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::problem::multipliers::three_or_none"
+    )]
     pub alpha: Option<[f32; 3]>,
     /// β₁ β₂ β₃: weights of the HJB penalties HJt, HJfin, HJgrad.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[serde(
+        default,
+        skip_serializing_if = "Option::is_none",
+        deserialize_with = "crate::problem::multipliers::three_or_none"
+    )]
     pub beta: Option<[f32; 3]>,
     /// State dimension of `lq` (the only problem whose dimension is free).
     #[serde(default, skip_serializing_if = "Option::is_none")]
