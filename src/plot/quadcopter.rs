@@ -8,7 +8,9 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 
 use super::scene::Scene;
-use super::style::{self, Drawn, Glyph, INK, PLUM, SHOCK, Sizes, agent_colour, text, tick};
+use super::style::{
+    self, Drawn, Glyph, INK, OBSTACLE_FACE, PLUM, SHOCK, Sizes, agent_colour, text, tick,
+};
 use super::views::{self, Look, VIEWS, Window, caption};
 use crate::problem::dynamics::quadcopter::{QUAD_CONTROL_DIM, QUAD_STATE_DIM};
 use crate::rollout::Trajectory;
@@ -136,7 +138,9 @@ fn window(scene: &Scene) -> Window {
     let ext = scene.extent();
     let side = ext.iter().map(|e| e.1 - e.0).fold(1.0, f64::max);
     let pad = 0.15 * side + scene.agents.radius;
-    [ext[0], ext[1], ext[2]].map(|(a, b)| (a - pad, b + pad))
+    let mut win = [ext[0], ext[1], ext[2]].map(|(a, b)| (a - pad, b + pad));
+    views::include_hard(&mut win, scene);
+    win
 }
 
 /// Draws a quadcopter scene on `root`; with `frame` = (leg, k), the animation frame at that
@@ -168,7 +172,7 @@ pub fn draw<DB: DrawingBackend>(
     } else {
         format!("{n} quadcopters (NN)")
     };
-    let entries = vec![
+    let mut entries = vec![
         (Glyph::Path(agent_colour(0, n)), what),
         (Glyph::Ring(INK), "start".into()),
         (Glyph::Cross(INK), "target".into()),
@@ -178,6 +182,9 @@ pub fn draw<DB: DrawingBackend>(
         (Glyph::Path(TORQUE_COLOURS[1]), "τ₂".into()),
         (Glyph::Path(TORQUE_COLOURS[2]), "τ₃".into()),
     ];
+    if !(scene.agents.boxes.is_empty() && scene.agents.balls.is_empty()) {
+        entries.insert(3, (Glyph::Swatch(OBSTACLE_FACE), "obstacle".into()));
+    }
     style::legend(&legend_area, &sizes, &[entries])
 }
 
@@ -191,6 +198,7 @@ fn draw_3d<DB: DrawingBackend>(
 ) -> Drawn<DB> {
     // Positions go in as (x, z, y): z is the height.
     views::in_3d_view(area, sizes, win, &LOOK, |chart| {
+        views::draw_hard_3d(chart, scene, win, sizes)?;
         draw_marks(chart, |p| (p[0], p[2], p[1]), scene, frame, sizes, arm)
     })
 }
@@ -208,7 +216,9 @@ fn draw_projection<DB: DrawingBackend>(
 ) -> Drawn<DB> {
     let ((a, b), _) = view;
     views::in_view(area, sizes, win, view, &LOOK, |chart| {
-        draw_marks(chart, |p| (p[a], p[b]), scene, frame, sizes, arm)
+        views::draw_hard_in_view(chart, scene, win, (a, b), sizes)?;
+        draw_marks(chart, |p| (p[a], p[b]), scene, frame, sizes, arm)?;
+        views::draw_box_edges_in_view(chart, scene, win, (a, b), sizes)
     })
 }
 

@@ -9,8 +9,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::{Scene, Track};
 use super::style::{
-    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_EDGE, OBSTACLE_FACE, SHOCK, Sizes, agent_colour,
-    circle_points, text,
+    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_FACE, SHOCK, Sizes, agent_colour, circle_points,
+    text,
 };
 use super::views::{self, Look, VIEWS, Window};
 
@@ -75,60 +75,8 @@ pub(super) fn window(scene: &Scene) -> Window {
     let ext = scene.extent();
     let pad = 0.5 + scene.agents.radius;
     let mut win = [ext[0], ext[1], ext[2]].map(|(a, b)| (a - pad, b + pad));
-    for (k, (w, h)) in win.iter_mut().zip(scene.agents.hard_extent()).enumerate() {
-        *w = (w.0.min(h.0), w.1.max(h.1));
-        if k == 2 && scene.agents.boxes.iter().any(|b| !b.lo[2].is_finite()) {
-            *w = (w.0.min(0.0), w.1.max(0.0));
-        }
-    }
+    views::include_hard(&mut win, scene);
     win
-}
-
-/// The box `b` clipped to the window (an infinite floor becomes z = 0, other infinite bounds
-/// the window's edge).
-fn clipped(b: &crate::problem::AxisBox, win: &Window) -> [(f64, f64); 3] {
-    [0, 1, 2].map(|k| {
-        let lo = if b.lo[k].is_finite() {
-            b.lo[k] as f64
-        } else if k == 2 {
-            win[k].0.max(0.0)
-        } else {
-            win[k].0
-        };
-        let hi = if b.hi[k].is_finite() {
-            b.hi[k] as f64
-        } else {
-            win[k].1
-        };
-        (lo.max(win[k].0), hi.min(win[k].1))
-    })
-}
-
-/// A wire sphere of radius `r` about `c`: five circles of latitude and six meridians, each
-/// closed.
-fn sphere_rings(c: [f64; 3], r: f64) -> Vec<Vec<[f64; 3]>> {
-    let circle = |f: &dyn Fn(f64) -> [f64; 3]| -> Vec<[f64; 3]> {
-        (0..=48)
-            .map(|k| f(k as f64 * std::f64::consts::TAU / 48.0))
-            .collect()
-    };
-    let mut rings = Vec::new();
-    for k in 1..=5 {
-        let lat = std::f64::consts::PI * (k as f64 / 6.0 - 0.5);
-        let (rz, z) = (r * lat.cos(), c[2] + r * lat.sin());
-        rings.push(circle(&|a| [c[0] + rz * a.cos(), c[1] + rz * a.sin(), z]));
-    }
-    for k in 0..6 {
-        let lon = std::f64::consts::PI * k as f64 / 6.0;
-        rings.push(circle(&|a| {
-            [
-                c[0] + r * a.cos() * lon.cos(),
-                c[1] + r * a.cos() * lon.sin(),
-                c[2] + r * a.sin(),
-            ]
-        }));
-    }
-    rings
 }
 
 /// What the 3-D view and the orthographic views draw alike, with positions mapped by `project`:
@@ -209,22 +157,7 @@ fn draw_3d<DB: DrawingBackend>(
         )?;
 
         let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
-        for b in &scene.agents.boxes {
-            let [bx, by, bz] = clipped(b, win);
-            chart.draw_series(std::iter::once(Cubiod::new(
-                [(bx.0, bz.0, by.0), (bx.1, bz.1, by.1)],
-                OBSTACLE_FACE.mix(0.35),
-                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
-        for (c, r) in &scene.agents.balls {
-            for ring in sphere_rings([c[0], c[1], c[2]], *r) {
-                chart.draw_series(LineSeries::new(
-                    ring.into_iter().map(p3),
-                    OBSTACLE_EDGE.mix(0.8).stroke_width(sizes.px(1.0)),
-                ))?;
-            }
-        }
+        views::draw_hard_3d(chart, scene, win, sizes)?;
         let agents = &scene.agents;
         let n = agents.count;
         draw_tracks(chart, p3, scene, frame, sizes)?;
@@ -253,41 +186,12 @@ fn draw_projection<DB: DrawingBackend>(
 ) -> Drawn<DB> {
     let ((a, b), _) = view;
     views::in_view(area, sizes, win, view, &LOOK, |chart| {
-        for bx in &scene.agents.boxes {
-            let c = clipped(bx, win);
-            let rect = [(c[a].0, c[b].0), (c[a].1, c[b].1)];
-            chart.draw_series(std::iter::once(Rectangle::new(
-                rect,
-                OBSTACLE_FACE.mix(0.45).filled(),
-            )))?;
-            chart.draw_series(std::iter::once(Rectangle::new(
-                rect,
-                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
-        for (c, r) in &scene.agents.balls {
-            let ring = circle_points((c[a], c[b]), *r);
-            chart.draw_series(std::iter::once(Polygon::new(
-                ring.clone(),
-                OBSTACLE_FACE.mix(0.45).filled(),
-            )))?;
-            chart.draw_series(std::iter::once(PathElement::new(
-                ring,
-                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
+        views::draw_hard_in_view(chart, scene, win, (a, b), sizes)?;
         let agents = &scene.agents;
         let n = agents.count;
         let p2 = |p: [f64; 3]| (p[a], p[b]);
         draw_tracks(chart, p2, scene, frame, sizes)?;
-        // The boxes' edges again, over the paths, so the obstacles stay visible.
-        for bx in &scene.agents.boxes {
-            let c = clipped(bx, win);
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [(c[a].0, c[b].0), (c[a].1, c[b].1)],
-                OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
-            )))?;
-        }
+        views::draw_box_edges_in_view(chart, scene, win, (a, b), sizes)?;
         // The agents' extent r, now (animation) or at t = T.
         if let Some(z) = now_state(scene, frame).filter(|_| agents.radius > 0.0) {
             for i in 0..n {

@@ -11,7 +11,10 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::Scene;
-use super::style::{self, Drawn, INK, Sizes, agent_colour, equal_aspect, text, tick};
+use super::style::{
+    self, Drawn, INK, OBSTACLE_EDGE, OBSTACLE_FACE, Sizes, agent_colour, circle_points,
+    equal_aspect, text, tick,
+};
 
 /// The drawn ranges of x, y and z.
 pub type Window = [(f64, f64); 3];
@@ -262,4 +265,150 @@ where
         )))?;
     }
     Ok(())
+}
+
+/// Whether `b` is a tower: no floor under a finite top (the swarm's boxes), drawn from the
+/// ground z = 0 up. A box infinite both ways in z (quad4's column) reaches both edges of the
+/// window instead, so that it does not look like a box on the ground.
+fn tower(b: &crate::problem::AxisBox) -> bool {
+    !b.lo[2].is_finite() && b.hi[2].is_finite()
+}
+
+/// The box `b` clipped to the window (a tower's missing floor becomes z = 0, other infinite
+/// bounds the window's edge).
+pub fn clipped(b: &crate::problem::AxisBox, win: &Window) -> [(f64, f64); 3] {
+    [0, 1, 2].map(|k| {
+        let lo = if b.lo[k].is_finite() {
+            b.lo[k] as f64
+        } else if k == 2 && tower(b) {
+            win[k].0.max(0.0)
+        } else {
+            win[k].0
+        };
+        let hi = if b.hi[k].is_finite() {
+            b.hi[k] as f64
+        } else {
+            win[k].1
+        };
+        (lo.max(win[k].0), hi.min(win[k].1))
+    })
+}
+
+/// A wire sphere of radius `r` about `c`: five circles of latitude and six meridians, each
+/// closed.
+fn sphere_rings(c: [f64; 3], r: f64) -> Vec<Vec<[f64; 3]>> {
+    let circle = |f: &dyn Fn(f64) -> [f64; 3]| -> Vec<[f64; 3]> {
+        (0..=48)
+            .map(|k| f(k as f64 * std::f64::consts::TAU / 48.0))
+            .collect()
+    };
+    let mut rings = Vec::new();
+    for k in 1..=5 {
+        let lat = std::f64::consts::PI * (k as f64 / 6.0 - 0.5);
+        let (rz, z) = (r * lat.cos(), c[2] + r * lat.sin());
+        rings.push(circle(&|a| [c[0] + rz * a.cos(), c[1] + rz * a.sin(), z]));
+    }
+    for k in 0..6 {
+        let lon = std::f64::consts::PI * k as f64 / 6.0;
+        rings.push(circle(&|a| {
+            [
+                c[0] + r * a.cos() * lon.cos(),
+                c[1] + r * a.cos() * lon.sin(),
+                c[2] + r * a.sin(),
+            ]
+        }));
+    }
+    rings
+}
+
+/// The hard obstacles in the 3-D view: boxes as cuboids clipped to the window, balls as wire
+/// spheres.
+pub fn draw_hard_3d<DB: DrawingBackend>(
+    chart: &mut Chart3d<'_, DB>,
+    scene: &Scene,
+    win: &Window,
+    sizes: &Sizes,
+) -> Drawn<DB> {
+    let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
+    for b in &scene.agents.boxes {
+        let [bx, by, bz] = clipped(b, win);
+        chart.draw_series(std::iter::once(Cubiod::new(
+            [(bx.0, bz.0, by.0), (bx.1, bz.1, by.1)],
+            OBSTACLE_FACE.mix(0.35),
+            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    for (c, r) in &scene.agents.balls {
+        for ring in sphere_rings([c[0], c[1], c[2]], *r) {
+            chart.draw_series(LineSeries::new(
+                ring.into_iter().map(p3),
+                OBSTACLE_EDGE.mix(0.8).stroke_width(sizes.px(1.0)),
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// The hard obstacles in the orthographic view of coordinates (a, b): filled rectangles and
+/// discs with their edges.
+pub fn draw_hard_in_view<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    scene: &Scene,
+    win: &Window,
+    (a, b): (usize, usize),
+    sizes: &Sizes,
+) -> Drawn<DB> {
+    for bx in &scene.agents.boxes {
+        let c = clipped(bx, win);
+        let rect = [(c[a].0, c[b].0), (c[a].1, c[b].1)];
+        chart.draw_series(std::iter::once(Rectangle::new(
+            rect,
+            OBSTACLE_FACE.mix(0.45).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(Rectangle::new(
+            rect,
+            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    for (c, r) in &scene.agents.balls {
+        let ring = circle_points((c[a], c[b]), *r);
+        chart.draw_series(std::iter::once(Polygon::new(
+            ring.clone(),
+            OBSTACLE_FACE.mix(0.45).filled(),
+        )))?;
+        chart.draw_series(std::iter::once(PathElement::new(
+            ring,
+            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    Ok(())
+}
+
+/// The boxes' edges again in the view of (a, b), over the paths, so the obstacles stay visible.
+pub fn draw_box_edges_in_view<DB: DrawingBackend>(
+    chart: &mut Chart2d<'_, DB>,
+    scene: &Scene,
+    win: &Window,
+    (a, b): (usize, usize),
+    sizes: &Sizes,
+) -> Drawn<DB> {
+    for bx in &scene.agents.boxes {
+        let c = clipped(bx, win);
+        chart.draw_series(std::iter::once(Rectangle::new(
+            [(c[a].0, c[b].0), (c[a].1, c[b].1)],
+            OBSTACLE_EDGE.stroke_width(sizes.px(1.5)),
+        )))?;
+    }
+    Ok(())
+}
+
+/// Widens `win` to every hard obstacle's finite bounds, and to z = 0 where a box is a tower
+/// (drawn from the ground up).
+pub fn include_hard(win: &mut Window, scene: &Scene) {
+    for (k, (w, h)) in win.iter_mut().zip(scene.agents.hard_extent()).enumerate() {
+        *w = (w.0.min(h.0), w.1.max(h.1));
+        if k == 2 && scene.agents.boxes.iter().any(tower) {
+            *w = (w.0.min(0.0), w.1.max(0.0));
+        }
+    }
 }

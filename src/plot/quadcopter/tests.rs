@@ -74,3 +74,60 @@ fn a_singlequad_rollout_draws_in_every_format() {
     assert!(svg.contains("side view"), "the three views are drawn");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// quad4's column (a box infinite in z) is drawn in every panel of the quadcopters' figure, and
+/// the legend names it; singlequad, without hard obstacles, has no obstacle face.
+#[test]
+fn quadcopter_figures_draw_their_hard_obstacles() {
+    let device = crate::device::device_by_name("ndarray").expect("ndarray");
+    let dir = std::env::temp_dir().join(format!("neural-oc-quad-hard-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("temp dir");
+    let face = {
+        let f = style::OBSTACLE_FACE;
+        [f.0, f.1, f.2].map(|c| (255.0 + 0.45 * (c as f64 - 255.0)).round() as i32)
+    };
+    let mut faces = Vec::new();
+    for name in ["quad4", "singlequad"] {
+        let problem = named_problem(name).expect("shipped");
+        let d = problem.state_dim();
+        let value_fn = ValueFnConfig { d, m: 8, n_th: 2 }.init(1, &device);
+        let x0 = problem.initial_state();
+        let scene = super::super::rollout_scene(&value_fn, problem.as_ref(), x0, 4, None, &device)
+            .expect("a scene");
+        assert!(is_quadcopter(&scene));
+        let path = dir.join(format!("{name}.png"));
+        let size = super::super::Size {
+            width: 600,
+            height: 600,
+        };
+        super::super::write_figure(&scene, &path, size).expect("draws");
+        let file = std::fs::File::open(&path).expect("png");
+        let mut reader = png::Decoder::new(std::io::BufReader::new(file))
+            .read_info()
+            .expect("png header");
+        let mut pixels = vec![0; reader.output_buffer_size()];
+        let info = reader.next_frame(&mut pixels).expect("png frame");
+        let samples = info.color_type.samples();
+        let near = pixels[..info.buffer_size()]
+            .chunks_exact(samples)
+            .filter(|p| (0..3).all(|c| (p[c] as i32 - face[c]).abs() <= 6))
+            .count();
+        faces.push(near);
+        let svg = dir.join(format!("{name}.svg"));
+        super::super::write_figure(&scene, &svg, size).expect("draws");
+        let text = std::fs::read_to_string(&svg).expect("svg");
+        let legend = text.contains(">\nobstacle\n</text>");
+        assert_eq!(legend, name == "quad4", "{name}: the legend");
+    }
+    assert!(
+        faces[0] > 300,
+        "quad4: {} pixels of the column's faces",
+        faces[0]
+    );
+    assert!(
+        faces[1] < 50,
+        "singlequad: {} pixels of obstacle faces",
+        faces[1]
+    );
+    std::fs::remove_dir_all(&dir).ok();
+}
