@@ -2,7 +2,7 @@
 
 use burn::tensor::Tensor;
 
-use super::ControlAffine;
+use super::{ControlAffine, GraphOps, Node};
 
 /// ẋ = u: the multi-agent problems' agents and the LQ oracle (a = 0, B = I, R = I).
 #[derive(Debug, Clone)]
@@ -49,5 +49,14 @@ impl ControlAffine for Integrator {
     }
     fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
         out.copy_from_slice(p);
+    }
+    fn lower_input_transpose(
+        &self,
+        _g: &mut dyn GraphOps,
+        _t: Node,
+        _x: Node,
+        p: Node,
+    ) -> Option<Node> {
+        Some(p)
     }
 }

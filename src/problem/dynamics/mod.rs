@@ -13,6 +13,7 @@
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
 
 mod integrator;
+pub mod lowering;
 pub mod quadcopter;
 
 use burn::tensor::Tensor;
@@ -20,6 +21,7 @@ use burn::tensor::Tensor;
 use crate::tensor_io::row;
 
 pub use integrator::Integrator;
+pub use lowering::{GraphOps, Node};
 pub use quadcopter::Quadcopter;
 
 /// A control-affine system ẋ = a(t, x) + B(t, x) u with control cost ½ uᵀ R u + ℓ(t, x).
@@ -77,6 +79,25 @@ pub trait ControlAffine: Send + Sync + std::fmt::Debug {
 
     /// B(t, x)ᵀ p for one state: `x`, `p` `[d]` → `out` `[c]`.
     fn input_transpose_host(&self, t: f32, x: &[f32], p: &[f32], out: &mut [f32]);
+
+    /// B(t, x)ᵀ p as standard operators ([`lowering`]), for exporting the feedback law:
+    /// `t` `[n, 1]`, `x` and `p` `[n, d]` → `[n, c]`. `None` for a system without that form,
+    /// which then cannot be exported.
+    fn lower_input_transpose(
+        &self,
+        g: &mut dyn GraphOps,
+        t: Node,
+        x: Node,
+        p: Node,
+    ) -> Option<Node> {
+        let _ = (g, t, x, p);
+        None
+    }
+
+    /// The names of the state's and of the control's entries, when the system knows them.
+    fn entry_names(&self) -> Option<(Vec<String>, Vec<String>)> {
+        None
+    }
 }
 
 /// Whether every weight of R is 1 (then R and R⁻¹ are skipped, which keeps ż = u problems'

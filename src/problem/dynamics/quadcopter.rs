@@ -20,7 +20,7 @@
 
 use burn::tensor::Tensor;
 
-use super::ControlAffine;
+use super::{ControlAffine, GraphOps, Node};
 use crate::tensor_io::row;
 
 /// The state entries of one quadcopter.
@@ -180,6 +180,58 @@ impl ControlAffine for Quadcopter {
             oi[0] = (axis[0] * pi[6] + axis[1] * pi[7] + axis[2] * pi[8]) / self.mass;
             oi[1..].copy_from_slice(&pi[9..12]);
         }
+    }
+
+    /// Bᵀp as [`Self::input_transpose_host`] computes it, on the columns of all quadcopters at
+    /// once, then each quadcopter's (u, τ) put together.
+    fn lower_input_transpose(
+        &self,
+        g: &mut dyn GraphOps,
+        _t: Node,
+        x: Node,
+        p: Node,
+    ) -> Option<Node> {
+        let q = self.count;
+        let entry = |k: usize| -> Vec<usize> { (0..q).map(|i| i * QUAD_STATE_DIM + k).collect() };
+        let [(sp, cp), (st, ct), (sf, cf)] = [3, 4, 5].map(|k| {
+            let angle = g.columns(x, &entry(k)); // [n, q]
+            (g.sin(angle), g.cos(angle))
+        });
+        let (spsf, cpst) = (g.mul(sp, sf), g.mul(cp, st));
+        let cpstcf = g.mul(cpst, cf);
+        let f7 = g.add(spsf, cpstcf);
+        let (spst, cpsf) = (g.mul(sp, st), g.mul(cp, sf));
+        let spstcf = g.mul(spst, cf);
+        let f8 = g.sub(spstcf, cpsf);
+        let f9 = g.mul(ct, cf);
+        let [pv0, pv1, pv2] = [6, 7, 8].map(|k| g.columns(p, &entry(k)));
+        let (a, b, c) = (g.mul(f7, pv0), g.mul(f8, pv1), g.mul(f9, pv2));
+        let ab = g.add(a, b);
+        let sum = g.add(ab, c);
+        let mass = g.constant(&[self.mass]);
+        let thrust = g.div(sum, mass); // [n, q]
+        let torque_columns: Vec<usize> = (0..q)
+            .flat_map(|i| (9..12).map(move |k| i * QUAD_STATE_DIM + k))
+            .collect();
+        let torque = g.columns(p, &torque_columns); // [n, 3q], quadcopter by quadcopter
+        let both = g.concat(&[thrust, torque]); // [n, 4q]: every thrust, then every τ
+        let order: Vec<usize> = (0..q)
+            .flat_map(|i| [i, q + 3 * i, q + 3 * i + 1, q + 3 * i + 2])
+            .collect();
+        Some(g.columns(both, &order))
+    }
+
+    fn entry_names(&self) -> Option<(Vec<String>, Vec<String>)> {
+        const STATE: [&str; QUAD_STATE_DIM] = [
+            "x", "y", "z", "psi", "theta", "phi", "vx", "vy", "vz", "wx", "wy", "wz",
+        ];
+        const CONTROL: [&str; QUAD_CONTROL_DIM] = ["thrust", "tau_x", "tau_y", "tau_z"];
+        let names = |parts: &[&str]| -> Vec<String> {
+            (1..=self.count)
+                .flat_map(|i| parts.iter().map(move |p| format!("quad{i}.{p}")))
+                .collect()
+        };
+        Some((names(&STATE), names(&CONTROL)))
     }
 }
 
