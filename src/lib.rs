@@ -14,6 +14,7 @@ pub mod baseline;
 pub mod cli;
 pub mod config;
 pub mod controller;
+pub mod deploy;
 pub mod device;
 pub mod error;
 pub mod eval;
