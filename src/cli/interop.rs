@@ -3,6 +3,7 @@
 use std::path::Path;
 
 use super::{ExportArgs, ImportArgs};
+use crate::deploy::{OPSET, export_onnx, parse_outputs};
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::parse_vector;
@@ -77,9 +78,27 @@ fn read_reference(path: &Path) -> Result<ReferenceModel> {
 }
 
 pub fn export(args: ExportArgs) -> Result<()> {
+    // The output list is checked before the run is opened: a typo costs nothing.
+    let outputs = match &args.onnx {
+        Some(_) => parse_outputs(args.outputs.as_deref().unwrap_or("control"))?,
+        None => Vec::new(),
+    };
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    export_run(&run, &args.out, &device)?;
-    eprintln!("wrote {}", args.out.display());
+    if let Some(out) = &args.out {
+        export_run(&run, out, &device)?;
+        eprintln!("wrote {}", out.display());
+    }
+    if let Some(path) = &args.onnx {
+        let written = export_onnx(&run, path, &outputs, &device)?;
+        let names: Vec<&str> = written.outputs.iter().map(|o| o.name()).collect();
+        eprintln!(
+            "wrote {} ({} bytes, opset {OPSET}, problem {}, outputs {})",
+            written.path.display(),
+            written.bytes,
+            written.problem,
+            names.join(",")
+        );
+    }
     Ok(())
 }

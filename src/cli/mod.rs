@@ -33,7 +33,8 @@ pub enum Command {
     Eval(EvalArgs),
     /// Import weights trained with the reference implementation into a run directory.
     Import(ImportArgs),
-    /// Export a run's best parameters in the reference's safetensors layout.
+    /// Export a run's best parameters in the reference's safetensors layout (--out), or its
+    /// feedback law as an ONNX model (--onnx).
     Export(ExportArgs),
     /// The penalizer study (paper Fig. 3): train six variants × seeds and plot their curves.
     Ablation(AblationArgs),
@@ -66,13 +67,21 @@ pub struct ImportArgs {
 }
 
 #[derive(Debug, Args)]
+#[command(group(clap::ArgGroup::new("target").required(true).args(["out", "onnx"])))]
 pub struct ExportArgs {
     /// The run directory.
     #[arg(long)]
     pub checkpoint: PathBuf,
-    /// The safetensors file to write.
+    /// The safetensors file to write (the reference's layout).
     #[arg(long)]
-    pub out: PathBuf,
+    pub out: Option<PathBuf>,
+    /// The ONNX model of the feedback law to write: inputs `t` [n, 1] and `x` [n, d].
+    #[arg(long)]
+    pub onnx: Option<PathBuf>,
+    /// The ONNX model's outputs, comma-separated: control (u*, [n, c]; the default), value
+    /// (Φ, [n, 1]), gradient (∇ₛΦ, [n, d+1]).
+    #[arg(long, conflicts_with = "out")]
+    pub outputs: Option<String>,
     #[arg(long, default_value_t = default_device_name().to_string())]
     pub device: String,
 }
