@@ -163,15 +163,12 @@ pub fn onnx_model(
     let t = g.input("t", 1, "time, in [0, 1]");
     let x = g.input("x", d, "state");
     let s = g.concat(&[x, t]); // [n, d+1]
-    let phi = PhiGraph::build(&mut g, value_fn, s, outputs.contains(&OnnxOutput::Value));
-    let grad = if outputs
+    let wants_grad = outputs
         .iter()
-        .any(|o| matches!(o, OnnxOutput::Control | OnnxOutput::Gradient))
-    {
-        Some(phi.gradient(&mut g))
-    } else {
-        None
-    };
+        .any(|o| matches!(o, OnnxOutput::Control | OnnxOutput::Gradient));
+    let wants_value = outputs.contains(&OnnxOutput::Value);
+    let phi = PhiGraph::build(&mut g, value_fn, s, wants_value, wants_grad);
+    let grad = wants_grad.then(|| phi.gradient(&mut g));
     for &output in outputs {
         match output {
             OnnxOutput::Control => {
@@ -283,21 +280,23 @@ struct PhiGraph {
     h: f32,
     /// K_i `[fan_in, m]` as initializers.
     k: Vec<Node>,
-    /// tanh(u_i), `[n, m]` each.
+    /// tanh(u_i), `[n, m]` each, when the gradient is wanted.
     tanh: Vec<Node>,
     /// a_{n_th−1}, `[n, m]`, when the value is wanted.
     last: Option<Node>,
-    /// w `[1, m]`, Aᵀ `[d+1, r]`, b `[1, d+1]`, c `[1, 1]`.
+    /// w `[1, m]`, Aᵀ `[d+1, r]`, b `[1, d+1]`.
     w: Node,
     a_t: Node,
     b: Node,
-    c: Node,
+    /// c, added to the graph with the value only (an unused initializer draws warnings).
+    c: f32,
     r: usize,
 }
 
 impl PhiGraph {
-    /// The ResNet forward from `s` `[n, d+1]`; σ of the last layer only when `value`.
-    fn build(g: &mut Graph, value_fn: &ValueFn, s: Node, value: bool) -> Self {
+    /// The ResNet forward from `s` `[n, d+1]`: σ of the last layer only for the `value`, the
+    /// tanh of each layer only for the `gradient`.
+    fn build(g: &mut Graph, value_fn: &ValueFn, s: Node, value: bool, gradient: bool) -> Self {
         let lay = value_fn.layout();
         let (d1, m, l) = (lay.d1(), lay.m, lay.n_th - 1);
         let h = lay.h();
@@ -312,7 +311,9 @@ impl PhiGraph {
             let bi = g.weight(&format!("b{i}"), &[1, m], &theta[lay.bias(i)]);
             let u = g.op("Gemm", &[act, ki, bi], &[]); // [n, m]
             k.push(ki);
-            tanh.push(g.op("Tanh", &[u], &[]));
+            if gradient {
+                tanh.push(g.op("Tanh", &[u], &[]));
+            }
             if i < l || value {
                 let sig = sigma(g, u);
                 act = if i == 0 {
@@ -332,7 +333,7 @@ impl PhiGraph {
         let w = g.weight("w", &[1, m], &theta[lay.w()]);
         let a_t = g.weight("A_t", &[d1, lay.r], &theta[lay.a()]);
         let b = g.weight("b", &[1, d1], &theta[lay.b()]);
-        let c = g.weight("c", &[1, 1], &values(value_fn.c.val()));
+        let c = values(value_fn.c.val())[0];
         PhiGraph {
             s,
             h,
@@ -364,7 +365,8 @@ impl PhiGraph {
     /// Φ `[n, 1]`, when the forward pass kept its last state.
     fn value(&self, g: &mut Graph) -> Option<Node> {
         let last = self.last?;
-        let lin = g.gemm_bt(self.s, self.b, self.c, 1.0); // s bᵀ + c, [n, 1]
+        let c = g.weight("c", &[1, 1], &[self.c]);
+        let lin = g.gemm_bt(self.s, self.b, c, 1.0); // s bᵀ + c, [n, 1]
         let net = g.gemm_bt(last, self.w, lin, 1.0); // + a wᵀ
         let sa = g.op("MatMul", &[self.s, self.a_t], &[]); // [n, r]
         let sq = g.mul(sa, sa);

@@ -3,7 +3,9 @@ use std::collections::BTreeMap;
 use prost::Message;
 
 use super::*;
-use crate::deploy::proto::{DimensionValue, FLOAT, ModelProto, ValueInfoProto, type_proto};
+use crate::deploy::proto::{
+    DimensionValue, FLOAT, GraphProto, ModelProto, ValueInfoProto, type_proto,
+};
 use crate::device::device_by_name;
 
 fn corridor() -> (ValueFn, Box<dyn Problem>) {
@@ -132,9 +134,23 @@ fn export_of_the_control_alone_has_one_output_and_no_value_branch() {
     assert_eq!(graph.output.len(), 1);
     assert_eq!(graph.output[0].name, "control");
     // σ of the last layer only feeds Φ: one σ (one Log) for n_th = 2.
-    let logs = graph.node.iter().filter(|n| n.op_type == "Log").count();
-    assert_eq!(logs, value_fn.n_th - 1);
+    let count =
+        |graph: &GraphProto, op: &str| graph.node.iter().filter(|n| n.op_type == op).count();
+    assert_eq!(count(&graph, "Log"), value_fn.n_th - 1);
     assert!(onnx_model(&value_fn, problem.as_ref(), &[]).is_err());
+    // And Φ alone needs no tanh.
+    let value = decode(&onnx_model(&value_fn, problem.as_ref(), &[OnnxOutput::Value]).unwrap())
+        .graph
+        .unwrap();
+    assert_eq!(count(&value, "Tanh"), 0);
+    assert_eq!(count(&value, "Log"), value_fn.n_th);
+    // Every initializer feeds a node (runtimes warn about unused ones).
+    for graph in [&graph, &value] {
+        for init in &graph.initializer {
+            let used = graph.node.iter().any(|n| n.input.contains(&init.name));
+            assert!(used, "unused initializer {}", init.name);
+        }
+    }
 }
 
 #[test]
