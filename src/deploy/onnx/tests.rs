@@ -165,3 +165,109 @@ fn export_rejects_a_missing_folder_and_writes_nothing() {
     assert!(e.contains(&missing.display().to_string()), "{e}");
     assert!(!missing.exists());
 }
+
+/// ẋ = −x + u: a system that states no lowering of Bᵀp.
+#[derive(Debug, Clone)]
+struct Unlowered {
+    weights: Vec<f32>,
+}
+
+impl crate::problem::ControlAffine for Unlowered {
+    fn state_dim(&self) -> usize {
+        self.weights.len()
+    }
+    fn control_dim(&self) -> usize {
+        self.weights.len()
+    }
+    fn clone_box(&self) -> Box<dyn crate::problem::ControlAffine> {
+        Box::new(self.clone())
+    }
+    fn control_weights(&self) -> &[f32] {
+        &self.weights
+    }
+    fn drift(&self, _t: f32, x: burn::tensor::Tensor<2>) -> Option<burn::tensor::Tensor<2>> {
+        Some(-x)
+    }
+    fn input(
+        &self,
+        _t: f32,
+        _x: burn::tensor::Tensor<2>,
+        u: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        u
+    }
+    fn input_transpose(
+        &self,
+        _t: f32,
+        _x: burn::tensor::Tensor<2>,
+        p: burn::tensor::Tensor<2>,
+    ) -> burn::tensor::Tensor<2> {
+        p
+    }
+    fn drift_host(&self, _t: f32, x: &[f32], out: &mut [f32]) {
+        out.iter_mut().zip(x).for_each(|(o, v)| *o = -v);
+    }
+    fn add_input_host(&self, _t: f32, _x: &[f32], u: &[f32], out: &mut [f32]) {
+        out.iter_mut().zip(u).for_each(|(o, v)| *o += v);
+    }
+    fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
+        out.copy_from_slice(p);
+    }
+}
+
+#[derive(Debug)]
+struct UnloweredProblem {
+    system: Unlowered,
+    x0: Vec<f32>,
+}
+
+impl Problem for UnloweredProblem {
+    fn name(&self) -> &str {
+        "unlowered"
+    }
+    fn system(&self) -> &dyn crate::problem::ControlAffine {
+        &self.system
+    }
+    fn initial_state(&self) -> &[f32] {
+        &self.x0
+    }
+    fn target(&self) -> &[f32] {
+        &self.x0
+    }
+    fn initial_std(&self) -> f32 {
+        1.0
+    }
+    fn multipliers(&self) -> crate::problem::Multipliers {
+        crate::problem::Multipliers::from_array([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+    }
+    fn set_multipliers(&mut self, _: crate::problem::Multipliers) {}
+}
+
+#[test]
+fn export_of_a_system_without_an_onnx_form_names_it_and_still_gives_phi() {
+    let (value_fn, _) = corridor();
+    let problem = UnloweredProblem {
+        system: Unlowered {
+            weights: vec![1.0; 4],
+        },
+        x0: vec![0.0; 4],
+    };
+    let e = onnx_model(&value_fn, &problem, &[OnnxOutput::Control])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("`unlowered`") && e.contains("no ONNX form"),
+        "{e}"
+    );
+    let both = [OnnxOutput::Value, OnnxOutput::Gradient];
+    let model = decode(&onnx_model(&value_fn, &problem, &both).unwrap());
+    let meta: Vec<_> = model
+        .metadata_props
+        .iter()
+        .map(|e| e.key.as_str())
+        .collect();
+    assert!(
+        !meta.contains(&"state_names"),
+        "no names are known: {meta:?}"
+    );
+}
