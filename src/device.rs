@@ -5,6 +5,9 @@
 //! without an adapter (no GPU, no Vulkan driver, no NVIDIA driver) the error names the device
 //! and what is missing, instead of a panic at the first tensor operation deep inside wgpu or
 //! CUDA. The rest of the crate only sees `burn::tensor::Device`.
+//!
+//! In a job of several processes per node (`mpirun`, `srun`), each process takes the GPU of its
+//! local rank ([`local_rank`], [`device_for_local_rank`]): one rank per GPU.
 
 use burn::tensor::Device;
 
@@ -34,6 +37,50 @@ pub fn available_devices() -> Vec<&'static str> {
 /// The default device name: ndarray when compiled in, else the first available.
 pub fn default_device_name() -> &'static str {
     available_devices().first().copied().unwrap_or("ndarray")
+}
+
+/// Variables that say a process's index among the processes of a job on its node, in the
+/// order they are read: Open MPI's, MPICH's (hydra), MVAPICH's, and Slurm's (`srun`).
+pub const LOCAL_RANK_VARIABLES: [&str; 4] = [
+    "OMPI_COMM_WORLD_LOCAL_RANK",
+    "MPI_LOCALRANKID",
+    "MV2_COMM_WORLD_LOCAL_RANK",
+    "SLURM_LOCALID",
+];
+
+/// This process's index among its job's processes on this node, from the first of
+/// [`LOCAL_RANK_VARIABLES`] that `lookup` finds (`None` when none is set).
+///
+/// # Errors
+/// [`Error::Invalid`] when the first one set is not a non-negative integer.
+pub fn local_rank(lookup: impl Fn(&str) -> Option<String>) -> Result<Option<usize>> {
+    for name in LOCAL_RANK_VARIABLES {
+        if let Some(value) = lookup(name) {
+            return value.trim().parse().map(Some).map_err(|_| {
+                Error::Invalid(format!(
+                    "{name}={value:?} is not a local rank (a non-negative integer)"
+                ))
+            });
+        }
+    }
+    Ok(None)
+}
+
+/// [`device_by_name`] for the process of local rank `local_rank` on its node: a GPU device
+/// takes the GPU of index `local_rank` (modulo the GPUs this process sees: under
+/// `CUDA_VISIBLE_DEVICES` or Slurm's `--gpus-per-task=1` each rank sees one, its own); the
+/// CPU devices are the same for every rank.
+pub fn device_for_local_rank(name: &str, local_rank: usize) -> Result<Device> {
+    match name {
+        #[cfg(feature = "wgpu")]
+        "wgpu" => wgpu_device_at(local_rank),
+        #[cfg(feature = "cuda")]
+        "cuda" => cuda_device_at(local_rank),
+        _ => {
+            let _ = local_rank;
+            device_by_name(name)
+        }
+    }
 }
 
 /// The plain (non-autodiff) device called `name`.
@@ -104,6 +151,34 @@ fn wgpu_device() -> Result<Device> {
         })
 }
 
+/// The wgpu device on the discrete GPU of index `index` (modulo the discrete GPUs found; the
+/// default adapter where there are none).
+#[cfg(feature = "wgpu")]
+fn wgpu_device_at(index: usize) -> Result<Device> {
+    use burn::tensor::{DeviceKind, DeviceType};
+    let gpus = Device::enumerate(DeviceType::Wgpu).len();
+    if gpus <= 1 {
+        return wgpu_device();
+    }
+    Device::wgpu_options()
+        .device_kind(DeviceKind::DiscreteGpu(index % gpus))
+        .init()
+        .map_err(|e| Error::NoAdapter {
+            name: "wgpu".into(),
+            missing: format!("the GPU of index {} could not be opened", index % gpus),
+            detail: e.to_string(),
+        })
+}
+
+/// CUDA device `index` modulo the devices the driver lists.
+#[cfg(feature = "cuda")]
+fn cuda_device_at(index: usize) -> Result<Device> {
+    use burn::tensor::DeviceType;
+    cuda_device()?;
+    let found = Device::enumerate(DeviceType::Cuda).len();
+    Ok(Device::cuda(index % found))
+}
+
 /// CUDA device 0, once the driver lists at least one device (burn's enumeration asks whether
 /// `libcuda` is present before loading it, so this does not panic on a machine without it).
 #[cfg(feature = "cuda")]
@@ -119,3 +194,6 @@ fn cuda_device() -> Result<Device> {
     }
     Ok(Device::cuda(0))
 }
+
+#[cfg(test)]
+mod tests;

@@ -15,6 +15,8 @@ pub mod cli;
 pub mod config;
 pub mod controller;
 pub mod device;
+#[cfg(feature = "mpi")]
+pub mod distributed;
 pub mod error;
 pub mod eval;
 pub mod experiments;

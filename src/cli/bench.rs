@@ -4,7 +4,12 @@
 //! Each training workload runs in a fresh child process of the same binary (the hidden
 //! `bench --child WORKLOAD`), because the peak resident set (`VmHWM` in `/proc/self/status`) is
 //! process-wide: measured in one process, the swarm's peak would hide the corridor's. The
-//! controller workloads run in-process; they allocate nothing per call.
+//! controller workloads run in-process; they allocate nothing per call. Under an MPI launcher
+//! (the `mpi` feature) a training workload runs in each rank's own process instead
+//! ([`ranks`]), with the compute and all-reduce time of each step and rank.
+
+#[cfg(feature = "mpi")]
+mod ranks;
 
 use std::path::PathBuf;
 use std::process::Command;
@@ -117,6 +122,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         loop {
             x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
         }
+    }
+    #[cfg(feature = "mpi")]
+    if let Some(job) = crate::distributed::Job::start() {
+        return ranks::run(args, job);
     }
     if let Some(workload) = &args.child {
         let row = train_row(workload, args.device.trim(), args.repeats)?;

@@ -1,7 +1,11 @@
-//! `neural-oc train`.
+//! `neural-oc train`; under `mpirun` (the `mpi` feature) one rank of a data-parallel job
+//! ([`ranks`]).
+
+#[cfg(feature = "mpi")]
+mod ranks;
 
 use std::io::IsTerminal;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::TrainArgs;
 use crate::config::{DEFAULT_CONFIG_NAME, RunConfig};
@@ -13,11 +17,31 @@ use crate::train::{
 };
 
 pub fn run(args: TrainArgs) -> Result<()> {
+    #[cfg(feature = "mpi")]
+    if let Some(job) = crate::distributed::Job::start() {
+        return ranks::run(args, job);
+    }
     let device = device_by_name(&args.device)?;
-    let (mut trainer, dir, _lock) = match &args.resume {
+    let (trainer, dir, _lock) = open(&args, &device, true)?;
+    train(trainer, &dir, &args, true)
+}
+
+/// The trainer of a fresh or resumed run, its directory, and (for the `writer`) the
+/// directory's lock. The writer creates the directory and saves the resolved config; the other
+/// ranks of a job only read (the config file, or the checkpoint to resume).
+fn open(
+    args: &TrainArgs,
+    device: &burn::tensor::Device,
+    writer: bool,
+) -> Result<(Trainer, PathBuf, Option<RunLock>)> {
+    Ok(match &args.resume {
         Some(dir) => {
-            let lock = lock_existing(dir)?;
-            let trainer = resume(dir, &args, &device)?;
+            let lock = if writer {
+                Some(lock_existing(dir)?)
+            } else {
+                None
+            };
+            let trainer = resume(dir, args, device, writer)?;
             (trainer, dir.clone(), lock)
         }
         None => {
@@ -39,23 +63,34 @@ pub fn run(args: TrainArgs) -> Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| Path::new("runs").join(&name));
+            if !writer {
+                return Ok((Trainer::new(config, device)?, dir, None));
+            }
             create_dir(&dir)?;
             let lock = RunLock::acquire(&dir)?;
             check_fresh(&dir)?;
             // Sizes are checked before anything of the run is written.
-            let trainer = Trainer::new(config.clone(), &device)?;
+            let trainer = Trainer::new(config.clone(), device)?;
             save_config(&config, &dir)?;
             eprintln!("training {} into {}", config.problem.name, dir.display());
-            (trainer, dir, lock)
+            (trainer, dir, Some(lock))
         }
-    };
+    })
+}
+
+/// Trains to the end; the `writer` (rank 0 of a job) logs, writes the metrics and the
+/// checkpoints.
+fn train(mut trainer: Trainer, dir: &Path, args: &TrainArgs, writer: bool) -> Result<()> {
+    let dir = dir.to_path_buf();
     let t = trainer.config().train.clone();
     let progress = !args.quiet && std::io::stderr().is_terminal();
-    let metrics = match args.resume {
-        Some(_) => MetricsFile::resume(&dir, t.log_freq, trainer.iteration())?,
-        None => MetricsFile::open(&dir, t.log_freq)?,
-    };
-    let mut observers: Vec<Box<dyn Observer>> = vec![
+    let mut observers: Vec<Box<dyn Observer>> = Vec::new();
+    if writer {
+        let metrics = match args.resume {
+            Some(_) => MetricsFile::resume(&dir, t.log_freq, trainer.iteration())?,
+            None => MetricsFile::open(&dir, t.log_freq)?,
+        };
+        observers = vec![
         Box::new(ConsoleLog::new(
             t.log_freq,
             t.iters,
@@ -63,11 +98,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
             progress,
         )),
         Box::new(metrics),
-        Box::new(Checkpointer {
-            dir: dir.clone(),
-            freq: t.checkpoint_freq,
-        }),
-    ];
+            Box::new(Checkpointer {
+                dir: dir.clone(),
+                freq: t.checkpoint_freq,
+            }),
+        ];
+    }
     let interrupt = Interrupt::install()?;
     match trainer.run_until(&mut observers, &interrupt) {
         Err(Error::Diverged {
@@ -91,6 +127,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
             ),
         }),
         Err(e) => Err(e),
+        Ok(()) if !writer => Ok(()),
         Ok(()) => {
             eprintln!(
                 "done: {} iterations, best validation loss {:.4}; evaluate with `neural-oc eval --checkpoint {}`",
@@ -104,7 +141,12 @@ pub fn run(args: TrainArgs) -> Result<()> {
 }
 
 /// Reopens the run in `dir` for `--resume`, refusing an `--iters` that would do nothing.
-fn resume(dir: &Path, args: &TrainArgs, device: &burn::tensor::Device) -> Result<Trainer> {
+fn resume(
+    dir: &Path,
+    args: &TrainArgs,
+    device: &burn::tensor::Device,
+    writer: bool,
+) -> Result<Trainer> {
     let run = RunDir::open(dir)?;
     let at = run.state.iteration;
     let total = args.iters.unwrap_or(run.config.train.iters);
@@ -120,6 +162,9 @@ fn resume(dir: &Path, args: &TrainArgs, device: &burn::tensor::Device) -> Result
         )));
     }
     let trainer = Trainer::resume_with(dir, args.iters, args.reset_optimizer, device)?;
+    if !writer {
+        return Ok(trainer);
+    }
     eprintln!(
         "resuming {} at iteration {} of {}{}",
         dir.display(),

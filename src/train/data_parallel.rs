@@ -10,6 +10,10 @@
 //! once per step instead of twice per RK4 stage. On one thread, or for a small batch, the
 //! step runs whole on the calling thread as before.
 //!
+//! Across the ranks of a job ([`super::collective`]) the batch is first cut into one slice per
+//! rank (as [`shard_rows`] cuts it into shards), each rank splits its slice over its threads
+//! with the weights n_s/n of the whole batch, and the ranks' parts are summed in rank order.
+//!
 //! The shards and the order in which their gradients are added are fixed, so the result does
 //! not depend on thread scheduling, nor on whether the shards ran side by side or one after
 //! the other. That choice is [`ShardThreads`]'s: when another process keeps one of the cores
@@ -26,7 +30,9 @@ use std::time::Instant;
 use burn::optim::GradientsParams;
 use burn::tensor::{Tensor, s};
 
+use super::collective::{Collective, gather_f64, sum_in_rank_order};
 use crate::problem::{Multipliers, Problem};
+use crate::tensor_io::{matrix, values};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
 use neural_oc_kernels::Parallelism;
 use neural_oc_kernels::pool::{self, thread_cpu_seconds};
@@ -47,8 +53,19 @@ fn shard_rows(n: usize, shards: usize, i: usize) -> (usize, usize) {
     (i * n / shards, (i + 1) * n / shards)
 }
 
+/// What a step's gradients cost: the rollout and backward pass of this process's shards, and
+/// the sum over the ranks of a job (zero in one process).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct StepTimes {
+    pub compute_s: f64,
+    /// Seconds from this rank's entry into the sum to its end: waiting for the slowest rank,
+    /// the transfers and the additions.
+    pub reduce_s: f64,
+}
+
 /// The training columns and ∂J/∂θ of `model` on the batch `x` `[n, d]`, over
-/// [`shard_count`] shards.
+/// [`shard_count`] shards; with `ranks`, over this rank's slice of `x` and then summed over
+/// the ranks (the same on every rank).
 pub fn loss_gradients(
     model: &ValueFn,
     problem: &dyn Problem,
@@ -56,17 +73,109 @@ pub fn loss_gradients(
     opts: RolloutOptions,
     multipliers: &Multipliers,
     threads: &mut ShardThreads,
-) -> (CostSummary, GradientsParams) {
+    ranks: Option<&dyn Collective>,
+) -> (CostSummary, GradientsParams, StepTimes) {
+    let started = Instant::now();
+    let n = x.dims()[0];
+    let x = match ranks {
+        Some(r) if r.size() > 1 => {
+            let (start, end) = shard_rows(n, r.size(), r.rank());
+            x.slice(s![start..end])
+        }
+        _ => x,
+    };
     let shards = shard_count(x.dims()[0]);
     let side_by_side = threads.side_by_side();
     let (part, times) =
-        loss_gradients_over(model, problem, x, opts, multipliers, shards, side_by_side);
+        loss_gradients_over(model, problem, x, n, opts, multipliers, shards, side_by_side);
     if side_by_side {
         threads.observe(&times);
     }
-    part
+    let compute_s = started.elapsed().as_secs_f64();
+    let (summary, grads) = match ranks {
+        Some(r) if r.size() > 1 => sum_over_ranks(model, part, r),
+        _ => part,
+    };
+    let times = StepTimes {
+        compute_s,
+        reduce_s: started.elapsed().as_secs_f64() - compute_s,
+    };
+    (summary, grads, times)
 }
 
+/// The columns of a [`CostSummary`] in a fixed order, for the transport.
+fn columns(s: &CostSummary) -> [f64; 9] {
+    [s.loss, s.l_plus_g, s.l, s.g, s.hjt, s.hjfin, s.hjgrad, s.q, s.w]
+}
+
+fn from_columns(c: &[f64]) -> CostSummary {
+    CostSummary {
+        loss: c[0],
+        l_plus_g: c[1],
+        l: c[2],
+        g: c[3],
+        hjt: c[4],
+        hjfin: c[5],
+        hjgrad: c[6],
+        q: c[7],
+        w: c[8],
+    }
+}
+
+/// Rank 0's `summary` on every rank (`None` elsewhere).
+pub fn broadcast_summary(ranks: &dyn Collective, summary: Option<&CostSummary>) -> CostSummary {
+    let mine = summary.map_or([f64::NAN; 9], columns);
+    from_columns(&super::collective::broadcast_f64(ranks, &mine))
+}
+
+/// Σ over the ranks of their (weighted) columns and gradients, in rank order as [`merge`]
+/// adds shards: every parameter's gradient flattened in [`ValueFn::params`] order, with one
+/// more value per parameter that says whether the rank has a gradient for it (a parameter
+/// without one on every rank stays without, as in [`merge`]).
+fn sum_over_ranks(model: &ValueFn, part: Part, ranks: &dyn Collective) -> Part {
+    let (summary, mut grads) = part;
+    let mut summaries = gather_f64(ranks, &columns(&summary)).into_iter();
+    let mut total = summaries.next().expect("rank 0's columns");
+    for theirs in summaries {
+        for (a, b) in total.iter_mut().zip(theirs) {
+            *a += b;
+        }
+    }
+    let params: Vec<_> = model.params().collect();
+    let mut flat = Vec::new();
+    let mut present = Vec::with_capacity(params.len());
+    let mut device = None;
+    for p in &params {
+        let [rows, cols] = p.val().dims();
+        match grads.remove::<2>(p.id) {
+            Some(g) => {
+                device.get_or_insert_with(|| g.device());
+                flat.extend(values(g));
+                present.push(1.0);
+            }
+            None => {
+                flat.resize(flat.len() + rows * cols, 0.0);
+                present.push(0.0);
+            }
+        }
+    }
+    let gradients = flat.len();
+    flat.extend(present);
+    sum_in_rank_order(ranks, &mut flat);
+    let device = device.unwrap_or_else(|| params[0].val().device().without_autodiff());
+    let (flat, present) = flat.split_at(gradients);
+    let mut offset = 0;
+    for (p, &had) in params.iter().zip(present) {
+        let [rows, cols] = p.val().dims();
+        let size = rows * cols;
+        if had > 0.0 {
+            let g = matrix(flat[offset..offset + size].to_vec(), rows, cols, &device);
+            grads.register(p.id, g);
+        }
+        offset += size;
+    }
+    (from_columns(&total), grads)
+}
 /// Steps after which a step whose shards ran one after the other is followed by one that runs
 /// them side by side again, to see whether the cores are free.
 pub const RETRY_AFTER: u32 = 32;
@@ -123,12 +232,15 @@ impl ShardThreads {
 /// A shard's gradients with its wall and CPU seconds.
 type Timed = (Part, (f64, Option<f64>));
 
-/// [`loss_gradients`] over a given number of shards, side by side (one thread each) or one
-/// after the other; also returns each shard's wall and CPU seconds.
+/// [`loss_gradients`] over a given number of shards of `x` (`total` rows make the whole batch,
+/// `x` is all of it or a rank's slice), side by side (one thread each) or one after the other;
+/// also returns each shard's wall and CPU seconds.
+#[allow(clippy::too_many_arguments)]
 fn loss_gradients_over(
     model: &ValueFn,
     problem: &dyn Problem,
     x: Tensor<2>,
+    total: usize,
     opts: RolloutOptions,
     multipliers: &Multipliers,
     shards: usize,
@@ -136,14 +248,15 @@ fn loss_gradients_over(
 ) -> (Part, Vec<(f64, Option<f64>)>) {
     let n = x.dims()[0];
     if shards <= 1 {
-        return (shard(model, problem, x, opts, multipliers, 1.0), Vec::new());
+        let weight = n as f64 / total as f64;
+        return (shard(model, problem, x, opts, multipliers, weight), Vec::new());
     }
     let run = |i: usize| {
         let started = Instant::now();
         let cpu_started = thread_cpu_seconds();
         let (start, end) = shard_rows(n, shards, i);
         let rows = x.clone().slice(s![start..end]);
-        let weight = (end - start) as f64 / n as f64;
+        let weight = (end - start) as f64 / total as f64;
         let part = crate::ops::serially(|| {
             shard(&model.leaf_copy(), problem, rows, opts, multipliers, weight)
         });

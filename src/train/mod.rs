@@ -7,6 +7,7 @@
 mod batches;
 pub mod budget;
 pub mod checkpoint;
+pub mod collective;
 mod data_parallel;
 mod interrupt;
 mod lock;
@@ -15,6 +16,8 @@ mod optimizer_check;
 
 pub use batches::{batch_index, training_batch, validation_set};
 pub use checkpoint::{RunDir, RunState};
+pub use collective::Collective;
+pub use data_parallel::StepTimes;
 pub use interrupt::Interrupt;
 pub use lock::{LOCK_FILE, RunLock};
 pub use observer::{Checkpointer, ConsoleLog, IterationReport, LOG_HEADER, MetricsFile, Observer};
@@ -77,6 +80,10 @@ pub struct Trainer {
     started: Instant,
     /// Whether the step's shards run side by side (see [`data_parallel`]).
     shard_threads: data_parallel::ShardThreads,
+    /// The other ranks of a data-parallel job, if this process is one of several.
+    ranks: Option<Box<dyn Collective>>,
+    /// What the last step's gradients cost.
+    last_times: StepTimes,
 }
 
 impl Trainer {
@@ -145,6 +152,8 @@ impl Trainer {
             origin: "trained".into(),
             started: Instant::now(),
             shard_threads: Default::default(),
+            ranks: None,
+            last_times: StepTimes::default(),
             config,
         })
     }
@@ -229,6 +238,26 @@ impl Trainer {
         Ok(trainer)
     }
 
+    /// Makes this trainer one rank of a data-parallel job: every rank must run the same
+    /// config from the same state, and each step then computes this rank's slice of the
+    /// batch and sums the gradients over the ranks ([`collective`]). Only rank 0 validates;
+    /// its losses are sent to the others, so that every rank keeps the same best parameters.
+    /// Observers (logs, metrics, checkpoints) are the caller's business: rank 0's alone.
+    pub fn with_ranks(mut self, ranks: Box<dyn Collective>) -> Self {
+        self.ranks = (ranks.size() > 1).then_some(ranks);
+        self
+    }
+
+    /// This process's rank in its job (0 in a run of one process).
+    pub fn rank(&self) -> usize {
+        self.ranks.as_ref().map_or(0, |r| r.rank())
+    }
+
+    /// What the last step's gradients cost (compute, and the sum over the ranks).
+    pub fn last_step_times(&self) -> StepTimes {
+        self.last_times
+    }
+
     pub fn config(&self) -> &RunConfig {
         &self.config
     }
@@ -290,7 +319,7 @@ impl Trainer {
             for obs in observers.iter_mut() {
                 obs.on_iteration(self, &report)?;
             }
-            if interrupt.is_raised() && self.iteration < self.config.train.iters {
+            if self.iteration < self.config.train.iters && self.any_rank(interrupt.is_raised()) {
                 for obs in observers.iter_mut() {
                     obs.on_interrupt(self)?;
                 }
@@ -337,14 +366,16 @@ impl Trainer {
             Some(fixed) => ModuleLearningRate::from(fixed),
             None => scheduled,
         };
-        let (train, grads) = data_parallel::loss_gradients(
+        let (train, grads, times) = data_parallel::loss_gradients(
             &self.model,
             self.problem.as_ref(),
             x,
             RolloutOptions::new(t.nt, Mode::Train),
             &multipliers,
             &mut self.shard_threads,
+            self.ranks.as_deref(),
         );
+        self.last_times = times;
         if !train.loss.is_finite() {
             return Err(Error::Diverged {
                 iteration: itr,
@@ -359,7 +390,7 @@ impl Trainer {
         let mut val = None;
         let mut new_best = false;
         if itr.is_multiple_of(t.val_freq) || itr == t.iters {
-            let summary = self.validate(t.nt_val);
+            let summary = self.validate_on_rank_0(t.nt_val);
             self.last_val = Some((itr, summary.loss));
             if !summary.loss.is_finite() {
                 return Err(Error::Diverged {
@@ -407,6 +438,23 @@ impl Trainer {
             RolloutOptions::new(nt, Mode::Eval),
         );
         out.costs.summary(&multipliers)
+    }
+
+    /// [`Trainer::validate`] on rank 0, its columns sent to the other ranks of a job.
+    fn validate_on_rank_0(&self, nt: usize) -> CostSummary {
+        let Some(ranks) = self.ranks.as_deref() else {
+            return self.validate(nt);
+        };
+        let mine = (ranks.rank() == 0).then(|| self.validate(nt));
+        data_parallel::broadcast_summary(ranks, mine.as_ref())
+    }
+
+    /// Whether `flag` holds on any rank of the job (this process's `flag` alone).
+    fn any_rank(&self, flag: bool) -> bool {
+        match self.ranks.as_deref() {
+            Some(ranks) => collective::any(ranks, flag),
+            None => flag,
+        }
     }
 
     /// Refuses to checkpoint parameters that are not finite, or whose validation loss is not

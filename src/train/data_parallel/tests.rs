@@ -28,10 +28,10 @@ fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
     );
     let opts = RolloutOptions::new(5, Mode::Train);
     let mults = problem.multipliers();
-    let ((whole, g1), _) = loss_gradients_over(&model, &problem, x.clone(), opts, &mults, 1, true);
+    let ((whole, g1), _) = loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, 1, true);
     for (shards, side_by_side) in [(2, true), (3, true), (2, false)] {
         let over =
-            |p: bool| loss_gradients_over(&model, &problem, x.clone(), opts, &mults, shards, p);
+            |p: bool| loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, shards, p);
         let ((sum, gs), _) = over(side_by_side);
         for (a, b) in [
             (whole.loss, sum.loss),
@@ -56,6 +56,68 @@ fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
                 worst <= 1e-4 * scale,
                 "{shards} shards: gradient off by {worst} of {scale}"
             );
+        }
+    }
+}
+
+/// K ranks of one shard each (threads standing in for processes) give every rank the columns
+/// and gradients of one process with K shards, bit for bit: the same rows, the same weights,
+/// the same order of additions.
+#[test]
+fn ranks_of_one_shard_each_are_bit_identical_to_one_process_with_as_many_shards() {
+    use crate::train::collective::tests::on_ranks;
+    let device = burn::tensor::Device::default().autodiff();
+    let problem = named("corridor");
+    let model = ValueFnConfig {
+        d: 4,
+        m: 16,
+        n_th: 2,
+    }
+    .init(3, &device);
+    let opts = RolloutOptions::new(5, Mode::Train);
+    let mults = problem.multipliers();
+    let bits = |g: &GradientsParams| -> Vec<Vec<u32>> {
+        model
+            .params()
+            .map(|p| {
+                let v = values(g.get::<2>(p.id).expect("a gradient"));
+                v.iter().map(|x| x.to_bits()).collect()
+            })
+            .collect()
+    };
+    for k in [2usize, 3] {
+        // One shard per rank: at most MIN_SHARD_ROWS rows (shard_count(n) is 1 below twice that).
+        let n = k * MIN_SHARD_ROWS;
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let x = matrix(
+            problem.sample_initial_states(n, &mut rng, false),
+            n,
+            4,
+            &device,
+        );
+        let ((whole, g1), _) =
+            loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, k, false);
+        let expected = bits(&g1);
+        // A rank of one thread runs its kernels serially, as the one process's shards do (the
+        // ranks here are threads of a process whose kernels could use two).
+        let per_rank = on_ranks(k, |ranks| {
+            let (sum, grads, times) = crate::ops::serially(|| {
+                loss_gradients(
+                    &model,
+                    &problem,
+                    x.clone(),
+                    opts,
+                    &mults,
+                    &mut ShardThreads::default(),
+                    Some(ranks),
+                )
+            });
+            assert!(times.compute_s > 0.0 && times.reduce_s >= 0.0);
+            (columns(&sum), bits(&grads))
+        });
+        for (rank, (sum, grads)) in per_rank.into_iter().enumerate() {
+            assert_eq!(sum.map(f64::to_bits), columns(&whole).map(f64::to_bits), "k = {k}, rank {rank}");
+            assert!(grads == expected, "k = {k}, rank {rank}: the gradients differ");
         }
     }
 }
