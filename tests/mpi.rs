@@ -37,11 +37,16 @@ fn have_mpirun() -> bool {
 /// `mpirun -np 2 neural-oc ARGS`, one thread per rank, as root and oversubscribed.
 fn mpirun(args: &[&str]) -> Command {
     let mut cmd = Command::new("mpirun");
-    cmd.args(["--allow-run-as-root", "--oversubscribe", "--bind-to", "none"])
-        .args(["-np", "2", "-x", "NEURAL_OC_THREADS=1"])
-        .arg(BIN)
-        .args(args)
-        .stdin(Stdio::null());
+    cmd.args([
+        "--allow-run-as-root",
+        "--oversubscribe",
+        "--bind-to",
+        "none",
+    ])
+    .args(["-np", "2", "-x", "NEURAL_OC_THREADS=1"])
+    .arg(BIN)
+    .args(args)
+    .stdin(Stdio::null());
     cmd
 }
 
@@ -85,7 +90,14 @@ fn reference() -> &'static Path {
         let config = config(&dir, ITERS);
         ok(
             "one process",
-            alone(&["train", "--config", path_str(&config), "--out", path_str(&run), "--quiet"]),
+            alone(&[
+                "train",
+                "--config",
+                path_str(&config),
+                "--out",
+                path_str(&run),
+                "--quiet",
+            ]),
         );
         run
     })
@@ -112,9 +124,16 @@ fn two_ranks_train_bit_for_bit_what_one_process_with_two_shards_does() {
     let dir = temp_dir("two-ranks");
     let run = dir.join("two-ranks");
     let config = config(&dir, ITERS);
-    let out = mpirun(&["train", "--config", path_str(&config), "--out", path_str(&run), "--quiet"])
-        .output()
-        .expect("run mpirun");
+    let out = mpirun(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ])
+    .output()
+    .expect("run mpirun");
     let log = ok("mpirun -np 2 train", out);
     assert_eq!(run_parameters(&run), run_parameters(reference()));
     assert_eq!(metrics(&run), metrics(reference()), "metrics.jsonl differs");
@@ -140,27 +159,49 @@ fn a_two_rank_run_into_a_locked_directory_is_refused() {
     let config = config(&dir, ITERS);
     let holder = Spawned(
         Command::new(BIN)
-            .args(["train", "--config", path_str(&config), "--out", path_str(&run), "--quiet"])
+            .args([
+                "train",
+                "--config",
+                path_str(&config),
+                "--out",
+                path_str(&run),
+                "--quiet",
+            ])
             .env("NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT", "8")
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
             .expect("spawn the holder"),
     );
-    wait_for("the holder's pause", || run.join(".paused-in-checkpoint").exists());
+    wait_for("the holder's pause", || {
+        run.join(".paused-in-checkpoint").exists()
+    });
     let pid = holder.0.id().to_string();
     for args in [
         vec!["train", "--resume", path_str(&run), "--iters", "20"],
-        vec!["train", "--config", path_str(&config), "--out", path_str(&run)],
+        vec![
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+        ],
     ] {
         let out = mpirun(&args).output().expect("run mpirun");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(!out.status.success(), "{args:?} was not refused: {err}");
-        assert!(err.contains(&pid) && err.contains(path_str(&run)), "{args:?}: {err}");
+        assert!(
+            err.contains(&pid) && err.contains(path_str(&run)),
+            "{args:?}: {err}"
+        );
         // Rank 0 says why; the other rank says nothing of its own.
         assert!(!err.contains("rank 1 of 2"), "{args:?}: {err}");
     }
-    assert_eq!(committed_iteration(&run), Some(4), "the holder's checkpoint was touched");
+    assert_eq!(
+        committed_iteration(&run),
+        Some(4),
+        "the holder's checkpoint was touched"
+    );
 }
 
 #[test]
@@ -172,26 +213,43 @@ fn a_two_rank_run_killed_in_one_rank_resumes_from_its_last_checkpoint_with_two_r
     let run = dir.join("killed");
     let config = config(&dir, ITERS);
     // Rank 0 stops half-way through the checkpoint of iteration 8, the one of 4 committed.
-    let mut job = mpirun(&["train", "--config", path_str(&config), "--out", path_str(&run), "--quiet"]);
+    let mut job = mpirun(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
     job.env("NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT", "8")
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
     let mut job = Spawned(job.spawn().expect("spawn mpirun"));
-    wait_for("rank 0's pause", || run.join(".paused-in-checkpoint").exists());
+    wait_for("rank 0's pause", || {
+        run.join(".paused-in-checkpoint").exists()
+    });
     let rank1 = rank_pid(job.0.id(), 1).expect("rank 1's process");
-    let killed = Command::new("kill").args(["-9", &rank1.to_string()]).status();
+    let killed = Command::new("kill")
+        .args(["-9", &rank1.to_string()])
+        .status();
     assert!(killed.is_ok_and(|s| s.success()), "kill -9 rank 1");
     let start = Instant::now();
     let status = loop {
         if let Some(status) = job.0.try_wait().expect("wait for mpirun") {
             break status;
         }
-        assert!(start.elapsed() < Duration::from_secs(60), "the job did not end");
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the job did not end"
+        );
         std::thread::sleep(Duration::from_millis(100));
     };
     let mut err = String::new();
     std::io::Read::read_to_string(job.0.stderr.as_mut().expect("stderr"), &mut err).ok();
-    assert!(!status.success(), "the job ended well after a kill -9: {err}");
+    assert!(
+        !status.success(),
+        "the job ended well after a kill -9: {err}"
+    );
     assert_eq!(committed_iteration(&run), Some(4), "{err}");
     assert_eq!(*metrics_iterations(&run).last().expect("rows"), 8);
 
@@ -202,11 +260,24 @@ fn a_two_rank_run_killed_in_one_rank_resumes_from_its_last_checkpoint_with_two_r
         .output()
         .expect("run mpirun");
     ok("mpirun -np 2 train --resume", out);
-    ok("train --resume in one process", alone(&["train", "--resume", path_str(&copy), "--quiet"]));
+    ok(
+        "train --resume in one process",
+        alone(&["train", "--resume", path_str(&copy), "--quiet"]),
+    );
     for resumed in [&run, &copy] {
         assert_eq!(committed_iteration(resumed), Some(ITERS as u64));
-        assert_eq!(run_parameters(resumed), run_parameters(reference()), "{}", resumed.display());
-        assert_eq!(metrics(resumed), metrics(reference()), "{}", resumed.display());
+        assert_eq!(
+            run_parameters(resumed),
+            run_parameters(reference()),
+            "{}",
+            resumed.display()
+        );
+        assert_eq!(
+            metrics(resumed),
+            metrics(reference()),
+            "{}",
+            resumed.display()
+        );
     }
 }
 
@@ -223,7 +294,10 @@ impl Drop for Spawned {
 fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     let start = Instant::now();
     while !done() {
-        assert!(start.elapsed() < Duration::from_secs(120), "timed out waiting for {what}");
+        assert!(
+            start.elapsed() < Duration::from_secs(120),
+            "timed out waiting for {what}"
+        );
         std::thread::sleep(Duration::from_millis(50));
     }
 }
@@ -238,9 +312,18 @@ fn rank_pid(root: u32, rank: usize) -> Option<u32> {
         if environ.split(|&b| b == 0).any(|v| v == wanted.as_bytes()) {
             return Some(pid);
         }
-        for task in std::fs::read_dir(format!("/proc/{pid}/task")).into_iter().flatten().flatten() {
-            let children = std::fs::read_to_string(task.path().join("children")).unwrap_or_default();
-            todo.extend(children.split_whitespace().filter_map(|c| c.parse::<u32>().ok()));
+        for task in std::fs::read_dir(format!("/proc/{pid}/task"))
+            .into_iter()
+            .flatten()
+            .flatten()
+        {
+            let children =
+                std::fs::read_to_string(task.path().join("children")).unwrap_or_default();
+            todo.extend(
+                children
+                    .split_whitespace()
+                    .filter_map(|c| c.parse::<u32>().ok()),
+            );
         }
     }
     None

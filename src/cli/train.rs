@@ -91,13 +91,13 @@ fn train(mut trainer: Trainer, dir: &Path, args: &TrainArgs, writer: bool) -> Re
             None => MetricsFile::open(&dir, t.log_freq)?,
         };
         observers = vec![
-        Box::new(ConsoleLog::new(
-            t.log_freq,
-            t.iters,
-            trainer.iteration(),
-            progress,
-        )),
-        Box::new(metrics),
+            Box::new(ConsoleLog::new(
+                t.log_freq,
+                t.iters,
+                trainer.iteration(),
+                progress,
+            )),
+            Box::new(metrics),
             Box::new(Checkpointer {
                 dir: dir.clone(),
                 freq: t.checkpoint_freq,

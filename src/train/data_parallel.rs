@@ -32,8 +32,8 @@ use burn::tensor::{Tensor, s};
 
 use super::collective::{Collective, gather_f64, sum_in_rank_order};
 use crate::problem::{Multipliers, Problem};
-use crate::tensor_io::{matrix, values};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
+use crate::tensor_io::{matrix, values};
 use neural_oc_kernels::Parallelism;
 use neural_oc_kernels::pool::{self, thread_cpu_seconds};
 
@@ -86,8 +86,16 @@ pub fn loss_gradients(
     };
     let shards = shard_count(x.dims()[0]);
     let side_by_side = threads.side_by_side();
-    let (part, times) =
-        loss_gradients_over(model, problem, x, n, opts, multipliers, shards, side_by_side);
+    let (part, times) = loss_gradients_over(
+        model,
+        problem,
+        x,
+        n,
+        opts,
+        multipliers,
+        shards,
+        side_by_side,
+    );
     if side_by_side {
         threads.observe(&times);
     }
@@ -105,7 +113,9 @@ pub fn loss_gradients(
 
 /// The columns of a [`CostSummary`] in a fixed order, for the transport.
 fn columns(s: &CostSummary) -> [f64; 9] {
-    [s.loss, s.l_plus_g, s.l, s.g, s.hjt, s.hjfin, s.hjgrad, s.q, s.w]
+    [
+        s.loss, s.l_plus_g, s.l, s.g, s.hjt, s.hjfin, s.hjgrad, s.q, s.w,
+    ]
 }
 
 fn from_columns(c: &[f64]) -> CostSummary {
@@ -249,7 +259,10 @@ fn loss_gradients_over(
     let n = x.dims()[0];
     if shards <= 1 {
         let weight = n as f64 / total as f64;
-        return (shard(model, problem, x, opts, multipliers, weight), Vec::new());
+        return (
+            shard(model, problem, x, opts, multipliers, weight),
+            Vec::new(),
+        );
     }
     let run = |i: usize| {
         let started = Instant::now();

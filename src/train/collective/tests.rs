@@ -134,7 +134,10 @@ fn gather_any_and_broadcast_agree_on_every_rank() {
         )
     });
     for (gathered, some, none, root) in seen {
-        assert_eq!(gathered, vec![vec![0.0, -0.0], vec![1.0, -1.0], vec![2.0, -2.0]]);
+        assert_eq!(
+            gathered,
+            vec![vec![0.0, -0.0], vec![1.0, -1.0], vec![2.0, -2.0]]
+        );
         assert!(some);
         assert!(!none);
         assert_eq!(root, vec![0.5]);

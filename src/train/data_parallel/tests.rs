@@ -28,7 +28,8 @@ fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
     );
     let opts = RolloutOptions::new(5, Mode::Train);
     let mults = problem.multipliers();
-    let ((whole, g1), _) = loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, 1, true);
+    let ((whole, g1), _) =
+        loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, 1, true);
     for (shards, side_by_side) in [(2, true), (3, true), (2, false)] {
         let over =
             |p: bool| loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, shards, p);
@@ -116,8 +117,15 @@ fn ranks_of_one_shard_each_are_bit_identical_to_one_process_with_as_many_shards(
             (columns(&sum), bits(&grads))
         });
         for (rank, (sum, grads)) in per_rank.into_iter().enumerate() {
-            assert_eq!(sum.map(f64::to_bits), columns(&whole).map(f64::to_bits), "k = {k}, rank {rank}");
-            assert!(grads == expected, "k = {k}, rank {rank}: the gradients differ");
+            assert_eq!(
+                sum.map(f64::to_bits),
+                columns(&whole).map(f64::to_bits),
+                "k = {k}, rank {rank}"
+            );
+            assert!(
+                grads == expected,
+                "k = {k}, rank {rank}: the gradients differ"
+            );
         }
     }
 }
