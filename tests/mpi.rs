@@ -281,6 +281,31 @@ fn a_two_rank_run_killed_in_one_rank_resumes_from_its_last_checkpoint_with_two_r
     }
 }
 
+#[test]
+fn what_every_rank_fails_to_open_rank_0_alone_reports() {
+    if !have_mpirun() {
+        return;
+    }
+    let dir = temp_dir("missing");
+    let missing = dir.join("no-such.toml");
+    let out = mpirun(&[
+        "train",
+        "--config",
+        path_str(&missing),
+        "--out",
+        path_str(&dir.join("r")),
+    ])
+    .output()
+    .expect("run mpirun");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert_eq!(err.matches("error:").count(), 1, "{err}");
+    assert!(
+        err.contains("no-such.toml") && !err.contains("rank 1 of 2"),
+        "{err}"
+    );
+}
+
 /// A child process killed if the test ends before it.
 struct Spawned(Child);
 

@@ -35,6 +35,8 @@ pub fn run(args: TrainArgs, job: Job) -> Result<()> {
         Ok(opened) if failed.is_empty() => opened,
         // Every rank knows the run did not start: all of them finalise MPI and exit.
         Err(e) if writer => return Err(e),
+        // What rank 0 could not open, it says; a rank says only what is its own.
+        Err(e) if failed.contains(&0) => quiet_exit(job, exit_code(&e)),
         Err(e) => return Err(Error::Invalid(format!("rank {rank} of {size}: {e}"))),
         Ok(_) if writer => {
             return Err(Error::Invalid(format!(
