@@ -390,6 +390,7 @@ impl Trainer {
         let mut val = None;
         let mut new_best = false;
         if itr.is_multiple_of(t.val_freq) || itr == t.iters {
+            self.check_ranks_agree(itr)?;
             let summary = self.validate_on_rank_0(t.nt_val);
             self.last_val = Some((itr, summary.loss));
             if !summary.loss.is_finite() {
@@ -447,6 +448,34 @@ impl Trainer {
         };
         let mine = (ranks.rank() == 0).then(|| self.validate(nt));
         data_parallel::broadcast_summary(ranks, mine.as_ref())
+    }
+
+    /// Fails on every rank if some rank's parameters are not bit for bit rank 0's: the ranks
+    /// apply the same summed gradients, so they differ only where their arithmetic does (nodes
+    /// of different CPU kinds, say), and training on would silently mix different models.
+    fn check_ranks_agree(&self, itr: usize) -> Result<()> {
+        let Some(ranks) = self.ranks.as_deref() else {
+            return Ok(());
+        };
+        // FNV-1a over the parameters' bits, sent as two exact 32-bit halves.
+        let mut hash = 0xcbf2_9ce4_8422_2325u64;
+        for p in self.model.valid().params() {
+            for v in crate::tensor_io::values(p.val()) {
+                hash = (hash ^ u64::from(v.to_bits())).wrapping_mul(0x100_0000_01b3);
+            }
+        }
+        let halves = [(hash >> 32) as f64, (hash & 0xffff_ffff) as f64];
+        let all = collective::gather_f64(ranks, &halves);
+        let differ = all.iter().filter(|h| **h != all[0]).count();
+        if differ > 0 {
+            return Err(Error::Diverged {
+                iteration: itr,
+                what: "the number of ranks whose parameters differ from rank 0's".into(),
+                value: differ as f64,
+                kept: NOTHING_WRITTEN.into(),
+            });
+        }
+        Ok(())
     }
 
     /// Whether `flag` holds on any rank of the job (this process's `flag` alone).
@@ -532,3 +561,6 @@ fn pause_for_tests(dir: &Path, iteration: usize) {
         std::thread::sleep(std::time::Duration::from_secs(600));
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -17,6 +17,15 @@ pub(crate) struct ThreadRanks {
 }
 
 impl ThreadRanks {
+    /// Another handle on the same rank, to be owned (by a trainer).
+    pub(crate) fn handle(&self) -> ThreadRanks {
+        ThreadRanks {
+            rank: self.rank,
+            size: self.size,
+            exchange: self.exchange.clone(),
+        }
+    }
+
     /// Posts `send` as this rank's, waits for every rank's, reads, and waits again so that no
     /// rank overwrites a slot another is still reading.
     fn exchange<T: Clone>(
