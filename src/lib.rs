@@ -16,6 +16,8 @@ pub mod config;
 pub mod controller;
 pub mod deploy;
 pub mod device;
+#[cfg(feature = "mpi")]
+pub mod distributed;
 pub mod error;
 pub mod eval;
 pub mod experiments;
