@@ -27,7 +27,7 @@ use std::sync::Arc;
 
 use burn::tensor::Device;
 use neural_oc_kernels::math::{MulAdd, tanh, tanh_sigma};
-use neural_oc_kernels::simd::{Vectorised, dispatch};
+use neural_oc_kernels::simd::{Isa, Vectorised, dispatch_up_to};
 
 use crate::error::{Error, Result};
 use crate::problem::dynamics::HostClosedLoop;
@@ -201,13 +201,16 @@ impl Controller {
         }
     }
 
-    /// ∇ₛΦ(x, t) into the workspace, its loops compiled for the CPU's widest instruction set.
+    /// ∇ₛΦ(x, t) into the workspace, its loops compiled for AVX2 where the CPU has it: one
+    /// state's loops are short, and the AVX-512 copy ran them slower (docs/performance.md,
+    /// the workspace round).
     fn eval_gradient(&mut self, t: f32, x: &[f32]) {
-        dispatch(EvalGradient {
+        let work = EvalGradient {
             controller: self,
             t,
             x,
-        })
+        };
+        dispatch_up_to(Isa::Avx2, work)
     }
 
     /// ∇ₛΦ(x, t) into the workspace: SPEC §1 with loops, weights stored `[in, out]`.

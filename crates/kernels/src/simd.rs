@@ -84,6 +84,25 @@ pub fn dispatch<V: Vectorised>(v: V) -> V::Output {
     v.run::<Baseline>()
 }
 
+/// Runs `v` in the copy for the widest instruction set this CPU has that is not wider than
+/// `widest`: for loops too short to gain from AVX-512's width (one state's ∇Φ in the real-time
+/// controller ran slower in the AVX-512 copy than in the AVX2 one).
+pub fn dispatch_up_to<V: Vectorised>(widest: Isa, v: V) -> V::Output {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if widest == Isa::Avx512 && Isa::Avx512.available() {
+            // SAFETY: the CPU has AVX-512F and FMA (checked just above).
+            return unsafe { avx512(v) };
+        }
+        if widest != Isa::Baseline && Isa::Avx2.available() {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            return unsafe { avx2(v) };
+        }
+    }
+    let _ = widest;
+    v.run::<Baseline>()
+}
+
 /// Runs `v` in the copy compiled for `isa`, or returns `None` (and drops `v`) when this CPU
 /// does not run that instruction set: for tests that compare every copy with a reference.
 pub fn dispatch_on<V: Vectorised>(isa: Isa, v: V) -> Option<V::Output> {

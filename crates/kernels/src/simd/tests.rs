@@ -51,3 +51,30 @@ fn each_copy_evaluates_multiply_adds_as_its_instruction_set_says() {
         dispatch_on(Isa::best(), Axpb(&[x], x, -1.0)).expect("the best runs")
     );
 }
+
+/// `dispatch_up_to` never takes a copy wider than asked: up to the baseline it is the
+/// baseline's numbers, up to AVX2 the widest of AVX2 and the baseline the CPU has.
+#[test]
+fn dispatch_up_to_stays_at_or_below_the_limit() {
+    let x = 1.0 + f32::powi(2.0, -12);
+    let (fused, plain) = (x.mul_add(x, -1.0), x * x - 1.0);
+    let baseline = if cfg!(target_arch = "aarch64") {
+        fused
+    } else {
+        plain
+    };
+    assert_eq!(
+        dispatch_up_to(Isa::Baseline, Axpb(&[x], x, -1.0)),
+        vec![baseline]
+    );
+    let avx2 = if Isa::Avx2.available() {
+        fused
+    } else {
+        baseline
+    };
+    assert_eq!(dispatch_up_to(Isa::Avx2, Axpb(&[x], x, -1.0)), vec![avx2]);
+    assert_eq!(
+        dispatch_up_to(Isa::Avx512, Axpb(&[x], x, -1.0)),
+        dispatch(Axpb(&[x], x, -1.0))
+    );
+}
