@@ -63,11 +63,13 @@ fn tr(data: &[f32], rows: usize, cols: usize) -> MatRef<'_> {
 /// c `[m, n]` ← α op(A) op(B) (+ c with [`Accum::Add`]).
 fn gemm<'b>(alpha: f32, a: MatRef, b: impl Into<Rhs<'b>>, accum: Accum, c: &mut [f32]) {
     let b = b.into();
-    let n = match b {
-        Rhs::Mat(m) => m.ncols(),
-        Rhs::Weights(w) => w.as_ref().ncols(),
-    };
-    matmul(MatMut::new(c, a.nrows(), n), accum, alpha, a, b);
+    matmul(
+        MatMut::new(c, a.nrows(), b.mat().ncols()),
+        accum,
+        alpha,
+        a,
+        b,
+    );
 }
 
 /// A hidden layer's T = tanh(U + b) and A = σ(U + b), or A_prev + h σ(U + b) after the first,

@@ -239,7 +239,8 @@ impl<'a> From<&'a Weights> for Rhs<'a> {
 }
 
 impl<'a> Rhs<'a> {
-    fn mat(&self) -> MatRef<'a> {
+    /// The operand as a view.
+    pub fn mat(&self) -> MatRef<'a> {
         match *self {
             Rhs::Mat(m) => m,
             Rhs::Weights(w) => w.as_ref(),
