@@ -26,6 +26,7 @@ pub mod ops;
 pub mod plot;
 pub mod problem;
 pub mod rollout;
+pub mod safety;
 pub mod stage;
 pub mod stdout;
 pub mod tensor_io;

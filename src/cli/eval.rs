@@ -1,16 +1,21 @@
 //! `neural-oc eval`.
 
 use super::EvalArgs;
+use burn::tensor::{Device, Tensor};
+
+use crate::controller::Controller;
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::{EvalReport, evaluate, parse_vector, read_states};
 use crate::experiments::certificate::{POINTS_PER_STEP, certify};
 use crate::experiments::shock::{Shock, shocked_rollout};
-use crate::problem::Mode;
+use crate::problem::{Mode, Problem};
+use crate::safety::{FilterOptions, SafetyFilter, evaluate_filtered};
 use crate::stdout;
-use crate::tensor_io::{matrix, row};
+use crate::tensor_io::{matrix, row, values};
 use crate::train::RunDir;
 use crate::train::budget;
+use crate::value_fn::ValueFn;
 
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.nt == 0 {
@@ -32,6 +37,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let n = states.dims()[0];
     budget::check_eval(&run.config, d, n, args.nt, "eval")?;
+    if args.safety_filter {
+        return run_filtered(&args, &model, problem.as_ref(), states, &device);
+    }
     // With a shock, the columns and the certificate are those of the leg [t_s, 1] from
     // z(t_s) + ξ; its rollout is the protocol's second leg.
     let (mut report, states, nt, t0): (EvalReport, _, _, _) = match &args.shock {
@@ -73,6 +81,51 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, max obstacle penetration {depth:.4}"
             ))?;
         }
+    }
+    Ok(())
+}
+
+/// `eval --safety-filter`: the filtered closed loop on the host.
+fn run_filtered(
+    args: &EvalArgs,
+    model: &ValueFn,
+    problem: &dyn Problem,
+    states: Tensor<2>,
+    device: &Device,
+) -> Result<()> {
+    let mut filter = SafetyFilter::new(problem, FilterOptions::default())?;
+    let mut controller = Controller::new(model, problem)?;
+    let states = values(states);
+    let (report, _) = evaluate_filtered(
+        &mut controller,
+        &mut filter,
+        problem,
+        &states,
+        args.nt,
+        0.0,
+        device,
+    );
+    let columns = [report.l_plus_g, report.l, report.g, report.q, report.w];
+    if columns.iter().any(|v| !v.is_finite()) {
+        return Err(Error::NonFiniteResult {
+            what: "the filtered rollout's columns".into(),
+            value: format!("{columns:?}"),
+            advice: "the rollout left the range of f32; nothing is printed".into(),
+        });
+    }
+    if args.json {
+        stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
+    } else {
+        stdout::line(&report.table())?;
+        let cert = report.certificate;
+        let pair = cert
+            .min_pair_distance_over_2r
+            .map_or("-".to_string(), |v| format!("{v:.4}"));
+        stdout::line(&format!(
+            "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, \
+             max obstacle penetration {:.4}",
+            cert.max_obstacle_penetration
+        ))?;
     }
     Ok(())
 }

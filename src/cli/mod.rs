@@ -136,6 +136,10 @@ pub struct EvalArgs {
     /// and report the columns of [T, 1] (SPEC §5.1).
     #[arg(long, allow_hyphen_values = true)]
     pub shock: Option<String>,
+    /// Roll out on the host with the safety filter on the feedback law (the least change of u*
+    /// that keeps agents 2r apart and out of hard obstacles), and report how often it acted.
+    #[arg(long, conflicts_with = "shock")]
+    pub safety_filter: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

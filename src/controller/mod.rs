@@ -163,6 +163,22 @@ impl Controller {
     /// # Panics
     /// If `x.len()` is not d.
     pub fn step(&mut self, t: f32, x: &mut [f32], dt: f32) {
+        self.step_with(t, x, dt, |_, _, _| {});
+    }
+
+    /// [`Controller::step`] with the control of each RK4 stage passed through `law` before the
+    /// stage's velocity is taken: `law(t, z, u)` may change u (a safety filter) or record
+    /// (t, z, u) (a recorder); `z` `[d]`, `u` `[control_dim]`.
+    ///
+    /// # Panics
+    /// If `x.len()` is not d.
+    pub fn step_with(
+        &mut self,
+        t: f32,
+        x: &mut [f32],
+        dt: f32,
+        mut law: impl FnMut(f32, &[f32], &mut [f32]),
+    ) {
         let d = self.layout.d;
         assert_eq!(x.len(), d, "step: x must have d entries");
         let half = 0.5 * dt;
@@ -181,6 +197,7 @@ impl Controller {
             let ts = stage_times[j];
             let mut u = std::mem::take(&mut self.work.u);
             self.control(ts, &stage, &mut u);
+            law(ts, &stage, &mut u);
             HostClosedLoop::velocity(self.system.as_ref(), ts, &stage, &u, &mut self.work.k[j]);
             self.work.u = u;
             self.work.stage = stage;

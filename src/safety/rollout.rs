@@ -1,0 +1,179 @@
+//! The filtered closed loop on the host: the Controller's RK4 steps with every stage's control
+//! passed through the [`SafetyFilter`], and the evaluation columns and certificate of that path.
+//!
+//! The cost columns are those of the rollout ([`crate::rollout`]) for the filtered control:
+//! ℓ = ∫L(t, z, u) dt with RK4's stage weights h/6 · (1, 2, 2, 1), G = (α₁/2)|z(1) − y|², ∫Q
+//! and ∫W in evaluation mode. The HJ columns measure Φ against its own feedback law, which the
+//! filter overrides, so they are not reported.
+
+use burn::tensor::Device;
+use serde::Serialize;
+
+use super::{FilterStats, SafetyFilter};
+use crate::controller::Controller;
+use crate::experiments::certificate::{Certificate, GridPath, POINTS_PER_STEP, certify_path};
+use crate::problem::dynamics::HostClosedLoop;
+use crate::problem::{Mode, Problem};
+use crate::tensor_io::{matrix, values};
+
+/// The evaluation of the filtered closed loop, with `eval --json`'s keys.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct FilteredReport {
+    #[serde(rename = "l_plus_G")]
+    pub l_plus_g: f64,
+    pub l: f64,
+    #[serde(rename = "G")]
+    pub g: f64,
+    #[serde(rename = "Q")]
+    pub q: f64,
+    #[serde(rename = "W")]
+    pub w: f64,
+    #[serde(flatten)]
+    pub certificate: Certificate,
+    /// How often and how much the filter changed u*.
+    pub safety_filter: FilterStats,
+}
+
+impl FilteredReport {
+    /// A table of the columns and a line of the filter's interventions.
+    pub fn table(&self) -> String {
+        let s = &self.safety_filter;
+        format!(
+            "{:>10} {:>10} {:>10} {:>10} {:>10}\n{:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n\
+             safety filter: changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where \
+             changed), {} infeasible",
+            "l+G",
+            "l",
+            "G",
+            "Q",
+            "W",
+            self.l_plus_g,
+            self.l,
+            self.g,
+            self.q,
+            self.w,
+            s.corrected,
+            s.calls,
+            s.max_correction,
+            s.mean_correction,
+            s.infeasible
+        )
+    }
+}
+
+/// The filtered closed loop from each of the `n` states in `states` (row-major `[n, d]`) over
+/// [t0, 1] with `nt` RK4 steps: its columns (means over the states, the certificate worst
+/// over them) and its grid path.
+pub fn evaluate_filtered(
+    controller: &mut Controller,
+    filter: &mut SafetyFilter,
+    problem: &dyn Problem,
+    states: &[f32],
+    nt: usize,
+    t0: f32,
+    device: &Device,
+) -> (FilteredReport, GridPath) {
+    let (d, c) = (problem.state_dim(), problem.control_dim());
+    let n = states.len() / d;
+    let h = (1.0 - t0) / nt as f32;
+    let times: Vec<f32> = (0..=nt).map(|k| t0 + k as f32 * h).collect();
+    // Stage states and controls, [nt · 4] of row-major [n, d] and [n, c].
+    let mut stage_z = vec![vec![0.0f32; n * d]; 4 * nt];
+    let mut stage_u = vec![vec![0.0f32; n * c]; 4 * nt];
+    let mut grid = vec![vec![0.0f32; n * d]; nt + 1];
+    let mut grid_v = vec![vec![0.0f32; n * d]; nt + 1];
+    let mut stats = FilterStats::default();
+    let system = problem.system();
+    for row in 0..n {
+        let mut x = states[row * d..(row + 1) * d].to_vec();
+        for k in 0..nt {
+            grid[k][row * d..(row + 1) * d].copy_from_slice(&x);
+            let mut stage = 0;
+            controller.step_with(times[k], &mut x, h, |ts, z, u| {
+                filter_one(filter, &mut stats, ts, z, u);
+                let s = 4 * k + stage;
+                stage_z[s][row * d..(row + 1) * d].copy_from_slice(z);
+                stage_u[s][row * c..(row + 1) * c].copy_from_slice(u);
+                stage += 1;
+            });
+            let (z, u) = (
+                &stage_z[4 * k][row * d..(row + 1) * d],
+                &stage_u[4 * k][row * c..(row + 1) * c],
+            );
+            HostClosedLoop::velocity(
+                system,
+                times[k],
+                z,
+                u,
+                &mut grid_v[k][row * d..(row + 1) * d],
+            );
+        }
+        grid[nt][row * d..(row + 1) * d].copy_from_slice(&x);
+        let mut u = vec![0.0f32; c];
+        controller.control(1.0, &x, &mut u);
+        filter_one(filter, &mut stats, 1.0, &x, &mut u);
+        HostClosedLoop::velocity(system, 1.0, &x, &u, &mut grid_v[nt][row * d..(row + 1) * d]);
+    }
+    // ∫L, ∫Q, ∫W per state with RK4's stage weights.
+    let mut sums = vec![[0.0f64; 3]; n];
+    let weights = [1.0, 2.0, 2.0, 1.0];
+    for k in 0..nt {
+        for s in 0..4 {
+            let ts = times[k]
+                + if s == 0 {
+                    0.0
+                } else if s == 3 {
+                    h
+                } else {
+                    0.5 * h
+                };
+            let z = matrix(stage_z[4 * k + s].clone(), n, d, device);
+            let u = matrix(stage_u[4 * k + s].clone(), n, c, device);
+            let (cost, q, w) = problem.running_cost(ts, z, u, Mode::Eval);
+            let columns = [Some(cost), q, w].map(|v| v.map(values));
+            let factor = weights[s] * h as f64 / 6.0;
+            for (col, values) in columns.iter().enumerate() {
+                if let Some(values) = values {
+                    for (sum, &v) in sums.iter_mut().zip(values) {
+                        sum[col] += factor * v as f64;
+                    }
+                }
+            }
+        }
+    }
+    let g = values(problem.terminal_cost(matrix(grid[nt].clone(), n, d, device)));
+    let mean = |f: &dyn Fn(usize) -> f64| (0..n).map(f).sum::<f64>() / n as f64;
+    let l = mean(&|i| sums[i][0]);
+    let g = mean(&|i| g[i] as f64);
+    let path = GridPath {
+        n,
+        d,
+        times,
+        states: grid,
+        velocities: grid_v,
+    };
+    let certificate = certify_path(filter.geometry(), &path, POINTS_PER_STEP);
+    let report = FilteredReport {
+        l_plus_g: l + g,
+        l,
+        g,
+        q: mean(&|i| sums[i][1]),
+        w: mean(&|i| sums[i][2]),
+        certificate,
+        safety_filter: stats,
+    };
+    (report, path)
+}
+
+/// Filters one control and counts it.
+fn filter_one(
+    filter: &mut SafetyFilter,
+    stats: &mut FilterStats,
+    t: f32,
+    z: &[f32],
+    u: &mut [f32],
+) {
+    let norm = u.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+    let intervention = filter.filter(t, z, u);
+    stats.record(&intervention, norm);
+}

@@ -1,0 +1,130 @@
+//! The safety filter at work (issue 30): an under-trained swap2 model collides, and with the
+//! filter it does not — from x₀ and from 100 validation starts; with no barrier near, the
+//! filtered rollout is the plain one.
+
+mod common;
+
+use common::{neural_oc_ok, path_str, temp_dir};
+use neural_oc::controller::Controller;
+use neural_oc::device::device_by_name;
+use neural_oc::eval::evaluate;
+use neural_oc::safety::{FilterOptions, SafetyFilter, evaluate_filtered};
+use neural_oc::tensor_io::matrix;
+use neural_oc::train::RunDir;
+use rand::SeedableRng;
+use serde_json::Value;
+
+/// `eval --json` of `run` from `states` (a CSV file, or x₀), with or without the filter:
+/// (min pair distance / 2r, max obstacle penetration).
+fn certificate(run: &str, states: Option<&str>, filtered: bool) -> (f64, f64) {
+    let mut args = vec!["eval", "--checkpoint", run, "--nt", "50", "--json"];
+    if let Some(s) = states {
+        args.extend(["--states", s]);
+    }
+    if filtered {
+        args.push("--safety-filter");
+    }
+    let out: Value = serde_json::from_str(neural_oc_ok(&args).trim()).expect("json");
+    (
+        out["min_pair_distance_over_2r"]
+            .as_f64()
+            .expect("pair distance"),
+        out["max_obstacle_penetration"]
+            .as_f64()
+            .expect("penetration"),
+    )
+}
+
+#[test]
+fn an_under_trained_swap2_collides_and_the_filter_prevents_it() {
+    let dir = temp_dir("safety-filter-swap2");
+    let run = dir.join("run");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        "configs/swap2.toml",
+        "--iters",
+        "60",
+        "--out",
+        path_str(&run),
+    ]);
+    // 100 validation starts: x₀ + initial_std · N(0, I), as training samples them.
+    let problem = RunDir::open(&run).unwrap().problem().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let starts = problem.sample_initial_states(100, &mut rng, false);
+    let csv: String = starts
+        .chunks(problem.state_dim())
+        .map(|s| {
+            s.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+                + "\n"
+        })
+        .collect();
+    let states = dir.join("starts.csv");
+    std::fs::write(&states, csv).unwrap();
+    let states = path_str(&states);
+    let run = path_str(&run);
+
+    let plain = [
+        certificate(run, None, false),
+        certificate(run, Some(states), false),
+    ];
+    assert!(
+        plain.iter().any(|&(pair, depth)| pair < 1.0 || depth > 0.0),
+        "the under-trained model must collide somewhere without the filter: {plain:?}"
+    );
+    for (what, states) in [("x₀", None), ("100 starts", Some(states))] {
+        let (pair, depth) = certificate(run, states, true);
+        assert!(
+            pair > 1.0 && depth == 0.0,
+            "filtered, from {what}: min pair distance / 2r {pair}, penetration {depth}"
+        );
+    }
+}
+
+#[test]
+fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
+    // The shipped corridor with a filter that never acts (γ huge, barriers far inside): the
+    // host loop's columns are the tensor rollout's.
+    let device = device_by_name("ndarray").unwrap();
+    let run = RunDir::open(std::path::Path::new("checkpoints/corridor")).unwrap();
+    let problem = run.problem().unwrap();
+    let model = run.best_model(&device).unwrap();
+    let off = FilterOptions {
+        gamma: 1e12,
+        margin: -100.0,
+        reach: -1e9,
+    };
+    let mut filter = SafetyFilter::new(problem.as_ref(), off).unwrap();
+    let mut controller = Controller::new(&model, problem.as_ref()).unwrap();
+    let x0 = problem.initial_state().to_vec();
+    let (report, _) = evaluate_filtered(
+        &mut controller,
+        &mut filter,
+        problem.as_ref(),
+        &x0,
+        50,
+        0.0,
+        &device,
+    );
+    assert_eq!(report.safety_filter.corrected, 0);
+    let plain = evaluate(
+        &model,
+        problem.as_ref(),
+        matrix(x0.clone(), 1, x0.len(), &device),
+        50,
+        0.0,
+    );
+    for (name, a, b) in [
+        ("l", report.l, plain.l),
+        ("G", report.g, plain.g),
+        ("Q", report.q, plain.q),
+    ] {
+        assert!(
+            (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+            "{name}: filtered loop {a}, rollout {b}"
+        );
+    }
+}
