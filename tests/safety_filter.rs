@@ -4,11 +4,12 @@
 
 mod common;
 
-use common::{neural_oc_ok, path_str, temp_dir};
+use common::{neural_oc_err, neural_oc_ok, path_str, temp_dir};
 use neural_oc::controller::Controller;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
-use neural_oc::safety::{FilterOptions, SafetyFilter, evaluate_filtered};
+use neural_oc::experiments::filtered::evaluate_filtered;
+use neural_oc::safety::{FilterOptions, SafetyFilter};
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
 use rand::SeedableRng;
@@ -75,6 +76,21 @@ fn an_under_trained_swap2_collides_and_the_filter_prevents_it() {
         plain.iter().any(|&(pair, depth)| pair < 1.0 || depth > 0.0),
         "the under-trained model must collide somewhere without the filter: {plain:?}"
     );
+    let figure = dir.join("filtered.svg");
+    let out = neural_oc_ok(&[
+        "plot",
+        "--checkpoint",
+        run,
+        "--safety-filter",
+        "--out",
+        path_str(&figure),
+    ]);
+    assert!(out.contains("NN + safety filter"), "{out}");
+    let svg = std::fs::read_to_string(&figure).unwrap();
+    assert!(
+        svg.contains("safety filter on"),
+        "the figure says the filter was on"
+    );
     for (what, states) in [("x₀", None), ("100 starts", Some(states))] {
         let (pair, depth) = certificate(run, states, true);
         assert!(
@@ -97,18 +113,10 @@ fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
         margin: -100.0,
         reach: -1e9,
     };
-    let mut filter = SafetyFilter::new(problem.as_ref(), off).unwrap();
     let mut controller = Controller::new(&model, problem.as_ref()).unwrap();
+    controller.set_safety_filter(Some(SafetyFilter::new(problem.as_ref(), off).unwrap()));
     let x0 = problem.initial_state().to_vec();
-    let (report, _) = evaluate_filtered(
-        &mut controller,
-        &mut filter,
-        problem.as_ref(),
-        &x0,
-        50,
-        0.0,
-        &device,
-    );
+    let (report, _) = evaluate_filtered(&mut controller, problem.as_ref(), &x0, 50, 0.0, &device);
     assert_eq!(report.safety_filter.corrected, 0);
     let plain = evaluate(
         &model,
@@ -127,4 +135,15 @@ fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
             "{name}: filtered loop {a}, rollout {b}"
         );
     }
+}
+
+#[test]
+fn a_quadcopter_run_is_refused_with_a_message() {
+    let err = neural_oc_err(&[
+        "eval",
+        "--checkpoint",
+        "checkpoints/quad4",
+        "--safety-filter",
+    ]);
+    assert!(err.contains("relative degree one"), "{err}");
 }

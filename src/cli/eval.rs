@@ -8,9 +8,10 @@ use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::{EvalReport, evaluate, parse_vector, read_states};
 use crate::experiments::certificate::{POINTS_PER_STEP, certify};
+use crate::experiments::filtered::evaluate_filtered;
 use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem};
-use crate::safety::{FilterOptions, SafetyFilter, evaluate_filtered};
+use crate::safety::{FilterOptions, SafetyFilter};
 use crate::stdout;
 use crate::tensor_io::{matrix, row, values};
 use crate::train::RunDir;
@@ -93,18 +94,10 @@ fn run_filtered(
     states: Tensor<2>,
     device: &Device,
 ) -> Result<()> {
-    let mut filter = SafetyFilter::new(problem, FilterOptions::default())?;
     let mut controller = Controller::new(model, problem)?;
+    controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
     let states = values(states);
-    let (report, _) = evaluate_filtered(
-        &mut controller,
-        &mut filter,
-        problem,
-        &states,
-        args.nt,
-        0.0,
-        device,
-    );
+    let (report, _) = evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, device);
     let columns = [report.l_plus_g, report.l, report.g, report.q, report.w];
     if columns.iter().any(|v| !v.is_finite()) {
         return Err(Error::NonFiniteResult {
@@ -117,15 +110,16 @@ fn run_filtered(
         stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
     } else {
         stdout::line(&report.table())?;
-        let cert = report.certificate;
-        let pair = cert
-            .min_pair_distance_over_2r
-            .map_or("-".to_string(), |v| format!("{v:.4}"));
-        stdout::line(&format!(
-            "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, \
-             max obstacle penetration {:.4}",
-            cert.max_obstacle_penetration
-        ))?;
+        if let Some(cert) = report.certificate {
+            let pair = cert
+                .min_pair_distance_over_2r
+                .map_or("-".to_string(), |v| format!("{v:.4}"));
+            stdout::line(&format!(
+                "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r \
+                 {pair}, max obstacle penetration {:.4}",
+                cert.max_obstacle_penetration
+            ))?;
+        }
     }
     Ok(())
 }

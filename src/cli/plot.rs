@@ -5,14 +5,16 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 
+use crate::controller::Controller;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
 use crate::eval::parse_vector;
 use crate::experiments::shock::Shock;
 use crate::plot::{
-    Scene, Size, TrajectoryRecord, add_record, read_trajectories, rollout_scene,
+    Scene, Size, TrajectoryRecord, add_record, filtered_scene, read_trajectories, rollout_scene,
     table_one_figures_sized,
 };
+use crate::safety::{FilterOptions, SafetyFilter};
 use crate::train::RunDir;
 
 #[derive(Debug, Args)]
@@ -32,6 +34,10 @@ pub struct PlotArgs {
     /// A shock TIME:ξ1,…,ξd, e.g. 0.1:-0.2,-0.7,0,-0.6, drawn as red arrows.
     #[arg(long, allow_hyphen_values = true)]
     pub shock: Option<String>,
+    /// Draw the closed loop with the safety filter on the feedback law (see `eval
+    /// --safety-filter`).
+    #[arg(long, conflicts_with = "shock")]
+    pub safety_filter: bool,
     /// RK4 steps on [0, 1] (the dots on the paths; the frames of a GIF).
     #[arg(long, default_value_t = 50)]
     pub nt: usize,
@@ -88,14 +94,26 @@ pub fn run(args: PlotArgs) -> Result<()> {
         .as_deref()
         .map(|s| Shock::parse(s, d))
         .transpose()?;
-    let mut scene = rollout_scene(
-        &model,
-        problem.as_ref(),
-        &x0,
-        args.nt,
-        shock.as_ref(),
-        &device,
-    )?;
+    let mut scene = if args.safety_filter {
+        if shock.is_some() {
+            return Err(Error::Invalid(
+                "plot: --safety-filter and --shock cannot be combined yet".into(),
+            ));
+        }
+        let mut controller = Controller::new(&model, problem.as_ref())?;
+        let filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default())?;
+        controller.set_safety_filter(Some(filter));
+        filtered_scene(&mut controller, problem.as_ref(), &x0, args.nt, &device)?
+    } else {
+        rollout_scene(
+            &model,
+            problem.as_ref(),
+            &x0,
+            args.nt,
+            shock.as_ref(),
+            &device,
+        )?
+    };
     if let Some(path) = &args.baseline {
         add_baseline(&mut scene, path, shock.as_ref())?;
     }

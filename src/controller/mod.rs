@@ -32,6 +32,7 @@ use neural_oc_kernels::simd::{Isa, Vectorised, dispatch_up_to};
 use crate::error::{Error, Result};
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{ControlAffine, Problem};
+use crate::safety::{FilterStats, SafetyFilter};
 use crate::tensor_io::values;
 use crate::train::RunDir;
 use crate::value_fn::Layout;
@@ -47,6 +48,8 @@ pub struct Controller {
     /// θ packed as [`Layout`] orders it.
     theta: Vec<f32>,
     work: Workspace,
+    /// The safety filter on u*, and what it did since the last reset.
+    safety: Option<(SafetyFilter, FilterStats)>,
 }
 
 /// The buffers one evaluation of ∇ₛΦ and one RK4 step need, allocated once.
@@ -110,6 +113,7 @@ impl Controller {
             system,
             layout,
             theta,
+            safety: None,
         })
     }
 
@@ -155,6 +159,31 @@ impl Controller {
         let d = self.layout.d;
         self.closed_loop
             .control(self.system.as_ref(), t, x, &self.work.grad[..d], u);
+        if let Some((filter, stats)) = &mut self.safety {
+            let nominal = u.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
+            let intervention = filter.filter(t, x, u);
+            stats.record(&intervention, nominal);
+        }
+    }
+
+    /// Puts `filter` on the feedback law (or takes it off with `None`): from then on
+    /// [`Controller::control`], and so every step and rollout, returns the filtered control
+    /// ([`crate::safety`]).
+    pub fn set_safety_filter(&mut self, filter: Option<SafetyFilter>) {
+        self.safety = filter.map(|f| (f, FilterStats::default()));
+    }
+
+    /// What the safety filter did since it was set or [`Controller::reset_safety_stats`];
+    /// `None` without a filter.
+    pub fn safety_stats(&self) -> Option<FilterStats> {
+        self.safety.as_ref().map(|(_, stats)| *stats)
+    }
+
+    /// Starts the safety filter's counts again.
+    pub fn reset_safety_stats(&mut self) {
+        if let Some((_, stats)) = &mut self.safety {
+            *stats = FilterStats::default();
+        }
     }
 
     /// One classical RK4 step of the closed loop ż = f(t, z, u*(t, z, ∇ₓΦ(z, t))) from (t, x)

@@ -3,4 +3,5 @@
 pub mod ablation;
 pub mod certificate;
 pub mod compare;
+pub mod filtered;
 pub mod shock;

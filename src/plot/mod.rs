@@ -33,8 +33,8 @@ use plotters::prelude::*;
 
 pub use quadcopter::ControlTrack;
 pub use scene::{
-    Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, rollout_scene, shock_text,
-    vector_text,
+    Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, filtered_scene, rollout_scene,
+    shock_text, vector_text,
 };
 pub use trajectories::{
     ShockRecord, TrajectoryRecord, add_record, read_trajectories, write_trajectories,

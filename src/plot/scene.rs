@@ -5,7 +5,9 @@
 use burn::tensor::Device;
 
 use super::style::number;
+use crate::controller::Controller;
 use crate::error::{Error, Result};
+use crate::experiments::filtered::evaluate_filtered;
 use crate::experiments::shock::{Shock, ShockedRollout, shocked_rollout};
 use crate::problem::{AxisBox, HardRegion, Mode, Problem};
 use crate::rollout::{CostSummary, RolloutOptions, Trajectory, rollout};
@@ -467,16 +469,7 @@ pub fn rollout_scene(
     device: &Device,
 ) -> Result<Scene> {
     let d = problem.state_dim();
-    if x0.len() != d {
-        return Err(Error::Dimension {
-            what: "the initial state".into(),
-            expected: d,
-            found: x0.len(),
-        });
-    }
-    if nt == 0 {
-        return Err(Error::Invalid("--nt must be at least 1".into()));
-    }
+    check_start(problem, x0, nt)?;
     let x = matrix(x0.to_vec(), 1, d, device);
     let multipliers = problem.multipliers();
     let mut scene = Scene::new(problem, "")?;
@@ -539,6 +532,55 @@ pub fn rollout_scene(
     }
     scene.title = format!("{} — NN, {}", problem.name(), cost_text(&summary));
     Ok(scene)
+}
+
+/// The scene of the closed loop of `controller` with its safety filter from `x0` over [0, 1]
+/// with `nt` RK4 steps (`plot --safety-filter`): the filtered path, its costs and how often the
+/// filter acted.
+pub fn filtered_scene(
+    controller: &mut Controller,
+    problem: &dyn Problem,
+    x0: &[f32],
+    nt: usize,
+    device: &Device,
+) -> Result<Scene> {
+    check_start(problem, x0, nt)?;
+    let mut scene = Scene::new(problem, "")?;
+    let (report, trajectory) = evaluate_filtered(controller, problem, x0, nt, 0.0, device);
+    let trajectory = Some(trajectory);
+    let track = recorded(&trajectory)?;
+    track.check(problem.state_dim(), "the filtered path")?;
+    scene.nn.push(track);
+    scene.controls = Some(super::ControlTrack::of_legs([&trajectory]));
+    let stats = report.safety_filter;
+    scene.subtitle = Some(format!(
+        "n_t = {nt}, safety filter on: it changed {} of {} controls",
+        stats.corrected, stats.calls
+    ));
+    scene.title = format!(
+        "{} — NN + safety filter, ℓ+G = {:.2} (ℓ {:.2}, G {:.2})",
+        problem.name(),
+        report.l_plus_g,
+        report.l,
+        report.g
+    );
+    Ok(scene)
+}
+
+/// An initial state of d entries and at least one step, or the error that says which is wrong.
+fn check_start(problem: &dyn Problem, x0: &[f32], nt: usize) -> Result<()> {
+    let d = problem.state_dim();
+    if x0.len() != d {
+        return Err(Error::Dimension {
+            what: "the initial state".into(),
+            expected: d,
+            found: x0.len(),
+        });
+    }
+    if nt == 0 {
+        return Err(Error::Invalid("--nt must be at least 1".into()));
+    }
+    Ok(())
 }
 
 fn recorded(trajectory: &Option<Trajectory>) -> Result<Track> {

@@ -26,11 +26,11 @@
 //! The condition involves u only where the control moves the positions directly (relative
 //! degree one: point agents ż = u); [`SafetyFilter::new`] refuses a system whose positions it
 //! does not (a quadcopter's position is moved through its attitude and velocity).
+//!
+//! [`crate::controller::Controller::set_safety_filter`] puts a filter on the real-time
+//! controller; [`crate::experiments::filtered`] evaluates the filtered closed loop.
 
 pub mod qp;
-mod rollout;
-
-pub use rollout::{FilteredReport, evaluate_filtered};
 
 use std::sync::Arc;
 

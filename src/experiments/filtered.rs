@@ -1,5 +1,6 @@
-//! The filtered closed loop on the host: the Controller's RK4 steps with every stage's control
-//! passed through the [`SafetyFilter`], and the evaluation columns and certificate of that path.
+//! The closed loop of a [`Controller`] that carries a safety filter
+//! ([`Controller::set_safety_filter`]), on the host: the evaluation columns and the
+//! certificate of that path, and the path itself (for the figures).
 //!
 //! The cost columns are those of the rollout ([`crate::rollout`]) for the filtered control:
 //! ℓ = ∫L(t, z, u) dt with RK4's stage weights h/6 · (1, 2, 2, 1), G = (α₁/2)|z(1) − y|², ∫Q
@@ -9,14 +10,15 @@
 use burn::tensor::Device;
 use serde::Serialize;
 
-use super::{FilterStats, SafetyFilter};
 use crate::controller::Controller;
 use crate::experiments::certificate::{Certificate, GridPath, POINTS_PER_STEP, certify_path};
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{Mode, Problem};
+use crate::rollout::Trajectory;
+use crate::safety::FilterStats;
 use crate::tensor_io::{matrix, values};
 
-/// The evaluation of the filtered closed loop, with `eval --json`'s keys.
+/// The evaluation of the host closed loop, with `eval --json`'s keys.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct FilteredReport {
     #[serde(rename = "l_plus_G")]
@@ -29,7 +31,7 @@ pub struct FilteredReport {
     #[serde(rename = "W")]
     pub w: f64,
     #[serde(flatten)]
-    pub certificate: Certificate,
+    pub certificate: Option<Certificate>,
     /// How often and how much the filter changed u*.
     pub safety_filter: FilterStats,
 }
@@ -61,18 +63,18 @@ impl FilteredReport {
     }
 }
 
-/// The filtered closed loop from each of the `n` states in `states` (row-major `[n, d]`) over
-/// [t0, 1] with `nt` RK4 steps: its columns (means over the states, the certificate worst
-/// over them) and its grid path.
+/// The closed loop of `controller` (with its safety filter, if it has one) from each of the
+/// `n` states in `states` (row-major `[n, d]`) over [t0, 1] with `nt` RK4 steps: its columns
+/// (means over the states, the certificate worst over them; `None` for a problem without
+/// agents) and its path as a recorded trajectory.
 pub fn evaluate_filtered(
     controller: &mut Controller,
-    filter: &mut SafetyFilter,
     problem: &dyn Problem,
     states: &[f32],
     nt: usize,
     t0: f32,
     device: &Device,
-) -> (FilteredReport, GridPath) {
+) -> (FilteredReport, Trajectory) {
     let (d, c) = (problem.state_dim(), problem.control_dim());
     let n = states.len() / d;
     let h = (1.0 - t0) / nt as f32;
@@ -82,7 +84,9 @@ pub fn evaluate_filtered(
     let mut stage_u = vec![vec![0.0f32; n * c]; 4 * nt];
     let mut grid = vec![vec![0.0f32; n * d]; nt + 1];
     let mut grid_v = vec![vec![0.0f32; n * d]; nt + 1];
-    let mut stats = FilterStats::default();
+    let mut final_u = vec![0.0f32; n * c];
+    let mut stage_t = vec![0.0f32; 4 * nt];
+    controller.reset_safety_stats();
     let system = problem.system();
     for row in 0..n {
         let mut x = states[row * d..(row + 1) * d].to_vec();
@@ -90,8 +94,8 @@ pub fn evaluate_filtered(
             grid[k][row * d..(row + 1) * d].copy_from_slice(&x);
             let mut stage = 0;
             controller.step_with(times[k], &mut x, h, |ts, z, u| {
-                filter_one(filter, &mut stats, ts, z, u);
                 let s = 4 * k + stage;
+                stage_t[s] = ts;
                 stage_z[s][row * d..(row + 1) * d].copy_from_slice(z);
                 stage_u[s][row * c..(row + 1) * c].copy_from_slice(u);
                 stage += 1;
@@ -109,24 +113,16 @@ pub fn evaluate_filtered(
             );
         }
         grid[nt][row * d..(row + 1) * d].copy_from_slice(&x);
-        let mut u = vec![0.0f32; c];
-        controller.control(1.0, &x, &mut u);
-        filter_one(filter, &mut stats, 1.0, &x, &mut u);
-        HostClosedLoop::velocity(system, 1.0, &x, &u, &mut grid_v[nt][row * d..(row + 1) * d]);
+        let u = &mut final_u[row * c..(row + 1) * c];
+        controller.control(1.0, &x, u);
+        HostClosedLoop::velocity(system, 1.0, &x, u, &mut grid_v[nt][row * d..(row + 1) * d]);
     }
     // ∫L, ∫Q, ∫W per state with RK4's stage weights.
     let mut sums = vec![[0.0f64; 3]; n];
     let weights = [1.0, 2.0, 2.0, 1.0];
     for k in 0..nt {
         for s in 0..4 {
-            let ts = times[k]
-                + if s == 0 {
-                    0.0
-                } else if s == 3 {
-                    h
-                } else {
-                    0.5 * h
-                };
+            let ts = stage_t[4 * k + s];
             let z = matrix(stage_z[4 * k + s].clone(), n, d, device);
             let u = matrix(stage_u[4 * k + s].clone(), n, c, device);
             let (cost, q, w) = problem.running_cost(ts, z, u, Mode::Eval);
@@ -145,6 +141,18 @@ pub fn evaluate_filtered(
     let mean = |f: &dyn Fn(usize) -> f64| (0..n).map(f).sum::<f64>() / n as f64;
     let l = mean(&|i| sums[i][0]);
     let g = mean(&|i| g[i] as f64);
+    let trajectory = Trajectory {
+        times: times.clone(),
+        states: grid
+            .iter()
+            .map(|z| matrix(z.clone(), n, d, device))
+            .collect(),
+        controls: (0..nt)
+            .map(|k| &stage_u[4 * k])
+            .chain([&final_u])
+            .map(|u| matrix(u.clone(), n, c, device))
+            .collect(),
+    };
     let path = GridPath {
         n,
         d,
@@ -152,7 +160,9 @@ pub fn evaluate_filtered(
         states: grid,
         velocities: grid_v,
     };
-    let certificate = certify_path(filter.geometry(), &path, POINTS_PER_STEP);
+    let certificate = problem
+        .geometry()
+        .map(|geometry| certify_path(&geometry, &path, POINTS_PER_STEP));
     let report = FilteredReport {
         l_plus_g: l + g,
         l,
@@ -160,20 +170,7 @@ pub fn evaluate_filtered(
         q: mean(&|i| sums[i][1]),
         w: mean(&|i| sums[i][2]),
         certificate,
-        safety_filter: stats,
+        safety_filter: controller.safety_stats().unwrap_or_default(),
     };
-    (report, path)
-}
-
-/// Filters one control and counts it.
-fn filter_one(
-    filter: &mut SafetyFilter,
-    stats: &mut FilterStats,
-    t: f32,
-    z: &[f32],
-    u: &mut [f32],
-) {
-    let norm = u.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
-    let intervention = filter.filter(t, z, u);
-    stats.record(&intervention, norm);
+    (report, trajectory)
 }
