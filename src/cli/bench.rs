@@ -24,17 +24,19 @@ use crate::controller::Controller;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
 use crate::problem::{Problem, build_problem, named_problem};
-use crate::train::Trainer;
+use crate::safety::{FilterOptions, SafetyFilter};
+use crate::train::{RunDir, Trainer};
 use crate::value_fn::{ValueFn, ValueFnConfig};
 
 /// The workloads `bench` knows, in the order of the table.
-pub const WORKLOADS: [&str; 6] = [
+pub const WORKLOADS: [&str; 7] = [
     "corridor-train",
     "swarm-train",
     "corridor-control",
     "swarm-control",
     "corridor-rollout",
     "quad-control",
+    "swarm-filter",
 ];
 
 /// The swarm's shipped config; the benchmark takes its problem and shape from it.
@@ -44,7 +46,8 @@ const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
 pub struct BenchArgs {
     /// One workload (default: all): corridor-train, swarm-train, corridor-control,
     /// swarm-control, corridor-rollout, quad-control (the reference's quadcopter, d = 12,
-    /// m = 128: thrust and torques of one state).
+    /// m = 128: thrust and torques of one state), swarm-filter (swarm-control with the safety
+    /// filter, at a state where agents crowd: many barriers in every program).
     #[arg(long)]
     pub workload: Option<String>,
     /// Devices for the training workloads, comma-separated (default: ndarray). The controller
@@ -314,11 +317,18 @@ fn train_row(workload: &str, device_name: &str, repeats: Option<usize>) -> Resul
 fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
     #[allow(deprecated)]
     let device = Device::ndarray();
+    let filtered = workload == "swarm-filter";
     if let Some(dir) = &args.checkpoint {
-        return Controller::from_checkpoint(dir, &device);
+        let mut controller = Controller::from_checkpoint(dir, &device)?;
+        if filtered {
+            let problem = RunDir::open(dir)?.problem()?;
+            let filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default())?;
+            controller.set_safety_filter(Some(filter));
+        }
+        return Ok(controller);
     }
     let (problem, m): (Box<dyn Problem>, usize) = match workload {
-        "swarm-control" => {
+        "swarm-control" | "swarm-filter" => {
             let spec = RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?
                 .problem_spec();
             (build_problem(&spec)?, 512)
@@ -333,7 +343,55 @@ fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
         n_th: 2,
     }
     .init(0, &device);
-    Controller::new(&value_fn, problem.as_ref())
+    let mut controller = Controller::new(&value_fn, problem.as_ref())?;
+    if filtered {
+        let filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default())?;
+        controller.set_safety_filter(Some(filter));
+    }
+    Ok(controller)
+}
+
+/// The swarm's x₀ drawn together about its centre until the nearest two agents are 1.1 · 2r
+/// apart: every agent has its grid neighbours near, so each filtered control solves a
+/// program with a barrier per neighbouring pair.
+fn crowded_swarm(args: &BenchArgs) -> Result<Vec<f32>> {
+    let problem = match &args.checkpoint {
+        Some(dir) => RunDir::open(dir)?.problem()?,
+        None => build_problem(
+            &RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec(),
+        )?,
+    };
+    let geometry = problem
+        .geometry()
+        .ok_or_else(|| Error::Invalid("bench swarm-filter: the problem has no agents".into()))?;
+    let (lay, x0) = (geometry.layout, problem.initial_state());
+    let mut centre = vec![0.0f32; lay.dim];
+    for i in 0..lay.count {
+        for (c, p) in centre.iter_mut().zip(lay.position(x0, i)) {
+            *c += p / lay.count as f32;
+        }
+    }
+    let mut nearest = f32::INFINITY;
+    for i in 0..lay.count {
+        for j in i + 1..lay.count {
+            let d2: f32 = lay
+                .position(x0, i)
+                .iter()
+                .zip(lay.position(x0, j))
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum();
+            nearest = nearest.min(d2.sqrt());
+        }
+    }
+    let scale = 1.1 * 2.0 * geometry.radius / nearest;
+    let mut x = x0.to_vec();
+    for i in 0..lay.count {
+        for (k, c) in centre.iter().enumerate() {
+            let v = &mut x[lay.offset(i) + k];
+            *v = c + scale * (*v - c);
+        }
+    }
+    Ok(x)
 }
 
 /// Times the controller: one feedback control u(t, x) (`*-control`) or one n_t = 50 rollout
@@ -342,14 +400,17 @@ fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
 fn control_row(workload: &str, args: &BenchArgs) -> Result<BenchRow> {
     let mut ctl = control_setup(workload, args)?;
     let d = ctl.state_dim();
-    let x0: Vec<f32> = (0..d).map(|i| ((i % 7) as f32 - 3.0) * 0.5).collect();
+    let x0: Vec<f32> = match workload {
+        "swarm-filter" => crowded_swarm(args)?,
+        _ => (0..d).map(|i| ((i % 7) as f32 - 3.0) * 0.5).collect(),
+    };
     let mut u = vec![0.0f32; ctl.control_dim()];
     let mut x = x0.clone();
     let rollout = workload == "corridor-rollout";
     // Calls per sample: about 10 ms of work each.
     let calls = match workload {
         "corridor-control" | "quad-control" => 5000,
-        "swarm-control" => 20,
+        "swarm-control" | "swarm-filter" => 20,
         _ => 20,
     };
     let mut one_batch = |ctl: &mut Controller| {
