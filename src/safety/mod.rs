@@ -342,9 +342,9 @@ impl SafetyFilter {
             for j in i + 1..lay.count {
                 let mut normal = [0.0f64; 3];
                 let mut dist2 = 0.0;
-                for k in 0..dim {
-                    normal[k] = p(i)[k] - p(j)[k];
-                    dist2 += normal[k] * normal[k];
+                for ((n, a), b) in normal.iter_mut().zip(p(i)).zip(p(j)) {
+                    *n = a - b;
+                    dist2 += *n * *n;
                 }
                 let dist = dist2.sqrt();
                 unit(&mut normal, dist);

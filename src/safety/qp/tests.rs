@@ -7,7 +7,7 @@ use super::*;
 /// {a_kᵀu = b_k, k ∈ S} (Gaussian elimination on A_S A_Sᵀ μ = b_S − A_S u₀), kept when it
 /// satisfies every constraint; the nearest such point over all subsets.
 fn brute_force(u0: &[f64], hs: &HalfSpaces) -> Option<Vec<f64>> {
-    let (c, k) = (hs.c, hs.len());
+    let k = hs.len();
     let mut best: Option<(f64, Vec<f64>)> = None;
     for mask in 0u32..(1 << k) {
         let set: Vec<usize> = (0..k).filter(|i| mask & (1 << i) != 0).collect();
@@ -22,8 +22,8 @@ fn brute_force(u0: &[f64], hs: &HalfSpaces) -> Option<Vec<f64>> {
         let Some(mu) = gauss(&mut m, s) else { continue };
         let mut u = u0.to_vec();
         for (a, &i) in set.iter().enumerate() {
-            for j in 0..c {
-                u[j] += mu[a] * hs.row(i)[j];
+            for (uj, aj) in u.iter_mut().zip(hs.row(i)) {
+                *uj += mu[a] * aj;
             }
         }
         if hs.violation(&u) > 1e-9 {
