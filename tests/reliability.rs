@@ -376,3 +376,40 @@ fn an_io_error_is_said_once() {
     assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
     assert!(err.contains("/nonexistent/states.csv"), "{err}");
 }
+
+// Issue 29, item 13: `[train.refine]` without `lr` kept decaying the rate.
+
+#[test]
+fn a_refinement_phase_without_a_rate_decays_no_more() {
+    // The schedule decays every 12 iterations; the phase starts at 8 with a larger batch and
+    // no rate of its own: iterations 8..=30 keep the rate of iteration 8, across the decay
+    // points 13 and 25 of the schedule.
+    let dir = temp_dir("refine-no-lr");
+    let config = write_small_config(&dir, "refine.toml", 30, 30);
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(
+        &config,
+        format!("{text}\n[train.refine]\niter = 8\nn_train = 96\n"),
+    )
+    .unwrap();
+    let run = dir.join("R");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    let rates: Vec<(u64, f64)> = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|v| (v["iteration"].as_u64().unwrap(), v["lr"].as_f64().unwrap()))
+        .collect();
+    let at = |i: u64| rates.iter().find(|(itr, _)| *itr == i).unwrap().1;
+    assert_eq!(at(1), 0.01, "the schedule's first rate");
+    for (itr, lr) in rates.iter().filter(|(itr, _)| *itr >= 8) {
+        assert_eq!(*lr, at(8), "iteration {itr}: the phase's rate changed");
+    }
+}

@@ -130,10 +130,7 @@ impl Trainer {
         if t.weight_decay > 0.0 {
             adam = adam.with_weight_decay(Some(WeightDecayConfig::new(t.weight_decay as f32)));
         }
-        let scheduler = StepLrSchedulerConfig::new(t.lr, t.lr_freq)
-            .with_gamma(t.lr_decay)
-            .init()
-            .map_err(Error::Invalid)?;
+        let scheduler = schedule(t)?;
         let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, &plain);
         let best = model.valid();
         Ok(Trainer {
@@ -360,10 +357,18 @@ impl Trainer {
         let x = self.batch.as_ref().expect("batch drawn").1.clone();
 
         // The schedule steps in the refinement phase too, so that its state stays that of
-        // the iteration (checkpoints, resume); the phase's fixed rate replaces its value.
+        // the iteration (checkpoints, resume); the phase's fixed rate replaces its value, and
+        // without one the phase keeps the rate the schedule gave its first iteration.
         let scheduled = self.scheduler.step();
-        let lr = match t.refine_at(itr).and_then(|r| r.lr) {
-            Some(fixed) => ModuleLearningRate::from(fixed),
+        let lr = match t.refine_at(itr) {
+            Some(r) => match r.lr {
+                Some(fixed) => ModuleLearningRate::from(fixed),
+                None => {
+                    let mut first = schedule(&t)?;
+                    (1..r.iter).for_each(|_| drop(first.step()));
+                    first.step()
+                }
+            },
             None => scheduled,
         };
         let (train, grads, times) = data_parallel::loss_gradients(
@@ -551,6 +556,14 @@ impl Trainer {
             },
         )
     }
+}
+
+/// The step-decayed learning-rate schedule of `[train]`, before its first step.
+fn schedule(t: &crate::config::TrainSection) -> Result<ModuleLrScheduler> {
+    StepLrSchedulerConfig::new(t.lr, t.lr_freq)
+        .with_gamma(t.lr_decay)
+        .init()
+        .map_err(Error::Invalid)
 }
 
 /// The test-only pause of [`PAUSE_IN_CHECKPOINT_ENV`].
