@@ -388,3 +388,102 @@ fn a_closed_stdout_does_not_stop_training() {
     assert_eq!(committed_iteration(&run), Some(12));
     assert_eq!(metrics_iterations(&run), (1..=12).collect::<Vec<_>>());
 }
+
+// Issue 29, item 14: test hooks in the release binary.
+
+#[test]
+fn the_checkpoint_pause_hook_is_announced_loudly() {
+    let dir = temp_dir("hook-warning");
+    let config = write_small_config(&dir, "c.toml", 2, 2);
+    let run = dir.join("R");
+    let out = binary()
+        .args([
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+            "--quiet",
+        ])
+        .env(PAUSE_IN_CHECKPOINT_ENV, "999")
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("warning") && err.contains(PAUSE_IN_CHECKPOINT_ENV) && err.contains("999"),
+        "the hook was silent: {err}"
+    );
+}
+
+/// The processes whose parent is `pid` (from `/proc/*/stat`).
+fn children_of(pid: u32) -> Vec<u32> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(child) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else {
+            continue;
+        };
+        // `pid (comm) state ppid …`, where comm may hold spaces and parentheses.
+        let after = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
+        let ppid = after.split_whitespace().nth(1).and_then(|p| p.parse().ok());
+        if ppid == Some(pid) {
+            out.push(child);
+        }
+    }
+    out
+}
+
+/// Whether `pid` is a live process (not gone, not a zombie).
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|stat| {
+        let after = &stat[stat.rfind(')').map_or(0, |i| i + 1)..];
+        after.split_whitespace().next() != Some("Z")
+    })
+}
+
+#[test]
+fn killing_bench_leaves_nothing_running() {
+    // A long bench with a busy load, killed with SIGKILL once its measuring child runs: the
+    // load and the child must end with it.
+    let bench = Training(Some(
+        binary()
+            .args([
+                "bench",
+                "--workload",
+                "corridor-train",
+                "--repeats",
+                "100000",
+                "--busy",
+                "1",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    ));
+    let pid = bench.id();
+    let mut family = Vec::new();
+    wait_for("bench's measuring child", || {
+        family = children_of(pid);
+        family.iter().any(|c| {
+            std::fs::read_to_string(format!("/proc/{c}/cmdline"))
+                .is_ok_and(|cmd| cmd.contains("--child"))
+        })
+    });
+    bench.kill();
+    let start = Instant::now();
+    while family.iter().any(|c| alive(*c)) && start.elapsed() < Duration::from_secs(5) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let left: Vec<u32> = family.into_iter().filter(|c| alive(*c)).collect();
+    for c in &left {
+        let _ = Command::new("kill").args(["-9", &c.to_string()]).status();
+    }
+    assert!(
+        left.is_empty(),
+        "processes of the killed bench still run: {left:?}"
+    );
+}

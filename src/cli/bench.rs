@@ -13,6 +13,8 @@ mod ranks;
 
 use std::path::PathBuf;
 use std::process::Command;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use burn::tensor::Device;
@@ -62,7 +64,7 @@ pub struct BenchArgs {
     /// One JSON object per line.
     #[arg(long)]
     pub json: bool,
-    /// Keep N other processes busy (one spinning core each) while measuring: how the
+    /// Keep N cores busy (one spinning thread each) while measuring: how the
     /// training workloads fare on a machine that is not idle. Rows are named
     /// `WORKLOAD+busyN`.
     #[arg(long, default_value_t = 0)]
@@ -70,35 +72,58 @@ pub struct BenchArgs {
     /// Internal: measure one training workload in this process and print its JSON row.
     #[arg(long, hide = true)]
     pub child: Option<String>,
-    /// Internal: spin forever (the load of `--busy`).
-    #[arg(long, hide = true)]
-    pub spin: bool,
 }
 
-/// The `--busy` load: processes that spin until dropped.
-struct BusyLoad(Vec<std::process::Child>);
+/// The `--busy` load: threads of this process that spin until dropped. Threads rather than
+/// processes, so that they end with `bench` however it ends (`kill -9`, `timeout`).
+struct BusyLoad {
+    stop: Arc<AtomicBool>,
+    spinners: Vec<std::thread::JoinHandle<()>>,
+}
 
 impl BusyLoad {
-    fn start(n: usize) -> Result<Self> {
-        let exe = std::env::current_exe().map_err(|e| Error::io("the running executable", e))?;
-        let mut children = Vec::with_capacity(n);
-        for _ in 0..n {
-            let child = Command::new(&exe)
-                .args(["bench", "--spin"])
-                .spawn()
-                .map_err(|e| Error::io(&exe, e))?;
-            children.push(child);
-        }
-        Ok(BusyLoad(children))
+    fn start(n: usize) -> Self {
+        let stop = Arc::new(AtomicBool::new(false));
+        let spinners = (0..n)
+            .map(|_| {
+                let stop = Arc::clone(&stop);
+                std::thread::spawn(move || {
+                    let mut x = 0u64;
+                    while !stop.load(Ordering::Relaxed) {
+                        x = std::hint::black_box(
+                            x.wrapping_mul(6364136223846793005).wrapping_add(1),
+                        );
+                    }
+                })
+            })
+            .collect();
+        BusyLoad { stop, spinners }
     }
 }
 
 impl Drop for BusyLoad {
     fn drop(&mut self) {
-        for c in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
+        self.stop.store(true, Ordering::Relaxed);
+        for s in self.spinners.drain(..) {
+            let _ = s.join();
         }
+    }
+}
+
+/// Ends this process (a measuring child) as soon as its parent `bench` is gone, so that a
+/// killed `bench` leaves no measurement running: an orphan is adopted by another process.
+fn exit_with_parent() {
+    #[cfg(unix)]
+    {
+        let parent = std::os::unix::process::parent_id();
+        std::thread::spawn(move || {
+            loop {
+                std::thread::sleep(std::time::Duration::from_millis(100));
+                if std::os::unix::process::parent_id() != parent {
+                    std::process::exit(1);
+                }
+            }
+        });
     }
 }
 
@@ -117,17 +142,12 @@ pub struct BenchRow {
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
-    if args.spin {
-        let mut x = 0u64;
-        loop {
-            x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
-        }
-    }
     #[cfg(feature = "mpi")]
     if let Some(job) = crate::distributed::Job::start() {
         return ranks::run(args, job);
     }
     if let Some(workload) = &args.child {
+        exit_with_parent();
         let row = train_row(workload, args.device.trim(), args.repeats)?;
         crate::stdout::line(&serde_json::to_string(&row).expect("a row serialises"))?;
         return Ok(());
@@ -155,7 +175,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "workload", "device", "median_s", "min_s", "max_s", "peak_rss"
         ))?;
     }
-    let _load = BusyLoad::start(args.busy)?;
+    let _load = BusyLoad::start(args.busy);
     for &workload in &workloads {
         let rows = match workload {
             "corridor-train" | "swarm-train" => {

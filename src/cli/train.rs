@@ -21,6 +21,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(job) = crate::distributed::Job::start() {
         return ranks::run(args, job);
     }
+    if let Some(warning) = crate::train::test_hook_warning() {
+        eprintln!("{warning}");
+    }
     let device = device_by_name(&args.device)?;
     let (trainer, dir, _lock) = open(&args, &device, true)?;
     train(trainer, &dir, &args, true)

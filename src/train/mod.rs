@@ -566,10 +566,26 @@ fn schedule(t: &crate::config::TrainSection) -> Result<ModuleLrScheduler> {
         .map_err(Error::Invalid)
 }
 
+/// The warning a process that trains prints first when [`PAUSE_IN_CHECKPOINT_ENV`] is set, so
+/// that a test hook left in a user's environment never stalls a training silently.
+pub fn test_hook_warning() -> Option<String> {
+    let value = std::env::var_os(PAUSE_IN_CHECKPOINT_ENV)?;
+    Some(format!(
+        "warning: {PAUSE_IN_CHECKPOINT_ENV}={} is set: this is a test hook; the checkpoint of \
+         that iteration will stop half-written for 600 s and leave `{PAUSE_MARKER}` in the run \
+         directory (unset it to train normally)",
+        value.to_string_lossy()
+    ))
+}
+
 /// The test-only pause of [`PAUSE_IN_CHECKPOINT_ENV`].
 fn pause_for_tests(dir: &Path, iteration: usize) {
     let wanted = std::env::var(PAUSE_IN_CHECKPOINT_ENV).ok();
     if wanted.and_then(|v| v.trim().parse::<usize>().ok()) == Some(iteration) {
+        eprintln!(
+            "warning: {PAUSE_IN_CHECKPOINT_ENV}: pausing inside the checkpoint of iteration \
+             {iteration} for 600 s (a test hook)"
+        );
         let _ = std::fs::write(dir.join(PAUSE_MARKER), checkpoint_name(iteration));
         std::thread::sleep(std::time::Duration::from_secs(600));
     }
