@@ -146,7 +146,7 @@ mod defaults {
 impl RunConfig {
     /// Reads, resolves and checks the config at `path`.
     pub fn from_file(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+        let text = crate::input::read_text_capped(path, "a config", crate::input::MAX_TEXT_BYTES)?;
         Self::from_toml(&text, &path.display().to_string())
     }
 

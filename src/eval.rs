@@ -129,7 +129,7 @@ pub fn parse_vector(text: &str, d: usize, what: &str) -> Result<Vec<f32>> {
 /// Reads initial states from a CSV file, one state of `d` comma-separated numbers per line
 /// (blank lines and lines starting with `#` are skipped); returns `[n, d]`.
 pub fn read_states(path: &Path, d: usize, device: &Device) -> Result<Tensor<2>> {
-    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let text = crate::input::read_text_capped(path, "states", crate::input::MAX_STATES_BYTES)?;
     let mut values = Vec::new();
     let mut n = 0;
     for (i, line) in text.lines().enumerate() {

@@ -21,6 +21,7 @@ pub mod distributed;
 pub mod error;
 pub mod eval;
 pub mod experiments;
+pub mod input;
 pub mod interop;
 pub mod ops;
 pub mod plot;

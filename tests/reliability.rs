@@ -413,3 +413,108 @@ fn a_refinement_phase_without_a_rate_decays_no_more() {
         assert_eq!(*lr, at(8), "iteration {itr}: the phase's rate changed");
     }
 }
+
+// Issue 29, item 1: unbounded resources.
+
+/// Runs `neural-oc args` with its virtual memory capped at `kib` KiB (`ulimit -v`), so that a
+/// read without limit fails as an allocation abort instead of taking the machine down.
+fn capped(kib: u64, args: &[&str]) -> std::process::Output {
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("ulimit -v {kib}; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_neural-oc"))
+        .args(args)
+        .output()
+        .expect("run neural-oc under ulimit")
+}
+
+/// Expects `out` to be a clean failure (status 1) whose stderr names `file` and says why it is
+/// not read (not an allocation failure: `out of memory` names the file too).
+fn refused_naming(out: &std::process::Output, file: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "not a clean error: {err}");
+    assert!(err.contains(file), "the error does not name {file}: {err}");
+    assert!(
+        err.contains("larger than") || err.contains("not a regular file"),
+        "not refused for its size: {err}"
+    );
+}
+
+#[test]
+fn endless_inputs_are_refused_naming_the_file() {
+    let dir = temp_dir("endless");
+    let run = trained(&dir, "R", 2, 2);
+    let zero = "/dev/zero";
+    let out = capped(
+        2_000_000,
+        &["train", "--config", zero, "--out", path_str(&dir.join("Z"))],
+    );
+    refused_naming(&out, zero);
+    let out = capped(
+        2_000_000,
+        &["eval", "--checkpoint", path_str(&run), "--states", zero],
+    );
+    refused_naming(&out, zero);
+    for ext in ["safetensors", "pth"] {
+        let link = dir.join(format!("w.{ext}"));
+        std::os::unix::fs::symlink(zero, &link).unwrap();
+        let out = capped(
+            2_000_000,
+            &[
+                "import",
+                "--weights",
+                path_str(&link),
+                "--out",
+                path_str(&dir.join(ext)),
+            ],
+        );
+        refused_naming(&out, path_str(&link));
+    }
+}
+
+#[test]
+fn an_animation_streams_its_frames() {
+    // 3,000 frames of 200×200 held at once are 360 MB, beyond the cap; streamed, two frames.
+    let dir = temp_dir("gif-stream");
+    let run = trained(&dir, "R", 2, 2);
+    let gif = dir.join("a.gif");
+    let out = capped(
+        400_000,
+        &[
+            "plot",
+            "--checkpoint",
+            path_str(&run),
+            "--nt",
+            "3000",
+            "--size",
+            "200x200",
+            "--out",
+            path_str(&gif),
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(std::fs::metadata(&gif).unwrap().len() > 0);
+}
+
+#[test]
+fn a_busy_load_beyond_the_cores_is_refused() {
+    let cores = std::thread::available_parallelism().unwrap().get();
+    let busy = (cores + 1).to_string();
+    let err = neural_oc_err(&[
+        "bench",
+        "--workload",
+        "corridor-control",
+        "--repeats",
+        "1",
+        "--busy",
+        &busy,
+    ]);
+    assert!(
+        err.contains("--busy") && err.contains(&cores.to_string()),
+        "{err}"
+    );
+}

@@ -175,6 +175,13 @@ pub fn run(args: BenchArgs) -> Result<()> {
             "workload", "device", "median_s", "min_s", "max_s", "peak_rss"
         ))?;
     }
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    if args.busy > cores {
+        return Err(Error::Invalid(format!(
+            "--busy {}: at most the {cores} cores of this machine (one spinning thread each)",
+            args.busy
+        )));
+    }
     let _load = BusyLoad::start(args.busy);
     for &workload in &workloads {
         let rows = match workload {

@@ -54,6 +54,7 @@ pub struct PlotArgs {
 
 pub fn run(args: PlotArgs) -> Result<()> {
     let size = Size::parse(&args.size)?;
+    check_size(size)?;
     if let Some(dir) = &args.from_compare {
         let json = if dir.is_dir() {
             dir.join("trajectories.json")
@@ -151,6 +152,27 @@ fn add_baseline(scene: &mut Scene, path: &Path, shock: Option<&Shock>) -> Result
     }
     for (i, r) in chosen.iter().enumerate() {
         add_record(scene, r, &format!("{} row {}", path.display(), i + 1))?;
+    }
+    Ok(())
+}
+
+/// Refuses a `--size` whose frames would not fit in memory (as `train` refuses its sizes).
+fn check_size(size: Size) -> Result<()> {
+    use crate::train::budget::{human, memory_limit};
+    let needed = u64::from(size.width) * u64::from(size.height) * crate::plot::GIF_BYTES_PER_PIXEL;
+    let (limit, why) = memory_limit();
+    if needed > limit {
+        return Err(Error::TooLarge {
+            origin: "plot".into(),
+            key: "--size".into(),
+            detail: format!(
+                "= {}x{} needs about {} of memory, more than the {} allowed ({why})",
+                size.width,
+                size.height,
+                human(needed),
+                human(limit)
+            ),
+        });
     }
     Ok(())
 }

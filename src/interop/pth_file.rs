@@ -45,6 +45,7 @@ const NODE_COST: usize = 64;
 /// Use [`read_pth_settings`] to see why they could not be read.
 pub fn read_pth(path: &Path) -> Result<ReferenceModel> {
     let source = path.display().to_string();
+    crate::input::check_regular_file(path, "weights", crate::input::MAX_WEIGHT_BYTES)?;
     let reader = PytorchReader::with_top_level_key(path, "state_dict").map_err(|e| {
         Error::Invalid(format!(
             "{source}: not a PyTorch checkpoint with a `state_dict` ({e})"
@@ -93,6 +94,7 @@ pub fn read_pth(path: &Path) -> Result<ReferenceModel> {
 /// it has no `args`, an error when its pickle cannot be read.
 pub fn read_pth_settings(path: &Path) -> Result<Option<BTreeMap<String, String>>> {
     let source = path.display().to_string();
+    crate::input::check_regular_file(path, "weights", crate::input::MAX_WEIGHT_BYTES)?;
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
     let mut archive = zip::ZipArchive::new(file).map_err(|e| {
         Error::Invalid(format!(

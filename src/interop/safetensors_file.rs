@@ -12,7 +12,7 @@ use crate::train::checkpoint::write_atomic;
 
 /// Reads a safetensors file of float32 tensors and its `__metadata__`.
 pub fn read_safetensors(path: &Path) -> Result<ReferenceModel> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read_capped(path, "weights", crate::input::MAX_WEIGHT_BYTES)?;
     let source = path.display().to_string();
     let not_st = |e: safetensors::SafeTensorError| {
         Error::Invalid(format!("{source}: not a safetensors file ({e})"))

@@ -1,8 +1,8 @@
 //! Animated GIFs small enough for a README.
 //!
 //! plotters' own GIF backend quantises every frame to its own palette and stores every frame
-//! whole, so a 50-step rollout came to 3–5 MB. Here the frames are drawn into memory first,
-//! then encoded with
+//! whole, so a 50-step rollout came to 3–5 MB. Here the frames are drawn one at a time and
+//! streamed to the encoder (memory stays that of two frames however many there are), with
 //! - one global palette of 255 colours (NeuQuant over a few frames spread through the
 //!   animation) and index 255 kept for "unchanged";
 //! - frame differencing: each frame after the first stores only the rectangle that changed
@@ -28,6 +28,10 @@ const PALETTE_FRAMES: usize = 6;
 /// NeuQuant's sampling factor (1 looks at every pixel, 30 at one in 30).
 const PALETTE_SAMPLING: i32 = 10;
 
+/// Bytes per pixel a GIF needs at once: the frame drawn (RGB), its palette indices and those of
+/// the frame shown before, and the RGBA of the palette's sample frames.
+pub const GIF_BYTES_PER_PIXEL: u64 = 3 + 1 + 1 + 4 * PALETTE_FRAMES as u64;
+
 /// One drawn frame: RGB pixels `[height · width · 3]`, row-major, shown for `delay_cs`
 /// hundredths of a second.
 pub struct RgbFrame {
@@ -35,8 +39,15 @@ pub struct RgbFrame {
     pub delay_cs: u16,
 }
 
-/// Writes `frames` (each `width`×`height`) to `path` as a looping GIF; `path`'s parent exists.
-pub fn write_gif(path: &Path, (width, height): (u32, u32), frames: &[RgbFrame]) -> Result<()> {
+/// Writes the `n` frames that `draw(k)` gives for k = 0..n (each `width`×`height`) to `path` as
+/// a looping GIF; `path`'s parent exists. A frame is drawn, encoded and dropped before the next
+/// is drawn; the palette's [`PALETTE_FRAMES`] frames are drawn once more for it first.
+pub fn write_gif(
+    path: &Path,
+    (width, height): (u32, u32),
+    n: usize,
+    mut draw: impl FnMut(usize) -> Result<RgbFrame>,
+) -> Result<()> {
     let fail = |e: &dyn std::fmt::Display| {
         Error::Invalid(format!("{}: encoding the GIF failed: {e}", path.display()))
     };
@@ -44,10 +55,10 @@ pub fn write_gif(path: &Path, (width, height): (u32, u32), frames: &[RgbFrame]) 
         u16::try_from(width).map_err(|e| fail(&e))?,
         u16::try_from(height).map_err(|e| fail(&e))?,
     );
-    if frames.is_empty() {
+    if n == 0 {
         return Err(fail(&"no frames"));
     }
-    let quant = palette(frames);
+    let quant = palette(n, &mut draw)?;
     let mut palette = quant.color_map_rgb();
     palette.resize(256 * 3, 255);
     let file = File::create(path).map_err(|e| Error::io(path, e))?;
@@ -63,7 +74,8 @@ pub fn write_gif(path: &Path, (width, height): (u32, u32), frames: &[RgbFrame]) 
     };
     let mut shown: Vec<u8> = Vec::new();
     let mut pending: Option<Frame<'static>> = None;
-    for rgb in frames {
+    for k in 0..n {
+        let rgb = draw(k)?;
         let indices: Vec<u8> = rgb.pixels.chunks_exact(3).map(&mut index).collect();
         let frame = if shown.is_empty() {
             Some(whole(w, h, indices.clone()))
@@ -97,10 +109,9 @@ pub fn write_gif(path: &Path, (width, height): (u32, u32), frames: &[RgbFrame]) 
         .map_err(|e| Error::io(path, e))
 }
 
-/// The palette of the animation: NeuQuant over up to [`PALETTE_FRAMES`] frames, first and last
-/// included, 255 colours.
-fn palette(frames: &[RgbFrame]) -> NeuQuant {
-    let n = frames.len();
+/// The palette of the animation of `n` frames: NeuQuant over up to [`PALETTE_FRAMES`] of
+/// them, first and last included, 255 colours.
+fn palette(n: usize, draw: &mut impl FnMut(usize) -> Result<RgbFrame>) -> Result<NeuQuant> {
     let picks = PALETTE_FRAMES.min(n);
     let mut rgba = Vec::new();
     for k in 0..picks {
@@ -109,11 +120,11 @@ fn palette(frames: &[RgbFrame]) -> NeuQuant {
         } else {
             k * (n - 1) / (picks - 1)
         };
-        for p in frames[f].pixels.chunks_exact(3) {
+        for p in draw(f)?.pixels.chunks_exact(3) {
             rgba.extend_from_slice(&[p[0], p[1], p[2], 255]);
         }
     }
-    NeuQuant::new(PALETTE_SAMPLING, 255, &rgba)
+    Ok(NeuQuant::new(PALETTE_SAMPLING, 255, &rgba))
 }
 
 /// The first frame, whole.

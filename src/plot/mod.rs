@@ -31,6 +31,7 @@ use std::path::{Path, PathBuf};
 use plotters::coord::Shift;
 use plotters::prelude::*;
 
+pub use animation::GIF_BYTES_PER_PIXEL;
 pub use quadcopter::ControlTrack;
 pub use scene::{
     Agents, ObstacleField, Scene, ShockArrow, Track, cost_text, rollout_scene, shock_text,
@@ -157,21 +158,22 @@ pub fn write_figure(scene: &Scene, path: &Path, size: Size) -> Result<()> {
                 )));
             }
             let last = frames.len() - 1;
-            let mut drawn = Vec::with_capacity(frames.len());
-            for (k, &frame) in frames.iter().enumerate() {
+            let draw = |k: usize| {
                 let mut pixels = vec![255u8; (size.width * size.height * 3) as usize];
                 {
                     let root = BitMapBackend::with_buffer(&mut pixels, dims).into_drawing_area();
-                    draw_frame(&root, scene, frame).map_err(|e| fail(&e))?;
+                    draw_frame(&root, scene, frames[k]).map_err(|e| fail(&e))?;
                     root.present().map_err(|e| fail(&e))?;
                 }
                 let shown = if k == last { 1 + HOLD_FRAMES } else { 1 };
-                drawn.push(animation::RgbFrame {
+                Ok(animation::RgbFrame {
                     pixels,
                     delay_cs: (FRAME_MS as usize * shown / 10) as u16,
-                });
-            }
-            with_temporary(path, |tmp| animation::write_gif(tmp, dims, &drawn))
+                })
+            };
+            with_temporary(path, |tmp| {
+                animation::write_gif(tmp, dims, frames.len(), draw)
+            })
         }
     }
 }

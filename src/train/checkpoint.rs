@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::budget;
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
+use crate::input::{MAX_TEXT_BYTES, read_text_capped};
 use crate::problem::{Problem, build_problem};
 use crate::tensor_io::values;
 use crate::value_fn::ValueFn;
@@ -110,7 +111,7 @@ pub fn non_finite_parameters(model: &ValueFn) -> usize {
 
 /// Reads a whole file.
 pub fn read_bytes(path: &Path) -> Result<Bytes> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read_capped(path, "a checkpoint", crate::input::MAX_WEIGHT_BYTES)?;
     Ok(Bytes::from_bytes_vec(bytes))
 }
 
@@ -192,12 +193,12 @@ impl RunDir {
         }
         let config = RunConfig::from_file(&config_path)?;
         let state_path = dir.join("state.json");
-        let text = match std::fs::read_to_string(&state_path) {
+        let text = match read_text_capped(&state_path, "a run state", MAX_TEXT_BYTES) {
             Ok(text) => text,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
                 return Err(Error::checkpoint(dir, no_checkpoint_advice(dir)));
             }
-            Err(e) => return Err(Error::io(&state_path, e)),
+            Err(e) => return Err(e),
         };
         let state: RunState = serde_json::from_str(&text)
             .map_err(|e| Error::checkpoint(&state_path, format!("unreadable run state: {e}")))?;
