@@ -518,3 +518,38 @@ fn a_busy_load_beyond_the_cores_is_refused() {
         "{err}"
     );
 }
+
+// Issue 29, item 4: writes outside the run directory through symlinks.
+
+#[test]
+fn a_run_directory_holding_a_link_is_refused_and_nothing_is_written_through_it() {
+    let dir = temp_dir("symlinks");
+    let run = trained(&dir, "R", 3, 3);
+    let victim = dir.join("victim.txt");
+    std::fs::write(&victim, "precious").unwrap();
+    let lock = run.join("train.lock");
+    std::fs::remove_file(&lock).unwrap();
+    std::os::unix::fs::symlink(&victim, &lock).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "6"]);
+    assert!(err.contains("train.lock") && err.contains("link"), "{err}");
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
+    std::fs::remove_file(&lock).unwrap();
+
+    // The folder of the next checkpoint, linked elsewhere.
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir(&elsewhere).unwrap();
+    std::os::unix::fs::symlink(&elsewhere, run.join("ckpt-000006")).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "6"]);
+    assert!(err.contains("ckpt-000006") && err.contains("link"), "{err}");
+    assert_eq!(std::fs::read_dir(&elsewhere).unwrap().count(), 0);
+    std::fs::remove_file(run.join("ckpt-000006")).unwrap();
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "6",
+        "--quiet",
+    ]);
+    assert_eq!(committed_iteration(&run), Some(6));
+}

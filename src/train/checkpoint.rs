@@ -58,7 +58,9 @@ pub fn checkpoint_name(iteration: usize) -> String {
     format!("ckpt-{iteration:06}")
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder, synced, renamed.
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, created new (never
+/// opened through a link or over an old file), synced, and renamed over `path` (which replaces
+/// a link there rather than writing through it).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path
@@ -66,8 +68,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .map(|n| n.to_string_lossy())
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let create = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+    };
     let write = || -> std::io::Result<()> {
-        let mut file = std::fs::File::create(&tmp)?;
+        let mut file = match create() {
+            // A leftover of a killed process that had this pid, or a planted link: removed
+            // (the link itself, not what it points to), then created afresh.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                std::fs::remove_file(&tmp)?;
+                create()?
+            }
+            other => other?,
+        };
         file.write_all(bytes)?;
         file.sync_all()?;
         std::fs::rename(&tmp, path)
@@ -81,6 +97,52 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 /// Creates `dir` and its parents, with a clear error.
 pub fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// Creates the folder `dir` inside a run directory, or checks that it is a real folder: a link
+/// there would receive the run's files somewhere else.
+pub fn create_run_folder(dir: &Path) -> Result<()> {
+    match std::fs::create_dir(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let meta = std::fs::symlink_metadata(dir).map_err(|e| Error::io(dir, e))?;
+            if meta.file_type().is_symlink() {
+                Err(link_in_run(dir))
+            } else if meta.is_dir() {
+                Ok(())
+            } else {
+                Err(Error::checkpoint(dir, "is not a folder"))
+            }
+        }
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+fn link_in_run(path: &Path) -> Error {
+    Error::checkpoint(
+        path,
+        format!(
+            "is a symbolic link; nothing of a run is written through a link (it could point \
+             outside the run directory): remove it (`rm {}`) and run again",
+            path.display()
+        ),
+    )
+}
+
+/// Refuses a run directory that holds a symbolic link (a lock file, a checkpoint folder, a
+/// log linked elsewhere), naming the first.
+pub fn refuse_links(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut links: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_symlink()))
+        .map(|e| e.path())
+        .collect();
+    links.sort();
+    match links.first() {
+        Some(link) => Err(link_in_run(link)),
+        None => Ok(()),
+    }
 }
 
 /// Saves a module's parameters as burnpack bytes at `path`, atomically.

@@ -9,6 +9,7 @@
 
 use std::fs::{File, OpenOptions, TryLockError};
 use std::io::{Read, Seek, SeekFrom, Write};
+use std::os::unix::fs::OpenOptionsExt;
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
@@ -25,14 +26,17 @@ pub struct RunLock {
 
 impl RunLock {
     /// Takes the lock of the existing directory `dir`, or fails at once with
-    /// [`Error::Locked`] naming the process that holds it.
+    /// [`Error::Locked`] naming the process that holds it. A directory that holds a symbolic
+    /// link is refused first, and the lock file is never opened through one (`O_NOFOLLOW`).
     pub fn acquire(dir: &Path) -> Result<Self> {
+        super::checkpoint::refuse_links(dir)?;
         let path = dir.join(LOCK_FILE);
         let mut file = OpenOptions::new()
             .read(true)
             .write(true)
             .create(true)
             .truncate(false)
+            .custom_flags(libc::O_NOFOLLOW)
             .open(&path)
             .map_err(|e| Error::io(&path, e))?;
         match file.try_lock() {

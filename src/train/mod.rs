@@ -526,7 +526,7 @@ impl Trainer {
         create_dir(dir)?;
         let name = checkpoint_name(self.iteration);
         let folder = dir.join(&name);
-        create_dir(&folder)?;
+        checkpoint::create_run_folder(&folder)?;
         save_model(&self.model.valid(), &folder.join("model.bpk"))?;
         save_model(&self.best, &folder.join("best.bpk"))?;
         pause_for_tests(dir, self.iteration);

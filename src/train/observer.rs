@@ -182,9 +182,11 @@ impl MetricsFile {
     }
 
     fn append(path: PathBuf, freq: usize) -> Result<Self> {
+        use std::os::unix::fs::OpenOptionsExt;
         let file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
+            .custom_flags(libc::O_NOFOLLOW)
             .open(&path)
             .map_err(|e| Error::io(&path, e))?;
         Ok(MetricsFile {
