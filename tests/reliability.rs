@@ -553,3 +553,70 @@ fn a_run_directory_holding_a_link_is_refused_and_nothing_is_written_through_it()
     ]);
     assert_eq!(committed_iteration(&run), Some(6));
 }
+
+// Issue 29, item 5: `export` and `baseline --out` overwrote anything.
+
+#[test]
+fn outputs_inside_a_run_bad_extensions_and_non_finite_exports_are_refused() {
+    let dir = temp_dir("outputs");
+    let run = trained(&dir, "R", 3, 3);
+    let before = common::run_parameters(&run);
+    let r = path_str(&run);
+    for out in [
+        run.join("ckpt-000003/best.bpk"),
+        run.join("ckpt-000003/w.safetensors"),
+        run.join("w.safetensors"),
+    ] {
+        let err = neural_oc_err(&["export", "--checkpoint", r, "--out", path_str(&out)]);
+        assert!(err.contains("inside the run directory"), "{err}");
+    }
+    let json = run.join("b.json");
+    let err = neural_oc_err(&[
+        "baseline",
+        "--checkpoint",
+        r,
+        "--max-iters",
+        "1",
+        "--nt",
+        "4",
+        "--out",
+        path_str(&json),
+    ]);
+    assert!(err.contains("inside the run directory"), "{err}");
+    assert!(!json.exists());
+    assert_eq!(common::run_parameters(&run), before, "the run was changed");
+
+    let err = neural_oc_err(&[
+        "export",
+        "--checkpoint",
+        r,
+        "--out",
+        path_str(&dir.join("w.bin")),
+    ]);
+    assert!(err.contains(".safetensors"), "{err}");
+    let good = dir.join("w.safetensors");
+    neural_oc_ok(&["export", "--checkpoint", r, "--out", path_str(&good)]);
+    assert!(good.is_file());
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    assert!(!names.iter().any(|n| n.contains(".tmp-")), "{names:?}");
+
+    // Parameters that are not finite are not exported (import would refuse them).
+    let device = neural_oc::device::device_by_name("ndarray").unwrap();
+    let opened = neural_oc::train::RunDir::open(&run).unwrap();
+    let mut best = opened.best_model(&device).unwrap();
+    best.c = burn::module::Param::from_tensor(neural_oc::tensor_io::matrix(
+        vec![f32::NAN],
+        1,
+        1,
+        &device,
+    ));
+    neural_oc::train::checkpoint::save_model(&best, &opened.file("best.bpk")).unwrap();
+    let nan = dir.join("nan.safetensors");
+    let err = neural_oc_err(&["export", "--checkpoint", r, "--out", path_str(&nan)]);
+    assert!(err.contains("finite"), "{err}");
+    assert!(!nan.exists());
+}

@@ -67,6 +67,9 @@ pub fn run(args: BaselineArgs) -> Result<()> {
     if args.nt == 0 {
         return Err(Error::Invalid("--nt must be at least 1".into()));
     }
+    if let Some(out) = &args.out {
+        crate::train::checkpoint::refuse_inside_run(out, "--out")?;
+    }
     let device = device_by_name(&args.device)?;
     let (problem, run) = match (&args.config, &args.checkpoint) {
         (_, Some(dir)) => {

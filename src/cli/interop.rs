@@ -12,7 +12,7 @@ use crate::interop::{
     read_safetensors,
 };
 use crate::problem::Multipliers;
-use crate::train::checkpoint::create_dir;
+use crate::train::checkpoint::{create_dir, non_finite_parameters, refuse_inside_run};
 use crate::train::{RunDir, RunLock};
 
 pub fn import(args: ImportArgs) -> Result<()> {
@@ -85,8 +85,34 @@ pub fn export(args: ExportArgs) -> Result<()> {
     };
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
+    for (flag, out) in [("--out", &args.out), ("--onnx", &args.onnx)] {
+        if let Some(out) = out {
+            refuse_inside_run(out, flag)?;
+        }
+    }
     if let Some(out) = &args.out {
-        export_run(&run, out, &device)?;
+        if out.extension().and_then(|e| e.to_str()) != Some("safetensors") {
+            return Err(Error::Invalid(format!(
+                "--out {}: the reference's weights are written as FILE.safetensors",
+                out.display()
+            )));
+        }
+        let bad = non_finite_parameters(&run.best_model(&device)?);
+        if bad > 0 {
+            return Err(Error::NotFinite {
+                what: format!(
+                    "{}: {bad} of the best parameters (not exported; `import` refuses them)",
+                    run.file("best.bpk").display()
+                ),
+                value: "NaN or ∞".into(),
+            });
+        }
+        let tmp = temporary_beside(out);
+        export_run(&run, &tmp, &device)
+            .and_then(|()| std::fs::rename(&tmp, out).map_err(|e| Error::io(out, e)))
+            .inspect_err(|_| {
+                let _ = std::fs::remove_file(&tmp);
+            })?;
         eprintln!("wrote {}", out.display());
     }
     if let Some(path) = &args.onnx {
@@ -101,4 +127,13 @@ pub fn export(args: ExportArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A temporary name beside `path`, with its extension.
+fn temporary_beside(path: &Path) -> std::path::PathBuf {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_string())
+        .unwrap_or_default();
+    path.with_file_name(format!(".{name}.tmp-{}", std::process::id()))
 }

@@ -218,6 +218,31 @@ pub fn commit_state(dir: &Path, state: &RunState) -> Result<()> {
     Ok(())
 }
 
+/// Whether `dir` is a run directory (it holds a run's state or its lock).
+pub fn is_run_dir(dir: &Path) -> bool {
+    dir.join("state.json").exists() || dir.join(super::LOCK_FILE).exists()
+}
+
+/// Refuses an output file `out` (given as `flag`) that is a run directory or lies inside one:
+/// a command that reads a run must not overwrite it, nor any other run.
+pub fn refuse_inside_run(out: &Path, flag: &str) -> Result<()> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty());
+    let start = std::fs::canonicalize(parent.unwrap_or(Path::new(".")))
+        .unwrap_or_else(|_| parent.unwrap_or(Path::new(".")).to_path_buf());
+    let inside = std::iter::once(out)
+        .chain(start.ancestors())
+        .find(|dir| dir.is_dir() && is_run_dir(dir));
+    match inside {
+        Some(run) => Err(Error::Invalid(format!(
+            "{flag} {}: inside the run directory {}; write it elsewhere (a run's files are \
+             written only by `train`)",
+            out.display(),
+            run.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// What to do with a run directory that holds no committed checkpoint.
 pub fn no_checkpoint_advice(dir: &Path) -> String {
     format!(
