@@ -620,3 +620,34 @@ fn outputs_inside_a_run_bad_extensions_and_non_finite_exports_are_refused() {
     assert!(err.contains("finite"), "{err}");
     assert!(!nan.exists());
 }
+
+// Issue 29, item 3: an older optimizer or scheduler state resumed silently.
+
+#[test]
+fn an_older_optimizer_or_scheduler_state_is_foreign() {
+    // At iteration 6 the run keeps ckpt-000003 beside ckpt-000006: each of its Adam and
+    // schedule states, copied into the current folder, is refused; the originals resume.
+    let dir = temp_dir("foreign-state");
+    let run = trained(&dir, "R", 6, 3);
+    for file in ["scheduler.bpk", "optimizer.bpk"] {
+        let current = run.join("ckpt-000006").join(file);
+        let kept = std::fs::read(&current).unwrap();
+        std::fs::copy(run.join("ckpt-000003").join(file), &current).unwrap();
+        let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "8"]);
+        assert!(
+            err.contains(file) && err.contains("--reset-optimizer"),
+            "{file}: {err}"
+        );
+        assert_eq!(committed_iteration(&run), Some(6));
+        std::fs::write(&current, kept).unwrap();
+    }
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "8",
+        "--quiet",
+    ]);
+    assert_eq!(committed_iteration(&run), Some(8));
+}

@@ -47,6 +47,36 @@ pub struct RunState {
     /// Where the parameters came from (`trained`, or the file they were imported from).
     #[serde(default = "trained")]
     pub origin: String,
+    /// What identifies the checkpoint's `optimizer.bpk` (absent in runs written before it was
+    /// recorded, which resume unchecked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimizer: Option<StateId>,
+    /// What identifies the checkpoint's `scheduler.bpk`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scheduler: Option<StateId>,
+}
+
+/// What identifies a saved optimizer or scheduler state: the iteration it was saved at and a
+/// hash of its bytes, so that a state of another run or of an older checkpoint is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateId {
+    pub iteration: usize,
+    /// FNV-1a (64 bits) of the file's bytes, in hexadecimal.
+    pub fnv1a64: String,
+}
+
+impl StateId {
+    /// The identity of `bytes` saved at `iteration`.
+    pub fn of(bytes: &[u8], iteration: usize) -> Self {
+        let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(*b)).wrapping_mul(0x100_0000_01b3)
+        });
+        StateId {
+            iteration,
+            fnv1a64: format!("{hash:016x}"),
+        }
+    }
 }
 
 fn trained() -> String {

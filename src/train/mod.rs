@@ -39,8 +39,8 @@ use crate::problem::{Mode, Multipliers, Problem, build_problem};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
 use crate::value_fn::ValueFn;
 use checkpoint::{
-    checkpoint_name, commit_state, create_dir, non_finite_parameters, read_bytes, save_model,
-    write_atomic,
+    StateId, checkpoint_name, commit_state, create_dir, non_finite_parameters, read_bytes,
+    save_model, write_atomic,
 };
 
 /// Test-only: `NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT=N` makes the checkpoint of iteration N stop
@@ -186,18 +186,38 @@ impl Trainer {
         trainer.origin = run.state.origin.clone();
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
+        // A recorded state must be the one saved with this checkpoint: another run's, or an
+        // older checkpoint's copied here, would resume without an error and end elsewhere.
+        let recorded = |path: &Path, id: &Option<StateId>| -> Result<()> {
+            let Some(id) = id else { return Ok(()) };
+            let found = StateId::of(&read_bytes(path)?, run.state.iteration);
+            if found != *id {
+                return Err(Error::checkpoint(
+                    path,
+                    format!(
+                        "a foreign state: not the one saved with this checkpoint (state.json \
+                         records iteration {} and hash {}, the file hashes to {}); {advice}",
+                        id.iteration, id.fnv1a64, found.fnv1a64
+                    ),
+                ));
+            }
+            Ok(())
+        };
         let optim_path = run.file("optimizer.bpk");
         let optimizer = if optim_path.is_file() {
-            optimizer_check::check(
-                read_bytes(&optim_path)?,
-                &trainer.model,
-                run.state.iteration,
-            )
-            .map_err(|e| Error::checkpoint(&optim_path, format!("{e}; {advice}")))
-            .and_then(|()| {
-                OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
-                    .map_err(|e| Error::checkpoint(&optim_path, e))
-            })
+            recorded(&optim_path, &run.state.optimizer)
+                .and_then(|()| {
+                    optimizer_check::check(
+                        read_bytes(&optim_path)?,
+                        &trainer.model,
+                        run.state.iteration,
+                    )
+                    .map_err(|e| Error::checkpoint(&optim_path, format!("{e}; {advice}")))
+                })
+                .and_then(|()| {
+                    OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
+                        .map_err(|e| Error::checkpoint(&optim_path, e))
+                })
         } else {
             Err(Error::checkpoint(
                 &optim_path,
@@ -211,11 +231,13 @@ impl Trainer {
         }
         let sched_path = run.file("scheduler.bpk");
         let scheduler = if sched_path.is_file() {
-            LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?).map_err(|e| {
-                Error::checkpoint(
-                    &sched_path,
-                    format!("unreadable scheduler state ({e}); {advice}"),
-                )
+            recorded(&sched_path, &run.state.scheduler).and_then(|()| {
+                LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?).map_err(|e| {
+                    Error::checkpoint(
+                        &sched_path,
+                        format!("unreadable scheduler state ({e}); {advice}"),
+                    )
+                })
             })
         } else {
             Err(Error::checkpoint(
@@ -537,6 +559,7 @@ impl Trainer {
             .into_bytes()
             .map_err(|e| Error::checkpoint(&path, e))?;
         write_atomic(&path, &bytes)?;
+        let optimizer = StateId::of(&bytes, self.iteration);
         let path = folder.join("scheduler.bpk");
         let bytes = self
             .scheduler
@@ -544,6 +567,7 @@ impl Trainer {
             .into_bytes()
             .map_err(|e| Error::checkpoint(&path, e))?;
         write_atomic(&path, &bytes)?;
+        let scheduler = StateId::of(&bytes, self.iteration);
         commit_state(
             dir,
             &RunState {
@@ -553,6 +577,8 @@ impl Trainer {
                 best_val: self.best_val.is_finite().then_some(self.best_val),
                 best_iteration: self.best_iteration,
                 origin: self.origin.clone(),
+                optimizer: Some(optimizer),
+                scheduler: Some(scheduler),
             },
         )
     }
