@@ -651,3 +651,54 @@ fn an_older_optimizer_or_scheduler_state_is_foreign() {
     ]);
     assert_eq!(committed_iteration(&run), Some(8));
 }
+
+// Issue 29, item 9: smaller ones.
+
+#[test]
+fn reset_optimizer_without_resume_is_an_error() {
+    let dir = temp_dir("reset-alone");
+    let config = write_small_config(&dir, "c.toml", 1, 1);
+    let err = neural_oc_err(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&dir.join("R")),
+        "--reset-optimizer",
+        "--quiet",
+    ]);
+    assert!(
+        err.contains("--reset-optimizer") && err.contains("--resume"),
+        "{err}"
+    );
+}
+
+#[test]
+fn temporaries_left_by_a_kill_are_removed_on_resume() {
+    let dir = temp_dir("temporaries");
+    let run = trained(&dir, "R", 3, 3);
+    let left = [
+        run.join(".state.json.tmp-999999"),
+        run.join("ckpt-000003/.model.bpk.tmp-999999"),
+    ];
+    for path in &left {
+        std::fs::write(path, "torn").unwrap();
+    }
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "4",
+        "--quiet",
+    ]);
+    let ckpt3 = run.join("ckpt-000003");
+    for path in &left {
+        assert!(
+            !path.exists() || !ckpt3.exists() && path.starts_with(&ckpt3),
+            "{}",
+            path.display()
+        );
+    }
+    assert!(!left[0].exists());
+}

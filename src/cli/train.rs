@@ -21,6 +21,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
     if let Some(job) = crate::distributed::Job::start() {
         return ranks::run(args, job);
     }
+    if args.reset_optimizer && args.resume.is_none() {
+        return Err(Error::Invalid(
+            "--reset-optimizer applies to a resumed run only: use it with --resume DIR".into(),
+        ));
+    }
     if let Some(warning) = crate::train::test_hook_warning() {
         eprintln!("{warning}");
     }
@@ -188,7 +193,9 @@ fn lock_existing(dir: &Path) -> Result<RunLock> {
     if !dir.is_dir() {
         return Err(Error::checkpoint(dir, "no such run directory"));
     }
-    RunLock::acquire(dir)
+    let lock = RunLock::acquire(dir)?;
+    crate::train::checkpoint::remove_temporaries(dir);
+    Ok(lock)
 }
 
 /// Refuses to start a fresh run in a directory that holds one, or the files of one that was
