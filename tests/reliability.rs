@@ -205,7 +205,7 @@ fn an_eval_with_an_absurd_step_count_is_refused() {
         "--nt",
         "18446744073709551615",
     ]);
-    assert!(err.contains("--nt") && err.contains("memory"), "{err}");
+    assert!(err.contains("--nt") && err.contains("30000"), "{err}");
 }
 
 // Defect 7: metrics.jsonl got duplicate, out-of-order rows.
@@ -701,4 +701,49 @@ fn temporaries_left_by_a_kill_are_removed_on_resume() {
         );
     }
     assert!(!left[0].exists());
+}
+
+// Issue 29, item 7: very large n_t passed the size check and ran for many minutes.
+
+#[test]
+fn step_counts_beyond_the_ceiling_are_refused_at_once() {
+    let dir = temp_dir("nt-ceiling");
+    let run = trained(&dir, "R", 2, 2);
+    let r = path_str(&run);
+    let gif = dir.join("a.gif");
+    for args in [
+        vec!["eval", "--checkpoint", r, "--nt", "10000000"],
+        vec![
+            "baseline",
+            "--checkpoint",
+            r,
+            "--nt",
+            "100000",
+            "--max-iters",
+            "3",
+        ],
+        vec![
+            "plot",
+            "--checkpoint",
+            r,
+            "--nt",
+            "100000",
+            "--out",
+            path_str(&gif),
+        ],
+    ] {
+        // `timeout`: without the ceiling each of these runs for minutes.
+        let out = std::process::Command::new("timeout")
+            .arg("60")
+            .arg(env!("CARGO_BIN_EXE_neural-oc"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains("--nt") && err.contains("30000"),
+            "{args:?}: {err}"
+        );
+    }
 }

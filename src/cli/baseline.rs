@@ -64,9 +64,7 @@ pub struct BaselineArgs {
 }
 
 pub fn run(args: BaselineArgs) -> Result<()> {
-    if args.nt == 0 {
-        return Err(Error::Invalid("--nt must be at least 1".into()));
-    }
+    super::check_nt(args.nt)?;
     if let Some(out) = &args.out {
         crate::train::checkpoint::refuse_inside_run(out, "--out")?;
     }

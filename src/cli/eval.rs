@@ -13,9 +13,7 @@ use crate::train::RunDir;
 use crate::train::budget;
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    if args.nt == 0 {
-        return Err(Error::Invalid("--nt must be at least 1".into()));
-    }
+    super::check_nt(args.nt)?;
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
     let problem = run.problem()?;

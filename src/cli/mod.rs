@@ -195,3 +195,19 @@ pub fn exit_code(error: &Error) -> i32 {
         _ => 1,
     }
 }
+
+/// The most RK4 or Euler steps `eval`, `baseline` and `plot` take: the cost integrals are
+/// accumulated in float32, and up to 3·10⁴ steps they agree to every printed digit (the
+/// corridor from x₀: 62.3792 from 10³ to 3·10⁴ steps, 62.3674 at 10⁵, 62.6338 at 10⁶).
+pub const MAX_NT: usize = 30_000;
+
+/// Refuses a step count `--nt` of 0 or above [`MAX_NT`].
+pub fn check_nt(nt: usize) -> Result<()> {
+    if nt == 0 || nt > MAX_NT {
+        return Err(Error::Invalid(format!(
+            "--nt {nt}: allowed 1 to {MAX_NT} (the cost integrals are float32 sums, whose \
+             rounding shows beyond that, and such a rollout takes minutes)"
+        )));
+    }
+    Ok(())
+}

@@ -55,6 +55,7 @@ pub struct PlotArgs {
 pub fn run(args: PlotArgs) -> Result<()> {
     let size = Size::parse(&args.size)?;
     check_size(size)?;
+    super::check_nt(args.nt)?;
     if let Some(dir) = &args.from_compare {
         let json = if dir.is_dir() {
             dir.join("trajectories.json")
