@@ -205,7 +205,7 @@ fn an_eval_with_an_absurd_step_count_is_refused() {
         "--nt",
         "18446744073709551615",
     ]);
-    assert!(err.contains("--nt") && err.contains("memory"), "{err}");
+    assert!(err.contains("--nt") && err.contains("30000"), "{err}");
 }
 
 // Defect 7: metrics.jsonl got duplicate, out-of-order rows.
@@ -375,4 +375,375 @@ fn an_io_error_is_said_once() {
     ]);
     assert_eq!(err.matches("No such file or directory").count(), 1, "{err}");
     assert!(err.contains("/nonexistent/states.csv"), "{err}");
+}
+
+// Issue 29, item 13: `[train.refine]` without `lr` kept decaying the rate.
+
+#[test]
+fn a_refinement_phase_without_a_rate_decays_no_more() {
+    // The schedule decays every 12 iterations; the phase starts at 8 with a larger batch and
+    // no rate of its own: iterations 8..=30 keep the rate of iteration 8, across the decay
+    // points 13 and 25 of the schedule.
+    let dir = temp_dir("refine-no-lr");
+    let config = write_small_config(&dir, "refine.toml", 30, 30);
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(
+        &config,
+        format!("{text}\n[train.refine]\niter = 8\nn_train = 96\n"),
+    )
+    .unwrap();
+    let run = dir.join("R");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    let rates: Vec<(u64, f64)> = std::fs::read_to_string(run.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .map(|v| (v["iteration"].as_u64().unwrap(), v["lr"].as_f64().unwrap()))
+        .collect();
+    let at = |i: u64| rates.iter().find(|(itr, _)| *itr == i).unwrap().1;
+    assert_eq!(at(1), 0.01, "the schedule's first rate");
+    for (itr, lr) in rates.iter().filter(|(itr, _)| *itr >= 8) {
+        assert_eq!(*lr, at(8), "iteration {itr}: the phase's rate changed");
+    }
+}
+
+// Issue 29, item 1: unbounded resources.
+
+/// Runs `neural-oc args` with its virtual memory capped at `kib` KiB (`ulimit -v`), so that a
+/// read without limit fails as an allocation abort instead of taking the machine down.
+fn capped(kib: u64, args: &[&str]) -> std::process::Output {
+    std::process::Command::new("sh")
+        .arg("-c")
+        .arg(format!("ulimit -v {kib}; exec \"$0\" \"$@\""))
+        .arg(env!("CARGO_BIN_EXE_neural-oc"))
+        .args(args)
+        .output()
+        .expect("run neural-oc under ulimit")
+}
+
+/// Expects `out` to be a clean failure (status 1) whose stderr names `file` and says why it is
+/// not read (not an allocation failure: `out of memory` names the file too).
+fn refused_naming(out: &std::process::Output, file: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "not a clean error: {err}");
+    assert!(err.contains(file), "the error does not name {file}: {err}");
+    assert!(
+        err.contains("larger than") || err.contains("not a regular file"),
+        "not refused for its size: {err}"
+    );
+}
+
+#[test]
+fn endless_inputs_are_refused_naming_the_file() {
+    let dir = temp_dir("endless");
+    let run = trained(&dir, "R", 2, 2);
+    let zero = "/dev/zero";
+    let out = capped(
+        2_000_000,
+        &["train", "--config", zero, "--out", path_str(&dir.join("Z"))],
+    );
+    refused_naming(&out, zero);
+    let out = capped(
+        2_000_000,
+        &["eval", "--checkpoint", path_str(&run), "--states", zero],
+    );
+    refused_naming(&out, zero);
+    for ext in ["safetensors", "pth"] {
+        let link = dir.join(format!("w.{ext}"));
+        std::os::unix::fs::symlink(zero, &link).unwrap();
+        let out = capped(
+            2_000_000,
+            &[
+                "import",
+                "--weights",
+                path_str(&link),
+                "--out",
+                path_str(&dir.join(ext)),
+            ],
+        );
+        refused_naming(&out, path_str(&link));
+    }
+}
+
+#[test]
+fn an_animation_streams_its_frames() {
+    // 3,000 frames of 200×200 held at once are 360 MB, beyond the cap; streamed, two frames.
+    let dir = temp_dir("gif-stream");
+    let run = trained(&dir, "R", 2, 2);
+    let gif = dir.join("a.gif");
+    let out = capped(
+        400_000,
+        &[
+            "plot",
+            "--checkpoint",
+            path_str(&run),
+            "--nt",
+            "3000",
+            "--size",
+            "200x200",
+            "--out",
+            path_str(&gif),
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(std::fs::metadata(&gif).unwrap().len() > 0);
+}
+
+#[test]
+fn a_busy_load_beyond_the_cores_is_refused() {
+    let cores = std::thread::available_parallelism().unwrap().get();
+    let busy = (cores + 1).to_string();
+    let err = neural_oc_err(&[
+        "bench",
+        "--workload",
+        "corridor-control",
+        "--repeats",
+        "1",
+        "--busy",
+        &busy,
+    ]);
+    assert!(
+        err.contains("--busy") && err.contains(&cores.to_string()),
+        "{err}"
+    );
+}
+
+// Issue 29, item 4: writes outside the run directory through symlinks.
+
+#[test]
+fn a_run_directory_holding_a_link_is_refused_and_nothing_is_written_through_it() {
+    let dir = temp_dir("symlinks");
+    let run = trained(&dir, "R", 3, 3);
+    let victim = dir.join("victim.txt");
+    std::fs::write(&victim, "precious").unwrap();
+    let lock = run.join("train.lock");
+    std::fs::remove_file(&lock).unwrap();
+    std::os::unix::fs::symlink(&victim, &lock).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "6"]);
+    assert!(err.contains("train.lock") && err.contains("link"), "{err}");
+    assert_eq!(std::fs::read_to_string(&victim).unwrap(), "precious");
+    std::fs::remove_file(&lock).unwrap();
+
+    // The folder of the next checkpoint, linked elsewhere.
+    let elsewhere = dir.join("elsewhere");
+    std::fs::create_dir(&elsewhere).unwrap();
+    std::os::unix::fs::symlink(&elsewhere, run.join("ckpt-000006")).unwrap();
+    let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "6"]);
+    assert!(err.contains("ckpt-000006") && err.contains("link"), "{err}");
+    assert_eq!(std::fs::read_dir(&elsewhere).unwrap().count(), 0);
+    std::fs::remove_file(run.join("ckpt-000006")).unwrap();
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "6",
+        "--quiet",
+    ]);
+    assert_eq!(committed_iteration(&run), Some(6));
+}
+
+// Issue 29, item 5: `export` and `baseline --out` overwrote anything.
+
+#[test]
+fn outputs_inside_a_run_bad_extensions_and_non_finite_exports_are_refused() {
+    let dir = temp_dir("outputs");
+    let run = trained(&dir, "R", 3, 3);
+    let before = common::run_parameters(&run);
+    let r = path_str(&run);
+    for out in [
+        run.join("ckpt-000003/best.bpk"),
+        run.join("ckpt-000003/w.safetensors"),
+        run.join("w.safetensors"),
+    ] {
+        let err = neural_oc_err(&["export", "--checkpoint", r, "--out", path_str(&out)]);
+        assert!(err.contains("inside the run directory"), "{err}");
+    }
+    let json = run.join("b.json");
+    let err = neural_oc_err(&[
+        "baseline",
+        "--checkpoint",
+        r,
+        "--max-iters",
+        "1",
+        "--nt",
+        "4",
+        "--out",
+        path_str(&json),
+    ]);
+    assert!(err.contains("inside the run directory"), "{err}");
+    assert!(!json.exists());
+    assert_eq!(common::run_parameters(&run), before, "the run was changed");
+
+    let err = neural_oc_err(&[
+        "export",
+        "--checkpoint",
+        r,
+        "--out",
+        path_str(&dir.join("w.bin")),
+    ]);
+    assert!(err.contains(".safetensors"), "{err}");
+    let good = dir.join("w.safetensors");
+    neural_oc_ok(&["export", "--checkpoint", r, "--out", path_str(&good)]);
+    assert!(good.is_file());
+    let names: Vec<String> = std::fs::read_dir(&dir)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().to_string())
+        .collect();
+    assert!(!names.iter().any(|n| n.contains(".tmp-")), "{names:?}");
+
+    // Parameters that are not finite are not exported (import would refuse them).
+    let device = neural_oc::device::device_by_name("ndarray").unwrap();
+    let opened = neural_oc::train::RunDir::open(&run).unwrap();
+    let mut best = opened.best_model(&device).unwrap();
+    best.c = burn::module::Param::from_tensor(neural_oc::tensor_io::matrix(
+        vec![f32::NAN],
+        1,
+        1,
+        &device,
+    ));
+    neural_oc::train::checkpoint::save_model(&best, &opened.file("best.bpk")).unwrap();
+    let nan = dir.join("nan.safetensors");
+    let err = neural_oc_err(&["export", "--checkpoint", r, "--out", path_str(&nan)]);
+    assert!(err.contains("finite"), "{err}");
+    assert!(!nan.exists());
+}
+
+// Issue 29, item 3: an older optimizer or scheduler state resumed silently.
+
+#[test]
+fn an_older_optimizer_or_scheduler_state_is_foreign() {
+    // At iteration 6 the run keeps ckpt-000003 beside ckpt-000006: each of its Adam and
+    // schedule states, copied into the current folder, is refused; the originals resume.
+    let dir = temp_dir("foreign-state");
+    let run = trained(&dir, "R", 6, 3);
+    for file in ["scheduler.bpk", "optimizer.bpk"] {
+        let current = run.join("ckpt-000006").join(file);
+        let kept = std::fs::read(&current).unwrap();
+        std::fs::copy(run.join("ckpt-000003").join(file), &current).unwrap();
+        let err = neural_oc_err(&["train", "--resume", path_str(&run), "--iters", "8"]);
+        assert!(
+            err.contains(file) && err.contains("--reset-optimizer"),
+            "{file}: {err}"
+        );
+        assert_eq!(committed_iteration(&run), Some(6));
+        std::fs::write(&current, kept).unwrap();
+    }
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "8",
+        "--quiet",
+    ]);
+    assert_eq!(committed_iteration(&run), Some(8));
+}
+
+// Issue 29, item 9: smaller ones.
+
+#[test]
+fn reset_optimizer_without_resume_is_an_error() {
+    let dir = temp_dir("reset-alone");
+    let config = write_small_config(&dir, "c.toml", 1, 1);
+    let err = neural_oc_err(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&dir.join("R")),
+        "--reset-optimizer",
+        "--quiet",
+    ]);
+    assert!(
+        err.contains("--reset-optimizer") && err.contains("--resume"),
+        "{err}"
+    );
+}
+
+#[test]
+fn temporaries_left_by_a_kill_are_removed_on_resume() {
+    let dir = temp_dir("temporaries");
+    let run = trained(&dir, "R", 3, 3);
+    let left = [
+        run.join(".state.json.tmp-999999"),
+        run.join("ckpt-000003/.model.bpk.tmp-999999"),
+    ];
+    for path in &left {
+        std::fs::write(path, "torn").unwrap();
+    }
+    neural_oc_ok(&[
+        "train",
+        "--resume",
+        path_str(&run),
+        "--iters",
+        "4",
+        "--quiet",
+    ]);
+    let ckpt3 = run.join("ckpt-000003");
+    for path in &left {
+        assert!(
+            !path.exists() || !ckpt3.exists() && path.starts_with(&ckpt3),
+            "{}",
+            path.display()
+        );
+    }
+    assert!(!left[0].exists());
+}
+
+// Issue 29, item 7: very large n_t passed the size check and ran for many minutes.
+
+#[test]
+fn step_counts_beyond_the_ceiling_are_refused_at_once() {
+    let dir = temp_dir("nt-ceiling");
+    let run = trained(&dir, "R", 2, 2);
+    let r = path_str(&run);
+    let gif = dir.join("a.gif");
+    for args in [
+        vec!["eval", "--checkpoint", r, "--nt", "10000000"],
+        vec![
+            "baseline",
+            "--checkpoint",
+            r,
+            "--nt",
+            "100000",
+            "--max-iters",
+            "3",
+        ],
+        vec![
+            "plot",
+            "--checkpoint",
+            r,
+            "--nt",
+            "100000",
+            "--out",
+            path_str(&gif),
+        ],
+    ] {
+        // `timeout`: without the ceiling each of these runs for minutes.
+        let out = std::process::Command::new("timeout")
+            .arg("60")
+            .arg(env!("CARGO_BIN_EXE_neural-oc"))
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{args:?}: {err}");
+        assert!(
+            err.contains("--nt") && err.contains("30000"),
+            "{args:?}: {err}"
+        );
+    }
 }

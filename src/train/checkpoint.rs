@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 use super::budget;
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
+use crate::input::{MAX_TEXT_BYTES, read_text_capped};
 use crate::problem::{Problem, build_problem};
 use crate::tensor_io::values;
 use crate::value_fn::ValueFn;
@@ -46,6 +47,36 @@ pub struct RunState {
     /// Where the parameters came from (`trained`, or the file they were imported from).
     #[serde(default = "trained")]
     pub origin: String,
+    /// What identifies the checkpoint's `optimizer.bpk` (absent in runs written before it was
+    /// recorded, which resume unchecked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimizer: Option<StateId>,
+    /// What identifies the checkpoint's `scheduler.bpk`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub scheduler: Option<StateId>,
+}
+
+/// What identifies a saved optimizer or scheduler state: the iteration it was saved at and a
+/// hash of its bytes, so that a state of another run or of an older checkpoint is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StateId {
+    pub iteration: usize,
+    /// FNV-1a (64 bits) of the file's bytes, in hexadecimal.
+    pub fnv1a64: String,
+}
+
+impl StateId {
+    /// The identity of `bytes` saved at `iteration`.
+    pub fn of(bytes: &[u8], iteration: usize) -> Self {
+        let hash = bytes.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            (h ^ u64::from(*b)).wrapping_mul(0x100_0000_01b3)
+        });
+        StateId {
+            iteration,
+            fnv1a64: format!("{hash:016x}"),
+        }
+    }
 }
 
 fn trained() -> String {
@@ -57,7 +88,9 @@ pub fn checkpoint_name(iteration: usize) -> String {
     format!("ckpt-{iteration:06}")
 }
 
-/// Writes `bytes` to `path` atomically: a temporary file in the same folder, synced, renamed.
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, created new (never
+/// opened through a link or over an old file), synced, and renamed over `path` (which replaces
+/// a link there rather than writing through it).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().unwrap_or(Path::new("."));
     let name = path
@@ -65,8 +98,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         .map(|n| n.to_string_lossy())
         .unwrap_or_default();
     let tmp = dir.join(format!(".{name}.tmp-{}", std::process::id()));
+    let create = || {
+        std::fs::OpenOptions::new()
+            .write(true)
+            .create_new(true)
+            .open(&tmp)
+    };
     let write = || -> std::io::Result<()> {
-        let mut file = std::fs::File::create(&tmp)?;
+        let mut file = match create() {
+            // A leftover of a killed process that had this pid, or a planted link: removed
+            // (the link itself, not what it points to), then created afresh.
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                std::fs::remove_file(&tmp)?;
+                create()?
+            }
+            other => other?,
+        };
         file.write_all(bytes)?;
         file.sync_all()?;
         std::fs::rename(&tmp, path)
@@ -77,9 +124,76 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     })
 }
 
+/// Removes the temporary files ([`write_atomic`]'s `.NAME.tmp-PID`) that processes killed in a
+/// write left in the run directory `dir` and its checkpoint folders; only the holder of the
+/// run's lock calls it, so no live writer owns them.
+pub fn remove_temporaries(dir: &Path) {
+    let folders = std::fs::read_dir(dir)
+        .into_iter()
+        .flatten()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("ckpt-"))
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_dir()))
+        .map(|e| e.path());
+    for folder in std::iter::once(dir.to_path_buf()).chain(folders) {
+        for entry in std::fs::read_dir(&folder).into_iter().flatten().flatten() {
+            let name = entry.file_name().to_string_lossy().to_string();
+            if name.starts_with('.') && name.contains(".tmp-") {
+                let _ = std::fs::remove_file(entry.path());
+            }
+        }
+    }
+}
+
 /// Creates `dir` and its parents, with a clear error.
 pub fn create_dir(dir: &Path) -> Result<()> {
     std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// Creates the folder `dir` inside a run directory, or checks that it is a real folder: a link
+/// there would receive the run's files somewhere else.
+pub fn create_run_folder(dir: &Path) -> Result<()> {
+    match std::fs::create_dir(dir) {
+        Ok(()) => Ok(()),
+        Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+            let meta = std::fs::symlink_metadata(dir).map_err(|e| Error::io(dir, e))?;
+            if meta.file_type().is_symlink() {
+                Err(link_in_run(dir))
+            } else if meta.is_dir() {
+                Ok(())
+            } else {
+                Err(Error::checkpoint(dir, "is not a folder"))
+            }
+        }
+        Err(e) => Err(Error::io(dir, e)),
+    }
+}
+
+fn link_in_run(path: &Path) -> Error {
+    Error::checkpoint(
+        path,
+        format!(
+            "is a symbolic link; nothing of a run is written through a link (it could point \
+             outside the run directory): remove it (`rm {}`) and run again",
+            path.display()
+        ),
+    )
+}
+
+/// Refuses a run directory that holds a symbolic link (a lock file, a checkpoint folder, a
+/// log linked elsewhere), naming the first.
+pub fn refuse_links(dir: &Path) -> Result<()> {
+    let entries = std::fs::read_dir(dir).map_err(|e| Error::io(dir, e))?;
+    let mut links: Vec<PathBuf> = entries
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_symlink()))
+        .map(|e| e.path())
+        .collect();
+    links.sort();
+    match links.first() {
+        Some(link) => Err(link_in_run(link)),
+        None => Ok(()),
+    }
 }
 
 /// Saves a module's parameters as burnpack bytes at `path`, atomically.
@@ -110,7 +224,7 @@ pub fn non_finite_parameters(model: &ValueFn) -> usize {
 
 /// Reads a whole file.
 pub fn read_bytes(path: &Path) -> Result<Bytes> {
-    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    let bytes = crate::input::read_capped(path, "a checkpoint", crate::input::MAX_WEIGHT_BYTES)?;
     Ok(Bytes::from_bytes_vec(bytes))
 }
 
@@ -155,6 +269,31 @@ pub fn commit_state(dir: &Path, state: &RunState) -> Result<()> {
     Ok(())
 }
 
+/// Whether `dir` is a run directory (it holds a run's state or its lock).
+pub fn is_run_dir(dir: &Path) -> bool {
+    dir.join("state.json").exists() || dir.join(super::LOCK_FILE).exists()
+}
+
+/// Refuses an output file `out` (given as `flag`) that is a run directory or lies inside one:
+/// a command that reads a run must not overwrite it, nor any other run.
+pub fn refuse_inside_run(out: &Path, flag: &str) -> Result<()> {
+    let parent = out.parent().filter(|p| !p.as_os_str().is_empty());
+    let start = std::fs::canonicalize(parent.unwrap_or(Path::new(".")))
+        .unwrap_or_else(|_| parent.unwrap_or(Path::new(".")).to_path_buf());
+    let inside = std::iter::once(out)
+        .chain(start.ancestors())
+        .find(|dir| dir.is_dir() && is_run_dir(dir));
+    match inside {
+        Some(run) => Err(Error::Invalid(format!(
+            "{flag} {}: inside the run directory {}; write it elsewhere (a run's files are \
+             written only by `train`)",
+            out.display(),
+            run.display()
+        ))),
+        None => Ok(()),
+    }
+}
+
 /// What to do with a run directory that holds no committed checkpoint.
 pub fn no_checkpoint_advice(dir: &Path) -> String {
     format!(
@@ -192,12 +331,12 @@ impl RunDir {
         }
         let config = RunConfig::from_file(&config_path)?;
         let state_path = dir.join("state.json");
-        let text = match std::fs::read_to_string(&state_path) {
+        let text = match read_text_capped(&state_path, "a run state", MAX_TEXT_BYTES) {
             Ok(text) => text,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
                 return Err(Error::checkpoint(dir, no_checkpoint_advice(dir)));
             }
-            Err(e) => return Err(Error::io(&state_path, e)),
+            Err(e) => return Err(e),
         };
         let state: RunState = serde_json::from_str(&text)
             .map_err(|e| Error::checkpoint(&state_path, format!("unreadable run state: {e}")))?;

@@ -39,8 +39,8 @@ use crate::problem::{Mode, Multipliers, Problem, build_problem};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
 use crate::value_fn::ValueFn;
 use checkpoint::{
-    checkpoint_name, commit_state, create_dir, non_finite_parameters, read_bytes, save_model,
-    write_atomic,
+    StateId, checkpoint_name, commit_state, create_dir, non_finite_parameters, read_bytes,
+    save_model, write_atomic,
 };
 
 /// Test-only: `NEURAL_OC_TEST_PAUSE_IN_CHECKPOINT=N` makes the checkpoint of iteration N stop
@@ -130,10 +130,7 @@ impl Trainer {
         if t.weight_decay > 0.0 {
             adam = adam.with_weight_decay(Some(WeightDecayConfig::new(t.weight_decay as f32)));
         }
-        let scheduler = StepLrSchedulerConfig::new(t.lr, t.lr_freq)
-            .with_gamma(t.lr_decay)
-            .init()
-            .map_err(Error::Invalid)?;
+        let scheduler = schedule(t)?;
         let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, &plain);
         let best = model.valid();
         Ok(Trainer {
@@ -189,18 +186,38 @@ impl Trainer {
         trainer.origin = run.state.origin.clone();
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
+        // A recorded state must be the one saved with this checkpoint: another run's, or an
+        // older checkpoint's copied here, would resume without an error and end elsewhere.
+        let recorded = |path: &Path, id: &Option<StateId>| -> Result<()> {
+            let Some(id) = id else { return Ok(()) };
+            let found = StateId::of(&read_bytes(path)?, run.state.iteration);
+            if found != *id {
+                return Err(Error::checkpoint(
+                    path,
+                    format!(
+                        "a foreign state: not the one saved with this checkpoint (state.json \
+                         records iteration {} and hash {}, the file hashes to {}); {advice}",
+                        id.iteration, id.fnv1a64, found.fnv1a64
+                    ),
+                ));
+            }
+            Ok(())
+        };
         let optim_path = run.file("optimizer.bpk");
         let optimizer = if optim_path.is_file() {
-            optimizer_check::check(
-                read_bytes(&optim_path)?,
-                &trainer.model,
-                run.state.iteration,
-            )
-            .map_err(|e| Error::checkpoint(&optim_path, format!("{e}; {advice}")))
-            .and_then(|()| {
-                OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
-                    .map_err(|e| Error::checkpoint(&optim_path, e))
-            })
+            recorded(&optim_path, &run.state.optimizer)
+                .and_then(|()| {
+                    optimizer_check::check(
+                        read_bytes(&optim_path)?,
+                        &trainer.model,
+                        run.state.iteration,
+                    )
+                    .map_err(|e| Error::checkpoint(&optim_path, format!("{e}; {advice}")))
+                })
+                .and_then(|()| {
+                    OptimizerRecord::from_bytes(read_bytes(&optim_path)?)
+                        .map_err(|e| Error::checkpoint(&optim_path, e))
+                })
         } else {
             Err(Error::checkpoint(
                 &optim_path,
@@ -214,11 +231,13 @@ impl Trainer {
         }
         let sched_path = run.file("scheduler.bpk");
         let scheduler = if sched_path.is_file() {
-            LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?).map_err(|e| {
-                Error::checkpoint(
-                    &sched_path,
-                    format!("unreadable scheduler state ({e}); {advice}"),
-                )
+            recorded(&sched_path, &run.state.scheduler).and_then(|()| {
+                LrSchedulerRecord::from_bytes(read_bytes(&sched_path)?).map_err(|e| {
+                    Error::checkpoint(
+                        &sched_path,
+                        format!("unreadable scheduler state ({e}); {advice}"),
+                    )
+                })
             })
         } else {
             Err(Error::checkpoint(
@@ -360,10 +379,18 @@ impl Trainer {
         let x = self.batch.as_ref().expect("batch drawn").1.clone();
 
         // The schedule steps in the refinement phase too, so that its state stays that of
-        // the iteration (checkpoints, resume); the phase's fixed rate replaces its value.
+        // the iteration (checkpoints, resume); the phase's fixed rate replaces its value, and
+        // without one the phase keeps the rate the schedule gave its first iteration.
         let scheduled = self.scheduler.step();
-        let lr = match t.refine_at(itr).and_then(|r| r.lr) {
-            Some(fixed) => ModuleLearningRate::from(fixed),
+        let lr = match t.refine_at(itr) {
+            Some(r) => match r.lr {
+                Some(fixed) => ModuleLearningRate::from(fixed),
+                None => {
+                    let mut first = schedule(&t)?;
+                    (1..r.iter).for_each(|_| drop(first.step()));
+                    first.step()
+                }
+            },
             None => scheduled,
         };
         let (train, grads, times) = data_parallel::loss_gradients(
@@ -521,7 +548,7 @@ impl Trainer {
         create_dir(dir)?;
         let name = checkpoint_name(self.iteration);
         let folder = dir.join(&name);
-        create_dir(&folder)?;
+        checkpoint::create_run_folder(&folder)?;
         save_model(&self.model.valid(), &folder.join("model.bpk"))?;
         save_model(&self.best, &folder.join("best.bpk"))?;
         pause_for_tests(dir, self.iteration);
@@ -532,6 +559,7 @@ impl Trainer {
             .into_bytes()
             .map_err(|e| Error::checkpoint(&path, e))?;
         write_atomic(&path, &bytes)?;
+        let optimizer = StateId::of(&bytes, self.iteration);
         let path = folder.join("scheduler.bpk");
         let bytes = self
             .scheduler
@@ -539,6 +567,7 @@ impl Trainer {
             .into_bytes()
             .map_err(|e| Error::checkpoint(&path, e))?;
         write_atomic(&path, &bytes)?;
+        let scheduler = StateId::of(&bytes, self.iteration);
         commit_state(
             dir,
             &RunState {
@@ -548,15 +577,41 @@ impl Trainer {
                 best_val: self.best_val.is_finite().then_some(self.best_val),
                 best_iteration: self.best_iteration,
                 origin: self.origin.clone(),
+                optimizer: Some(optimizer),
+                scheduler: Some(scheduler),
             },
         )
     }
+}
+
+/// The step-decayed learning-rate schedule of `[train]`, before its first step.
+fn schedule(t: &crate::config::TrainSection) -> Result<ModuleLrScheduler> {
+    StepLrSchedulerConfig::new(t.lr, t.lr_freq)
+        .with_gamma(t.lr_decay)
+        .init()
+        .map_err(Error::Invalid)
+}
+
+/// The warning a process that trains prints first when [`PAUSE_IN_CHECKPOINT_ENV`] is set, so
+/// that a test hook left in a user's environment never stalls a training silently.
+pub fn test_hook_warning() -> Option<String> {
+    let value = std::env::var_os(PAUSE_IN_CHECKPOINT_ENV)?;
+    Some(format!(
+        "warning: {PAUSE_IN_CHECKPOINT_ENV}={} is set: this is a test hook; the checkpoint of \
+         that iteration will stop half-written for 600 s and leave `{PAUSE_MARKER}` in the run \
+         directory (unset it to train normally)",
+        value.to_string_lossy()
+    ))
 }
 
 /// The test-only pause of [`PAUSE_IN_CHECKPOINT_ENV`].
 fn pause_for_tests(dir: &Path, iteration: usize) {
     let wanted = std::env::var(PAUSE_IN_CHECKPOINT_ENV).ok();
     if wanted.and_then(|v| v.trim().parse::<usize>().ok()) == Some(iteration) {
+        eprintln!(
+            "warning: {PAUSE_IN_CHECKPOINT_ENV}: pausing inside the checkpoint of iteration \
+             {iteration} for 600 s (a test hook)"
+        );
         let _ = std::fs::write(dir.join(PAUSE_MARKER), checkpoint_name(iteration));
         std::thread::sleep(std::time::Duration::from_secs(600));
     }
