@@ -12,6 +12,7 @@
 //! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
 
+pub mod expression;
 mod integrator;
 pub mod lowering;
 pub mod quadcopter;
