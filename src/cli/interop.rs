@@ -8,8 +8,8 @@ use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::parse_vector;
 use crate::interop::{
-    ImportOptions, ReferenceModel, export_run, import_run, imported_config, read_pth,
-    read_safetensors,
+    ImportOptions, ReferenceModel, export_run, import_run_config, imported_config,
+    imported_config_for, problem_from_file, read_pth, read_safetensors,
 };
 use crate::problem::Multipliers;
 use crate::train::checkpoint::create_dir;
@@ -38,12 +38,18 @@ pub fn import(args: ImportArgs) -> Result<()> {
         multipliers,
     };
     // Every check before anything is written: a bad file leaves no directory behind.
-    imported_config(&model, &options)?;
+    let config = match &args.config {
+        Some(path) => {
+            let origin = path.display().to_string();
+            imported_config_for(&model, &options, problem_from_file(path)?, &origin)?
+        }
+        None => imported_config(&model, &options)?,
+    };
     let existed = args.out.exists();
     // Nothing may train into the directory while it is written.
     create_dir(&args.out)?;
     let lock = RunLock::acquire(&args.out)?;
-    let run = match import_run(&model, &options, &args.out, &device) {
+    let run = match import_run_config(&model, config, &args.out, &device) {
         Ok(run) => run,
         Err(e) => {
             drop(lock);

@@ -59,6 +59,10 @@ pub struct ImportArgs {
     /// The problem, when the file does not name it (or to override it).
     #[arg(long)]
     pub problem: Option<String>,
+    /// A config file whose `[problem]` the weights are for (e.g. your own dynamics), instead of
+    /// the problem the file names; it may hold only `[problem]`.
+    #[arg(long, conflicts_with = "problem")]
+    pub config: Option<PathBuf>,
     /// The multipliers α₁,α₂,α₃,β₁,β₂,β₃, when the file does not carry them.
     #[arg(long, allow_hyphen_values = true)]
     pub alph: Option<String>,

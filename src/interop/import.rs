@@ -4,6 +4,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use burn::tensor::Device;
+use serde::Deserialize;
 
 use super::{ReferenceModel, write_safetensors};
 use crate::config::{ModelSection, ProblemSection, RunConfig};
@@ -20,6 +21,39 @@ pub struct ImportOptions {
     pub problem: Option<String>,
     /// `--alph`: α₁ α₂ α₃ β₁ β₂ β₃.
     pub multipliers: Option<Multipliers>,
+}
+
+/// A config file read for its `[problem]` only (`import --config`): `[model]` and `[train]` may
+/// be there and are not used, since the weights give the shape and their file the settings.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct ProblemFile {
+    problem: ProblemSection,
+    #[serde(default)]
+    #[allow(dead_code)]
+    model: Option<toml::Value>,
+    #[serde(default)]
+    #[allow(dead_code)]
+    train: Option<toml::Value>,
+}
+
+/// The `[problem]` section of the config at `path`, resolved and checked (errors name the file).
+pub fn problem_from_file(path: &Path) -> Result<ProblemSection> {
+    let origin = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
+    let file: ProblemFile = toml::from_str(&text).map_err(|e| Error::Config {
+        path: origin.clone(),
+        message: e.to_string().trim_end().to_string(),
+    })?;
+    let mut section = file.problem;
+    section
+        .resolve()
+        .map_err(|(key, message)| Error::ConfigKey {
+            path: origin,
+            key: format!("problem.{key}"),
+            message,
+        })?;
+    Ok(section)
 }
 
 /// The resolved config of an imported model: problem and multipliers from the file's settings
@@ -50,6 +84,40 @@ pub fn imported_config(model: &ReferenceModel, options: &ImportOptions) -> Resul
             ))
         })?,
     };
+    let problem = ProblemSection {
+        name: canonical.clone(),
+        alpha: Some(multipliers.alpha),
+        beta: Some(multipliers.beta),
+        dim: (canonical == "lq").then_some(model.value_fn_config()?.d),
+        ..Default::default()
+    };
+    imported_config_for(model, options, problem, &model.source)
+}
+
+/// The run config of `model`'s weights for the problem `problem` (`import --config`: a
+/// config's `[problem]`, e.g. your own dynamics, instead of the one the file names): multipliers
+/// from `--alph`, else the section's, else the weights' file's; the shape from the tensors (which
+/// must fit the problem's d); the training settings from the file where present, else the
+/// shipped corridor schedule. `origin` names the problem's source in errors.
+pub fn imported_config_for(
+    model: &ReferenceModel,
+    options: &ImportOptions,
+    mut problem: ProblemSection,
+    origin: &str,
+) -> Result<RunConfig> {
+    if let Some(m) = options.multipliers {
+        problem.alpha = Some(m.alpha);
+        problem.beta = Some(m.beta);
+    } else if problem.alpha.is_none() || problem.beta.is_none() {
+        let m = model.multipliers()?.ok_or_else(|| {
+            Error::Invalid(format!(
+                "{}: the file carries no multipliers; pass --alph a1,a2,a3,b1,b2,b3",
+                model.source
+            ))
+        })?;
+        problem.alpha.get_or_insert(m.alpha);
+        problem.beta.get_or_insert(m.beta);
+    }
     let shape = model.value_fn_config()?;
     let mut train = RunConfig::default_corridor().train;
     if let Some(nt) = model.setting::<usize>("nt")? {
@@ -62,27 +130,21 @@ pub fn imported_config(model: &ReferenceModel, options: &ImportOptions) -> Resul
         train.n_train = n;
     }
     let mut config = RunConfig {
-        problem: ProblemSection {
-            name: canonical.clone(),
-            alpha: Some(multipliers.alpha),
-            beta: Some(multipliers.beta),
-            dim: (canonical == "lq").then_some(shape.d),
-            ..Default::default()
-        },
+        problem,
         model: ModelSection {
             width: shape.m,
             depth: shape.n_th,
         },
         train,
     };
-    config.resolve(&model.source)?;
+    config.resolve(origin)?;
     let problem = build_problem(&config.problem_spec())?;
     if problem.state_dim() != shape.d {
         return Err(Error::Invalid(format!(
-            "{}: the weights are for d = {}, but problem `{}` has d = {}",
+            "{}: the weights are for d = {}, but problem `{}` ({origin}) has d = {}",
             model.source,
             shape.d,
-            canonical,
+            config.problem.name,
             problem.state_dim()
         )));
     }
@@ -96,7 +158,16 @@ pub fn import_run(
     out: &Path,
     device: &Device,
 ) -> Result<RunDir> {
-    let config = imported_config(model, options)?;
+    import_run_config(model, imported_config(model, options)?, out, device)
+}
+
+/// Writes a run directory at `out` for the resolved `config` holding `model`'s weights.
+pub fn import_run_config(
+    model: &ReferenceModel,
+    config: RunConfig,
+    out: &Path,
+    device: &Device,
+) -> Result<RunDir> {
     let value_fn = model.to_value_fn(config.value_fn_config(model.value_fn_config()?.d), device)?;
     create_dir(out)?;
     save_config(&config, out)?;

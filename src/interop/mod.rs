@@ -16,7 +16,10 @@ pub use reference::{ReferenceModel, ReferenceTensor};
 pub use safetensors_file::{read_safetensors, write_safetensors};
 mod import;
 
-pub use import::{ImportOptions, export_run, import_run, imported_config, reference_name};
+pub use import::{
+    ImportOptions, export_run, import_run, import_run_config, imported_config, imported_config_for,
+    problem_from_file, reference_name,
+};
 mod pth_file;
 
 pub use pth_file::{SETTING_KEYS, read_pth, read_pth_settings, settings_from_pickle};

@@ -1,6 +1,7 @@
 //! The multi-agent problem of the paper (Sec. V) built from a [`Scenario`]: point agents with
 //! ż = u (a = 0, B = I, R = I), L = ½|u|² + α₂Q(z) + α₃W(z), G = (α₁/2)|z − y|², or
-//! quadcopters (SPEC §5.3, [`Quadcopter`]), L = 2 + u² + |τ|² + α₂Q + α₃W per quadcopter. Q, W,
+//! quadcopters (SPEC §5.3, [`Quadcopter`]), L = 2 + u² + |τ|² + α₂Q + α₃W per quadcopter, or
+//! agents of the config's own dynamics ([`crate::problem::dynamics::Custom`]). Q, W,
 //! the certificate and ρ₀'s spread act on the agents' positions; a quadcopter starts and ends at
 //! rest, level (its other nine entries 0 in x₀ and y).
 //!
@@ -54,11 +55,19 @@ impl MultiAgent {
         let layout = AgentLayout {
             count,
             dim,
-            stride: scenario.agent_kind.stride(dim),
+            stride: scenario.agent_kind.stride(dim, scenario.dynamics.as_ref()),
         };
         let system: Arc<dyn ControlAffine> = match scenario.agent_kind {
             AgentKind::Point => Arc::new(Integrator::new(layout.state_dim())),
             AgentKind::Quadcopter => Arc::new(Quadcopter::new(count)),
+            AgentKind::Custom => Arc::new(
+                scenario
+                    .dynamics
+                    .as_ref()
+                    .expect("a checked custom scenario has its dynamics")
+                    .build(count)
+                    .expect("a checked scenario's dynamics build"),
+            ),
         };
         let x0 = padded(&scenario.starts, layout);
         let y = padded(&scenario.targets, layout);
@@ -210,12 +219,12 @@ impl Problem for MultiAgent {
     }
 }
 
-/// The agents' positions as a state of `layout`: each position followed by zeros up to the
-/// stride (a quadcopter level and at rest).
+/// The agents' positions (or whole agent states) as a state of `layout`: each position
+/// followed by zeros up to the stride (a quadcopter level and at rest).
 fn padded(positions: &[Vec<f32>], layout: AgentLayout) -> Vec<f32> {
     let mut x = vec![0.0; layout.state_dim()];
     for (i, p) in positions.iter().enumerate() {
-        x[layout.offset(i)..][..layout.dim].copy_from_slice(p);
+        x[layout.offset(i)..][..p.len()].copy_from_slice(p);
     }
     x
 }

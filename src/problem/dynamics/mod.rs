@@ -12,6 +12,7 @@
 //! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
 
+pub mod custom;
 pub mod expression;
 mod integrator;
 pub mod lowering;
@@ -21,6 +22,7 @@ use burn::tensor::Tensor;
 
 use crate::tensor_io::row;
 
+pub use custom::{Custom, DynamicsSpec};
 pub use integrator::Integrator;
 pub use lowering::{GraphOps, Node};
 pub use quadcopter::Quadcopter;

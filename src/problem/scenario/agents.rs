@@ -67,10 +67,25 @@ pub type Points = Vec<Vec<f32>>;
 pub const MAX_AGENTS: usize = 2000;
 
 fn finite_point(key: &str, p: &[f32], dim: usize) -> Result<(), KeyError> {
-    if p.len() != dim {
+    finite_state(key, p, dim, dim)
+}
+
+/// A position (`dim` entries) or a whole agent state (`stride` entries), finite.
+fn finite_state(key: &str, p: &[f32], dim: usize, stride: usize) -> Result<(), KeyError> {
+    if stride == dim && p.len() != dim {
         return Err((
             key.to_string(),
             format!("has {} coordinates; agent_dim is {dim}", p.len()),
+        ));
+    }
+    if p.len() != dim && p.len() != stride {
+        return Err((
+            key.to_string(),
+            format!(
+                "has {} entries; give a position (agent_dim = {dim}) or a whole agent state \
+                 ({stride} entries)",
+                p.len()
+            ),
         ));
     }
     if p.iter().any(|v| !v.is_finite()) {
@@ -99,6 +114,12 @@ fn mirrored(p: &[f32], centre: &[f32]) -> Vec<f32> {
 impl AgentsSpec {
     /// The starts and targets, one `[agent_dim]` row per agent, after checking the spec.
     pub fn expand(&self, dim: usize) -> Result<(Points, Points), KeyError> {
+        self.expand_states(dim, dim)
+    }
+
+    /// As [`Self::expand`], where explicit starts and targets may also be whole agent states of
+    /// `stride` entries (a custom agent's velocity, heading, …).
+    pub fn expand_states(&self, dim: usize, stride: usize) -> Result<(Points, Points), KeyError> {
         let given = [
             self.starts.is_some() || self.targets.is_some(),
             self.line.is_some(),
@@ -137,10 +158,10 @@ impl AgentsSpec {
                 ));
             }
             for (i, p) in starts.iter().enumerate() {
-                finite_point(&format!("starts[{i}]"), p, dim)?;
+                finite_state(&format!("starts[{i}]"), p, dim, stride)?;
             }
             for (i, p) in targets.iter().enumerate() {
-                finite_point(&format!("targets[{i}]"), p, dim)?;
+                finite_state(&format!("targets[{i}]"), p, dim, stride)?;
             }
             return Ok((starts, targets));
         }

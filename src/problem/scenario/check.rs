@@ -79,6 +79,7 @@ fn fill(s: &mut ProblemSection, base: ProblemSection) {
     s.obstacles = s.obstacles.take().or(base.obstacles);
     s.interaction = s.interaction.or(base.interaction);
     s.shocks = s.shocks.take().or(base.shocks);
+    s.dynamics = s.dynamics.take().or(base.dynamics);
 }
 
 fn resolve_lq(s: &mut ProblemSection) -> Result<(), KeyError> {
@@ -93,6 +94,7 @@ fn resolve_lq(s: &mut ProblemSection) -> Result<(), KeyError> {
         ("interaction", s.interaction.is_some()),
         ("shocks", s.shocks.is_some()),
         ("reference_name", s.reference_name.is_some()),
+        ("dynamics", s.dynamics.is_some()),
     ];
     if let Some((key, _)) = scenario_keys.iter().find(|(_, given)| *given) {
         return err(
@@ -137,7 +139,44 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
     if !(dim == 2 || dim == 3) {
         return err("agent_dim", format!("must be 2 or 3, got {dim}"));
     }
+    if s.dynamics.is_some() {
+        match s.agent_kind.get_or_insert(AgentKind::Custom) {
+            AgentKind::Custom => {}
+            other => {
+                return err(
+                    "agent_kind",
+                    format!(
+                        "is {other:?}, but [problem.dynamics] is given: its agents are \"custom\" \
+                         (leave agent_kind out, or remove [problem.dynamics])"
+                    ),
+                );
+            }
+        }
+    }
     let kind = s.agent_kind.unwrap_or_default();
+    let system = match (&s.dynamics, kind) {
+        (None, AgentKind::Custom) => {
+            return err(
+                "dynamics",
+                "missing: agent_kind = \"custom\" needs a [problem.dynamics] table",
+            );
+        }
+        (Some(d), _) => {
+            let system = d.build(1).map_err(|(k, m)| (join("dynamics", &k), m))?;
+            if d.state.len() < dim {
+                return err(
+                    "dynamics.state",
+                    format!(
+                        "has {} entries; the first agent_dim = {dim} are the position",
+                        d.state.len()
+                    ),
+                );
+            }
+            Some(system)
+        }
+        (None, _) => None,
+    };
+    let stride = kind.stride(dim, s.dynamics.as_ref());
     if kind == AgentKind::Quadcopter && dim != 3 {
         return err(
             "agent_dim",
@@ -153,8 +192,25 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
         .as_ref()
         .ok_or_else(|| ("agents".to_string(), "missing".to_string()))?;
     let (starts, targets) = agents
-        .expand(dim)
+        .expand_states(dim, stride)
         .map_err(|(k, m)| (join("agents", &k), m))?;
+    if let Some(system) = &system {
+        for (what, points) in [("starts", &starts), ("targets", &targets)] {
+            for (i, p) in points.iter().enumerate() {
+                let mut x = vec![0.0; stride];
+                x[..p.len()].copy_from_slice(p);
+                if let Some((key, value)) = system.first_non_finite(0.0, &x) {
+                    return err(
+                        &join("dynamics", &key),
+                        format!(
+                            "is {value} at agents.{what}[{i}] (the agent's state {x:?} at t = 0): \
+                             every expression must be finite there"
+                        ),
+                    );
+                }
+            }
+        }
+    }
     let n = starts.len();
     if n >= 2 {
         s.interaction.get_or_insert_with(InteractionSpec::default);
@@ -182,7 +238,8 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
     for (what, points) in [("starts", &starts), ("targets", &targets)] {
         for (i, p) in points.iter().enumerate() {
             for (j, kind, o) in &built {
-                if o.agent_value(p, None, Mode::Eval) > 0.0 && !o.hard_regions().is_empty() {
+                if o.agent_value(&p[..dim], None, Mode::Eval) > 0.0 && !o.hard_regions().is_empty()
+                {
                     return err(
                         &format!("agents.{what}[{i}]"),
                         format!(
@@ -196,7 +253,7 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
     }
     for i in 0..n {
         for j in i + 1..n {
-            let d = distance(&starts[i], &starts[j]);
+            let d = distance(&starts[i][..dim], &starts[j][..dim]);
             if d < 2.0 * radius {
                 return err(
                     &format!("agents.starts[{j}]"),
@@ -211,7 +268,7 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
             }
         }
     }
-    let d = n * kind.stride(dim);
+    let d = n * stride;
     for (k, shock) in s.shocks.iter().flatten().enumerate() {
         let key = format!("shocks[{k}]");
         if !(shock.time.is_finite() && shock.time > 0.0 && shock.time < 1.0) {

@@ -16,6 +16,7 @@ use serde::{Deserialize, Serialize};
 pub use agents::AgentsSpec;
 
 use super::Multipliers;
+use super::dynamics::DynamicsSpec;
 use super::interaction::InteractionSpec;
 use super::obstacles::ObstacleSpec;
 
@@ -40,14 +41,18 @@ pub enum AgentKind {
     Point,
     /// The reference's quadcopter: position, Euler angles, velocity, angular velocity.
     Quadcopter,
+    /// The dynamics of `[problem.dynamics]` (README, "Your own dynamics").
+    Custom,
 }
 
 impl AgentKind {
-    /// The state entries of one agent whose position has `dim` coordinates.
-    pub fn stride(self, dim: usize) -> usize {
+    /// The state entries of one agent whose position has `dim` coordinates (a custom agent's:
+    /// its `dynamics.state`).
+    pub fn stride(self, dim: usize, dynamics: Option<&DynamicsSpec>) -> usize {
         match self {
             AgentKind::Point => dim,
             AgentKind::Quadcopter => crate::problem::dynamics::quadcopter::QUAD_STATE_DIM,
+            AgentKind::Custom => dynamics.map_or(dim, |d| d.state.len()),
         }
     }
 }
@@ -120,6 +125,9 @@ pub struct ProblemSection {
     /// `[[problem.shocks]]`: the shocks of the `compare` table.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shocks: Option<Vec<ShockSpec>>,
+    /// `[problem.dynamics]`: the agents' own dynamics (implies `agent_kind = "custom"`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dynamics: Option<DynamicsSpec>,
 }
 
 /// A resolved and checked multi-agent scenario.
@@ -129,10 +137,12 @@ pub struct Scenario {
     pub description: String,
     pub agent_dim: usize,
     pub agent_kind: AgentKind,
+    /// A custom agent's dynamics.
+    pub dynamics: Option<DynamicsSpec>,
     pub radius: f32,
     pub initial_std: f32,
     pub first_batch: FirstBatch,
-    /// One `[agent_dim]` start and target per agent.
+    /// One start and target per agent: a position `[agent_dim]` or a whole agent state.
     pub starts: Vec<Vec<f32>>,
     pub targets: Vec<Vec<f32>>,
     pub obstacles: Vec<ObstacleSpec>,
@@ -178,12 +188,15 @@ impl ProblemSection {
             return None;
         }
         let dim = self.agent_dim?;
-        let (starts, targets) = self.agents.as_ref()?.expand(dim).ok()?;
+        let kind = self.agent_kind.unwrap_or_default();
+        let stride = kind.stride(dim, self.dynamics.as_ref());
+        let (starts, targets) = self.agents.as_ref()?.expand_states(dim, stride).ok()?;
         Some(Scenario {
             name: self.name.clone(),
             description: self.description.clone().unwrap_or_default(),
             agent_dim: dim,
-            agent_kind: self.agent_kind.unwrap_or_default(),
+            agent_kind: kind,
+            dynamics: self.dynamics.clone(),
             radius: self.radius?,
             initial_std: self.initial_std?,
             first_batch: self.first_batch.unwrap_or_default(),

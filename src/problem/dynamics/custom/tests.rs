@@ -1,0 +1,238 @@
+//! The custom dynamics against independent truths: the shipped quadcopter written as
+//! expressions (`configs/quadcopter-expr.toml`) against the built-in [`Quadcopter`], in every
+//! tensor and host form, and the tensor forms of a time-dependent system against its host forms.
+
+use std::path::Path;
+
+use burn::tensor::Device;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use super::*;
+use crate::config::RunConfig;
+use crate::problem::dynamics::Quadcopter;
+use crate::tensor_io::{matrix, values};
+
+fn device() -> Device {
+    #[allow(deprecated)]
+    Device::ndarray()
+}
+
+fn random(n: usize, rng: &mut ChaCha8Rng) -> Vec<f32> {
+    (0..n).map(|_| rng.random_range(-2.0..2.0f32)).collect()
+}
+
+fn assert_close(got: &[f32], want: &[f32], what: &str) {
+    assert_eq!(got.len(), want.len(), "{what}: lengths");
+    for (i, (g, w)) in got.iter().zip(want).enumerate() {
+        assert!(
+            (g - w).abs() <= 1e-5 * w.abs().max(1.0),
+            "{what}[{i}]: {g}, want {w}"
+        );
+    }
+}
+
+fn quadcopter_spec() -> DynamicsSpec {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/quadcopter-expr.toml");
+    let c = RunConfig::from_file(&path).expect("configs/quadcopter-expr.toml");
+    c.problem.dynamics.expect("[problem.dynamics]")
+}
+
+/// Every form of `a` against the same form of `b` at random (t, x, u, p), n states.
+fn assert_same_system(a: &dyn ControlAffine, b: &dyn ControlAffine, what: &str) {
+    let dev = device();
+    let mut rng = ChaCha8Rng::seed_from_u64(17);
+    let (n, d, c) = (5, a.state_dim(), a.control_dim());
+    assert_eq!(
+        (d, c),
+        (b.state_dim(), b.control_dim()),
+        "{what}: dimensions"
+    );
+    assert_eq!(a.control_weights(), b.control_weights(), "{what}: R");
+    assert_eq!(a.is_autonomous(), b.is_autonomous(), "{what}: autonomy");
+    let (x, u, p) = (
+        random(n * d, &mut rng),
+        random(n * c, &mut rng),
+        random(n * d, &mut rng),
+    );
+    let t = 0.3;
+    let (xt, ut, pt) = (
+        matrix(x.clone(), n, d, &dev),
+        matrix(u.clone(), n, c, &dev),
+        matrix(p.clone(), n, d, &dev),
+    );
+    let drift = |s: &dyn ControlAffine| {
+        s.drift(t, xt.clone())
+            .map_or(vec![0.0; n * d], |v| values(v))
+    };
+    assert_close(&drift(a), &drift(b), &format!("{what}: a"));
+    let bu = |s: &dyn ControlAffine| values(s.input(t, xt.clone(), ut.clone()));
+    assert_close(&bu(a), &bu(b), &format!("{what}: B u"));
+    let btp = |s: &dyn ControlAffine| values(s.input_transpose(t, xt.clone(), pt.clone()));
+    assert_close(&btp(a), &btp(b), &format!("{what}: Bᵀp"));
+    let ell = |s: &dyn ControlAffine| s.state_cost(t, xt.clone()).map_or(vec![0.0; n], values);
+    assert_close(&ell(a), &ell(b), &format!("{what}: ℓ"));
+    for i in 0..n {
+        let (xi, ui, pi) = (&x[i * d..][..d], &u[i * c..][..c], &p[i * d..][..d]);
+        let host = |s: &dyn ControlAffine| {
+            let mut f = vec![0.0; d];
+            s.drift_host(t, xi, &mut f);
+            s.add_input_host(t, xi, ui, &mut f);
+            let mut btp = vec![0.0; c];
+            s.input_transpose_host(t, xi, pi, &mut btp);
+            (f, btp)
+        };
+        let ((fa, ba), (fb, bb)) = (host(a), host(b));
+        assert_close(&fa, &fb, &format!("{what}: host f, state {i}"));
+        assert_close(&ba, &bb, &format!("{what}: host Bᵀp, state {i}"));
+    }
+}
+
+#[test]
+fn the_quadcopter_as_expressions_is_the_built_in_quadcopter() {
+    let spec = quadcopter_spec();
+    for count in [1, 3] {
+        let custom = spec.build(count).expect("builds");
+        assert_same_system(
+            &custom,
+            &Quadcopter::new(count),
+            &format!("{count} quadcopters"),
+        );
+    }
+}
+
+/// A unicycle with a time-dependent drag, ℓ depending on the state, bounds on both controls.
+fn unicycle() -> DynamicsSpec {
+    let text = r#"
+state = ["px", "py", "theta", "v"]
+control = ["acc", "omega"]
+parameters = { drag = 0.1 }
+drift = ["v*cos(theta)", "v*sin(theta)", "0", "-drag*(1 + t)*v"]
+input = [["0", "0"], ["0", "0"], [0, "1 + 0.1*v^2"], [1, 0.0]]
+control_weight = [1.0, 0.5]
+state_cost = "0.5*(px^2 + py^2) + min(v, 1)"
+control_bounds = [[-2.0, 2.0], [-1.0, inf]]
+"#;
+    toml::from_str(text).expect("a dynamics table")
+}
+
+/// The unicycle's a, B and ℓ written out by hand, for one agent: the independent truth.
+#[derive(Debug, Clone)]
+struct HandUnicycle {
+    count: usize,
+    weights: Vec<f32>,
+}
+
+impl ControlAffine for HandUnicycle {
+    fn state_dim(&self) -> usize {
+        4 * self.count
+    }
+    fn control_dim(&self) -> usize {
+        2 * self.count
+    }
+    fn clone_box(&self) -> Box<dyn ControlAffine> {
+        Box::new(self.clone())
+    }
+    fn control_weights(&self) -> &[f32] {
+        &self.weights
+    }
+    fn is_autonomous(&self) -> bool {
+        false
+    }
+    fn drift(&self, t: f32, x: Tensor<2>) -> Option<Tensor<2>> {
+        let [n, d] = x.dims();
+        let x = x.reshape([n * self.count, 4]);
+        let (th, v) = (x.clone().narrow(1, 2, 1), x.narrow(1, 3, 1));
+        let a = Tensor::cat(
+            vec![
+                v.clone() * th.clone().cos(),
+                v.clone() * th.sin(),
+                v.zeros_like(),
+                v.mul_scalar(-0.1 * (1.0 + t)),
+            ],
+            1,
+        );
+        Some(a.reshape([n, d]))
+    }
+    fn input(&self, _t: f32, x: Tensor<2>, u: Tensor<2>) -> Tensor<2> {
+        let [n, d] = x.dims();
+        let x = x.reshape([n * self.count, 4]);
+        let u = u.reshape([n * self.count, 2]);
+        let v = x.narrow(1, 3, 1);
+        let z = v.zeros_like();
+        let turn = (v.clone() * v).mul_scalar(0.1).add_scalar(1.0) * u.clone().narrow(1, 1, 1);
+        Tensor::cat(vec![z.clone(), z, turn, u.narrow(1, 0, 1)], 1).reshape([n, d])
+    }
+    fn input_transpose(&self, _t: f32, x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
+        let n = x.dims()[0];
+        let x = x.reshape([n * self.count, 4]);
+        let p = p.reshape([n * self.count, 4]);
+        let v = x.narrow(1, 3, 1);
+        let turn = (v.clone() * v).mul_scalar(0.1).add_scalar(1.0) * p.clone().narrow(1, 2, 1);
+        Tensor::cat(vec![p.narrow(1, 3, 1), turn], 1).reshape([n, 2 * self.count])
+    }
+    fn state_cost(&self, _t: f32, x: Tensor<2>) -> Option<Tensor<2>> {
+        let n = x.dims()[0];
+        let x = x.reshape([n * self.count, 4]);
+        let pos = x.clone().narrow(1, 0, 2);
+        let l = (pos.clone() * pos).sum_dim(1).mul_scalar(0.5) + x.narrow(1, 3, 1).clamp_max(1.0);
+        Some(l.reshape([n, self.count]).sum_dim(1))
+    }
+    fn drift_host(&self, t: f32, x: &[f32], out: &mut [f32]) {
+        for (x, o) in x.chunks_exact(4).zip(out.chunks_exact_mut(4)) {
+            o.copy_from_slice(&[
+                x[3] * x[2].cos(),
+                x[3] * x[2].sin(),
+                0.0,
+                -0.1 * (1.0 + t) * x[3],
+            ]);
+        }
+    }
+    fn add_input_host(&self, _t: f32, x: &[f32], u: &[f32], out: &mut [f32]) {
+        for ((x, u), o) in x
+            .chunks_exact(4)
+            .zip(u.chunks_exact(2))
+            .zip(out.chunks_exact_mut(4))
+        {
+            o[2] += (1.0 + 0.1 * x[3] * x[3]) * u[1];
+            o[3] += u[0];
+        }
+    }
+    fn input_transpose_host(&self, _t: f32, x: &[f32], p: &[f32], out: &mut [f32]) {
+        for ((x, p), o) in x
+            .chunks_exact(4)
+            .zip(p.chunks_exact(4))
+            .zip(out.chunks_exact_mut(2))
+        {
+            o[0] = p[3];
+            o[1] = (1.0 + 0.1 * x[3] * x[3]) * p[2];
+        }
+    }
+}
+
+#[test]
+fn a_time_dependent_unicycle_is_its_formulas_written_out() {
+    let spec = unicycle();
+    for count in [1, 4] {
+        let custom = spec.build(count).expect("builds");
+        let hand = HandUnicycle {
+            count,
+            weights: [1.0, 0.5].repeat(count),
+        };
+        assert_same_system(&custom, &hand, &format!("{count} unicycles"));
+        assert_eq!(custom.bounds().map(|b| b.len()), Some(2 * count));
+    }
+}
+
+#[test]
+fn a_non_finite_expression_is_found_with_its_key() {
+    let mut spec = unicycle();
+    spec.drift[0] = Entry::Text("log(px) * v".into());
+    let sys = spec.build(1).expect("builds");
+    let (key, value) = sys
+        .first_non_finite(0.0, &[0.0, 1.0, 0.0, 1.0])
+        .expect("log(0) is not finite");
+    assert_eq!(key, "drift[0]");
+    assert!(value.is_infinite(), "{value}");
+    assert!(sys.first_non_finite(0.0, &[1.0, 1.0, 0.0, 1.0]).is_none());
+}
