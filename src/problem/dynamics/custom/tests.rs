@@ -61,10 +61,7 @@ fn assert_same_system(a: &dyn ControlAffine, b: &dyn ControlAffine, what: &str) 
         matrix(u.clone(), n, c, &dev),
         matrix(p.clone(), n, d, &dev),
     );
-    let drift = |s: &dyn ControlAffine| {
-        s.drift(t, xt.clone())
-            .map_or(vec![0.0; n * d], |v| values(v))
-    };
+    let drift = |s: &dyn ControlAffine| s.drift(t, xt.clone()).map_or(vec![0.0; n * d], values);
     assert_close(&drift(a), &drift(b), &format!("{what}: a"));
     let bu = |s: &dyn ControlAffine| values(s.input(t, xt.clone(), ut.clone()));
     assert_close(&bu(a), &bu(b), &format!("{what}: B u"));
