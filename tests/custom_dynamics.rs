@@ -305,3 +305,139 @@ fn a_bad_config_leaves_nothing_started() {
     assert!(!out.exists(), "a run directory was made");
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Two double integrators with drag k and R = diag(1, 2), without interaction (α₃ = 0): a
+/// linear-quadratic problem, each axis of each agent on its own.
+const DOUBLE_INTEGRATORS: &str = r#"
+[problem]
+name = "lq-double-integrators"
+agent_dim = 2
+radius = 0.1
+initial_std = 0.2
+alpha = [10.0, 0.0, 0.0]
+beta = [0.1, 0.1, 0.1]
+
+[problem.agents]
+starts = [[-1.0, 0.0, 0.5, -0.5], [1.0, 0.5, 0.0, 0.8]]
+targets = [[1.0, 0.0], [-1.0, -0.5]]
+
+[problem.dynamics]
+state = ["px", "py", "vx", "vy"]
+control = ["ax", "ay"]
+parameters = { k = 0.5 }
+drift = ["vx", "vy", "-k*vx", "-k*vy"]
+input = [[0, 0], [0, 0], [1, 0], [0, 1]]
+control_weight = [1.0, 2.0]
+
+[model]
+width = 16
+depth = 2
+
+[train]
+iters = 600
+n_train = 128
+nt = 10
+nt_val = 10
+lr = 0.02
+lr_decay = 0.1
+lr_freq = 400
+sample_freq = 50
+val_freq = 25
+seed = 1
+"#;
+
+/// The optimal cost of ½∫uᵀRu + (α/2)|x(1) − y|² for one axis (p, v) of a double integrator
+/// with drag k (ṗ = v, v̇ = −kv + u) and weight r: ½ eᵀ(W + I/α)⁻¹e with e = y − e^{A}x₀ and
+/// the controllability Gramian W = (1/r)∫₀¹ b(τ)b(τ)ᵀ dτ, b(τ) = e^{Aτ}B = ((1 − e^{−kτ})/k,
+/// e^{−kτ}), by Simpson's rule on 2000 intervals.
+fn axis_optimum(k: f64, r: f64, alpha: f64, x0: [f64; 2], y: [f64; 2]) -> f64 {
+    let b = |tau: f64| [(1.0 - (-k * tau).exp()) / k, (-k * tau).exp()];
+    let n = 2000;
+    let mut w = [[0.0; 2]; 2];
+    for i in 0..=n {
+        let tau = i as f64 / n as f64;
+        let weight = if i == 0 || i == n {
+            1.0
+        } else if i % 2 == 1 {
+            4.0
+        } else {
+            2.0
+        } / (3.0 * n as f64);
+        let bt = b(tau);
+        for p in 0..2 {
+            for q in 0..2 {
+                w[p][q] += weight * bt[p] * bt[q] / r;
+            }
+        }
+    }
+    let free = [x0[0] + x0[1] * (1.0 - (-k).exp()) / k, x0[1] * (-k).exp()];
+    let e = [y[0] - free[0], y[1] - free[1]];
+    let m = [
+        [w[0][0] + 1.0 / alpha, w[0][1]],
+        [w[1][0], w[1][1] + 1.0 / alpha],
+    ];
+    let det = m[0][0] * m[1][1] - m[0][1] * m[1][0];
+    let inv = [
+        [m[1][1] / det, -m[0][1] / det],
+        [-m[1][0] / det, m[0][0] / det],
+    ];
+    let quad =
+        e[0] * (inv[0][0] * e[0] + inv[0][1] * e[1]) + e[1] * (inv[1][0] * e[0] + inv[1][1] * e[1]);
+    0.5 * quad
+}
+
+/// Trains for about a minute or more on a loaded two-core machine, so it is ignored by default:
+/// `cargo test --release --test custom_dynamics -- --ignored`.
+#[test]
+#[ignore = "trains a network (about a minute on two idle cores); run with --ignored"]
+fn double_integrators_with_drag_reach_the_closed_form_optimum() {
+    use neural_oc::device::device_by_name;
+    use neural_oc::eval::evaluate;
+    use neural_oc::tensor_io::matrix;
+    use neural_oc::train::Trainer;
+
+    let device = device_by_name("ndarray").unwrap();
+    let config = RunConfig::from_toml(DOUBLE_INTEGRATORS, "double integrators").unwrap();
+    let problem = build_problem(&config.problem_spec()).unwrap();
+    let (x0, y) = (problem.initial_state().to_vec(), problem.target().to_vec());
+    let (k, alpha) = (0.5, 10.0);
+    let r = [1.0, 2.0];
+    let mut optimum = 0.0;
+    for agent in 0..2 {
+        for (axis, &weight) in r.iter().enumerate() {
+            let at = |v: &[f32], j: usize| v[4 * agent + j] as f64;
+            optimum += axis_optimum(
+                k,
+                weight,
+                alpha,
+                [at(&x0, axis), at(&x0, 2 + axis)],
+                [at(&y, axis), at(&y, 2 + axis)],
+            );
+        }
+    }
+    let mut trainer = Trainer::new(config.clone(), &device).unwrap();
+    trainer.run(&mut []).unwrap();
+    let report = evaluate(
+        trainer.best_model(),
+        problem.as_ref(),
+        matrix(x0.clone(), 1, x0.len(), &device),
+        50,
+        0.0,
+    );
+    let gap = (report.l_plus_g - optimum) / optimum;
+    eprintln!(
+        "double integrators: ℓ + G = {} against the closed-form optimum {optimum} ({:+.3} %)",
+        report.l_plus_g,
+        100.0 * gap
+    );
+    assert!(
+        gap < 0.01,
+        "{} is more than 1 % above {optimum}",
+        report.l_plus_g
+    );
+    assert!(
+        gap > -1e-3,
+        "{} is below the optimum {optimum}: impossible",
+        report.l_plus_g
+    );
+}

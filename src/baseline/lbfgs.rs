@@ -1,6 +1,7 @@
 //! A compact L-BFGS with a strong-Wolfe line search (Nocedal & Wright, *Numerical
 //! Optimization*, 2nd ed.: Alg. 7.4/7.5 for the two-loop recursion, Alg. 3.5/3.6 for the
-//! bracketing and zoom line search with safeguarded cubic interpolation).
+//! bracketing and zoom line search with safeguarded cubic interpolation), and its projected form
+//! for bound constraints ([`minimize_in_box`], the bounded controls of a custom system).
 //!
 //! It works on a flat `f64` vector of unknowns and asks a closure for the value and the
 //! gradient. burn 0.22 has an `LBFGS` optimizer, but it steps a `Module`, keeps its state in
@@ -517,6 +518,126 @@ where
         x = x_new;
         f = accepted.f;
         g = accepted.g;
+        if recent.len() == settings.function_window.max(1) {
+            let before = recent[0];
+            let scale = before.abs().max(f.abs()).max(1.0);
+            if before - f <= settings.function_tolerance * scale {
+                break Termination::Function;
+            }
+        }
+    };
+    Ok(LbfgsOutcome {
+        x,
+        f,
+        gradient: g,
+        iterations,
+        evaluations,
+        termination,
+    })
+}
+
+/// Minimises f over the box lo ≤ x ≤ hi (±inf allowed) by projected L-BFGS: the coordinates
+/// at a bound whose gradient points out of the box are held fixed (the active set), the
+/// others take the L-BFGS direction, and the step backtracks along the projected path
+/// P(x + a d) until f decreases sufficiently (Armijo, relative to the projected step). It stops
+/// when the projected gradient x − P(x − ∇f) is below the gradient tolerance, as
+/// [`minimize`] stops on ∇f. Bounds are kept exactly, never approached by a penalty.
+///
+/// # Panics
+/// If `lo` and `hi` are not as long as `x0` (a programming error).
+pub fn minimize_in_box<F>(
+    mut eval: F,
+    x0: Vec<f64>,
+    lo: &[f64],
+    hi: &[f64],
+    settings: &LbfgsSettings,
+) -> Result<LbfgsOutcome>
+where
+    F: FnMut(&[f64]) -> Result<(f64, Vec<f64>)>,
+{
+    assert!(
+        lo.len() == x0.len() && hi.len() == x0.len(),
+        "one bound per unknown"
+    );
+    let project = |x: &[f64]| -> Vec<f64> {
+        x.iter()
+            .zip(lo.iter().zip(hi))
+            .map(|(&v, (&l, &h))| v.clamp(l, h))
+            .collect()
+    };
+    let mut x = project(&x0);
+    let (mut f, mut g) = eval(&x)?;
+    let mut evaluations = 1;
+    let mut memory = Memory::new(settings.memory);
+    let mut iterations = 0;
+    let mut failures = 0;
+    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let termination = loop {
+        let stepped: Vec<f64> = x.iter().zip(&g).map(|(a, b)| a - b).collect();
+        let projected_gradient: Vec<f64> = x
+            .iter()
+            .zip(project(&stepped))
+            .map(|(a, b)| a - b)
+            .collect();
+        if norm_inf(&projected_gradient) <= settings.gradient_tolerance {
+            break Termination::Gradient;
+        }
+        if iterations >= settings.max_iterations {
+            break Termination::IterationLimit;
+        }
+        let active: Vec<bool> = (0..x.len())
+            .map(|i| (x[i] <= lo[i] && g[i] > 0.0) || (x[i] >= hi[i] && g[i] < 0.0))
+            .collect();
+        let free = |v: &mut Vec<f64>| {
+            v.iter_mut()
+                .zip(&active)
+                .filter(|(_, a)| **a)
+                .for_each(|(v, _)| *v = 0.0)
+        };
+        let mut gf = g.clone();
+        free(&mut gf);
+        let mut d: Vec<f64> = memory.apply(&gf).iter().map(|v| -v).collect();
+        free(&mut d);
+        let slope = dot(&gf, &d);
+        if slope.is_nan() || slope >= 0.0 {
+            memory.clear();
+            d = gf.iter().map(|v| -v).collect();
+        }
+        let mut a = if memory.s.is_empty() {
+            (1.0 / norm_inf(&d)).min(1.0)
+        } else {
+            1.0
+        };
+        let mut accepted = None;
+        for _ in 0..settings.max_line_search_evaluations {
+            let trial = project(&axpy(&x, a, &d));
+            let (ft, gt) = eval(&trial)?;
+            evaluations += 1;
+            let step: Vec<f64> = trial.iter().zip(&x).map(|(p, q)| p - q).collect();
+            if ft.is_finite() && ft <= f + settings.c1 * dot(&g, &step) {
+                accepted = Some((trial, ft, gt));
+                break;
+            }
+            a *= 0.5;
+        }
+        let Some((x_new, f_new, g_new)) = accepted else {
+            failures += 1;
+            if failures >= 2 || memory.s.is_empty() {
+                break Termination::LineSearch;
+            }
+            memory.clear();
+            continue;
+        };
+        failures = 0;
+        iterations += 1;
+        let s: Vec<f64> = x_new.iter().zip(&x).map(|(p, q)| p - q).collect();
+        let y: Vec<f64> = g_new.iter().zip(&g).map(|(p, q)| p - q).collect();
+        memory.push(s, y);
+        recent.push_back(f);
+        if recent.len() > settings.function_window.max(1) {
+            recent.pop_front();
+        }
+        (x, f, g) = (x_new, f_new, g_new);
         if recent.len() == settings.function_window.max(1) {
             let before = recent[0];
             let scale = before.abs().max(f.abs()).max(1.0);

@@ -454,7 +454,18 @@ impl Baseline {
             let f = if finite { f } else { f64::INFINITY };
             Ok((f, g.into_iter().map(f64::from).collect()))
         };
-        let out = lbfgs::minimize(eval, x0, &self.settings)?;
+        // Bounded controls (a custom system's control_bounds) by projection onto the box.
+        let out = match discrete.problem().system().control_bounds() {
+            Some(bounds) => {
+                let (lo, hi): (Vec<f64>, Vec<f64>) = bounds
+                    .iter()
+                    .map(|[lo, hi]| (*lo as f64, *hi as f64))
+                    .unzip();
+                let (lo, hi) = (lo.repeat(discrete.steps()), hi.repeat(discrete.steps()));
+                lbfgs::minimize_in_box(eval, x0, &lo, &hi, &self.settings)?
+            }
+            None => lbfgs::minimize(eval, x0, &self.settings)?,
+        };
         let controls: Vec<f32> = out.x.iter().map(|&v| v as f32).collect();
         let costs = discrete.costs(&controls)?;
         let l_plus_g = costs.l + costs.g;

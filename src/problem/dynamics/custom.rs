@@ -325,11 +325,6 @@ impl Custom {
                     .and_then(|p| find(p, &|_| "state_cost".to_string()))
             })
     }
-
-    /// The `[lo, hi]` of each control of the stacked system, when the config bounds them.
-    pub fn bounds(&self) -> Option<&[[f32; 2]]> {
-        self.bounds.as_deref()
-    }
 }
 
 impl ControlAffine for Custom {
@@ -347,6 +342,9 @@ impl ControlAffine for Custom {
     }
     fn is_autonomous(&self) -> bool {
         self.autonomous
+    }
+    fn control_bounds(&self) -> Option<&[[f32; 2]]> {
+        self.bounds.as_deref()
     }
 
     fn drift(&self, t: f32, x: Tensor<2>) -> Option<Tensor<2>> {

@@ -8,6 +8,11 @@
 //! H(t, x, p)  = −pᵀ a + ½ (Bᵀp)ᵀ R⁻¹ (Bᵀp) − ℓ,    ∇ₚH = −a − B R⁻¹ Bᵀ p = −f(t, x, u*)
 //! ```
 //!
+//! With control bounds lo ≤ u ≤ hi (a custom system's `control_bounds`), the pre-Hamiltonian
+//! is a sum of one concave parabola per control (R is diagonal), so its maximiser over the box is
+//! u* = clip(−R⁻¹Bᵀp, lo, hi) entry by entry; H = −p·f(u*) − L(u*) follows from it as before
+//! ([`super::Problem::closed_loop`]), and ∇ₚH = −f(t, x, u*) still holds (Danskin).
+//!
 //! A system states a, B (as the products B u and Bᵀ p, which is all the method needs), R and
 //! ℓ; nothing else writes its own u*. Each product has a tensor form (the rollout, differentiated
 //! by autodiff) and a host form for one state (the real-time controller); tests pin the two.
@@ -97,6 +102,12 @@ pub trait ControlAffine: Send + Sync + std::fmt::Debug {
         None
     }
 
+    /// `[lo, hi]` for each control (±inf allowed), when the controls are bounded; u* is then
+    /// clipped to them ([`optimal_control`], [`HostClosedLoop::control`]).
+    fn control_bounds(&self) -> Option<&[[f32; 2]]> {
+        None
+    }
+
     /// The names of the state's and of the control's entries, when the system knows them.
     fn entry_names(&self) -> Option<(Vec<String>, Vec<String>)> {
         None
@@ -109,17 +120,45 @@ fn unit_weights(sys: &dyn ControlAffine) -> bool {
     sys.control_weights().iter().all(|&r| r == 1.0)
 }
 
-/// u* = −R⁻¹ Bᵀ p.
+/// u* = clip(−R⁻¹ Bᵀ p, lo, hi) (no clip without bounds).
 ///
 /// # Shapes
 /// - `x`, `p`: `[n, d]`; returns `[n, c]`
 pub fn optimal_control(sys: &dyn ControlAffine, t: f32, x: Tensor<2>, p: Tensor<2>) -> Tensor<2> {
-    let btp = sys.input_transpose(t, x.clone(), p);
-    if unit_weights(sys) {
-        return -btp;
+    let device = x.device();
+    let btp = sys.input_transpose(t, x, p);
+    let u = if unit_weights(sys) {
+        -btp
+    } else {
+        let inv: Vec<f32> = sys.control_weights().iter().map(|r| -1.0 / r).collect();
+        btp * row(&inv, &device)
+    };
+    match sys.control_bounds() {
+        Some(bounds) => clip_to_bounds(u, bounds),
+        None => u,
     }
-    let inv: Vec<f32> = sys.control_weights().iter().map(|r| -1.0 / r).collect();
-    btp * row(&inv, &x.device())
+}
+
+/// The finite stand-ins of a box's sides (±inf → ±f32::MAX, so that no inf enters the graph).
+fn bound_rows(bounds: &[[f32; 2]]) -> (Vec<f32>, Vec<f32>) {
+    let finite = |v: f32| v.clamp(-f32::MAX, f32::MAX);
+    bounds
+        .iter()
+        .map(|[lo, hi]| (finite(*lo), finite(*hi)))
+        .unzip()
+}
+
+/// u clipped column by column to `bounds`: exactly lo or hi where it is outside (burn's
+/// autodiff gives 0 there).
+///
+/// # Shapes
+/// - `u`: `[n, c]`, `bounds`: `[c]`; returns `[n, c]`
+pub fn clip_to_bounds(u: Tensor<2>, bounds: &[[f32; 2]]) -> Tensor<2> {
+    let [n, c] = u.dims();
+    let device = u.device();
+    let (lo, hi) = bound_rows(bounds);
+    let (lo, hi) = (row(&lo, &device), row(&hi, &device)); // [1, c]
+    u.max_pair(lo.expand([n, c])).min_pair(hi.expand([n, c]))
 }
 
 /// f(t, x, u) = a(t, x) + B(t, x) u.
@@ -152,17 +191,27 @@ pub fn control_cost(sys: &dyn ControlAffine, u: Tensor<2>) -> Tensor<2> {
 pub struct HostClosedLoop {
     btp: Vec<f32>,
     inv_weights: Vec<f32>,
+    /// lo and hi of each control (±inf without bounds).
+    lo: Vec<f32>,
+    hi: Vec<f32>,
 }
 
 impl HostClosedLoop {
     pub fn new(sys: &dyn ControlAffine) -> Self {
+        let c = sys.control_dim();
+        let (lo, hi) = match sys.control_bounds() {
+            Some(b) => b.iter().map(|[lo, hi]| (*lo, *hi)).unzip(),
+            None => (vec![f32::NEG_INFINITY; c], vec![f32::INFINITY; c]),
+        };
         HostClosedLoop {
-            btp: vec![0.0; sys.control_dim()],
+            btp: vec![0.0; c],
             inv_weights: sys.control_weights().iter().map(|r| 1.0 / r).collect(),
+            lo,
+            hi,
         }
     }
 
-    /// u = −R⁻¹ Bᵀ p for one state: `x`, `p` `[d]` → `u` `[c]`.
+    /// u = clip(−R⁻¹ Bᵀ p, lo, hi) for one state: `x`, `p` `[d]` → `u` `[c]`.
     pub fn control(
         &mut self,
         sys: &dyn ControlAffine,
@@ -172,8 +221,8 @@ impl HostClosedLoop {
         u: &mut [f32],
     ) {
         sys.input_transpose_host(t, x, p, &mut self.btp);
-        for ((u, &b), &w) in u.iter_mut().zip(&self.btp).zip(&self.inv_weights) {
-            *u = -b * w;
+        for (k, u) in u.iter_mut().enumerate() {
+            *u = (-self.btp[k] * self.inv_weights[k]).clamp(self.lo[k], self.hi[k]);
         }
     }
 

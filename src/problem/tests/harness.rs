@@ -1,6 +1,7 @@
 //! One harness over every problem: every shipped scenario, the LQ oracle and the problem of
 //! every config file in `configs/`. At random (t, x, p) the derived optimal control maximises
-//! −p·f − L (its u-derivative, by burn's autodiff, vanishes at u*) and the Hamiltonian's
+//! −p·f − L (its u-derivative, by burn's autodiff, vanishes at an interior u* and points out of
+//! the box at a bounded one) and the Hamiltonian's
 //! p-gradient is −f(t, x, u*) (central differences of H).
 
 use std::path::Path;
@@ -87,10 +88,24 @@ fn optimal_control_maximises_the_pre_hamiltonian() {
             .copied()
             .unwrap_or(1.0)
             .max(1.0);
+        let uv = values(u.clone());
+        let bounds = p.system().control_bounds();
+        let c = p.control_dim();
         for (i, g) in du.iter().enumerate() {
+            // On a bound the maximiser over the box has the derivative pointing outwards (KKT).
+            let [lo, hi] = bounds.map_or([f32::NEG_INFINITY, f32::INFINITY], |b| b[i % c]);
+            let tol = 1e-4 * scale;
+            let ok = if uv[i] >= hi {
+                *g >= -tol
+            } else if uv[i] <= lo {
+                *g <= tol
+            } else {
+                g.abs() <= tol
+            };
             assert!(
-                g.abs() <= 1e-4 * scale,
-                "{what}: ∂(−p·f − L)/∂u[{i}] = {g} at u*, not 0"
+                ok,
+                "{what}: ∂(−p·f − L)/∂u[{i}] = {g} at u* = {} in [{lo}, {hi}]: not a maximiser",
+                uv[i]
             );
         }
     }
@@ -105,14 +120,23 @@ fn hamiltonian_gradient_is_minus_the_closed_loop_velocity() {
         let (n, d) = (3, p.state_dim());
         let (x, q) = random_point(p.as_ref(), n, &mut rng);
         let t = rng.random_range(0.0..1.0f32);
-        let h_at = |q: &[f32]| -> Vec<f32> {
+        // H and which controls sit on a bound (a kink of H between p ± ε spoils the difference).
+        let bounds = p.system().control_bounds();
+        let c = p.control_dim();
+        let h_at = |q: &[f32]| -> (Vec<f32>, Vec<bool>) {
             let cl = p.closed_loop(
                 t,
                 matrix(x.clone(), n, d, &dev),
                 matrix(q.to_vec(), n, d, &dev),
                 Mode::Eval,
             );
-            values(cl.hamiltonian)
+            let u = values(cl.control);
+            let on_bound = u
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| bounds.is_some_and(|b| v <= b[i % c][0] || v >= b[i % c][1]))
+                .collect();
+            (values(cl.hamiltonian), on_bound)
         };
         let cl = p.closed_loop(
             t,
@@ -133,8 +157,11 @@ fn hamiltonian_gradient_is_minus_the_closed_loop_velocity() {
                 up[s * d + j] += eps;
                 down[s * d + j] -= eps;
             }
-            let (hu, hd) = (h_at(&up), h_at(&down));
+            let ((hu, bu), (hd, bd)) = (h_at(&up), h_at(&down));
             for s in 0..n {
+                if bu[s * c..][..c] != bd[s * c..][..c] {
+                    continue;
+                }
                 let grad = (hu[s] - hd[s]) / (2.0 * eps);
                 let want = -f[s * d + j];
                 assert!(

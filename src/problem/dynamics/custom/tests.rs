@@ -10,7 +10,7 @@ use rand_chacha::ChaCha8Rng;
 
 use super::*;
 use crate::config::RunConfig;
-use crate::problem::dynamics::Quadcopter;
+use crate::problem::dynamics::{HostClosedLoop, Quadcopter, optimal_control};
 use crate::tensor_io::{matrix, values};
 
 fn device() -> Device {
@@ -217,7 +217,7 @@ fn a_time_dependent_unicycle_is_its_formulas_written_out() {
             weights: [1.0, 0.5].repeat(count),
         };
         assert_same_system(&custom, &hand, &format!("{count} unicycles"));
-        assert_eq!(custom.bounds().map(|b| b.len()), Some(2 * count));
+        assert_eq!(custom.control_bounds().map(|b| b.len()), Some(2 * count));
     }
 }
 
@@ -232,4 +232,85 @@ fn a_non_finite_expression_is_found_with_its_key() {
     assert_eq!(key, "drift[0]");
     assert!(value.is_infinite(), "{value}");
     assert!(sys.first_non_finite(0.0, &[1.0, 1.0, 0.0, 1.0]).is_none());
+}
+
+/// −p·f(t, x, u) − ½uᵀRu for one state (ℓ does not depend on u).
+fn pre_hamiltonian(sys: &dyn ControlAffine, t: f32, x: &[f32], p: &[f32], u: &[f32]) -> f64 {
+    let mut f = vec![0.0; x.len()];
+    sys.drift_host(t, x, &mut f);
+    sys.add_input_host(t, x, u, &mut f);
+    let pf: f64 = p.iter().zip(&f).map(|(&a, &b)| a as f64 * b as f64).sum();
+    let uru: f64 = u
+        .iter()
+        .zip(sys.control_weights())
+        .map(|(&v, &r)| 0.5 * r as f64 * v as f64 * v as f64)
+        .sum();
+    -pf - uru
+}
+
+#[test]
+fn bounded_optimal_control_is_the_brute_force_maximiser_over_the_box() {
+    let sys = unicycle().build(1).expect("builds");
+    let bounds = sys.control_bounds().expect("bounded").to_vec();
+    let dev = device();
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let mut clipped = 0;
+    for _ in 0..12 {
+        let x = random(4, &mut rng);
+        let p: Vec<f32> = random(4, &mut rng).iter().map(|v| 3.0 * v).collect();
+        let t = 0.4;
+        let tensor = values(optimal_control(
+            &sys,
+            t,
+            matrix(x.clone(), 1, 4, &dev),
+            matrix(p.clone(), 1, 4, &dev),
+        ));
+        let mut host = vec![0.0; 2];
+        HostClosedLoop::new(&sys).control(&sys, t, &x, &p, &mut host);
+        assert_close(&host, &tensor, "host u* against tensor u*");
+        // A grid over the box (an infinite side cut at ±50), then a finer one around its best.
+        let side = |[lo, hi]: [f32; 2]| [lo.max(-50.0), hi.min(50.0)];
+        let mut boxes = [side(bounds[0]), side(bounds[1])];
+        let mut best = [0.0f32; 2];
+        for _round in 0..4 {
+            let mut best_value = f64::NEG_INFINITY;
+            let steps = 200;
+            for i in 0..=steps {
+                for j in 0..=steps {
+                    let u = [
+                        boxes[0][0] + (boxes[0][1] - boxes[0][0]) * i as f32 / steps as f32,
+                        boxes[1][0] + (boxes[1][1] - boxes[1][0]) * j as f32 / steps as f32,
+                    ];
+                    let v = pre_hamiltonian(&sys, t, &x, &p, &u);
+                    if v > best_value {
+                        (best_value, best) = (v, u);
+                    }
+                }
+            }
+            for k in 0..2 {
+                let width = (boxes[k][1] - boxes[k][0]) / steps as f32;
+                let b = side(bounds[k]);
+                boxes[k] = [
+                    (best[k] - 2.0 * width).max(b[0]),
+                    (best[k] + 2.0 * width).min(b[1]),
+                ];
+            }
+        }
+        for k in 0..2 {
+            assert!(
+                (tensor[k] - best[k]).abs() <= 1e-3,
+                "u*[{k}] = {} but the grid's maximiser is {} (x {x:?}, p {p:?})",
+                tensor[k],
+                best[k]
+            );
+            assert!(tensor[k] >= bounds[k][0] && tensor[k] <= bounds[k][1]);
+            if tensor[k] == bounds[k][0] || tensor[k] == bounds[k][1] {
+                clipped += 1;
+            }
+        }
+    }
+    assert!(
+        clipped >= 3,
+        "only {clipped} clipped entries: the bounds were not tested"
+    );
 }
