@@ -386,10 +386,10 @@ fn axis_optimum(k: f64, r: f64, alpha: f64, x0: [f64; 2], y: [f64; 2]) -> f64 {
     0.5 * quad
 }
 
-/// Trains for about a minute or more on a loaded two-core machine, so it is ignored by default:
-/// `cargo test --release --test custom_dynamics -- --ignored`.
+/// The closed-form optimal cost against a trained network's ℓ + G from x₀ (n_t = 50): within 1 %
+/// above it, and never below it by more than the integration error. It trains 600 short
+/// iterations (under 40 s with the rest of this file on a loaded two-core machine).
 #[test]
-#[ignore = "trains a network (about a minute on two idle cores); run with --ignored"]
 fn double_integrators_with_drag_reach_the_closed_form_optimum() {
     use neural_oc::device::device_by_name;
     use neural_oc::eval::evaluate;
@@ -439,5 +439,73 @@ fn double_integrators_with_drag_reach_the_closed_form_optimum() {
         gap > -1e-3,
         "{} is below the optimum {optimum}: impossible",
         report.l_plus_g
+    );
+}
+
+/// Every entry of `u` (rows of the stacked controls) within the bounds of its control.
+fn assert_within(u: &[f32], bounds: &[[f32; 2]], what: &str) -> usize {
+    let c = bounds.len();
+    let mut on_bound = 0;
+    for (i, &v) in u.iter().enumerate() {
+        let [lo, hi] = bounds[i % c];
+        assert!(
+            v >= lo && v <= hi,
+            "{what}: u[{i}] = {v} outside [{lo}, {hi}]"
+        );
+        if v == lo || v == hi {
+            on_bound += 1;
+        }
+    }
+    on_bound
+}
+
+#[test]
+fn rollouts_the_controller_and_the_baseline_keep_the_bounds() {
+    use neural_oc::baseline::{Baseline, DiscreteProblem};
+    use neural_oc::controller::Controller;
+    use neural_oc::device::device_by_name;
+    use neural_oc::problem::Mode;
+    use neural_oc::rollout::{RolloutOptions, rollout};
+    use neural_oc::tensor_io::{matrix, values};
+    use neural_oc::train::Trainer;
+
+    let device = device_by_name("ndarray").unwrap();
+    let config = RunConfig::from_toml(UNICYCLES, "configs/mine.toml").unwrap();
+    let problem = build_problem(&config.problem_spec()).unwrap();
+    let bounds = problem.system().control_bounds().expect("bounded").to_vec();
+    let mut trainer = Trainer::new(config, &device).unwrap();
+    trainer.run(&mut []).unwrap();
+    let model = trainer.best_model();
+    // From x₀ scaled up, so that the feedback law asks for more than the bounds allow.
+    let x0: Vec<f32> = problem.initial_state().iter().map(|v| 3.0 * v).collect();
+    let d = x0.len();
+    let starts: Vec<f32> = (0..4)
+        .flat_map(|k| x0.iter().map(move |v| v + k as f32))
+        .collect();
+    let out = rollout(
+        model,
+        problem.as_ref(),
+        matrix(starts, 4, d, &device),
+        RolloutOptions::new(20, Mode::Eval).recording(),
+    );
+    let mut on_bound = 0;
+    for u in out.trajectory.expect("recorded").controls {
+        on_bound += assert_within(&values(u), &bounds, "rollout");
+    }
+    let mut controller = Controller::new(model, problem.as_ref()).unwrap();
+    let mut u = vec![0.0; problem.control_dim()];
+    for k in 0..10 {
+        let x: Vec<f32> = x0.iter().map(|v| v * (1.0 + k as f32)).collect();
+        controller.control(0.1 * k as f32, &x, &mut u);
+        on_bound += assert_within(&u, &bounds, "controller");
+    }
+    let discrete = DiscreteProblem::new(problem.as_ref(), &x0, 0.0, 20, &device).unwrap();
+    let report = Baseline::new().solve(&discrete, None).unwrap();
+    for u in &report.controls {
+        on_bound += assert_within(u, &bounds, "baseline");
+    }
+    assert!(
+        on_bound > 0,
+        "no control reached a bound: the test tests nothing"
     );
 }

@@ -284,6 +284,20 @@ fn reference_singlequad_onnx_agrees_with_the_controller() {
     }
 }
 
+/// Your own dynamics (the custom systems in configs/, Φ freshly initialised): B lowered from its
+/// expressions, and for the unicycles the clip of u* to the control bounds (Max and Min).
+#[test]
+fn custom_dynamics_onnx_agrees_with_the_controller() {
+    let device = device_by_name("ndarray").unwrap();
+    for name in ["unicycles", "double-integrators", "quadcopter-expr"] {
+        let path = format!("configs/{name}.toml");
+        let config = neural_oc::config::RunConfig::from_file(Path::new(&path)).unwrap();
+        let problem = neural_oc::problem::build_problem(&config.problem_spec()).unwrap();
+        let value_fn = config.value_fn_config(problem.state_dim()).init(1, &device);
+        check(&path, &value_fn, problem.as_ref(), 1e-5);
+    }
+}
+
 /// The output names of an ONNX file, as tract reads them.
 fn output_names(path: &Path) -> Vec<String> {
     let model = tract_onnx::onnx().model_for_path(path).unwrap();

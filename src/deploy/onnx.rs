@@ -230,8 +230,9 @@ pub fn onnx_model(
     Ok(model.encode_to_vec())
 }
 
-/// u* = −R⁻¹ Bᵀ p from the problem's system, as [`crate::problem::dynamics::HostClosedLoop`]
-/// forms it (R = I skips the product).
+/// u* = clip(−R⁻¹ Bᵀ p, lo, hi) from the problem's system, as
+/// [`crate::problem::dynamics::HostClosedLoop`] forms it (R = I skips the product; no clip
+/// without bounds).
 fn lower_control(g: &mut Graph, problem: &dyn Problem, t: Node, x: Node, p: Node) -> Result<Node> {
     let system = problem.system();
     let btp = system.lower_input_transpose(g, t, x, p).ok_or_else(|| {
@@ -242,13 +243,26 @@ fn lower_control(g: &mut Graph, problem: &dyn Problem, t: Node, x: Node, p: Node
         ))
     })?;
     let weights = system.control_weights();
-    if weights.iter().all(|&r| r == 1.0) {
-        return Ok(g.neg(btp));
-    }
-    let inv: Vec<f32> = weights.iter().map(|r| 1.0 / r).collect();
-    let inv = g.constant(&inv);
-    let scaled = g.mul(btp, inv);
-    Ok(g.neg(scaled))
+    let u = if weights.iter().all(|&r| r == 1.0) {
+        g.neg(btp)
+    } else {
+        let inv: Vec<f32> = weights.iter().map(|r| 1.0 / r).collect();
+        let inv = g.constant(&inv);
+        let scaled = g.mul(btp, inv);
+        g.neg(scaled)
+    };
+    let Some(bounds) = system.control_bounds() else {
+        return Ok(u);
+    };
+    // The clip of u* to the box, per control: ONNX's Clip takes one scalar pair, so Max and Min
+    // with a row of bounds (±inf as ±f32::MAX, as in the tensor form).
+    let (lo, hi): (Vec<f32>, Vec<f32>) = bounds
+        .iter()
+        .map(|[lo, hi]| (lo.max(-f32::MAX), hi.min(f32::MAX)))
+        .unzip();
+    let (lo, hi) = (g.constant(&lo), g.constant(&hi));
+    let above = g.op("Max", &[u, lo], &[]);
+    Ok(g.op("Min", &[above, hi], &[]))
 }
 
 /// The names of x's and u's entries: the system's own (the quadcopter's), else the agents'

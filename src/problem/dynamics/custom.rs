@@ -9,8 +9,10 @@ use std::collections::BTreeMap;
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use super::ControlAffine;
-use super::expression::{Expr, ExprError, FUNCTIONS, Program, Scope, TIME, Value, parse};
+use super::expression::{
+    Binary, Expr, ExprError, FUNCTIONS, Func, Op, Program, Scope, TIME, Value, parse,
+};
+use super::{ControlAffine, GraphOps, Node};
 
 /// A key relative to `problem.dynamics` and what is wrong with it.
 pub type KeyError = (String, String);
@@ -468,6 +470,62 @@ impl ControlAffine for Custom {
                 }
             });
         }
+    }
+
+    /// Bᵀp as the host form computes it, each register of B's program one node of `[n, count]`
+    /// (the entry of every agent at once); `None` when B uses an operation the lowering lacks
+    /// (tan, exp, log, sqrt, tanh, abs, min, max, a power that is not a whole number ≥ 1).
+    fn lower_input_transpose(
+        &self,
+        g: &mut dyn GraphOps,
+        t: Node,
+        x: Node,
+        p: Node,
+    ) -> Option<Node> {
+        let (s, c, q) = (self.s(), self.c(), self.count);
+        let entry = |k: usize| -> Vec<usize> { (0..q).map(|i| i * s + k).collect() };
+        let mut regs: Vec<Node> = Vec::with_capacity(self.input.registers());
+        for op in self.input.ops() {
+            let node = match *op {
+                Op::Const(v) => g.constant(&[v]), // [1, 1], broadcast
+                Op::Var(k) => g.columns(x, &entry(k)),
+                Op::Time => t, // [n, 1], broadcast
+                Op::Neg(a) => g.neg(regs[a]),
+                Op::Unary(Func::Sin, a) => g.sin(regs[a]),
+                Op::Unary(Func::Cos, a) => g.cos(regs[a]),
+                Op::Binary(Binary::Add, a, b) => g.add(regs[a], regs[b]),
+                Op::Binary(Binary::Sub, a, b) => g.sub(regs[a], regs[b]),
+                Op::Binary(Binary::Mul, a, b) => g.mul(regs[a], regs[b]),
+                Op::Binary(Binary::Div, a, b) => g.div(regs[a], regs[b]),
+                Op::PowI(a, n) if n >= 1 => {
+                    let mut v = regs[a];
+                    for _ in 1..n {
+                        v = g.mul(v, regs[a]);
+                    }
+                    v
+                }
+                _ => return None,
+            };
+            regs.push(node);
+        }
+        let mut columns: Vec<Option<Node>> = vec![None; c];
+        for e in &self.entries {
+            let pi = g.columns(p, &entry(e.row)); // [n, q]
+            let term = g.mul(regs[self.input.outputs()[e.output]], pi);
+            columns[e.col] = Some(match columns[e.col] {
+                Some(acc) => g.add(acc, term),
+                None => term,
+            });
+        }
+        let p0 = g.columns(p, &entry(0));
+        let zero = g.constant(&[0.0]);
+        let zeros = g.mul(p0, zero); // [n, q]
+        let parts: Vec<Node> = columns.into_iter().map(|v| v.unwrap_or(zeros)).collect();
+        let both = g.concat(&parts); // [n, c q]: control j of every agent, then j + 1
+        let order: Vec<usize> = (0..q)
+            .flat_map(|i| (0..c).map(move |j| j * q + i))
+            .collect();
+        Some(g.columns(both, &order))
     }
 
     fn entry_names(&self) -> Option<(Vec<String>, Vec<String>)> {
