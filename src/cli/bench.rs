@@ -28,14 +28,22 @@ use crate::train::Trainer;
 use crate::value_fn::{ValueFn, ValueFnConfig};
 
 /// The workloads `bench` knows, in the order of the table.
-pub const WORKLOADS: [&str; 6] = [
+pub const WORKLOADS: [&str; 9] = [
     "corridor-train",
     "swarm-train",
     "corridor-control",
     "swarm-control",
     "corridor-rollout",
     "quad-control",
+    "quad-train",
+    "quad-expr-train",
+    "quad-expr-control",
 ];
+
+/// The quadcopter with its built-in kind, and the same written as expressions (your own
+/// dynamics): `quad-train` and `quad-expr-train` time the two side by side.
+const QUAD_CONFIG: &str = include_str!("../../configs/singlequad-cpu.toml");
+const QUAD_EXPR_CONFIG: &str = include_str!("../../configs/quadcopter-expr.toml");
 
 /// The swarm's shipped config; the benchmark takes its problem and shape from it.
 const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
@@ -44,7 +52,9 @@ const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
 pub struct BenchArgs {
     /// One workload (default: all): corridor-train, swarm-train, corridor-control,
     /// swarm-control, corridor-rollout, quad-control (the reference's quadcopter, d = 12,
-    /// m = 128: thrust and torques of one state).
+    /// m = 128: thrust and torques of one state), quad-train and quad-expr-train (training
+    /// iterations of the quadcopter built in and written as expressions, configs/
+    /// singlequad-cpu.toml and configs/quadcopter-expr.toml), quad-expr-control.
     #[arg(long)]
     pub workload: Option<String>,
     /// Devices for the training workloads, comma-separated (default: ndarray). The controller
@@ -158,7 +168,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let _load = BusyLoad::start(args.busy)?;
     for &workload in &workloads {
         let rows = match workload {
-            "corridor-train" | "swarm-train" => {
+            "corridor-train" | "swarm-train" | "quad-train" | "quad-expr-train" => {
                 let mut rows = Vec::new();
                 for name in &devices {
                     let mut row = train_in_child(workload, name, args.repeats)?;
@@ -275,6 +285,12 @@ fn train_config(workload: &str) -> Result<RunConfig> {
             c.train.nt = 26;
             c
         }
+        "quad-train" => {
+            RunConfig::from_toml(QUAD_CONFIG, "<embedded configs/singlequad-cpu.toml>")?
+        }
+        "quad-expr-train" => {
+            RunConfig::from_toml(QUAD_EXPR_CONFIG, "<embedded configs/quadcopter-expr.toml>")?
+        }
         other => {
             return Err(Error::Invalid(format!(
                 "`{other}` is not a training workload"
@@ -325,6 +341,12 @@ fn control_setup(workload: &str, args: &BenchArgs) -> Result<Controller> {
         }
         // The width of the reference's pretrained `singlequad`.
         "quad-control" => (named_problem("singlequad")?, 128),
+        "quad-expr-control" => {
+            let spec =
+                RunConfig::from_toml(QUAD_EXPR_CONFIG, "<embedded configs/quadcopter-expr.toml>")?
+                    .problem_spec();
+            (build_problem(&spec)?, 128)
+        }
         _ => (named_problem("corridor")?, 32),
     };
     let value_fn: ValueFn = ValueFnConfig {
@@ -348,7 +370,7 @@ fn control_row(workload: &str, args: &BenchArgs) -> Result<BenchRow> {
     let rollout = workload == "corridor-rollout";
     // Calls per sample: about 10 ms of work each.
     let calls = match workload {
-        "corridor-control" | "quad-control" => 5000,
+        "corridor-control" | "quad-control" | "quad-expr-control" => 5000,
         "swarm-control" => 20,
         _ => 20,
     };
