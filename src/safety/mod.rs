@@ -25,7 +25,9 @@
 //!
 //! The condition involves u only where the control moves the positions directly (relative
 //! degree one: point agents ż = u); [`SafetyFilter::new`] refuses a system whose positions it
-//! does not (a quadcopter's position is moved through its attitude and velocity).
+//! does not (a quadcopter's position is moved through its attitude and velocity). A system with
+//! control bounds has them as rows of every program that has a barrier (u* itself is within
+//! them).
 //!
 //! [`crate::controller::Controller::set_safety_filter`] puts a filter on the real-time
 //! controller; [`crate::experiments::filtered`] evaluates the filtered closed loop.
@@ -69,7 +71,7 @@ pub struct Intervention {
     pub status: qp::Status,
     /// |u − u*|.
     pub correction: f64,
-    /// The barriers in the program.
+    /// The rows of the program: the barriers taken, and the control bounds when any was.
     pub barriers: usize,
 }
 
@@ -224,6 +226,22 @@ impl SafetyFilter {
             self.taken[b] = bar.h < reach || self.rate(&bar) + gamma * bar.h < 0.0;
         }
         self.program.clear();
+        // The control bounds, when the system has them, hold in every program.
+        if let Some(bounds) = self.system.control_bounds() {
+            let c = bounds.len();
+            for (k, &[lo, hi]) in bounds.iter().enumerate() {
+                self.row.iter_mut().for_each(|r| *r = 0.0);
+                if lo.is_finite() {
+                    self.row[k] = 1.0;
+                    self.program.push(&self.row[..c], lo as f64);
+                }
+                if hi.is_finite() {
+                    self.row[k] = -1.0;
+                    self.program.push(&self.row[..c], -hi as f64);
+                }
+            }
+        }
+        let bound_rows = self.program.len();
         let mut outcome = qp::Outcome {
             status: qp::Status::Solved,
             violation: 0.0,
@@ -234,7 +252,7 @@ impl SafetyFilter {
         self.in_program.resize(self.barriers.len(), false);
         for _round in 0..4 {
             self.add_taken_rows(t, x);
-            if self.program.is_empty() {
+            if self.program.len() == bound_rows {
                 break;
             }
             outcome = qp::project(
