@@ -198,3 +198,40 @@ fn a_quadcopter_is_refused() {
     let err = SafetyFilter::new(p.as_ref(), FilterOptions::default()).unwrap_err();
     assert!(err.to_string().contains("relative degree one"), "{err}");
 }
+
+#[test]
+fn a_bounded_custom_system_is_filtered_within_its_bounds() {
+    // Two custom single integrators (ẋ = u, written as expressions) with |u_k| ≤ 30 heading
+    // head-on: the filtered control keeps them apart and inside the box.
+    let p = problem_from(
+        r#"
+[problem]
+name = "bounded-pair"
+agent_dim = 2
+radius = 0.5
+initial_std = 0.1
+alpha = [100.0, 0.0, 0.0]
+beta = [1.0, 1.0, 1.0]
+[problem.agents]
+starts = [[-5.0, 0.0], [5.0, 0.1]]
+targets = [[5.0, 0.0], [-5.0, 0.1]]
+[problem.dynamics]
+state = ["px", "py"]
+control = ["ux", "uy"]
+drift = ["0", "0"]
+input = [[1, 0], [0, 1]]
+control_weight = [1.0, 1.0]
+control_bounds = [[-30.0, 30.0], [-30.0, 30.0]]
+"#,
+    );
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    // Nearly touching and closing at the bounds' speed.
+    let x = [-0.56f32, 0.0, 0.56, 0.05];
+    let mut u = [30.0f32, 0.0, -30.0, 0.0];
+    let i = f.filter(0.0, &x, &mut u);
+    assert_eq!(i.status, qp::Status::Solved);
+    assert!(u.iter().all(|v| v.abs() <= 30.0 + 1e-4), "{u:?}");
+    assert!(i.correction > 1.0, "the filter acted: {i:?}");
+    let (dist, _, _) = closed_loop(p.as_ref(), true, 0.01);
+    assert!(dist >= 1.0, "filtered: min distance / 2r {dist}");
+}

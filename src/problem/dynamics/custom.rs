@@ -138,10 +138,13 @@ impl DynamicsSpec {
                 );
             }
         }
-        check_names(
-            "parameters",
-            &self.parameters.keys().cloned().collect::<Vec<_>>(),
-        )?;
+        // Parameters are optional: only names that are given are checked.
+        if !self.parameters.is_empty() {
+            check_names(
+                "parameters",
+                &self.parameters.keys().cloned().collect::<Vec<_>>(),
+            )?;
+        }
         if let Some(i) = self.control.iter().position(|n| self.state.contains(n)) {
             return err(
                 &format!("control[{i}]"),
