@@ -96,9 +96,15 @@ impl MultiAgent {
         self.layout
     }
 
-    /// The pair interaction of `mode`, when the scenario has one.
+    /// The pair interaction of `mode`, when the scenario has one and it is weighed or reported:
+    /// with α₃ = 0 a training rollout's W enters neither the loss nor its gradient, so its
+    /// pair search is skipped and its ∫W column is 0 (validation and `eval` run in evaluation
+    /// mode and report ∫W).
     fn pair_term(&self, mode: Mode) -> Option<PairInteraction> {
         let spec = self.scenario.interaction?;
+        if mode == Mode::Train && self.multipliers.alpha[2] == 0.0 {
+            return None;
+        }
         let radius = self.scenario.radius;
         Some(PairInteraction {
             layout: self.layout,
