@@ -23,30 +23,40 @@ use crate::config::RunConfig;
 use crate::controller::Controller;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
+use crate::problem::scenario::agents::MAX_AGENTS;
 use crate::problem::{Problem, build_problem, named_problem};
 use crate::train::Trainer;
 use crate::value_fn::{ValueFn, ValueFnConfig};
 
-/// The workloads `bench` knows, in the order of the issue's table.
-pub const WORKLOADS: [&str; 6] = [
+/// The workloads `bench` knows, in the order of the issue's table, then issue 28's `scale`.
+pub const WORKLOADS: [&str; 7] = [
     "corridor-train",
     "swarm-train",
     "corridor-control",
     "swarm-control",
     "corridor-rollout",
     "quad-control",
+    "scale",
 ];
+
+/// The agent counts of `--workload scale` (issue 28).
+const SCALE_AGENTS: [usize; 5] = [50, 100, 200, 500, 1000];
 
 /// The swarm's shipped config; the benchmark takes its problem and shape from it.
 const SWARM_CONFIG: &str = include_str!("../../configs/swarm50.toml");
 
 #[derive(Debug, Args)]
 pub struct BenchArgs {
-    /// One workload (default: all): corridor-train, swarm-train, corridor-control,
+    /// One workload (default: all but scale): corridor-train, swarm-train, corridor-control,
     /// swarm-control, corridor-rollout, quad-control (the reference's quadcopter, d = 12,
-    /// m = 128: thrust and torques of one state).
+    /// m = 128: thrust and torques of one state), scale (one training iteration of N point
+    /// agents in space on a grid, for each N of `--agents`, and the fitted exponent of the
+    /// time in N).
     #[arg(long)]
     pub workload: Option<String>,
+    /// The agent counts of `--workload scale`, comma-separated (default 50,100,200,500,1000).
+    #[arg(long, value_delimiter = ',')]
+    pub agents: Option<Vec<usize>>,
     /// Devices for the training workloads, comma-separated (default: ndarray). The controller
     /// workloads run on the host whatever the device.
     #[arg(long, default_value_t = default_device_name().to_string())]
@@ -128,7 +138,8 @@ pub fn run(args: BenchArgs) -> Result<()> {
         return ranks::run(args, job);
     }
     if let Some(workload) = &args.child {
-        let row = train_row(workload, args.device.trim(), args.repeats)?;
+        let agents = args.agents.as_ref().and_then(|a| a.first().copied());
+        let row = train_row(workload, agents, args.device.trim(), args.repeats)?;
         crate::stdout::line(&serde_json::to_string(&row).expect("a row serialises"))?;
         return Ok(());
     }
@@ -140,7 +151,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 WORKLOADS.join(", ")
             )));
         }
-        None => WORKLOADS.to_vec(),
+        None => WORKLOADS[..WORKLOADS.len() - 1].to_vec(),
     };
     if args.repeats == Some(0) {
         return Err(Error::Invalid("--repeats must be at least 1".into()));
@@ -158,10 +169,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let _load = BusyLoad::start(args.busy)?;
     for &workload in &workloads {
         let rows = match workload {
+            "scale" => return scale(&args, &devices),
             "corridor-train" | "swarm-train" => {
                 let mut rows = Vec::new();
                 for name in &devices {
-                    let mut row = train_in_child(workload, name, args.repeats)?;
+                    let mut row = train_in_child(workload, None, name, args.repeats)?;
                     if args.busy > 0 {
                         row.workload = format!("{workload}+busy{}", args.busy);
                     }
@@ -230,11 +242,20 @@ fn summarise(workload: &str, device: &str, mut times: Vec<f64>, rss: Option<u64>
     }
 }
 
-/// Runs `bench --child WORKLOAD` in a fresh process and reads its row.
-fn train_in_child(workload: &str, device: &str, repeats: Option<usize>) -> Result<BenchRow> {
+/// Runs `bench --child WORKLOAD` (with `--agents N` for `scale`) in a fresh process and reads
+/// its row.
+fn train_in_child(
+    workload: &str,
+    agents: Option<usize>,
+    device: &str,
+    repeats: Option<usize>,
+) -> Result<BenchRow> {
     let exe = std::env::current_exe().map_err(|e| Error::io("the running executable", e))?;
     let mut cmd = Command::new(&exe);
     cmd.args(["bench", "--child", workload, "--device", device]);
+    if let Some(n) = agents {
+        cmd.args(["--agents", &n.to_string()]);
+    }
     if let Some(r) = repeats {
         cmd.args(["--repeats", &r.to_string()]);
     }
@@ -266,9 +287,13 @@ fn peak_rss_bytes() -> Option<u64> {
 /// The training configs at the issue's scale: the corridor (d = 4, m = 32, n = 1024, n_t = 20)
 /// and the swarm (d = 150, m = 512, n = 1024, n_t = 26). Validation is pushed past the timed
 /// iterations.
-fn train_config(workload: &str) -> Result<RunConfig> {
+fn train_config(workload: &str, agents: Option<usize>) -> Result<RunConfig> {
     let mut config = match workload {
         "corridor-train" => RunConfig::default_corridor(),
+        "scale" => {
+            let n = agents.unwrap_or(SCALE_AGENTS[SCALE_AGENTS.len() - 1]);
+            RunConfig::from_toml(&scale_config(n)?, "<the scale workload's config>")?
+        }
         "swarm-train" => {
             let mut c = RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?;
             c.model.width = 512;
@@ -290,15 +315,20 @@ fn train_config(workload: &str) -> Result<RunConfig> {
 }
 
 /// Times training iterations (rollout, backward, Adam step) in this process.
-fn train_row(workload: &str, device_name: &str, repeats: Option<usize>) -> Result<BenchRow> {
+fn train_row(
+    workload: &str,
+    agents: Option<usize>,
+    device_name: &str,
+    repeats: Option<usize>,
+) -> Result<BenchRow> {
     let device = device_by_name(device_name)?;
-    let (warmup, default_repeats) = if workload == "swarm-train" {
-        (1, 3)
-    } else {
+    let (warmup, default_repeats) = if workload == "corridor-train" {
         (2, 10)
+    } else {
+        (1, 3)
     };
     let repeats = repeats.unwrap_or(default_repeats).max(1);
-    let mut trainer = Trainer::new(train_config(workload)?, &device)?;
+    let mut trainer = Trainer::new(train_config(workload, agents)?, &device)?;
     let mut times = Vec::with_capacity(repeats);
     for i in 0..warmup + repeats {
         let start = Instant::now();
@@ -307,7 +337,143 @@ fn train_row(workload: &str, device_name: &str, repeats: Option<usize>) -> Resul
             times.push(start.elapsed().as_secs_f64());
         }
     }
-    Ok(summarise(workload, device_name, times, peak_rss_bytes()))
+    let name = match agents {
+        Some(n) if workload == "scale" => format!("scale-{n}"),
+        _ => workload.to_string(),
+    };
+    Ok(summarise(&name, device_name, times, peak_rss_bytes()))
+}
+
+/// The three counts per axis of a grid of `n` agents, as near a cube as `n`'s factors allow
+/// (1000 → 10 × 10 × 10, 500 → 10 × 10 × 5), the longest axis first.
+fn grid_counts(n: usize) -> [usize; 3] {
+    let mut best = [n, 1, 1];
+    for a in 1..=n {
+        for b in 1..=a {
+            if n.is_multiple_of(a * b) && n / (a * b) <= b && a < best[0] {
+                best = [a, b, n / (a * b)];
+            }
+        }
+    }
+    best
+}
+
+/// Issue 28's setup: `n` point agents in space (r = 0.1) on a grid 0.5 apart, the block
+/// crossing 16 units along x to the same grid, W on (α₃ = 300), no obstacle; m = 128,
+/// n = 256, n_t = 16, validation past the timed iterations.
+fn scale_config(n: usize) -> Result<String> {
+    if !(2..=MAX_AGENTS).contains(&n) {
+        return Err(Error::Invalid(format!(
+            "--agents: {n} agents; allowed: 2 to {MAX_AGENTS}"
+        )));
+    }
+    let [a, b, c] = grid_counts(n);
+    Ok(format!(
+        "[problem]
+name = \"scale{n}\"
+agent_dim = 3
+radius = 0.1
+initial_std = 0.1
+alpha = [100.0, 0.0, 300.0]
+beta = [0.02, 0.02, 0.02]
+
+[problem.agents.grid]
+counts = [{a}, {b}, {c}]
+spacing = 0.5
+start_centre = [-8.0, 0.0, 0.0]
+target_centre = [8.0, 0.0, 0.0]
+
+[model]
+width = 128
+depth = 2
+
+[train]
+iters = 1000000
+n_train = 256
+nt = 16
+nt_val = 16
+lr = 0.01
+lr_freq = 1000000
+sample_freq = 1000000
+val_freq = 1000000
+"
+    ))
+}
+
+/// The least-squares slope of log t against log N over `(N, t)` points.
+fn exponent(points: &[(usize, f64)]) -> Option<f64> {
+    let logs: Vec<(f64, f64)> = points
+        .iter()
+        .map(|&(n, t)| ((n as f64).ln(), t.ln()))
+        .collect();
+    let k = logs.len() as f64;
+    let (mx, my) = logs
+        .iter()
+        .fold((0.0, 0.0), |(a, b), (x, y)| (a + x / k, b + y / k));
+    let sxx: f64 = logs.iter().map(|(x, _)| (x - mx).powi(2)).sum();
+    let sxy: f64 = logs.iter().map(|(x, y)| (x - mx) * (y - my)).sum();
+    (logs.len() >= 2 && sxx > 0.0).then(|| sxy / sxx)
+}
+
+/// `--workload scale`: one child process per N and device, its row, then the fitted exponents
+/// of the median time in N (over every N, and over 200 ≤ N ≤ 1000) and the time per agent at
+/// the largest N over that at 100 (or the smallest N).
+fn scale(args: &BenchArgs, devices: &[&str]) -> Result<()> {
+    let counts = args.agents.clone().unwrap_or_else(|| SCALE_AGENTS.to_vec());
+    for &n in &counts {
+        scale_config(n)?;
+    }
+    for name in devices {
+        let mut times = Vec::new();
+        for &n in &counts {
+            let row = train_in_child("scale", Some(n), name, args.repeats)?;
+            print_row(&row, args.json)?;
+            times.push((n, row.median_s));
+        }
+        let within: Vec<(usize, f64)> = times
+            .iter()
+            .copied()
+            .filter(|&(n, _)| (200..=1000).contains(&n))
+            .collect();
+        let per_agent = |&(n, t): &(usize, f64)| t / n as f64;
+        let small = times.iter().find(|(n, _)| *n == 100).or(times.first());
+        let ratio = small
+            .zip(times.last())
+            .map(|(s, l)| per_agent(l) / per_agent(s));
+        let fit = ScaleFit {
+            device: name.to_string(),
+            exponent: exponent(&times),
+            exponent_200_1000: exponent(&within),
+            per_agent_ratio: ratio,
+        };
+        if args.json {
+            crate::stdout::line(&serde_json::to_string(&fit).expect("a fit serialises"))?;
+        } else {
+            let show = |v: Option<f64>| v.map_or_else(|| "-".into(), |v| format!("{v:.3}"));
+            crate::stdout::line(&format!(
+                "scale on {name}: time ∝ N^{} (all N), N^{} (200 ≤ N ≤ 1000); time per agent \
+                 at N = {} / at N = {}: {}",
+                show(fit.exponent),
+                show(fit.exponent_200_1000),
+                times.last().map_or(0, |t| t.0),
+                small.map_or(0, |t| t.0),
+                show(fit.per_agent_ratio)
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// The fit of `--workload scale`.
+#[derive(Debug, Serialize)]
+struct ScaleFit {
+    device: String,
+    /// The slope of log(median s) in log N over every N.
+    exponent: Option<f64>,
+    /// The same over 200 ≤ N ≤ 1000.
+    exponent_200_1000: Option<f64>,
+    /// Seconds per agent at the largest N over seconds per agent at N = 100 (or the smallest).
+    per_agent_ratio: Option<f64>,
 }
 
 /// The Φ and problem of a controller workload.
