@@ -23,7 +23,9 @@
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use crate::problem::{Geometry, Mode, Problem};
+use neural_oc_kernels::pairs::CellGrid;
+
+use crate::problem::{AgentLayout, Geometry, Mode, Problem};
 use crate::rollout::{RolloutOptions, Trajectory, rollout};
 use crate::tensor_io::values;
 use crate::value_fn::ValueFn;
@@ -109,24 +111,66 @@ impl GridPath {
 
 /// Checks one state vector (length d) against the geometry: the smallest pair distance and
 /// the deepest penetration of an agent's position into a hard region.
-fn check_state(geometry: &Geometry, z: &[f64]) -> (f64, f64) {
+fn check_state(geometry: &Geometry, z: &[f64], grid: &mut CellGrid) -> (f64, f64) {
     let lay = geometry.layout;
-    let mut min_d2 = f64::INFINITY;
-    for i in 0..lay.count {
-        let pi = lay.position(z, i);
-        for j in i + 1..lay.count {
-            let pj = lay.position(z, j);
-            let d2: f64 = pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum();
-            min_d2 = min_d2.min(d2);
-        }
-    }
+    let min_d = min_pair_distance(lay, z, 4.0 * geometry.radius as f64, grid);
     let mut depth = 0.0f64;
     if !geometry.hard.is_empty() {
         for i in 0..lay.count {
             depth = depth.max(geometry.penetration(lay.position(z, i)));
         }
     }
-    (min_d2.sqrt(), depth)
+    (min_d, depth)
+}
+
+/// min over pairs i < j of |p_i − p_j| (∞ without a pair at a finite distance), the same
+/// number as the double loop over all pairs, in O(N) at bounded density: the pairs of a cell
+/// grid closer than a search radius (`start`, then doubled), which hold the closest pair once
+/// one of them is closer than the radius. The radius stops growing once it spans all finite
+/// positions (or they lie too far out for cells of that side), when every pair is a
+/// candidate.
+fn min_pair_distance(lay: AgentLayout, z: &[f64], start: f64, grid: &mut CellGrid) -> f64 {
+    let position = |i: usize| {
+        let mut p = [0.0f64; 3];
+        p[..lay.dim].copy_from_slice(lay.position(z, i));
+        p
+    };
+    let (mut low, mut high) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for p in (0..lay.count)
+        .map(position)
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+    {
+        for k in 0..3 {
+            (low[k], high[k]) = (low[k].min(p[k]), high[k].max(p[k]));
+        }
+    }
+    let span = (0..3).map(|k| high[k] - low[k]).fold(0.0f64, f64::max);
+    let far = (0..3)
+        .map(|k| low[k].abs().max(high[k].abs()))
+        .fold(0.0f64, f64::max);
+    let mut radius = if start.is_finite() && start > 0.0 {
+        start
+    } else {
+        1.0
+    };
+    loop {
+        // Candidates hold every pair closer than the side in each coordinate; the margin keeps
+        // f64's rounding of p / side from splitting a pair within `radius` over two cells.
+        // Beyond 2⁴⁰ cells from the origin p / side loses the cell's digits: all pairs then.
+        let everything = radius >= span || !span.is_finite() || far / radius > 1e12;
+        let side = if everything { f64::MAX } else { radius * 1.001 };
+        grid.build(lay.count, side, position);
+        let mut min_d2 = f64::INFINITY;
+        grid.candidates(|i, j| {
+            let (pi, pj) = (lay.position(z, i), lay.position(z, j));
+            let d2: f64 = pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum();
+            min_d2 = min_d2.min(d2);
+        });
+        if everything || min_d2 < radius * radius {
+            return min_d2.sqrt();
+        }
+        radius *= 2.0;
+    }
 }
 
 /// The certificate of a grid path, sampled with `points_per_step` points per RK4 step.
@@ -135,8 +179,9 @@ pub fn certify_path(geometry: &Geometry, path: &GridPath, points_per_step: usize
     let mut min_dist = f64::INFINITY;
     let mut max_depth = 0.0f64;
     let mut z = vec![0.0f64; path.d];
+    let mut grid = CellGrid::new();
     let mut visit = |z: &[f64]| {
-        let (dist, depth) = check_state(geometry, z);
+        let (dist, depth) = check_state(geometry, z, &mut grid);
         min_dist = min_dist.min(dist);
         max_depth = max_depth.max(depth);
     };

@@ -12,7 +12,7 @@
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
-use neural_oc_kernels::pairs::{MAX_POINTS, MIN_POINTS, Points, pairs_within, pairs_within_on};
+use neural_oc_kernels::pairs::{MIN_POINTS, Points, Route};
 
 use super::Mode;
 use super::geometry::AgentLayout;
@@ -80,8 +80,29 @@ impl SamplePenalty for PairInteraction {
     }
 
     fn sample(&self, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
-        if (MIN_POINTS..=MAX_POINTS).contains(&self.layout.count) {
-            pairs_found(self, x, grad, None)
+        self.samples_with(&mut self.points(), x, grad)
+    }
+
+    /// One search storage for the whole block: the grid's buffers are reused row to row.
+    fn samples(&self, z: &[f32], values: &mut [f32], mut grad: Option<&mut [f32]>) {
+        let d = self.state_dim().max(1);
+        let mut points = self.points();
+        for (s, v) in values.iter_mut().enumerate() {
+            let g = grad.as_deref_mut().map(|g| &mut g[s * d..(s + 1) * d]);
+            *v = self.samples_with(&mut points, &z[s * d..(s + 1) * d], g);
+        }
+    }
+}
+
+impl PairInteraction {
+    fn points(&self) -> Points {
+        Points::new(self.layout.count)
+    }
+
+    /// W of one sample through the search (from [`MIN_POINTS`] agents) or pair after pair.
+    fn samples_with(&self, points: &mut Points, x: &[f32], grad: Option<&mut [f32]>) -> f32 {
+        if self.layout.count >= MIN_POINTS {
+            pairs_found(self, points, x, grad, None)
         } else {
             pairs_one_by_one(self, x, grad)
         }
@@ -136,28 +157,31 @@ fn pair(
 }
 
 /// [`pairs_one_by_one`], the same numbers bit for bit, with the pairs inside the cut-off found
-/// by the kernels' search ([`neural_oc_kernels::pairs`]: 16 at a time where the CPU has
-/// AVX-512): in the swarm's training few of the 1225 pairs are inside, and the test of each,
-/// one by one, was most of the term's time. The search computes each pair's squared distance
-/// with the operations of [`pair`], in its order (a third coordinate of 0 in the plane adds
-/// +0), so it finds exactly the pairs that [`pair`] keeps; `vector` picks its route (tests).
+/// by the kernels' search ([`neural_oc_kernels::pairs`]: all pairs, 16 at a time where the
+/// CPU has AVX-512, or from `grid_from()` agents the candidates of a cell grid, O(N) at bounded
+/// density): in a swarm's training few of the N(N − 1)/2 pairs are inside, and the test of
+/// each, one by one, was most of the term's time. Every route hands out the pairs in the
+/// order of [`pairs_one_by_one`]'s loop and computes each pair's squared distance with the
+/// operations of [`pair`], in its order (a third coordinate of 0 in the plane adds +0), so it
+/// finds exactly the pairs that [`pair`] keeps and the sums are the same bit for bit; `route`
+/// picks one (tests).
 fn pairs_found(
     pen: &PairInteraction,
+    points: &mut Points,
     x: &[f32],
     mut grad: Option<&mut [f32]>,
-    vector: Option<bool>,
+    route: Option<Route>,
 ) -> f32 {
     let lay = pen.layout;
-    let mut points = Points::new(lay.count).expect("at most MAX_POINTS agents");
     for i in 0..lay.count {
         points.set(i, lay.position(x, i));
     }
     let cut = pen.cut();
     let mut w = 0.0f32;
     let mut found = |i: usize, j: usize| pair(pen, cut, x, (i, j), &mut w, grad.as_deref_mut());
-    match vector {
-        None => pairs_within(&points, cut.0, &mut found),
-        Some(v) => assert!(pairs_within_on(v, &points, cut.0, &mut found), "route ran"),
+    match route {
+        None => points.pairs_within(cut.0, &mut found),
+        Some(r) => assert!(points.pairs_within_on(r, cut.0, &mut found), "route ran"),
     }
     w
 }

@@ -1,36 +1,78 @@
 //! The pairs of points closer than a cut-off: the search of the interaction term W, whose
-//! pairs inside the cut-off are few (in the swarm's training, few of the 1225), so that testing
-//! each pair one by one was most of the term's time.
+//! pairs inside the cut-off are few, so that testing each pair one by one was most of the
+//! term's time.
 //!
-//! With AVX-512 a point's squared distances to 16 partners are computed in one register; the
-//! partners found are handed to the caller in the order of a loop over i < j. The squared
-//! distance is (x_i − x_j)² + (y_i − y_j)² + (z_i − z_j)² summed in that order from 0 (points in
-//! the plane have z = 0, which adds +0), so a caller that recomputes it the same way gets the
-//! same number bit for bit.
+//! Below [`grid_from`] points every pair is tested, with AVX-512 a point's squared distances
+//! to 16 partners in one register; from there on a cell grid of side a little above the
+//! cut-off ([`CellGrid`]) lists the candidates in O(N) at bounded density, and only those are
+//! tested. Every route hands the pairs found to the caller in the order of a loop over i < j
+//! (the grid's are sorted), and computes the squared distance as
+//! (x_i − x_j)² + (y_i − y_j)² + (z_i − z_j)² summed in that order from 0 (points in the plane
+//! have z = 0, which adds +0), so a caller that recomputes it the same way gets the same
+//! number bit for bit, and the same sums whatever the route.
+
+mod grid;
+
+pub use grid::CellGrid;
 
 #[cfg(target_arch = "x86_64")]
 use crate::simd::Isa;
 
-/// The most points a [`Points`] holds.
-pub const MAX_POINTS: usize = 256;
 /// Points below which a caller may as well test its pairs one by one (fewer than one register
 /// of partners).
 pub const MIN_POINTS: usize = 16;
 
-/// Up to [`MAX_POINTS`] points in the plane or in space, one array per coordinate.
+/// Points from which [`Points::pairs_within`] searches the cell grid rather than all pairs:
+/// where the two cost the same on a swarm's cloud, which is later with AVX-512's 16 partners
+/// a test (docs/performance.md, "A thousand agents"; `cargo bench --bench pairs`).
+pub fn grid_from() -> usize {
+    #[cfg(target_arch = "x86_64")]
+    if Isa::Avx512.available() {
+        return GRID_FROM_AVX512;
+    }
+    GRID_FROM_SCALAR
+}
+
+const GRID_FROM_AVX512: usize = 400;
+const GRID_FROM_SCALAR: usize = 64;
+
+/// The cell side over the cut-off: a margin over f32's rounding of the squared distance, so
+/// that a pair found inside is never in cells two apart.
+const SIDE_MARGIN: f64 = 1.001;
+
+/// How [`Points::pairs_within_on`] searches.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Route {
+    /// Every pair, one at a time.
+    Scalar,
+    /// Every pair, 16 partners per AVX-512 register.
+    Avx512,
+    /// The candidates of a cell grid.
+    Grid,
+}
+
+/// Points in the plane or in space, one array per coordinate, with the search's storage
+/// (reused from one search to the next).
 #[derive(Debug, Clone)]
 pub struct Points {
-    coords: [[f32; MAX_POINTS]; 3],
+    /// Each coordinate padded with zeros to a multiple of [`LANES`].
+    coords: [Vec<f32>; 3],
     count: usize,
+    grid: CellGrid,
+    /// The grid's pairs found, i · 2³² + j, sorted before they are handed out.
+    found: Vec<u64>,
 }
 
 impl Points {
-    /// `count` points at the origin, or `None` when `count` passes [`MAX_POINTS`].
-    pub fn new(count: usize) -> Option<Self> {
-        (count <= MAX_POINTS).then_some(Points {
-            coords: [[0.0; MAX_POINTS]; 3],
+    /// `count` points at the origin.
+    pub fn new(count: usize) -> Self {
+        let padded = count.div_ceil(LANES) * LANES;
+        Points {
+            coords: [0, 1, 2].map(|_| vec![0.0; padded]),
             count,
-        })
+            grid: CellGrid::new(),
+            found: Vec::new(),
+        }
     }
 
     /// The number of points.
@@ -63,46 +105,81 @@ impl Points {
         }
         d2
     }
+
+    /// Calls `found(i, j)` for every pair i < j whose squared distance is not ≥ `c2` (inside
+    /// the cut-off, or NaN), in the order of a loop over i, then j.
+    pub fn pairs_within(&mut self, c2: f32, found: impl FnMut(usize, usize)) {
+        if self.count >= grid_from() {
+            return self.pairs_grid(c2, found);
+        }
+        #[cfg(target_arch = "x86_64")]
+        if Isa::Avx512.available() {
+            // SAFETY: the CPU has AVX-512F (checked just above).
+            return unsafe { pairs_avx512(self, c2, found) };
+        }
+        pairs_scalar(self, c2, found)
+    }
+
+    /// [`Points::pairs_within`] on `route`, whatever the count: for tests that compare the
+    /// routes. `false`, and nothing called, when the CPU lacks the route.
+    pub fn pairs_within_on(
+        &mut self,
+        route: Route,
+        c2: f32,
+        found: impl FnMut(usize, usize),
+    ) -> bool {
+        match route {
+            Route::Scalar => pairs_scalar(self, c2, found),
+            Route::Grid => self.pairs_grid(c2, found),
+            Route::Avx512 => {
+                #[cfg(target_arch = "x86_64")]
+                if Isa::Avx512.available() {
+                    // SAFETY: the CPU has AVX-512F (checked just above).
+                    unsafe { pairs_avx512(self, c2, found) };
+                    return true;
+                }
+                return false;
+            }
+        }
+        true
+    }
+
+    /// The grid's candidates tested like [`pairs_scalar`]'s pairs, then handed out in its
+    /// order. A cut-off that is not finite and > 0 has no cells: every pair is tested.
+    fn pairs_grid(&mut self, c2: f32, mut found: impl FnMut(usize, usize)) {
+        let side = (c2 as f64).sqrt() * SIDE_MARGIN;
+        if !(side.is_finite() && side > 0.0) {
+            return pairs_scalar(self, c2, found);
+        }
+        let mut grid = std::mem::take(&mut self.grid);
+        let mut kept = std::mem::take(&mut self.found);
+        let c = &self.coords;
+        grid.build(self.count, side, |i| [0, 1, 2].map(|k| c[k][i] as f64));
+        kept.clear();
+        grid.candidates(|i, j| {
+            if inside(self.square_distance(i, j), c2) {
+                kept.push(((i as u64) << 32) | j as u64);
+            }
+        });
+        kept.sort_unstable();
+        for &ij in &kept {
+            found((ij >> 32) as usize, (ij & 0xffff_ffff) as usize);
+        }
+        self.grid = grid;
+        self.found = kept;
+    }
 }
 
-/// Calls `found(i, j)` for every pair i < j whose squared distance is not ≥ `c2` (inside the
-/// cut-off, or NaN), in the order of a loop over i, then j.
-pub fn pairs_within(points: &Points, c2: f32, found: impl FnMut(usize, usize)) {
-    #[cfg(target_arch = "x86_64")]
-    if Isa::Avx512.available() {
-        // SAFETY: the CPU has AVX-512F (checked just above).
-        return unsafe { pairs_avx512(points, c2, found) };
-    }
-    pairs_scalar(points, c2, found)
-}
-
-/// [`pairs_within`] on the vector search (`vector`, where the CPU has AVX-512F; else `false`
-/// and nothing is called) or on the scalar one: for tests that compare the two.
-pub fn pairs_within_on(
-    vector: bool,
-    points: &Points,
-    c2: f32,
-    found: impl FnMut(usize, usize),
-) -> bool {
-    if !vector {
-        pairs_scalar(points, c2, found);
-        return true;
-    }
-    #[cfg(target_arch = "x86_64")]
-    if Isa::Avx512.available() {
-        // SAFETY: the CPU has AVX-512F (checked just above).
-        unsafe { pairs_avx512(points, c2, found) };
-        return true;
-    }
-    false
+/// Not d² ≥ c² rather than d² < c²: a NaN distance (no order) counts.
+#[inline(always)]
+fn inside(d2: f32, c2: f32) -> bool {
+    d2.partial_cmp(&c2).is_none_or(|o| o.is_lt())
 }
 
 fn pairs_scalar(points: &Points, c2: f32, mut found: impl FnMut(usize, usize)) {
     for i in 0..points.count {
         for j in i + 1..points.count {
-            // Not d² ≥ c² rather than d² < c²: a NaN distance (no order) counts.
-            let order = points.square_distance(i, j).partial_cmp(&c2);
-            if order.is_none_or(|o| o.is_lt()) {
+            if inside(points.square_distance(i, j), c2) {
                 found(i, j);
             }
         }
@@ -110,7 +187,6 @@ fn pairs_scalar(points: &Points, c2: f32, mut found: impl FnMut(usize, usize)) {
 }
 
 /// Partners tested together: one AVX-512 register of f32.
-#[cfg(target_arch = "x86_64")]
 const LANES: usize = 16;
 
 #[cfg(target_arch = "x86_64")]
@@ -119,7 +195,6 @@ fn pairs_avx512(points: &Points, c2: f32, mut found: impl FnMut(usize, usize)) {
     use std::arch::x86_64::*;
     let count = points.count;
     let padded = count.div_ceil(LANES) * LANES;
-    debug_assert!(padded <= MAX_POINTS);
     let p = &points.coords;
     let c2 = _mm512_set1_ps(c2);
     for i in 0..count {
@@ -127,8 +202,8 @@ fn pairs_avx512(points: &Points, c2: f32, mut found: impl FnMut(usize, usize)) {
         for j0 in ((i + 1) / LANES * LANES..padded).step_by(LANES) {
             let mut d2 = _mm512_setzero_ps();
             for k in 0..3 {
-                // SAFETY: j0 + 16 ≤ padded ≤ MAX_POINTS (MAX_POINTS is a multiple of 16), the
-                // length of each coordinate array.
+                // SAFETY: j0 + 16 ≤ padded, the length of each coordinate array (`Points::new`
+                // pads them to a multiple of 16).
                 let pj = unsafe { _mm512_loadu_ps(p[k].as_ptr().add(j0)) };
                 let d = _mm512_sub_ps(pi[k], pj);
                 d2 = _mm512_add_ps(d2, _mm512_mul_ps(d, d));

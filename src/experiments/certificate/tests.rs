@@ -176,3 +176,62 @@ fn certify_rolls_out_the_feedback_law() {
     assert!((got - 0.3).abs() < 1e-5, "min distance / 2r = {got}");
     assert_eq!(cert.max_obstacle_penetration, 0.0);
 }
+
+/// The grid's smallest pair distance is the double loop's, bit for bit, on random clouds:
+/// dense, sparse (no pair within the first search radius), coincident agents, one agent,
+/// clusters with empty cells between, agents exactly at the search radius, huge and NaN
+/// coordinates, in the plane and in space.
+#[test]
+fn min_pair_distance_is_the_all_pairs_minimum() {
+    use rand::{Rng, SeedableRng};
+
+    fn all_pairs(lay: AgentLayout, z: &[f64]) -> f64 {
+        let mut min_d2 = f64::INFINITY;
+        for i in 0..lay.count {
+            for j in i + 1..lay.count {
+                let (pi, pj) = (lay.position(z, i), lay.position(z, j));
+                let d2: f64 = pi.iter().zip(pj).map(|(a, b)| (a - b) * (a - b)).sum();
+                min_d2 = min_d2.min(d2);
+            }
+        }
+        min_d2.sqrt()
+    }
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+    let mut grid = neural_oc_kernels::pairs::CellGrid::new();
+    let start = 0.4;
+    for (count, dim) in [(1, 3), (2, 2), (40, 2), (300, 3), (1000, 3)] {
+        let lay = AgentLayout {
+            count,
+            dim,
+            stride: dim,
+        };
+        for case in 0..7 {
+            let half = match case {
+                0 => 1.0,                          // dense
+                1 => 50.0 * (count as f64).cbrt(), // sparse: doublings needed
+                _ => 3.0,
+            };
+            let mut z: Vec<f64> = (0..count * dim)
+                .map(|_| rng.random_range(-half..half))
+                .collect();
+            match case {
+                2 if count > 3 => z.copy_within(0..dim, dim), // agents 0 and 1 coincide
+                3 => z.iter_mut().filter(|v| **v > 0.0).for_each(|v| *v += 1e4), // clusters
+                4 if count > 3 => {
+                    z.copy_within(0..dim, dim);
+                    z[dim] += start; // exactly the search radius apart
+                }
+                5 if count > 3 => z[..dim].iter_mut().for_each(|v| *v = 1e30),
+                6 if count > 3 => z[2] = f64::NAN,
+                _ => {}
+            }
+            let want = all_pairs(lay, &z);
+            let got = min_pair_distance(lay, &z, start, &mut grid);
+            assert_eq!(
+                got.to_bits(),
+                want.to_bits(),
+                "{count} agents in {dim}-d, case {case}: {got} vs {want}"
+            );
+        }
+    }
+}
