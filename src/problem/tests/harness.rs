@@ -137,8 +137,11 @@ fn hamiltonian_gradient_is_minus_the_closed_loop_velocity() {
             for s in 0..n {
                 let grad = (hu[s] - hd[s]) / (2.0 * eps);
                 let want = -f[s * d + j];
+                // Plus what f32's rounding of H itself leaves in the quotient: with d = 3000
+                // (swarm1000) H sums thousands of terms.
+                let rounding = 4.0 * f32::EPSILON * hu[s].abs().max(hd[s].abs()) / eps;
                 assert!(
-                    (grad - want).abs() <= 2e-3 * want.abs().max(1.0),
+                    (grad - want).abs() <= 2e-3 * want.abs().max(1.0) + rounding,
                     "{what}: ∂H/∂p[{j}] = {grad} by differences, −f = {want} (sample {s})"
                 );
             }
