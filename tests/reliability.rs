@@ -692,15 +692,12 @@ fn temporaries_left_by_a_kill_are_removed_on_resume() {
         "4",
         "--quiet",
     ]);
-    let ckpt3 = run.join("ckpt-000003");
+    // ckpt-000003 stays beside ckpt-000004 (a reader may be loading it): its leftover too
+    // must be gone.
+    assert!(run.join("ckpt-000003").is_dir());
     for path in &left {
-        assert!(
-            !path.exists() || !ckpt3.exists() && path.starts_with(&ckpt3),
-            "{}",
-            path.display()
-        );
+        assert!(!path.exists(), "{} is left", path.display());
     }
-    assert!(!left[0].exists());
 }
 
 // Issue 29, item 7: very large n_t passed the size check and ran for many minutes.
