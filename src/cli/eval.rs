@@ -13,6 +13,26 @@ use crate::train::RunDir;
 use crate::train::budget;
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    let report = report(&args)?;
+    if args.json {
+        stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
+    } else {
+        stdout::line(&report.table())?;
+        if let Some(depth) = report.max_obstacle_penetration {
+            let pair = report
+                .min_pair_distance_over_2r
+                .map_or("-".to_string(), |v| format!("{v:.4}"));
+            stdout::line(&format!(
+                "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, max obstacle penetration {depth:.4}"
+            ))?;
+        }
+    }
+    Ok(())
+}
+
+/// What `neural-oc eval` prints (its `--json` object), checked finite: for a library caller
+/// (the Python binding).
+pub fn report(args: &EvalArgs) -> Result<EvalReport> {
     if args.nt == 0 {
         return Err(Error::Invalid("--nt must be at least 1".into()));
     }
@@ -60,21 +80,8 @@ pub fn run(args: EvalArgs) -> Result<()> {
         report.min_pair_distance_over_2r = cert.min_pair_distance_over_2r;
         report.max_obstacle_penetration = Some(cert.max_obstacle_penetration);
     }
-    check_finite(&report, &args)?;
-    if args.json {
-        stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
-    } else {
-        stdout::line(&report.table())?;
-        if let Some(depth) = report.max_obstacle_penetration {
-            let pair = report
-                .min_pair_distance_over_2r
-                .map_or("-".to_string(), |v| format!("{v:.4}"));
-            stdout::line(&format!(
-                "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, max obstacle penetration {depth:.4}"
-            ))?;
-        }
-    }
-    Ok(())
+    check_finite(&report, args)?;
+    Ok(report)
 }
 
 /// A column that is NaN or infinite is an error, not a result (exit status 1).

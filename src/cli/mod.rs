@@ -9,6 +9,11 @@ mod interop;
 mod plot;
 mod train;
 
+// For library callers (the Python binding): the commands' work without their printing.
+pub use eval::report as eval_report;
+pub use interop::{export, import};
+pub use train::train_run;
+
 use std::path::PathBuf;
 
 use clap::{Args, Parser, Subcommand};

@@ -26,11 +26,38 @@ pub fn run(args: TrainArgs) -> Result<()> {
     train(trainer, &dir, &args, true)
 }
 
+/// `neural-oc train` for a library caller (the Python binding): the run `args` names, or, in
+/// place of `args.config`, the already parsed `config` with the run's name (the default
+/// directory is `runs/<name>/`); trained with the CLI's observers followed by `extra`, and
+/// stopped (a checkpoint committed, [`Error::Interrupted`]) when `interrupt` is raised instead
+/// of by the CLI's signal handlers. Returns the run directory.
+pub fn train_run(
+    args: &TrainArgs,
+    config: Option<(RunConfig, String)>,
+    extra: Vec<Box<dyn Observer>>,
+    interrupt: &Interrupt,
+) -> Result<PathBuf> {
+    let device = device_by_name(&args.device)?;
+    let (trainer, dir, _lock) = open_with(args, config, &device, true)?;
+    train_observed(trainer, &dir, args, true, extra, interrupt)?;
+    Ok(dir)
+}
+
 /// The trainer of a fresh or resumed run, its directory, and (for the `writer`) the
 /// directory's lock. The writer creates the directory and saves the resolved config; the other
 /// ranks of a job only read (the config file, or the checkpoint to resume).
 fn open(
     args: &TrainArgs,
+    device: &burn::tensor::Device,
+    writer: bool,
+) -> Result<(Trainer, PathBuf, Option<RunLock>)> {
+    open_with(args, None, device, writer)
+}
+
+/// [`open`], with `config` (parsed, and the run's name) in place of `args.config`.
+fn open_with(
+    args: &TrainArgs,
+    config: Option<(RunConfig, String)>,
     device: &burn::tensor::Device,
     writer: bool,
 ) -> Result<(Trainer, PathBuf, Option<RunLock>)> {
@@ -45,9 +72,10 @@ fn open(
             (trainer, dir.clone(), lock)
         }
         None => {
-            let (mut config, name) = match &args.config {
-                Some(path) => (RunConfig::from_file(path)?, config_name(path)),
-                None => (
+            let (mut config, name) = match (config, &args.config) {
+                (Some(given), _) => given,
+                (None, Some(path)) => (RunConfig::from_file(path)?, config_name(path)),
+                (None, None) => (
                     RunConfig::default_corridor(),
                     DEFAULT_CONFIG_NAME.to_string(),
                 ),
@@ -80,7 +108,20 @@ fn open(
 
 /// Trains to the end; the `writer` (rank 0 of a job) logs, writes the metrics and the
 /// checkpoints.
-fn train(mut trainer: Trainer, dir: &Path, args: &TrainArgs, writer: bool) -> Result<()> {
+fn train(trainer: Trainer, dir: &Path, args: &TrainArgs, writer: bool) -> Result<()> {
+    let interrupt = Interrupt::install()?;
+    train_observed(trainer, dir, args, writer, Vec::new(), &interrupt)
+}
+
+/// [`train`], with `extra` observers after the CLI's and the caller's `interrupt`.
+fn train_observed(
+    mut trainer: Trainer,
+    dir: &Path,
+    args: &TrainArgs,
+    writer: bool,
+    extra: Vec<Box<dyn Observer>>,
+    interrupt: &Interrupt,
+) -> Result<()> {
     let dir = dir.to_path_buf();
     let t = trainer.config().train.clone();
     let progress = !args.quiet && std::io::stderr().is_terminal();
@@ -104,8 +145,8 @@ fn train(mut trainer: Trainer, dir: &Path, args: &TrainArgs, writer: bool) -> Re
             }),
         ];
     }
-    let interrupt = Interrupt::install()?;
-    match trainer.run_until(&mut observers, &interrupt) {
+    observers.extend(extra);
+    match trainer.run_until(&mut observers, interrupt) {
         Err(Error::Diverged {
             iteration,
             what,
