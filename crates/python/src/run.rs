@@ -1,0 +1,428 @@
+//! `neural_oc.train`, `neural_oc.Run`, `neural_oc.import_weights`, `neural_oc.scenarios`: the
+//! CLI's commands called as functions, results as dicts and numpy arrays.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use neural_oc::cli::{EvalArgs, ExportArgs, ImportArgs, TrainArgs};
+use neural_oc::config::RunConfig;
+use neural_oc::device::{default_device_name, device_by_name};
+use neural_oc::train::{Interrupt, IterationReport, Observer, RunDir, Trainer};
+use pyo3::exceptions::PyKeyboardInterrupt;
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyString};
+
+use crate::arrays::{Dtype, matrix_f64, output};
+use crate::controller::Controller;
+use crate::errors::{ConfigError, to_py};
+
+/// How a config given as a dict is named in errors (`ConfigError.file`).
+const DICT_ORIGIN: &str = "<config dict>";
+
+/// `serde_json` text as Python objects (through the standard `json` module).
+fn from_json<'py>(py: Python<'py>, text: &str) -> PyResult<Bound<'py, PyAny>> {
+    py.import("json")?.call_method1("loads", (text,))
+}
+
+/// A config dict as the library's [`RunConfig`], with the checks of a TOML file: the dict goes
+/// through JSON to TOML text, which [`RunConfig::from_toml`] parses.
+fn config_from_dict(dict: &Bound<'_, PyDict>) -> PyResult<RunConfig> {
+    let py = dict.py();
+    let text: String = py
+        .import("json")?
+        .call_method1("dumps", (dict,))?
+        .extract()?;
+    let bad = |message: String| {
+        let err = ConfigError::new_err(format!("{DICT_ORIGIN}: {message}"));
+        let value = err.value(py);
+        let _ = value.setattr("file", DICT_ORIGIN);
+        let _ = value.setattr("key", py.None());
+        err
+    };
+    let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| bad(e.to_string()))?;
+    let toml_text = toml::to_string(&value).map_err(|e| {
+        bad(format!(
+            "not expressible as TOML ({e}); None is not a value"
+        ))
+    })?;
+    RunConfig::from_toml(&toml_text, DICT_ORIGIN).map_err(to_py)
+}
+
+/// Hands each logged row to the Python callback and turns a pending Ctrl-C (or an exception
+/// of the callback) into the library's interrupt, so the training commits a checkpoint and
+/// stops.
+struct PythonObserver {
+    callback: Option<Py<PyAny>>,
+    interrupt: Interrupt,
+    /// What stopped the training from Python: KeyboardInterrupt, or the callback's exception.
+    error: Arc<Mutex<Option<PyErr>>>,
+}
+
+impl Observer for PythonObserver {
+    fn on_iteration(&mut self, trainer: &Trainer, r: &IterationReport) -> neural_oc::Result<()> {
+        let freq = trainer.config().train.log_freq;
+        let logged = r.iteration.is_multiple_of(freq) || r.val.is_some() || r.iteration == r.iters;
+        Python::attach(|py| {
+            let mut result = py.check_signals();
+            if result.is_ok()
+                && logged
+                && let Some(callback) = &self.callback
+            {
+                let row = serde_json::to_string(r).expect("report serialises");
+                result = from_json(py, &row).and_then(|row| callback.call1(py, (row,)).map(drop));
+            }
+            if let Err(e) = result {
+                let mut slot = self.error.lock().unwrap_or_else(|p| p.into_inner());
+                slot.get_or_insert(e);
+                self.interrupt.raise();
+            }
+        });
+        Ok(())
+    }
+}
+
+/// Trains (fresh or resumed) as `neural-oc train` with `args`, without the GIL; a Ctrl-C or a
+/// callback's exception commits a checkpoint and is raised.
+fn train_with(
+    py: Python<'_>,
+    args: TrainArgs,
+    config: Option<(RunConfig, String)>,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Run> {
+    let device = args.device.clone();
+    let interrupt = Interrupt::new();
+    let error = Arc::new(Mutex::new(None));
+    let observer = PythonObserver {
+        callback,
+        interrupt: interrupt.clone(),
+        error: Arc::clone(&error),
+    };
+    let result = py.detach(move || {
+        let extra: Vec<Box<dyn Observer>> = vec![Box::new(observer)];
+        neural_oc::cli::train_run(&args, config, extra, &interrupt)
+    });
+    let stopped = error.lock().unwrap_or_else(|p| p.into_inner()).take();
+    match (result, stopped) {
+        (Ok(dir), _) => Ok(Run { dir, device }),
+        (Err(e @ neural_oc::Error::Interrupted { .. }), Some(cause)) => {
+            if cause.is_instance_of::<PyKeyboardInterrupt>(py) {
+                Err(PyKeyboardInterrupt::new_err(e.to_string()))
+            } else {
+                // The callback's own exception, its cause the checkpoint that was committed.
+                let note = PyKeyboardInterrupt::new_err(e.to_string());
+                cause.set_cause(py, Some(note));
+                Err(cause)
+            }
+        }
+        (Err(e), _) => Err(to_py(e)),
+    }
+}
+
+/// Trains the value function Φ and returns the run.
+///
+/// `config` is a path to a TOML file, a dict with the same sections and keys (the same checks
+/// and errors; ``ConfigError.file`` is then ``"<config dict>"``), or None for the corridor.
+/// `out` is the run directory (default ``runs/<config name>/``, for a dict
+/// ``runs/<problem name>/``); `iters` and `seed` override the config's. `callback(row)` is
+/// called with each logged row (the dicts of ``Run.metrics()``). Ctrl-C commits a checkpoint
+/// of the last iteration and raises KeyboardInterrupt; resume with ``Run(out).resume()``.
+/// The GIL is released while training.
+#[pyfunction]
+#[pyo3(signature = (config=None, *, out=None, iters=None, seed=None, device=None, progress=true, callback=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn train(
+    py: Python<'_>,
+    config: Option<&Bound<'_, PyAny>>,
+    out: Option<PathBuf>,
+    iters: Option<usize>,
+    seed: Option<u64>,
+    device: Option<String>,
+    progress: bool,
+    callback: Option<Py<PyAny>>,
+) -> PyResult<Run> {
+    let (path, parsed) = match config {
+        None => (None, None),
+        Some(c) => match c.cast::<PyDict>() {
+            Ok(dict) => {
+                let config = config_from_dict(dict)?;
+                let name = config.problem.name.clone();
+                (None, Some((config, name)))
+            }
+            Err(_) => (Some(c.extract::<PathBuf>()?), None),
+        },
+    };
+    let args = TrainArgs {
+        config: path,
+        resume: None,
+        iters,
+        seed,
+        out,
+        device: device.unwrap_or_else(|| default_device_name().to_string()),
+        quiet: !progress,
+        reset_optimizer: false,
+    };
+    train_with(py, args, parsed, callback)
+}
+
+/// Imports weights trained with the reference implementation (``NAME.safetensors`` or
+/// ``NAME.pth``) into the new run directory `out`, as ``neural-oc import``. `problem` names the
+/// problem when the file does not (or overrides it); `alph` gives the multipliers
+/// (α₁, α₂, α₃, β₁, β₂, β₃) when the file does not carry them.
+#[pyfunction]
+#[pyo3(signature = (file, out, *, problem=None, alph=None, device=None))]
+pub fn import_weights(
+    py: Python<'_>,
+    file: PathBuf,
+    out: PathBuf,
+    problem: Option<String>,
+    alph: Option<Vec<f64>>,
+    device: Option<String>,
+) -> PyResult<Run> {
+    let device = device.unwrap_or_else(|| default_device_name().to_string());
+    let args = ImportArgs {
+        weights: file,
+        out: out.clone(),
+        problem,
+        alph: alph.map(|v| join(&v)),
+        device: device.clone(),
+    };
+    py.detach(|| neural_oc::cli::import(args)).map_err(to_py)?;
+    Ok(Run { dir: out, device })
+}
+
+/// The names a config's ``[problem] name`` may give for a shipped problem.
+#[pyfunction]
+pub fn scenarios() -> Vec<String> {
+    neural_oc::problem::scenario::problem_names()
+}
+
+/// `v` as the CLI's comma-separated vector.
+fn join(v: &[f64]) -> String {
+    v.iter().map(f64::to_string).collect::<Vec<_>>().join(",")
+}
+
+/// A run directory (from ``train`` or ``import_weights``): evaluate it, roll it out, read its
+/// metrics and config, resume it, take its controller.
+#[pyclass(frozen, module = "neural_oc")]
+pub struct Run {
+    dir: PathBuf,
+    device: String,
+}
+
+impl Run {
+    fn open(&self) -> PyResult<RunDir> {
+        RunDir::open(&self.dir).map_err(to_py)
+    }
+
+    fn controller_parts(&self) -> neural_oc::Result<Controller> {
+        let device = device_by_name(&self.device)?;
+        let run = RunDir::open(&self.dir)?;
+        let problem = run.problem()?;
+        let value_fn = run.best_model(&device)?;
+        let inner = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
+        Ok(Controller::new(inner, value_fn, device))
+    }
+}
+
+#[pymethods]
+impl Run {
+    /// Opens the run in `path` (a directory with ``state.json``).
+    #[new]
+    #[pyo3(signature = (path, *, device=None))]
+    fn new(path: PathBuf, device: Option<String>) -> PyResult<Self> {
+        let run = Run {
+            dir: path,
+            device: device.unwrap_or_else(|| default_device_name().to_string()),
+        };
+        run.open()?;
+        Ok(run)
+    }
+
+    /// The run directory.
+    #[getter]
+    fn path(&self) -> PathBuf {
+        self.dir.clone()
+    }
+
+    /// The resolved config as a dict (the run's ``config.toml``, every default written out).
+    #[getter]
+    fn config<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let run = self.open()?;
+        from_json(
+            py,
+            &serde_json::to_string(&run.config).expect("config serialises"),
+        )
+    }
+
+    /// The logged rows of ``metrics.jsonl``, one dict per row, in order.
+    fn metrics<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let path = self.dir.join("metrics.jsonl");
+        let text = match std::fs::read_to_string(&path) {
+            Ok(text) => text,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => String::new(),
+            Err(e) => return Err(to_py(neural_oc::Error::io(path, e))),
+        };
+        let rows: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+        from_json(py, &format!("[{}]", rows.join(",")))
+    }
+
+    /// Evaluates the best validated Φ (``last=True``: the last parameters) from `x0` (default:
+    /// the problem's x₀) with `nt` RK4 steps, as ``neural-oc eval --json``; `shock` is
+    /// ``"T:ξ1,…,ξd"`` or ``(T, ξ)``. Returns the dict of the JSON keys.
+    #[pyo3(signature = (x0=None, nt=50, shock=None, last=false))]
+    fn eval<'py>(
+        &self,
+        py: Python<'py>,
+        x0: Option<Vec<f64>>,
+        nt: usize,
+        shock: Option<&Bound<'py, PyAny>>,
+        last: bool,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let shock = match shock {
+            None => None,
+            Some(s) if s.is_instance_of::<PyString>() => Some(s.extract::<String>()?),
+            Some(s) => {
+                let (time, xi): (f64, Vec<f64>) = s.extract()?;
+                Some(format!("{time}:{}", join(&xi)))
+            }
+        };
+        let args = EvalArgs {
+            checkpoint: self.dir.clone(),
+            nt,
+            x0: x0.map(|v| join(&v)),
+            states: None,
+            last,
+            shock,
+            json: true,
+            device: self.device.clone(),
+        };
+        let report = py
+            .detach(|| neural_oc::cli::eval_report(&args))
+            .map_err(to_py)?;
+        from_json(
+            py,
+            &serde_json::to_string(&report).expect("report serialises"),
+        )
+    }
+
+    /// The closed loop from `x0` (default: the problem's x₀) on `nt` RK4 steps over [0, 1]:
+    /// ``(t, x, u)`` of shapes ``(nt+1,)``, ``(nt+1, d)``, ``(nt+1, c)`` (float64; the
+    /// controller's float32 numbers), u the feedback control at each grid point.
+    #[pyo3(signature = (x0=None, nt=50))]
+    fn rollout<'py>(
+        &self,
+        py: Python<'py>,
+        x0: Option<Vec<f64>>,
+        nt: usize,
+    ) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+        if nt == 0 {
+            return Err(to_py(neural_oc::Error::Invalid(
+                "nt must be at least 1".into(),
+            )));
+        }
+        let dir = self.dir.clone();
+        let device = self.device.clone();
+        let (ts, xs, us, d, c) = py
+            .detach(move || closed_loop(&dir, &device, x0, nt))
+            .map_err(to_py)?;
+        Ok((
+            output(py, ts, Some(nt + 1), None, Dtype::F64)?,
+            matrix_f64(py, xs, nt + 1, d),
+            matrix_f64(py, us, nt + 1, c),
+        ))
+    }
+
+    /// The run's feedback law (best validated Φ) as a :class:`Controller`.
+    fn controller(&self, py: Python<'_>) -> PyResult<Controller> {
+        py.detach(|| self.controller_parts()).map_err(to_py)
+    }
+
+    /// Continues the training from its last checkpoint, to `iters` in all (default: the
+    /// config's), as ``neural-oc train --resume``. Returns this run.
+    #[pyo3(signature = (iters=None, *, progress=true, callback=None, reset_optimizer=false))]
+    fn resume(
+        &self,
+        py: Python<'_>,
+        iters: Option<usize>,
+        progress: bool,
+        callback: Option<Py<PyAny>>,
+        reset_optimizer: bool,
+    ) -> PyResult<Run> {
+        let args = TrainArgs {
+            config: None,
+            resume: Some(self.dir.clone()),
+            iters,
+            seed: None,
+            out: None,
+            device: self.device.clone(),
+            quiet: !progress,
+            reset_optimizer,
+        };
+        train_with(py, args, None, callback)
+    }
+
+    /// Writes the best parameters to `path`: ``*.onnx`` the feedback law as an ONNX model
+    /// (`outputs` among ``"control"``, ``"value"``, ``"gradient"``; default control), any
+    /// other name the reference's safetensors layout. As ``neural-oc export``.
+    #[pyo3(signature = (path, *, outputs=None))]
+    fn export(&self, py: Python<'_>, path: PathBuf, outputs: Option<Vec<String>>) -> PyResult<()> {
+        let onnx = path.extension().is_some_and(|e| e == "onnx");
+        let args = ExportArgs {
+            checkpoint: self.dir.clone(),
+            out: (!onnx).then(|| path.clone()),
+            onnx: onnx.then(|| path.clone()),
+            outputs: outputs.map(|o| o.join(",")),
+            device: self.device.clone(),
+        };
+        py.detach(|| neural_oc::cli::export(args)).map_err(to_py)
+    }
+
+    fn __repr__(&self) -> String {
+        format!("Run({:?})", self.dir.display().to_string())
+    }
+}
+
+/// The closed loop of the run's controller: t `[nt+1]`, x `[nt+1, d]`, u `[nt+1, c]`, d, c.
+type Path3 = (Vec<f32>, Vec<f32>, Vec<f32>, usize, usize);
+
+fn closed_loop(
+    dir: &Path,
+    device: &str,
+    x0: Option<Vec<f64>>,
+    nt: usize,
+) -> neural_oc::Result<Path3> {
+    let device = device_by_name(device)?;
+    let run = RunDir::open(dir)?;
+    let problem = run.problem()?;
+    let value_fn = run.best_model(&device)?;
+    let mut ctl = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
+    let (d, c) = (ctl.state_dim(), ctl.control_dim());
+    let mut x: Vec<f32> = match x0 {
+        Some(v) => {
+            if v.len() != d {
+                return Err(neural_oc::Error::Dimension {
+                    what: "x0".into(),
+                    expected: d,
+                    found: v.len(),
+                });
+            }
+            v.into_iter().map(|v| v as f32).collect()
+        }
+        None => problem.initial_state().to_vec(),
+    };
+    let h = 1.0 / nt as f32;
+    let (mut ts, mut xs, mut us) = (Vec::new(), Vec::new(), Vec::new());
+    let mut u = vec![0.0f32; c];
+    for k in 0..=nt {
+        // The grid of Controller::rollout: t_k = k h.
+        let t = k as f32 * h;
+        ctl.control(t, &x, &mut u);
+        ts.push(t);
+        xs.extend_from_slice(&x);
+        us.extend_from_slice(&u);
+        if k < nt {
+            ctl.step(t, &mut x, h);
+        }
+    }
+    Ok((ts, xs, us, d, c))
+}

@@ -1,0 +1,98 @@
+"""Type stubs of neural_oc (the compiled module neural_oc._neural_oc)."""
+
+import os
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_Path = Union[str, "os.PathLike[str]"]
+_Array = npt.ArrayLike
+_Shock = Union[str, Tuple[float, Sequence[float]]]
+
+class Error(Exception):
+    """Every error of neural_oc (the CLI's message)."""
+
+class ConfigError(Error):
+    file: Optional[str]
+    key: Optional[str]
+
+class CheckpointError(Error):
+    path: str
+
+class DeviceError(Error): ...
+class DimensionError(Error): ...
+class InvalidInputError(Error): ...
+class LockedError(Error): ...
+class DivergedError(Error): ...
+class TooLargeError(Error): ...
+class NonFiniteResultError(Error): ...
+
+class IoError(Error):
+    path: str
+
+class Controller:
+    """The feedback law of a trained run; x of shape (d,) or (n, d), float32 or float64."""
+
+    @property
+    def state_dim(self) -> int: ...
+    @property
+    def control_dim(self) -> int: ...
+    def control(self, t: float, x: _Array) -> np.ndarray:
+        """u*(t, x): shape (c,) or (n, c), the dtype of x."""
+    def value(self, t: float, x: _Array) -> Union[np.floating[Any], np.ndarray]:
+        """Φ(x, t): shape () or (n,)."""
+    def gradient(self, t: float, x: _Array) -> np.ndarray:
+        """∇ₛΦ = (∇ₓΦ, ∂ₜΦ): shape (d+1,) or (n, d+1)."""
+    def step(self, t: float, x: _Array, dt: float) -> np.ndarray:
+        """One RK4 step of the closed loop: the new state, shaped as x."""
+
+class Run:
+    """A run directory (from train or import_weights)."""
+
+    def __init__(self, path: _Path, *, device: Optional[str] = None) -> None: ...
+    @property
+    def path(self) -> str: ...
+    @property
+    def config(self) -> Dict[str, Any]: ...
+    def metrics(self) -> List[Dict[str, Any]]: ...
+    def eval(
+        self,
+        x0: Optional[Sequence[float]] = None,
+        nt: int = 50,
+        shock: Optional[_Shock] = None,
+        last: bool = False,
+    ) -> Dict[str, Any]: ...
+    def rollout(
+        self, x0: Optional[Sequence[float]] = None, nt: int = 50
+    ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    def controller(self) -> Controller: ...
+    def resume(
+        self,
+        iters: Optional[int] = None,
+        *,
+        progress: bool = True,
+        callback: Optional[Callable[[Dict[str, Any]], None]] = None,
+        reset_optimizer: bool = False,
+    ) -> "Run": ...
+    def export(self, path: _Path, *, outputs: Optional[Sequence[str]] = None) -> None: ...
+
+def train(
+    config: Union[None, _Path, Dict[str, Any]] = None,
+    *,
+    out: Optional[_Path] = None,
+    iters: Optional[int] = None,
+    seed: Optional[int] = None,
+    device: Optional[str] = None,
+    progress: bool = True,
+    callback: Optional[Callable[[Dict[str, Any]], None]] = None,
+) -> Run: ...
+def import_weights(
+    file: _Path,
+    out: _Path,
+    *,
+    problem: Optional[str] = None,
+    alph: Optional[Sequence[float]] = None,
+    device: Optional[str] = None,
+) -> Run: ...
+def scenarios() -> List[str]: ...
