@@ -25,6 +25,7 @@ CONFIG = {
         "nt_val": 16,
         "lr": 0.01,
         "lr_freq": 200,
+        "sample_freq": 25,
         "val_freq": 25,
         "log_freq": 25,
         "checkpoint_freq": 100,
