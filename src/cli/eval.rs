@@ -19,6 +19,40 @@ use crate::train::budget;
 use crate::value_fn::ValueFn;
 
 pub fn run(args: EvalArgs) -> Result<()> {
+    if args.safety_filter {
+        return run_filtered(&args);
+    }
+    let report = report(&args)?;
+    if args.json {
+        stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
+    } else {
+        stdout::line(&report.table())?;
+        if let Some(depth) = report.max_obstacle_penetration {
+            print_certificate(report.min_pair_distance_over_2r, depth)?;
+        }
+    }
+    Ok(())
+}
+
+/// The certificate's line under the table.
+fn print_certificate(pair: Option<f64>, depth: f64) -> Result<()> {
+    let pair = pair.map_or("-".to_string(), |v| format!("{v:.4}"));
+    stdout::line(&format!(
+        "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, \
+         max obstacle penetration {depth:.4}"
+    ))
+}
+
+/// What an evaluation starts from: the run's problem and Φ, and the initial states `[n, d]`.
+struct Setup {
+    problem: Box<dyn Problem>,
+    model: ValueFn,
+    states: Tensor<2>,
+    device: Device,
+}
+
+/// Opens the run and reads the initial states of `args`, with the step count checked.
+fn setup(args: &EvalArgs) -> Result<Setup> {
     super::check_nt(args.nt)?;
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
@@ -36,9 +70,24 @@ pub fn run(args: EvalArgs) -> Result<()> {
     };
     let n = states.dims()[0];
     budget::check_eval(&run.config, d, n, args.nt, "eval")?;
-    if args.safety_filter {
-        return run_filtered(&args, &model, problem.as_ref(), states, &device);
-    }
+    Ok(Setup {
+        problem,
+        model,
+        states,
+        device,
+    })
+}
+
+/// What `neural-oc eval` prints (its `--json` object), checked finite: for a library caller
+/// (the Python binding).
+pub fn report(args: &EvalArgs) -> Result<EvalReport> {
+    let Setup {
+        problem,
+        model,
+        states,
+        device,
+    } = setup(args)?;
+    let d = problem.state_dim();
     // With a shock, the columns and the certificate are those of the leg [t_s, 1] from
     // z(t_s) + ξ; its rollout is the protocol's second leg.
     let (mut report, states, nt, t0): (EvalReport, _, _, _) = match &args.shock {
@@ -67,35 +116,23 @@ pub fn run(args: EvalArgs) -> Result<()> {
         report.min_pair_distance_over_2r = cert.min_pair_distance_over_2r;
         report.max_obstacle_penetration = Some(cert.max_obstacle_penetration);
     }
-    check_finite(&report, &args)?;
-    if args.json {
-        stdout::line(&serde_json::to_string(&report).expect("report serialises"))?;
-    } else {
-        stdout::line(&report.table())?;
-        if let Some(depth) = report.max_obstacle_penetration {
-            let pair = report
-                .min_pair_distance_over_2r
-                .map_or("-".to_string(), |v| format!("{v:.4}"));
-            stdout::line(&format!(
-                "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, max obstacle penetration {depth:.4}"
-            ))?;
-        }
-    }
-    Ok(())
+    check_finite(&report, args)?;
+    Ok(report)
 }
 
 /// `eval --safety-filter`: the filtered closed loop on the host.
-fn run_filtered(
-    args: &EvalArgs,
-    model: &ValueFn,
-    problem: &dyn Problem,
-    states: Tensor<2>,
-    device: &Device,
-) -> Result<()> {
-    let mut controller = Controller::new(model, problem)?;
+fn run_filtered(args: &EvalArgs) -> Result<()> {
+    let Setup {
+        problem,
+        model,
+        states,
+        device,
+    } = setup(args)?;
+    let problem = problem.as_ref();
+    let mut controller = Controller::new(&model, problem)?;
     controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
     let states = values(states);
-    let (report, _) = evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, device);
+    let (report, _) = evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, &device);
     let columns = [report.l_plus_g, report.l, report.g, report.q, report.w];
     if columns.iter().any(|v| !v.is_finite()) {
         return Err(Error::NonFiniteResult {
@@ -109,14 +146,10 @@ fn run_filtered(
     } else {
         stdout::line(&report.table())?;
         if let Some(cert) = report.certificate {
-            let pair = cert
-                .min_pair_distance_over_2r
-                .map_or("-".to_string(), |v| format!("{v:.4}"));
-            stdout::line(&format!(
-                "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r \
-                 {pair}, max obstacle penetration {:.4}",
-                cert.max_obstacle_penetration
-            ))?;
+            print_certificate(
+                cert.min_pair_distance_over_2r,
+                cert.max_obstacle_penetration,
+            )?;
         }
     }
     Ok(())
