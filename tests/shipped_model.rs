@@ -76,3 +76,16 @@ fn the_shipped_quad4_model_crosses_without_collisions() {
     // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above.
     assert!(report.l_plus_g <= 9100.0, "l+G = {}", report.l_plus_g);
 }
+
+#[test]
+fn the_shipped_double_integrators_cross_without_collisions() {
+    // Your own dynamics (issue 24): four double integrators with drag written in the config.
+    let (report, cert) = shipped("double-integrators", "double-integrators", 50);
+    let cert = cert.expect("a multi-agent certificate");
+    let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
+    assert!(closest > 1.0, "closest pair at {closest} · 2r");
+    assert_eq!(report.w, 0.0, "∫W");
+    // README, "Your own dynamics": the shipped model gives 503.76.
+    assert!(report.l_plus_g <= 520.0, "l+G = {}", report.l_plus_g);
+    assert!(report.l_plus_g > 400.0, "l+G = {}", report.l_plus_g);
+}
