@@ -422,7 +422,7 @@ where
     let mut failures = 0;
     let mut at_wall = false;
     // f before each of the last `function_window` steps.
-    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let mut recent = FunctionWindow::new(settings);
     let termination = loop {
         bundle.retain(|w| iterations <= w.iteration + settings.bundle_age);
         // Each jump seen recently acts as a wall with normal r_i (its gradient, pointing into
@@ -511,19 +511,12 @@ where
         let s: Vec<f64> = x_new.iter().zip(&x).map(|(a, b)| a - b).collect();
         let y: Vec<f64> = accepted.g.iter().zip(&g).map(|(a, b)| a - b).collect();
         memory.push(s, y);
-        recent.push_back(f);
-        if recent.len() > settings.function_window.max(1) {
-            recent.pop_front();
-        }
+        recent.push(f);
         x = x_new;
         f = accepted.f;
         g = accepted.g;
-        if recent.len() == settings.function_window.max(1) {
-            let before = recent[0];
-            let scale = before.abs().max(f.abs()).max(1.0);
-            if before - f <= settings.function_tolerance * scale {
-                break Termination::Function;
-            }
+        if recent.stalled(f) {
+            break Termination::Function;
         }
     };
     Ok(LbfgsOutcome {
@@ -571,7 +564,7 @@ where
     let mut memory = Memory::new(settings.memory);
     let mut iterations = 0;
     let mut failures = 0;
-    let mut recent: std::collections::VecDeque<f64> = std::collections::VecDeque::new();
+    let mut recent = FunctionWindow::new(settings);
     let termination = loop {
         let stepped: Vec<f64> = x.iter().zip(&g).map(|(a, b)| a - b).collect();
         let projected_gradient: Vec<f64> = x
@@ -633,17 +626,10 @@ where
         let s: Vec<f64> = x_new.iter().zip(&x).map(|(p, q)| p - q).collect();
         let y: Vec<f64> = g_new.iter().zip(&g).map(|(p, q)| p - q).collect();
         memory.push(s, y);
-        recent.push_back(f);
-        if recent.len() > settings.function_window.max(1) {
-            recent.pop_front();
-        }
+        recent.push(f);
         (x, f, g) = (x_new, f_new, g_new);
-        if recent.len() == settings.function_window.max(1) {
-            let before = recent[0];
-            let scale = before.abs().max(f.abs()).max(1.0);
-            if before - f <= settings.function_tolerance * scale {
-                break Termination::Function;
-            }
+        if recent.stalled(f) {
+            break Termination::Function;
         }
     };
     Ok(LbfgsOutcome {
@@ -654,6 +640,42 @@ where
         evaluations,
         termination,
     })
+}
+
+/// The function-value test of both minimisers: stop when f fell by at most
+/// `function_tolerance` (relative to max(|f|, 1)) over the last `function_window` iterations.
+struct FunctionWindow {
+    recent: std::collections::VecDeque<f64>,
+    window: usize,
+    tolerance: f64,
+}
+
+impl FunctionWindow {
+    fn new(settings: &LbfgsSettings) -> Self {
+        FunctionWindow {
+            recent: std::collections::VecDeque::new(),
+            window: settings.function_window.max(1),
+            tolerance: settings.function_tolerance,
+        }
+    }
+
+    /// Records f before an iteration (the oldest value leaves once `window` are held).
+    fn push(&mut self, f: f64) {
+        self.recent.push_back(f);
+        if self.recent.len() > self.window {
+            self.recent.pop_front();
+        }
+    }
+
+    /// Whether `f`, after the iteration, is at most the tolerance below the value `window`
+    /// iterations back.
+    fn stalled(&self, f: f64) -> bool {
+        if self.recent.len() < self.window {
+            return false;
+        }
+        let before = self.recent[0];
+        before - f <= self.tolerance * before.abs().max(f.abs()).max(1.0)
+    }
 }
 
 #[cfg(test)]

@@ -248,3 +248,18 @@ def test_reference_corridor_weights_give_the_published_costs(tmp_path):
     assert round(report["l_plus_G"], 4) == 62.1864
     assert round(report["l"], 4) == 61.9812
     assert round(report["G"], 4) == 0.2052
+
+
+def test_the_safety_filter_changes_only_what_it_must(corridor):
+    # Far apart (x₀: the agents 4 apart, r = 0.5) the filtered control is u*; two agents 1.02
+    # apart (below 2r(1 + margin)) and driven into each other get a control that separates
+    # them: ḣ = n·(u₁ − u₂) ≥ −γh > 0 along n = (p₁ − p₂)/|p₁ − p₂|.
+    plain, safe = corridor.controller(), corridor.controller(safety_filter=True)
+    x = np.array(X0)
+    np.testing.assert_array_equal(safe.control(0.0, x), plain.control(0.0, x))
+    close = np.array([-0.51, 0.0, 0.51, 0.0])
+    u = safe.control(0.5, close)
+    assert (u[0] - u[2]) * -1.0 > 0.0, u
+    assert not np.allclose(u, plain.control(0.5, close))
+    # batches filter each state
+    np.testing.assert_allclose(safe.control(0.5, np.stack([close, x]))[0], u, rtol=1e-6)

@@ -214,12 +214,17 @@ impl Run {
         RunDir::open(&self.dir).map_err(to_py)
     }
 
-    fn controller_parts(&self) -> neural_oc::Result<Controller> {
+    fn controller_parts(&self, safety_filter: bool) -> neural_oc::Result<Controller> {
         let device = device_by_name(&self.device)?;
         let run = RunDir::open(&self.dir)?;
         let problem = run.problem()?;
         let value_fn = run.best_model(&device)?;
-        let inner = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
+        let mut inner = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
+        if safety_filter {
+            let options = neural_oc::safety::FilterOptions::default();
+            let filter = neural_oc::safety::SafetyFilter::new(problem.as_ref(), options)?;
+            inner.set_safety_filter(Some(filter));
+        }
         Ok(Controller::new(inner, value_fn, device))
     }
 }
@@ -293,6 +298,7 @@ impl Run {
             states: None,
             last,
             shock,
+            safety_filter: false,
             json: true,
             device: self.device.clone(),
         };
@@ -332,9 +338,14 @@ impl Run {
         ))
     }
 
-    /// The run's feedback law (best validated Φ) as a :class:`Controller`.
-    fn controller(&self, py: Python<'_>) -> PyResult<Controller> {
-        py.detach(|| self.controller_parts()).map_err(to_py)
+    /// The run's feedback law (best validated Φ) as a :class:`Controller`. With
+    /// ``safety_filter=True`` its ``control`` and ``step`` return the safety filter's least
+    /// change of u* that keeps agents 2r apart and out of hard obstacles (``eval
+    /// --safety-filter``); ``value`` and ``gradient`` are Φ's.
+    #[pyo3(signature = (*, safety_filter=false))]
+    fn controller(&self, py: Python<'_>, safety_filter: bool) -> PyResult<Controller> {
+        py.detach(|| self.controller_parts(safety_filter))
+            .map_err(to_py)
     }
 
     /// Continues the training from its last checkpoint, to `iters` in all (default: the

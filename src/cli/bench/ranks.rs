@@ -47,7 +47,7 @@ fn measure(args: &BenchArgs, job: &Job) -> Result<()> {
         (2, 10)
     };
     let repeats = args.repeats.unwrap_or(default_repeats).max(1);
-    let mut trainer = Trainer::new(train_config(workload)?, &device)?.with_ranks(job.ranks());
+    let mut trainer = Trainer::new(train_config(workload, None)?, &device)?.with_ranks(job.ranks());
     // Per step: the step's wall seconds, its compute and its all-reduce.
     let mut mine = Vec::with_capacity(3 * repeats);
     for i in 0..warmup + repeats {
