@@ -139,17 +139,25 @@ impl Drop for BusyLoad {
 fn exit_with_parent() {
     #[cfg(unix)]
     {
-        let parent = std::os::unix::process::parent_id();
+        // The parent's pid as the parent passed it: one read from parent_id() here could
+        // already be the reaper's, when bench was killed while this child was starting.
+        let parent = std::env::var(PARENT_VAR)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(std::os::unix::process::parent_id);
         std::thread::spawn(move || {
             loop {
-                std::thread::sleep(std::time::Duration::from_millis(100));
                 if std::os::unix::process::parent_id() != parent {
                     std::process::exit(1);
                 }
+                std::thread::sleep(std::time::Duration::from_millis(100));
             }
         });
     }
 }
+
+/// The environment variable through which bench tells its measuring child its pid.
+const PARENT_VAR: &str = "NEURAL_OC_BENCH_PARENT";
 
 /// One measured workload.
 #[derive(Debug, Serialize, Deserialize)]
@@ -294,6 +302,7 @@ fn train_in_child(
     let exe = std::env::current_exe().map_err(|e| Error::io("the running executable", e))?;
     let mut cmd = Command::new(&exe);
     cmd.args(["bench", "--child", workload, "--device", device]);
+    cmd.env(PARENT_VAR, std::process::id().to_string());
     if let Some(n) = agents {
         cmd.args(["--agents", &n.to_string()]);
     }
