@@ -90,6 +90,7 @@ def train(
 def import_weights(
     file: _Path,
     out: _Path,
+    config: Optional[_Path] = None,
     *,
     problem: Optional[str] = None,
     alph: Optional[Sequence[float]] = None,

@@ -167,13 +167,15 @@ pub fn train(
 /// Imports weights trained with the reference implementation (``NAME.safetensors`` or
 /// ``NAME.pth``) into the new run directory `out`, as ``neural-oc import``. `problem` names the
 /// problem when the file does not (or overrides it); `alph` gives the multipliers
-/// (α₁, α₂, α₃, β₁, β₂, β₃) when the file does not carry them.
+/// (α₁, α₂, α₃, β₁, β₂, β₃) when the file does not carry them; `config` is a TOML file whose
+/// ``[problem]`` the weights are for (your own dynamics, say), as ``import --config``.
 #[pyfunction]
-#[pyo3(signature = (file, out, *, problem=None, alph=None, device=None))]
+#[pyo3(signature = (file, out, config=None, *, problem=None, alph=None, device=None))]
 pub fn import_weights(
     py: Python<'_>,
     file: PathBuf,
     out: PathBuf,
+    config: Option<PathBuf>,
     problem: Option<String>,
     alph: Option<Vec<f64>>,
     device: Option<String>,
@@ -183,6 +185,7 @@ pub fn import_weights(
         weights: file,
         out: out.clone(),
         problem,
+        config,
         alph: alph.map(|v| join(&v)),
         device: device.clone(),
     };
