@@ -90,7 +90,11 @@ pub(crate) fn on_ranks<T: Send>(k: usize, job: impl Fn(&ThreadRanks) -> T + Sync
                     exchange: exchange.clone(),
                 };
                 let job = &job;
-                scope.spawn(move || job(&ranks))
+                // Each rank's kernels serial, as the shards of one process run: ranks stand for
+                // processes with a kernel pool each, and rank threads sharing this process's
+                // pool could wait for a worker another rank holds while that rank waits for
+                // them at the exchange (seen as a hang of two such tests running together).
+                scope.spawn(move || crate::ops::serially(|| job(&ranks)))
             })
             .collect();
         handles
