@@ -22,12 +22,9 @@ fn bits(model: &ValueFn) -> Vec<u32> {
 }
 
 #[test]
-// Hung (rank threads waiting at the exchange, no CPU) in two runs of the merged tree at the end
-// of session ten, passed in the run before; not understood yet, so left out of CI until it is.
-// The MPI ranks of tests/mpi.rs (real processes under mpirun) still check the same properties.
-#[ignore = "hangs intermittently since the session-ten merge; see the comment"]
 fn ranks_keep_one_model_and_stop_together_when_one_holds_another() {
-    let device = Device::default();
+    // ndarray, not burn's default device (wgpu in a build with that feature, as CI's is).
+    let device = crate::device::device_by_name("ndarray").expect("ndarray is compiled in");
     // The same run on both ranks: after validations and steps, one model, bit for bit.
     let models = on_ranks(2, |ranks| {
         let mut trainer = Trainer::new(small(5), &device)

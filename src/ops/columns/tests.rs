@@ -4,7 +4,9 @@ use crate::tensor_io::{matrix, values};
 /// The (scaled) slice and its gradient against `narrow` and burn's autodiff of it.
 #[test]
 fn columns_match_narrow_in_values_and_gradients() {
-    let device = burn::tensor::Device::default().autodiff();
+    let device = crate::device::device_by_name("ndarray")
+        .expect("ndarray is compiled in")
+        .autodiff();
     let data: Vec<f32> = (0..35).map(|i| (i as f32 * 0.37).sin()).collect();
     let weights: Vec<f32> = (0..35).map(|i| 1.0 + i as f32).collect();
     for (start, len, scale) in [(0, 4, 1.0), (4, 1, 1.0), (1, 3, -1.0), (0, 5, 0.5)] {

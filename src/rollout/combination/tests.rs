@@ -4,7 +4,9 @@ use crate::tensor_io::{matrix, values};
 /// Both combinations and their gradients against the tensor formulas and burn's autodiff.
 #[test]
 fn combinations_match_the_formulas_in_values_and_gradients() {
-    let device = burn::tensor::Device::default().autodiff();
+    let device = crate::device::device_by_name("ndarray")
+        .expect("ndarray is compiled in")
+        .autodiff();
     let data = |s: f32| -> Vec<f32> { (0..21).map(|i| (i as f32 * s).sin()).collect() };
     let weights = matrix(data(0.11), 7, 3, &device);
     let inputs = |device: &burn::tensor::Device| -> Vec<Tensor<2>> {

@@ -90,10 +90,10 @@ pub(crate) fn on_ranks<T: Send>(k: usize, job: impl Fn(&ThreadRanks) -> T + Sync
                     exchange: exchange.clone(),
                 };
                 let job = &job;
-                // Each rank's kernels serial, as the shards of one process run: ranks stand for
-                // processes with a kernel pool each, and rank threads sharing this process's
-                // pool could wait for a worker another rank holds while that rank waits for
-                // them at the exchange (seen as a hang of two such tests running together).
+                // Each rank's kernels serial, as the shards of one process run them: ranks
+                // stand for processes, each with a pool of its own. The job must not share
+                // autodiff leaves between ranks (see data_parallel's rank test: burn's graph
+                // merge across threads can deadlock).
                 scope.spawn(move || crate::ops::serially(|| job(&ranks)))
             })
             .collect();

@@ -10,7 +10,9 @@ use rand_chacha::ChaCha8Rng;
 /// gradient agree with the whole batch's to float32 rounding.
 #[test]
 fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
-    let device = burn::tensor::Device::default().autodiff();
+    let device = crate::device::device_by_name("ndarray")
+        .expect("ndarray is compiled in")
+        .autodiff();
     let problem = named("corridor");
     let model = ValueFnConfig {
         d: 4,
@@ -65,13 +67,11 @@ fn sharded_steps_give_the_whole_batch_loss_and_gradients() {
 /// and gradients of one process with K shards, bit for bit: the same rows, the same weights,
 /// the same order of additions.
 #[test]
-// Hung (rank threads waiting at the exchange, no CPU) in two runs of the merged tree at the end
-// of session ten, passed in the run before; not understood yet, so left out of CI until it is.
-// The MPI ranks of tests/mpi.rs (real processes under mpirun) still check the same properties.
-#[ignore = "hangs intermittently since the session-ten merge; see the comment"]
 fn ranks_of_one_shard_each_are_bit_identical_to_one_process_with_as_many_shards() {
     use crate::train::collective::tests::on_ranks;
-    let device = burn::tensor::Device::default().autodiff();
+    let device = crate::device::device_by_name("ndarray")
+        .expect("ndarray is compiled in")
+        .autodiff();
     let problem = named("corridor");
     let model = ValueFnConfig {
         d: 4,
@@ -103,12 +103,18 @@ fn ranks_of_one_shard_each_are_bit_identical_to_one_process_with_as_many_shards(
         let ((whole, g1), _) =
             loss_gradients_over(&model, &problem, x.clone(), n, opts, &mults, k, false);
         let expected = bits(&g1);
-        // A rank of one thread runs its kernels serially, as the one process's shards do (the
-        // ranks here are threads of a process whose kernels could use two).
+        // Each rank its own leaves, as each process of a job has (and as the shards of one
+        // process have, `ValueFn::leaf_copy`): threads whose graphs share leaves make burn's
+        // autodiff merge them across threads, and a backward on one thread (its graph's lock
+        // held, waiting for the locator's) then deadlocks with a merge on another (the
+        // locator's lock held, waiting for that graph's): burn-autodiff 0.22.1,
+        // runtime/graph.rs, seen here as rank threads hanging. A rank of one thread runs its
+        // kernels serially, as the one process's shards do.
         let per_rank = on_ranks(k, |ranks| {
+            let own = model.leaf_copy();
             let (sum, grads, times) = crate::ops::serially(|| {
                 loss_gradients(
-                    &model,
+                    &own,
                     &problem,
                     x.clone(),
                     opts,
