@@ -8,7 +8,8 @@ use common::{neural_oc_err, neural_oc_ok, path_str, temp_dir};
 use neural_oc::controller::Controller;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
-use neural_oc::experiments::filtered::evaluate_filtered;
+use neural_oc::experiments::filtered::{evaluate_filtered, evaluate_filtered_shocked};
+use neural_oc::experiments::shock::Shock;
 use neural_oc::safety::{FilterOptions, SafetyFilter};
 use neural_oc::tensor_io::matrix;
 use neural_oc::train::RunDir;
@@ -133,6 +134,73 @@ fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
         assert!(
             (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
             "{name}: filtered loop {a}, rollout {b}"
+        );
+    }
+    // With a shock (the corridor's major one at t = 0.1, on the n_t = 50 grid, and one at
+    // t = 0.55, off it, applied at 0.54), the filtered loop's two legs are the tensor
+    // protocol's: the filtered loop and `eval --shock` agree on the leg [t_s, 1].
+    for shock in ["0.1:-1.4,-1.0,-5.2,-2.8", "0.55:0.3,-0.2,0.1,0.4"] {
+        let parsed = Shock::parse(shock, 4).unwrap();
+        let (filtered, before, after) =
+            evaluate_filtered_shocked(&mut controller, problem.as_ref(), &x0, 50, &parsed, &device);
+        assert_eq!(filtered.safety_filter.corrected, 0);
+        assert_eq!(before.times.len(), parsed.steps_before(50) + 1);
+        assert_eq!(after.times.len(), parsed.steps_after(50) + 1);
+        assert_eq!(after.times[0], parsed.start_time(50));
+        let args = [
+            "eval",
+            "--checkpoint",
+            "checkpoints/corridor",
+            "--nt",
+            "50",
+            "--json",
+        ];
+        let plain: Value =
+            serde_json::from_str(neural_oc_ok(&[&args[..], &["--shock", shock]].concat()).trim())
+                .unwrap();
+        for (name, a) in [("l", filtered.l), ("G", filtered.g), ("Q", filtered.q)] {
+            let b = plain[name].as_f64().unwrap();
+            assert!(
+                (a - b).abs() <= 1e-4 * (1.0 + b.abs()),
+                "shock {shock}, {name}: filtered loop {a}, eval {b}"
+            );
+        }
+    }
+}
+
+#[test]
+fn compare_adds_a_filtered_row_per_scenario() {
+    let out = neural_oc_ok(&[
+        "compare",
+        "--checkpoint",
+        "checkpoints/corridor",
+        "--nt",
+        "50",
+        "--safety-filter",
+        "--json",
+    ]);
+    let rows: Value = serde_json::from_str(out.trim()).unwrap();
+    let rows = rows["rows"].as_array().unwrap();
+    let method = |r: &Value| r["method"].as_str().unwrap().to_string();
+    let methods: Vec<String> = rows.iter().map(method).collect();
+    assert_eq!(
+        methods,
+        ["NN", "NN + safety filter", "baseline"].repeat(3),
+        "one filtered row after each NN row"
+    );
+    for pair in rows.chunks(3) {
+        let (nn, filtered) = (&pair[0], &pair[1]);
+        assert_eq!(nn["interval"], filtered["interval"]);
+        let (a, b) = (
+            nn["l_plus_G"].as_f64().unwrap(),
+            filtered["l_plus_G"].as_f64().unwrap(),
+        );
+        // The corridor's two agents keep their distance (min pair / 2r 1.11 from x₀): the
+        // filter changes the cost by less than 1 %.
+        assert!(
+            b.is_finite() && (a - b).abs() <= 0.01 * a,
+            "{}: NN {a}, filtered {b}",
+            nn["scenario"]
         );
     }
 }

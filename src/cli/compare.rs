@@ -23,6 +23,10 @@ pub struct CompareArgs {
     /// Start the baseline from the network's own controls instead of the straight line.
     #[arg(long)]
     pub warm_start: bool,
+    /// Also evaluate the network through the safety filter (`eval --safety-filter`): one more
+    /// row per scenario, `NN + safety filter`.
+    #[arg(long)]
+    pub safety_filter: bool,
     /// Use the last parameters instead of the best validated ones.
     #[arg(long)]
     pub last: bool,
@@ -60,6 +64,7 @@ pub fn run(args: CompareArgs) -> Result<()> {
         nt: args.nt,
         baseline: Baseline::new(),
         warm_start: args.warm_start,
+        safety_filter: args.safety_filter,
     };
     let comparison = compare(
         &model,
@@ -91,7 +96,13 @@ pub fn run(args: CompareArgs) -> Result<()> {
         crate::stdout::text(&table)?;
         crate::stdout::line(&format!(
             "\nNN seconds: the feedback rollout of the reported trajectory (after a shock, from \
-             the shocked state); baseline seconds: its L-BFGS (re-)solve, {}.",
+             the shocked state){}; baseline seconds: its L-BFGS (re-)solve, {}.",
+            if args.safety_filter {
+                "; NN + safety filter seconds: its filtered closed loop on the host (with a \
+                 shock, both legs)"
+            } else {
+                ""
+            },
             if args.warm_start {
                 "warm-started from the network's controls"
             } else {

@@ -8,7 +8,7 @@ use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::eval::{EvalReport, evaluate, parse_vector, read_states};
 use crate::experiments::certificate::{POINTS_PER_STEP, certify};
-use crate::experiments::filtered::evaluate_filtered;
+use crate::experiments::filtered::{evaluate_filtered, evaluate_filtered_shocked};
 use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem};
 use crate::safety::{FilterOptions, SafetyFilter};
@@ -96,15 +96,8 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
             (report, states, args.nt, 0.0)
         }
         Some(text) => {
-            let shock = Shock::parse(text, d)?;
-            let ts = shock.grid_time(args.nt)?;
-            if (ts - shock.time).abs() > 1e-6 {
-                eprintln!(
-                    "note: the shock at t = {} is applied at t = {ts}, the grid point \
-                     ⌊t·n_t⌋/n_t of --nt {}",
-                    shock.time, args.nt
-                );
-            }
+            let shock = parse_shock(text, d, args.nt)?;
+            let ts = shock.start_time(args.nt);
             let (nt, mode) = (args.nt, Mode::Eval);
             let legs = shocked_rollout(&model, problem.as_ref(), states, nt, &shock, mode, false);
             let report = legs.after.costs.summary(&problem.multipliers()).into();
@@ -120,7 +113,23 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
     Ok(report)
 }
 
-/// `eval --safety-filter`: the filtered closed loop on the host.
+/// `--shock T:ξ` for a problem of dimension `d` on the `nt`-step grid, with a note when the
+/// time is off the grid (the shock is applied at the grid point before it).
+fn parse_shock(text: &str, d: usize, nt: usize) -> Result<Shock> {
+    let shock = Shock::parse(text, d)?;
+    let ts = shock.grid_time(nt)?;
+    if (ts - shock.time).abs() > 1e-6 {
+        eprintln!(
+            "note: the shock at t = {} is applied at t = {ts}, the grid point ⌊t·n_t⌋/n_t of \
+             --nt {nt}",
+            shock.time
+        );
+    }
+    Ok(shock)
+}
+
+/// `eval --safety-filter`: the filtered closed loop on the host (with `--shock`, the leg
+/// [t_s, 1] from the shocked state, as without the filter).
 fn run_filtered(args: &EvalArgs) -> Result<()> {
     let Setup {
         problem,
@@ -132,7 +141,13 @@ fn run_filtered(args: &EvalArgs) -> Result<()> {
     let mut controller = Controller::new(&model, problem)?;
     controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
     let states = values(states);
-    let (report, _) = evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, &device);
+    let report = match &args.shock {
+        None => evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, &device).0,
+        Some(text) => {
+            let shock = parse_shock(text, problem.state_dim(), args.nt)?;
+            evaluate_filtered_shocked(&mut controller, problem, &states, args.nt, &shock, &device).0
+        }
+    };
     let columns = [report.l_plus_g, report.l, report.g, report.q, report.w];
     if columns.iter().any(|v| !v.is_finite()) {
         return Err(Error::NonFiniteResult {

@@ -34,10 +34,13 @@ use std::time::Instant;
 use serde::{Deserialize, Serialize};
 
 use crate::baseline::{Baseline, BaselineStatus, DiscreteProblem};
+use crate::controller::Controller;
 use crate::error::{Error, Result};
+use crate::experiments::filtered::{evaluate_filtered, evaluate_filtered_shocked};
 use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem};
 use crate::rollout::{CostColumns, RolloutOptions, Trajectory, rollout};
+use crate::safety::{FilterOptions, SafetyFilter};
 use crate::tensor_io::{matrix, row, values};
 use crate::value_fn::ValueFn;
 
@@ -66,11 +69,14 @@ pub fn table_scenarios(problem: &dyn Problem) -> Vec<Scenario> {
     out
 }
 
+/// The method of the rows of [`CompareOptions::safety_filter`].
+pub const FILTERED: &str = "NN + safety filter";
+
 /// One row of the table (the JSON keys of `compare --json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CompareRow {
     pub scenario: String,
-    /// `NN` or `baseline`.
+    /// `NN`, `baseline` or [`FILTERED`].
     pub method: String,
     /// The time span of the columns, e.g. `[0.1, 1]`.
     pub interval: String,
@@ -140,6 +146,11 @@ pub struct CompareOptions {
     pub baseline: Baseline,
     /// Start the baseline from the network's own controls instead of the straight line.
     pub warm_start: bool,
+    /// Add a row per scenario for the network's feedback law through the safety filter
+    /// ([`crate::safety`]): the host closed loop of [`evaluate_filtered`] (with a shock,
+    /// [`evaluate_filtered_shocked`]), its seconds those of the whole filtered loop. Its path
+    /// is not written to `trajectories.json` (Fig. 2 stays the network against the baseline).
+    pub safety_filter: bool,
 }
 
 impl Default for CompareOptions {
@@ -148,6 +159,7 @@ impl Default for CompareOptions {
             nt: 50,
             baseline: Baseline::new(),
             warm_start: false,
+            safety_filter: false,
         }
     }
 }
@@ -259,6 +271,16 @@ pub fn compare(
         warm_up,
     );
 
+    let mut filtered = match options.safety_filter {
+        true => {
+            let mut controller = Controller::new(value_fn, problem)?;
+            let filter = SafetyFilter::new(problem, FilterOptions::default())?;
+            controller.set_safety_filter(Some(filter));
+            Some(controller)
+        }
+        false => None,
+    };
+
     let mut rows = Vec::new();
     let mut trajectories = Vec::new();
     for scenario in scenarios {
@@ -285,6 +307,26 @@ pub fn compare(
             iterations: None,
             status: None,
         });
+        if let Some(controller) = filtered.as_mut() {
+            let clock = Instant::now();
+            let report = match &scenario.shock {
+                None => evaluate_filtered(controller, problem, &x0, nt, 0.0, &device).0,
+                Some(shock) => {
+                    evaluate_filtered_shocked(controller, problem, &x0, nt, shock, &device).0
+                }
+            };
+            rows.push(CompareRow {
+                scenario: scenario.name.clone(),
+                method: FILTERED.into(),
+                interval: interval(t0),
+                l_plus_g: report.l_plus_g,
+                l: report.l,
+                g: report.g,
+                seconds: clock.elapsed().as_secs_f64(),
+                iterations: None,
+                status: None,
+            });
+        }
         let shock_record = scenario.shock.as_ref().map(|s| ShockRecord {
             time: s.time,
             xi: s.xi.clone(),

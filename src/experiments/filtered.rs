@@ -12,6 +12,7 @@ use serde::Serialize;
 
 use crate::controller::Controller;
 use crate::experiments::certificate::{Certificate, GridPath, POINTS_PER_STEP, certify_path};
+use crate::experiments::shock::Shock;
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{Mode, Problem};
 use crate::rollout::Trajectory;
@@ -75,9 +76,64 @@ pub fn evaluate_filtered(
     t0: f32,
     device: &Device,
 ) -> (FilteredReport, Trajectory) {
+    controller.reset_safety_stats();
+    leg(controller, problem, states, nt, (t0, 1.0), device)
+}
+
+/// [`evaluate_filtered`] with a shock, as `eval --shock` evaluates the network: the filtered
+/// loop from `states` to the shock's grid time t_s (`shock.steps_before(nt)` steps), the jump
+/// z(t_s) + ξ, and the filtered loop on to 1 (`shock.steps_after(nt)` steps). The columns and
+/// the certificate are those of the leg [t_s, 1]; the interventions count both legs. Returns
+/// the report and the two legs' trajectories (before, after).
+pub fn evaluate_filtered_shocked(
+    controller: &mut Controller,
+    problem: &dyn Problem,
+    states: &[f32],
+    nt: usize,
+    shock: &Shock,
+    device: &Device,
+) -> (FilteredReport, Trajectory, Trajectory) {
+    controller.reset_safety_stats();
+    let ts = shock.start_time(nt);
+    let (_, before) = leg(
+        controller,
+        problem,
+        states,
+        shock.steps_before(nt),
+        (0.0, ts),
+        device,
+    );
+    let d = problem.state_dim();
+    let mut shocked = values(before.states.last().expect("a final state").clone());
+    for row in shocked.chunks_exact_mut(d) {
+        for (z, xi) in row.iter_mut().zip(&shock.xi) {
+            *z += xi;
+        }
+    }
+    let (report, after) = leg(
+        controller,
+        problem,
+        &shocked,
+        shock.steps_after(nt),
+        (ts, 1.0),
+        device,
+    );
+    (report, before, after)
+}
+
+/// The filtered closed loop over `[t0, t1]` with `nt` RK4 steps (the terminal cost G is that
+/// of the state at t1); the filter's counts are not reset.
+fn leg(
+    controller: &mut Controller,
+    problem: &dyn Problem,
+    states: &[f32],
+    nt: usize,
+    (t0, t1): (f32, f32),
+    device: &Device,
+) -> (FilteredReport, Trajectory) {
     let (d, c) = (problem.state_dim(), problem.control_dim());
     let n = states.len() / d;
-    let h = (1.0 - t0) / nt as f32;
+    let h = (t1 - t0) / nt as f32;
     let times: Vec<f32> = (0..=nt).map(|k| t0 + k as f32 * h).collect();
     // Stage states and controls, [nt · 4] of row-major [n, d] and [n, c].
     let mut stage_z = vec![vec![0.0f32; n * d]; 4 * nt];
@@ -86,7 +142,6 @@ pub fn evaluate_filtered(
     let mut grid_v = vec![vec![0.0f32; n * d]; nt + 1];
     let mut final_u = vec![0.0f32; n * c];
     let mut stage_t = vec![0.0f32; 4 * nt];
-    controller.reset_safety_stats();
     let system = problem.system();
     for row in 0..n {
         let mut x = states[row * d..(row + 1) * d].to_vec();
@@ -114,8 +169,8 @@ pub fn evaluate_filtered(
         }
         grid[nt][row * d..(row + 1) * d].copy_from_slice(&x);
         let u = &mut final_u[row * c..(row + 1) * c];
-        controller.control(1.0, &x, u);
-        HostClosedLoop::velocity(system, 1.0, &x, u, &mut grid_v[nt][row * d..(row + 1) * d]);
+        controller.control(t1, &x, u);
+        HostClosedLoop::velocity(system, t1, &x, u, &mut grid_v[nt][row * d..(row + 1) * d]);
     }
     // ∫L, ∫Q, ∫W per state with RK4's stage weights.
     let mut sums = vec![[0.0f64; 3]; n];
