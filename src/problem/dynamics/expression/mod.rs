@@ -24,6 +24,10 @@ pub const STACK_REGISTERS: usize = 256;
 /// A value of the tensor evaluation: a constant, kept as a scalar so that it folds into the
 /// operations that use it, or a column of the batch.
 #[derive(Debug, Clone)]
+// A `Tensor` is 640 bytes in a build with every device (burn's dispatch tensor can hold any
+// backend's primitive; clippy reports it with --features flex,wgpu,mpi); the values sit in one
+// short register file per evaluation, so a box per column would only add allocations.
+#[allow(clippy::large_enum_variant)]
 pub enum Value {
     Const(f32),
     /// `[m, 1]`
