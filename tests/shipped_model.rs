@@ -89,3 +89,102 @@ fn the_shipped_double_integrators_cross_without_collisions() {
     assert!(report.l_plus_g <= 520.0, "l+G = {}", report.l_plus_g);
     assert!(report.l_plus_g > 400.0, "l+G = {}", report.l_plus_g);
 }
+
+/// The bounds of the shipped unicycles' controls: |acc| ≤ 16, |ω| ≤ 2.5 (configs/unicycles.toml).
+const UNICYCLE_BOUNDS: [[f32; 2]; 2] = [[-16.0, 16.0], [-2.5, 2.5]];
+
+#[test]
+fn the_shipped_unicycles_pass_the_gap_without_collisions() {
+    // Your own dynamics with control bounds (issue 24): three unicycles close up through a gap.
+    let (report, cert) = shipped("unicycles", "unicycles", 50);
+    let cert = cert.expect("a multi-agent certificate");
+    let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
+    assert!(closest > 1.0, "closest pair at {closest} · 2r");
+    assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");
+    assert_eq!(report.q, 0.0, "∫Q");
+    assert_eq!(report.w, 0.0, "∫W");
+    // The bounded baseline from the network's own controls (projected L-BFGS in the box, 50
+    // Euler steps): `neural-oc baseline --checkpoint checkpoints/unicycles --warm-start` gives
+    // UNICYCLE_BASELINE (README, "Your own dynamics"; it takes about ten seconds, too long for
+    // here). The issue's bar: the network within 3 % above it. Far below it would mean a
+    // broken evaluation, not a better controller.
+    assert!(
+        report.l_plus_g <= 1.03 * UNICYCLE_BASELINE,
+        "l+G = {} is more than 3 % above the bounded baseline's {UNICYCLE_BASELINE}",
+        report.l_plus_g
+    );
+    assert!(
+        report.l_plus_g > 0.97 * UNICYCLE_BASELINE,
+        "l+G = {}",
+        report.l_plus_g
+    );
+}
+
+/// ℓ + G of the bounded baseline on the shipped unicycles (see the test above).
+const UNICYCLE_BASELINE: f64 = 166.19;
+
+#[test]
+fn the_shipped_unicycles_keep_their_bounds_everywhere_on_the_path() {
+    use neural_oc::controller::Controller;
+    use neural_oc::problem::Mode;
+    use neural_oc::rollout::{RolloutOptions, rollout};
+    use neural_oc::tensor_io::values;
+
+    let device = device_by_name("ndarray").unwrap();
+    let dir = std::path::Path::new("checkpoints/unicycles");
+    let run = RunDir::open(dir).unwrap();
+    let problem = run.problem().unwrap();
+    assert_eq!(
+        problem.system().control_bounds().expect("bounded").to_vec(),
+        UNICYCLE_BOUNDS.repeat(3),
+        "the bounds of configs/unicycles.toml"
+    );
+    let model = run.best_model(&device).unwrap();
+    let x0 = problem.initial_state().to_vec();
+    // Each control within its bounds; returns how many sit on one (the bounds are active).
+    let check = |u: &[f32], what: &str| -> usize {
+        let mut on_bound = 0;
+        for (i, &v) in u.iter().enumerate() {
+            let [lo, hi] = UNICYCLE_BOUNDS[i % 2];
+            assert!(
+                v >= lo && v <= hi,
+                "{what}: u[{i}] = {v} outside [{lo}, {hi}]"
+            );
+            on_bound += usize::from(v == lo || v == hi);
+        }
+        on_bound
+    };
+    // The tensor rollout of eval (n_t = 50), every grid point.
+    let out = rollout(
+        &model,
+        problem.as_ref(),
+        matrix(x0.clone(), 1, x0.len(), &device),
+        RolloutOptions::new(50, Mode::Eval).recording(),
+    );
+    let mut tensor_on_bound = 0;
+    for u in out.trajectory.expect("recorded").controls {
+        tensor_on_bound += check(&values(u), "rollout");
+    }
+    // The real-time controller's closed loop, every RK4 stage of 1000 steps.
+    let mut controller = Controller::new(&model, problem.as_ref()).unwrap();
+    let mut x = x0.clone();
+    let (mut stages, mut on_bound) = (0, [0usize; 2]);
+    for k in 0..1000 {
+        controller.step_with(k as f32 * 1e-3, &mut x, 1e-3, |_, _, u| {
+            stages += 1;
+            for (j, v) in u.iter().enumerate() {
+                let [lo, hi] = UNICYCLE_BOUNDS[j % 2];
+                assert!(
+                    *v >= lo && *v <= hi,
+                    "controller: u[{j}] = {v} outside [{lo}, {hi}]"
+                );
+                on_bound[j % 2] += usize::from(*v == lo || *v == hi);
+            }
+        });
+    }
+    assert_eq!(stages, 4000);
+    // Both bounds are active somewhere on the path: the test tests something.
+    assert!(tensor_on_bound > 0, "no control of the rollout on a bound");
+    assert!(on_bound[0] > 0, "the acceleration never reached its bound");
+    assert!(on_bound[1] > 0, "the turn rate never reached its bound");
+}
