@@ -509,3 +509,83 @@ fn rollouts_the_controller_and_the_baseline_keep_the_bounds() {
         "no control reached a bound: the test tests nothing"
     );
 }
+
+/// The `compare --json` rows and the `eval --json` report of a shipped example at `nt` steps.
+fn compare_and_eval(name: &str, nt: &str, out: &std::path::Path) -> (Vec<serde_json::Value>, f64) {
+    let checkpoint = format!("checkpoints/{name}");
+    let stdout = neural_oc_ok(&[
+        "compare",
+        "--checkpoint",
+        &checkpoint,
+        "--nt",
+        nt,
+        "--json",
+        "--out",
+        path_str(out),
+    ]);
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON object");
+    let rows = v["rows"].as_array().expect("rows").clone();
+    let eval = neural_oc_ok(&["eval", "--checkpoint", &checkpoint, "--nt", nt, "--json"]);
+    let eval: serde_json::Value = serde_json::from_str(eval.trim()).expect("one JSON object");
+    (rows, number(&eval, "l_plus_G"))
+}
+
+#[test]
+fn compare_plot_and_bench_work_on_the_shipped_custom_examples() {
+    let dir = temp_dir("shipped-commands");
+    // compare on the double integrators at n_t = 10: its network row is eval's (another code
+    // path, the same rollout), and the baseline, a local optimiser of the same costs, lies below
+    // the network, as at n_t = 50 (README, "Your own dynamics"); its line search stops at the
+    // jump of the evaluation-mode W there ("stalled"), which is no error.
+    let table = dir.join("table");
+    let (rows, eval) = compare_and_eval("double-integrators", "10", &table);
+    assert_eq!(rows.len(), 2, "no shocks: one NN and one baseline row");
+    assert_eq!(rows[0]["method"], "NN");
+    let nn = number(&rows[0], "l_plus_G");
+    assert!(
+        (nn - eval).abs() <= 1e-6 * eval,
+        "compare {nn} against eval {eval}"
+    );
+    assert_eq!(rows[1]["method"], "baseline");
+    let baseline = number(&rows[1], "l_plus_G");
+    assert!(
+        baseline < nn,
+        "baseline {baseline} against the network's {nn}"
+    );
+    // Fig. 2 from what compare wrote, and one rollout of the bounded unicycles.
+    let figures = dir.join("figures");
+    neural_oc_ok(&[
+        "plot",
+        "--from-compare",
+        path_str(&table),
+        "--out",
+        path_str(&figures),
+    ]);
+    let drawn = std::fs::read_dir(&figures).unwrap().count();
+    assert!(drawn > 0, "plot --from-compare drew nothing");
+    let png = dir.join("unicycles.png");
+    neural_oc_ok(&[
+        "plot",
+        "--checkpoint",
+        "checkpoints/unicycles",
+        "--out",
+        path_str(&png),
+    ]);
+    let bytes = std::fs::read(&png).unwrap();
+    assert!(bytes.starts_with(b"\x89PNG"), "a PNG");
+    // The controller of each example, timed by bench on its shipped Φ.
+    for name in ["double-integrators", "unicycles"] {
+        let checkpoint = format!("checkpoints/{name}");
+        let stdout = neural_oc_ok(&[
+            "bench",
+            "--workload",
+            "corridor-control",
+            "--checkpoint",
+            &checkpoint,
+            "--repeats",
+            "2",
+            "--json",
+        ]);
+        assert!(stdout.contains("median_s"), "{name}: {stdout}");
+    }
+}
