@@ -8,6 +8,83 @@ use std::collections::HashMap;
 
 use super::parse::{BinOp, Expr, ExprError};
 
+/// The float types a program is evaluated in (f64 when folding constants, f32 in the host
+/// form), so that each operation is written once ([`Func::apply`], [`Binary::apply`]): the
+/// inherent methods of f32 and f64, nothing more.
+pub trait Real:
+    Copy
+    + std::ops::Add<Output = Self>
+    + std::ops::Sub<Output = Self>
+    + std::ops::Mul<Output = Self>
+    + std::ops::Div<Output = Self>
+{
+    fn sin(self) -> Self;
+    fn cos(self) -> Self;
+    fn tan(self) -> Self;
+    fn exp(self) -> Self;
+    fn ln(self) -> Self;
+    fn sqrt(self) -> Self;
+    fn tanh(self) -> Self;
+    fn abs(self) -> Self;
+    fn powf(self, b: Self) -> Self;
+    fn min(self, b: Self) -> Self;
+    fn max(self, b: Self) -> Self;
+}
+
+macro_rules! real {
+    ($t:ty) => {
+        impl Real for $t {
+            #[inline(always)]
+            fn sin(self) -> Self {
+                <$t>::sin(self)
+            }
+            #[inline(always)]
+            fn cos(self) -> Self {
+                <$t>::cos(self)
+            }
+            #[inline(always)]
+            fn tan(self) -> Self {
+                <$t>::tan(self)
+            }
+            #[inline(always)]
+            fn exp(self) -> Self {
+                <$t>::exp(self)
+            }
+            #[inline(always)]
+            fn ln(self) -> Self {
+                <$t>::ln(self)
+            }
+            #[inline(always)]
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
+            }
+            #[inline(always)]
+            fn tanh(self) -> Self {
+                <$t>::tanh(self)
+            }
+            #[inline(always)]
+            fn abs(self) -> Self {
+                <$t>::abs(self)
+            }
+            #[inline(always)]
+            fn powf(self, b: Self) -> Self {
+                <$t>::powf(self, b)
+            }
+            #[inline(always)]
+            fn min(self, b: Self) -> Self {
+                <$t>::min(self, b)
+            }
+            #[inline(always)]
+            fn max(self, b: Self) -> Self {
+                <$t>::max(self, b)
+            }
+        }
+    };
+}
+
+real!(f32);
+real!(f64);
+
 /// A function of the grammar.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
 pub enum Func {
@@ -41,22 +118,8 @@ impl Func {
         })
     }
 
-    /// The function in f64 (constant folding and the tests' direct evaluation).
-    pub fn apply64(self, v: f64) -> f64 {
-        match self {
-            Func::Sin => v.sin(),
-            Func::Cos => v.cos(),
-            Func::Tan => v.tan(),
-            Func::Exp => v.exp(),
-            Func::Log => v.ln(),
-            Func::Sqrt => v.sqrt(),
-            Func::Tanh => v.tanh(),
-            Func::Abs => v.abs(),
-        }
-    }
-
-    /// The function in f32 (the host form).
-    pub fn apply(self, v: f32) -> f32 {
+    /// The function in `F`: f64 when folding constants, f32 in the host form.
+    pub fn apply<F: Real>(self, v: F) -> F {
         match self {
             Func::Sin => v.sin(),
             Func::Cos => v.cos(),
@@ -83,21 +146,8 @@ pub enum Binary {
 }
 
 impl Binary {
-    /// The operation in f64.
-    pub fn apply64(self, a: f64, b: f64) -> f64 {
-        match self {
-            Binary::Add => a + b,
-            Binary::Sub => a - b,
-            Binary::Mul => a * b,
-            Binary::Div => a / b,
-            Binary::Pow => a.powf(b),
-            Binary::Min => a.min(b),
-            Binary::Max => a.max(b),
-        }
-    }
-
-    /// The operation in f32.
-    pub fn apply(self, a: f32, b: f32) -> f32 {
+    /// The operation in `F`: f64 when folding constants, f32 in the host form.
+    pub fn apply<F: Real>(self, a: F, b: F) -> F {
         match self {
             Binary::Add => a + b,
             Binary::Sub => a - b,
@@ -205,7 +255,7 @@ impl Builder<'_> {
     fn binary(&mut self, op: Binary, a: usize, b: usize) -> usize {
         let (ca, cb) = (self.constant_of(a), self.constant_of(b));
         if let (Some(x), Some(y)) = (ca, cb) {
-            return self.push(Op::Const(op.apply64(x as f64, y as f64) as f32));
+            return self.push(Op::Const(op.apply(x as f64, y as f64) as f32));
         }
         match (op, ca, cb) {
             (Binary::Add, Some(0.0), _) => return b,
@@ -235,7 +285,7 @@ impl Builder<'_> {
 
     fn unary(&mut self, f: Func, a: usize) -> usize {
         match self.constant_of(a) {
-            Some(c) => self.push(Op::Const(f.apply64(c as f64) as f32)),
+            Some(c) => self.push(Op::Const(f.apply(c as f64) as f32)),
             None => self.push(Op::Unary(f, a)),
         }
     }
