@@ -71,6 +71,11 @@ pub struct TrainSection {
     pub weight_decay: f64,
     #[serde(default)]
     pub seed: u64,
+    /// Training that ends certified: after the schedule, the collision certificate of the best
+    /// parameters and, where it fails, rounds of training with raised multipliers
+    /// ([`crate::train::certify`]). `certify = false` turns it off.
+    #[serde(default)]
+    pub certify: Certify,
     /// Optional switch of all six multipliers at an iteration.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub switch: Option<SwitchSection>,
@@ -125,7 +130,133 @@ pub struct RefineSection {
     pub lr: Option<f64>,
 }
 
+/// `[train] certify`: `false`, `true` (the defaults) or a table of [`CertifySection`]'s keys.
+/// On by default; it acts only for scenarios with hard obstacles or an interaction term.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Certify {
+    Off,
+    On(CertifySection),
+}
+
+impl Default for Certify {
+    fn default() -> Self {
+        Certify::On(CertifySection::default())
+    }
+}
+
+impl Certify {
+    /// The settings, when on.
+    pub fn settings(&self) -> Option<&CertifySection> {
+        match self {
+            Certify::Off => None,
+            Certify::On(s) => Some(s),
+        }
+    }
+}
+
+impl Serialize for Certify {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            Certify::Off => s.serialize_bool(false),
+            Certify::On(c) => c.serialize(s),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Certify {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        struct Either;
+        impl<'de> serde::de::Visitor<'de> for Either {
+            type Value = Certify;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str(
+                    "true, false or a table of rounds, iters, factor, margin, starts, lr \
+                     (`certify = { rounds = 3 }`)",
+                )
+            }
+            fn visit_bool<E: serde::de::Error>(self, on: bool) -> std::result::Result<Certify, E> {
+                Ok(if on { Certify::default() } else { Certify::Off })
+            }
+            fn visit_map<A: serde::de::MapAccess<'de>>(
+                self,
+                map: A,
+            ) -> std::result::Result<Certify, A::Error> {
+                CertifySection::deserialize(serde::de::value::MapAccessDeserializer::new(map))
+                    .map(Certify::On)
+            }
+        }
+        d.deserialize_any(Either)
+    }
+}
+
+/// The certify phase's settings (README, "Training that ends certified").
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CertifySection {
+    /// The most rounds of training after the schedule (0: only certify and report).
+    #[serde(default = "defaults::certify_rounds")]
+    pub rounds: usize,
+    /// Iterations per round (default ⌈iters / (2 · rounds)⌉, so that all rounds together
+    /// add at most half the schedule).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub iters: Option<usize>,
+    /// What a round multiplies the violated terms' multipliers by (α₂ for obstacles, α₃ for
+    /// pairs), > 1.
+    #[serde(default = "defaults::certify_factor")]
+    pub factor: f64,
+    /// The safety margin: certified when min pair distance / 2r ≥ 1 + margin (and no agent's
+    /// centre enters a hard obstacle).
+    #[serde(default = "defaults::certify_margin")]
+    pub margin: f64,
+    /// How many of the validation starts (the first ones) are certified besides x₀ (default
+    /// 100, or all of them when `n_train`, the size of the validation set, is smaller).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub starts: Option<usize>,
+    /// The learning rate of the rounds (default: the rate of the schedule's last iteration).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lr: Option<f64>,
+}
+
+impl Default for CertifySection {
+    fn default() -> Self {
+        CertifySection {
+            rounds: defaults::certify_rounds(),
+            iters: None,
+            factor: defaults::certify_factor(),
+            margin: defaults::certify_margin(),
+            starts: None,
+            lr: None,
+        }
+    }
+}
+
+impl CertifySection {
+    /// The iterations of one round after a schedule of `schedule_iters`.
+    pub fn round_iters(&self, schedule_iters: usize) -> usize {
+        self.iters
+            .unwrap_or_else(|| schedule_iters.div_ceil(2 * self.rounds.max(1)).max(1))
+    }
+
+    /// How many validation starts are certified, of a validation set of `n_val`.
+    pub fn starts_of(&self, n_val: usize) -> usize {
+        self.starts
+            .unwrap_or_else(|| defaults::certify_starts().min(n_val))
+    }
+}
+
 mod defaults {
+    pub fn certify_rounds() -> usize {
+        3
+    }
+    pub fn certify_factor() -> f64 {
+        3.0
+    }
+    pub fn certify_margin() -> f64 {
+        0.01
+    }
+    pub fn certify_starts() -> usize {
+        100
+    }
     pub fn depth() -> usize {
         2
     }
@@ -260,6 +391,45 @@ impl RunConfig {
                 return Err(key_error(
                     "train.refine",
                     "changes nothing: give n_train, lr or both".into(),
+                ));
+            }
+        }
+        if let Certify::On(c) = &t.certify {
+            if c.iters == Some(0) {
+                return Err(key_error(
+                    "train.certify.iters",
+                    "must be a whole number ≥ 1, got 0".into(),
+                ));
+            }
+            if !(c.factor.is_finite() && c.factor > 1.0) {
+                return Err(key_error(
+                    "train.certify.factor",
+                    format!("must be a number > 1, got {}", c.factor),
+                ));
+            }
+            if !(c.margin.is_finite() && (0.0..1.0).contains(&c.margin)) {
+                return Err(key_error(
+                    "train.certify.margin",
+                    format!("must be in [0, 1), got {}", c.margin),
+                ));
+            }
+            if let Some(starts) = c.starts
+                && starts > t.n_train
+            {
+                return Err(key_error(
+                    "train.certify.starts",
+                    format!(
+                        "must be at most train.n_train = {} (the validation set's size), got {}",
+                        t.n_train, starts
+                    ),
+                ));
+            }
+            if let Some(lr) = c.lr
+                && !(lr.is_finite() && lr > 0.0)
+            {
+                return Err(key_error(
+                    "train.certify.lr",
+                    format!("must be > 0, got {lr}"),
                 ));
             }
         }

@@ -133,6 +133,7 @@ lr = 0.01
 lr_freq = 100
 sample_freq = 10
 val_freq = 5
+certify = false
 "#;
 
 fn problem_only(text: &str) -> &str {

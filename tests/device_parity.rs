@@ -365,6 +365,7 @@ log_freq = 1
 checkpoint_freq = 20
 weight_decay = 0.0
 seed = 3
+certify = false
 "#;
 
 /// The training loss of each logged iteration of the run in `dir`.

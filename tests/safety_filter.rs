@@ -46,6 +46,8 @@ fn an_under_trained_swap2_collides_and_the_filter_prevents_it() {
         "configs/swap2.toml",
         "--iters",
         "60",
+        // Under-trained on purpose: no certify rounds after the 60 iterations.
+        "--no-certify",
         "--out",
         path_str(&run),
     ]);

@@ -29,6 +29,7 @@ val_freq = 2
 log_freq = 1
 checkpoint_freq = 2
 seed = 1
+certify = false
 "#;
 
 /// The training loss of every iteration, from a run's metrics file.

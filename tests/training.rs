@@ -28,6 +28,8 @@ fn small_config(iters: usize) -> RunConfig {
     c.train.val_freq = 3;
     c.train.checkpoint_freq = 5;
     c.train.seed = 11;
+    // The schedule and its resume are tested here; tests/certify.rs tests the certify phase.
+    c.train.certify = neural_oc::config::Certify::Off;
     c
 }
 

@@ -122,6 +122,9 @@ pub struct TrainArgs {
     /// is missing or does not fit the model (otherwise that is an error).
     #[arg(long, requires = "resume")]
     pub reset_optimizer: bool,
+    /// End after the schedule, without the certify phase (as `certify = false` in [train]).
+    #[arg(long, conflicts_with = "resume")]
+    pub no_certify: bool,
 }
 
 #[derive(Debug, Args)]
@@ -130,7 +133,7 @@ pub struct EvalArgs {
     #[arg(long)]
     pub checkpoint: PathBuf,
     /// RK4 steps on [0, 1].
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, default_value_t = crate::train::certify::EVAL_NT)]
     pub nt: usize,
     /// The initial state, v1,…,vd (default: the problem's x₀).
     #[arg(long, allow_hyphen_values = true, conflicts_with = "states")]

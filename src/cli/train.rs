@@ -94,6 +94,9 @@ fn open_with(
             if let Some(seed) = args.seed {
                 config.train.seed = seed;
             }
+            if args.no_certify {
+                config.train.certify = crate::config::Certify::Off;
+            }
             config.resolve("command line")?;
             let dir = args
                 .out
@@ -199,7 +202,13 @@ fn resume(
     let run = RunDir::open(dir)?;
     let at = run.state.iteration;
     let total = args.iters.unwrap_or(run.config.train.iters);
-    if total <= at {
+    // A run stopped in its certify phase goes on with it (without a new --iters).
+    let certifying = run
+        .state
+        .certify
+        .as_ref()
+        .is_some_and(|c| c.pending() && c.schedule_iters == total);
+    if total <= at && !certifying {
         let asked = match args.iters {
             Some(n) => format!("--iters {n} asks for"),
             None => format!("its config asks for {total} iterations,"),
@@ -214,11 +223,23 @@ fn resume(
     if !writer {
         return Ok(trainer);
     }
+    let of = match trainer.certify_state().filter(|c| c.pending()) {
+        Some(c) if c.round > 0 => format!(
+            "{} (certify round {}, to iteration {})",
+            trainer.config().train.iters,
+            c.round,
+            c.round_end
+        ),
+        Some(_) => format!(
+            "{} (the certificate after the schedule)",
+            trainer.config().train.iters
+        ),
+        None => trainer.config().train.iters.to_string(),
+    };
     eprintln!(
-        "resuming {} at iteration {} of {}{}",
+        "resuming {} at iteration {} of {of}{}",
         dir.display(),
         trainer.iteration(),
-        trainer.config().train.iters,
         if args.reset_optimizer {
             " (--reset-optimizer: Adam and the schedule start afresh where their state is \
              missing or does not fit)"

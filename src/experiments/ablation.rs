@@ -97,6 +97,8 @@ pub fn variant_config(base: &RunConfig, v: &Variant, seed: u64, weight_decay: f6
     }
     c.train.weight_decay = if v.weight_decay { weight_decay } else { 0.0 };
     c.train.seed = seed;
+    // The study compares the penalizers over one schedule: no certify rounds after it.
+    c.train.certify = crate::config::Certify::Off;
     c
 }
 

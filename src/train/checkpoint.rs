@@ -54,6 +54,9 @@ pub struct RunState {
     /// What identifies the checkpoint's `scheduler.bpk`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scheduler: Option<StateId>,
+    /// The certify phase, from the end of the schedule on ([`super::certify`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub certify: Option<super::CertifyState>,
 }
 
 /// What identifies a saved optimizer or scheduler state: the iteration it was saved at and a

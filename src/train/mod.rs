@@ -2,10 +2,12 @@
 //! states, a step-decayed learning rate with a reset to the best validated parameters at each
 //! decay, periodic redraws of the training batch, validation in evaluation mode, an optional
 //! switch of the multipliers, an optional last phase with a larger batch at a fixed rate
-//! (`[train.refine]`), and checkpoints from which a run resumes exactly.
+//! (`[train.refine]`), a certify phase after the schedule (`[train] certify`, [`certify`]), and
+//! checkpoints from which a run resumes exactly.
 
 mod batches;
 pub mod budget;
+pub mod certify;
 pub mod checkpoint;
 pub mod collective;
 mod data_parallel;
@@ -15,6 +17,7 @@ mod observer;
 mod optimizer_check;
 
 pub use batches::{batch_index, training_batch, validation_set};
+pub use certify::{CertifyReport, CertifyState};
 pub use checkpoint::{RunDir, RunState};
 pub use collective::Collective;
 pub use data_parallel::StepTimes;
@@ -84,6 +87,8 @@ pub struct Trainer {
     ranks: Option<Box<dyn Collective>>,
     /// What the last step's gradients cost.
     last_times: StepTimes,
+    /// The certify phase, from the end of the schedule on.
+    certify: Option<CertifyState>,
 }
 
 impl Trainer {
@@ -151,6 +156,7 @@ impl Trainer {
             shard_threads: Default::default(),
             ranks: None,
             last_times: StepTimes::default(),
+            certify: None,
             config,
         })
     }
@@ -184,6 +190,9 @@ impl Trainer {
         trainer.best_iteration = run.state.best_iteration;
         trainer.iteration = run.state.iteration;
         trainer.origin = run.state.origin.clone();
+        let schedule_iters = trainer.config.train.iters;
+        trainer.certify =
+            (run.state.certify.clone()).filter(|c| c.schedule_iters == schedule_iters);
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
         // A recorded state must be the one saved with this checkpoint: another run's, or an
@@ -315,12 +324,15 @@ impl Trainer {
         self.origin = origin.into();
     }
 
-    /// The multipliers in force at iteration `iteration` (1-based).
+    /// The multipliers in force at iteration `iteration` (1-based): the config's, or in a
+    /// certify round its raised ones.
     pub fn multipliers_at(&self, iteration: usize) -> Multipliers {
-        self.config.multipliers_at(iteration)
+        self.certify_multipliers(iteration)
+            .unwrap_or_else(|| self.config.multipliers_at(iteration))
     }
 
-    /// Runs until the configured number of iterations, reporting to `observers`.
+    /// Runs until the configured number of iterations and through the certify phase,
+    /// reporting to `observers`.
     pub fn run(&mut self, observers: &mut [Box<dyn Observer>]) -> Result<()> {
         self.run_until(observers, &Interrupt::new())
     }
@@ -333,12 +345,27 @@ impl Trainer {
         observers: &mut [Box<dyn Observer>],
         interrupt: &Interrupt,
     ) -> Result<()> {
-        while self.iteration < self.config.train.iters {
+        self.train_to(self.config.train.iters, observers, interrupt)?;
+        self.certify_phase(observers, interrupt)?;
+        for obs in observers.iter_mut() {
+            obs.on_finish(self)?;
+        }
+        Ok(())
+    }
+
+    /// Steps until iteration `end`, looking at `interrupt` after each iteration but the last.
+    fn train_to(
+        &mut self,
+        end: usize,
+        observers: &mut [Box<dyn Observer>],
+        interrupt: &Interrupt,
+    ) -> Result<()> {
+        while self.iteration < end {
             let report = self.step()?;
             for obs in observers.iter_mut() {
                 obs.on_iteration(self, &report)?;
             }
-            if self.iteration < self.config.train.iters && self.any_rank(interrupt.is_raised()) {
+            if self.iteration < end && self.any_rank(interrupt.is_raised()) {
                 for obs in observers.iter_mut() {
                     obs.on_interrupt(self)?;
                 }
@@ -347,9 +374,6 @@ impl Trainer {
                     message: "stopped by a signal".into(),
                 });
             }
-        }
-        for obs in observers.iter_mut() {
-            obs.on_finish(self)?;
         }
         Ok(())
     }
@@ -393,6 +417,8 @@ impl Trainer {
             },
             None => scheduled,
         };
+        let lr = self.certify_lr(itr).map_or(lr, ModuleLearningRate::from);
+        let end = self.phase_end(itr);
         let (train, grads, times) = data_parallel::loss_gradients(
             &self.model,
             self.problem.as_ref(),
@@ -416,7 +442,7 @@ impl Trainer {
 
         let mut val = None;
         let mut new_best = false;
-        if itr.is_multiple_of(t.val_freq) || itr == t.iters {
+        if itr.is_multiple_of(t.val_freq) || itr == end {
             self.check_ranks_agree(itr)?;
             let summary = self.validate_on_rank_0(t.nt_val);
             self.last_val = Some((itr, summary.loss));
@@ -446,7 +472,7 @@ impl Trainer {
         }
         Ok(IterationReport {
             iteration: itr,
-            iters: t.iters,
+            iters: end,
             lr: lr.base(),
             elapsed_s: self.started.elapsed().as_secs_f64(),
             train,
@@ -579,6 +605,7 @@ impl Trainer {
                 origin: self.origin.clone(),
                 optimizer: Some(optimizer),
                 scheduler: Some(scheduler),
+                certify: self.certify.clone(),
             },
         )
     }

@@ -9,6 +9,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 
 use super::Trainer;
+use super::certify::CertifyReport;
 use super::checkpoint::write_atomic;
 use crate::error::{Error, Result};
 use crate::rollout::CostSummary;
@@ -36,6 +37,13 @@ pub trait Observer {
     /// Called when a signal asks training to stop, after the iteration's `on_iteration`.
     fn on_interrupt(&mut self, trainer: &Trainer) -> Result<()> {
         let _ = trainer;
+        Ok(())
+    }
+
+    /// Called after each certificate of the certify phase, its state already updated (the
+    /// next round, or the phase's end).
+    fn on_certify(&mut self, trainer: &Trainer, report: &CertifyReport) -> Result<()> {
+        let _ = (trainer, report);
         Ok(())
     }
 
@@ -144,6 +152,13 @@ impl Observer for ConsoleLog {
         Ok(())
     }
 
+    fn on_certify(&mut self, _trainer: &Trainer, report: &CertifyReport) -> Result<()> {
+        if let (Some(bar), Some(next)) = (&self.bar, &report.next) {
+            bar.set_length((report.iteration + next.iters) as u64);
+        }
+        self.print(&report.line())
+    }
+
     fn on_finish(&mut self, _trainer: &Trainer) -> Result<()> {
         if let Some(bar) = &self.bar {
             bar.finish_and_clear();
@@ -157,6 +172,10 @@ pub struct MetricsFile {
     path: PathBuf,
     out: BufWriter<File>,
     freq: usize,
+    /// The iteration and round of the last `certify` row kept on resume: a run stopped after
+    /// logging it and before committing its checkpoint certifies that iteration again, and the
+    /// row is not written twice.
+    last_certify: Option<(u64, u64)>,
 }
 
 impl MetricsFile {
@@ -177,6 +196,14 @@ impl MetricsFile {
             if kept.len() != text.len() {
                 write_atomic(&path, kept.as_bytes())?;
             }
+            let mut file = Self::append(path, freq)?;
+            file.last_certify = kept.lines().rev().find_map(|line| {
+                let row = serde_json::from_str::<serde_json::Value>(line).ok()?;
+                (row.get("kind")?.as_str()? == "certify")
+                    .then(|| Some((row.get("iteration")?.as_u64()?, row.get("round")?.as_u64()?)))
+                    .flatten()
+            });
+            return Ok(file);
         }
         Self::append(path, freq)
     }
@@ -193,6 +220,7 @@ impl MetricsFile {
             path,
             out: BufWriter::new(file),
             freq,
+            last_certify: None,
         })
     }
 }
@@ -206,6 +234,16 @@ impl Observer for MetricsFile {
                 .map_err(|e| Error::io(&self.path, e))?;
         }
         Ok(())
+    }
+
+    fn on_certify(&mut self, _trainer: &Trainer, report: &CertifyReport) -> Result<()> {
+        if self.last_certify == Some((report.iteration as u64, report.round as u64)) {
+            return Ok(());
+        }
+        let line = serde_json::to_string(report).expect("report serialises");
+        writeln!(self.out, "{line}")
+            .and_then(|_| self.out.flush())
+            .map_err(|e| Error::io(&self.path, e))
     }
 }
 
@@ -240,6 +278,12 @@ impl Observer for Checkpointer {
             trainer.save_checkpoint(&self.dir)?;
         }
         Ok(())
+    }
+
+    /// The certificate's decision (a round begun, or the phase's end) is committed with the
+    /// parameters it was made for, so a resumed run goes on from it.
+    fn on_certify(&mut self, trainer: &Trainer, _report: &CertifyReport) -> Result<()> {
+        trainer.save_checkpoint(&self.dir)
     }
 
     fn on_interrupt(&mut self, trainer: &Trainer) -> Result<()> {

@@ -105,6 +105,9 @@ pub fn small_config_toml(iters: usize, checkpoint_freq: usize) -> String {
     c.train.log_freq = 1;
     c.train.checkpoint_freq = checkpoint_freq;
     c.train.seed = 11;
+    // These runs test the schedule, checkpoints and resume; four RK4 steps of a barely trained
+    // Φ do not pass the certificate, and the certify rounds would add iterations and rows.
+    c.train.certify = neural_oc::config::Certify::Off;
     c.to_toml()
 }
 

@@ -17,7 +17,8 @@ REFERENCE = ROOT.parent / "shared" / "reference" / "neuraloc-pretrained"
 CORRIDOR = ROOT / "checkpoints" / "corridor"
 
 # tests/common/mod.rs's small_config_toml: the corridor at width 8, 64 samples, 4 RK4 steps,
-# a row in metrics.jsonl every iteration, validation every 3, checkpoints every 2.
+# a row in metrics.jsonl every iteration, validation every 3, checkpoints every 2, no certify
+# phase.
 SMALL = {
     "problem": {
         "name": "corridor",
@@ -40,6 +41,7 @@ SMALL = {
         "checkpoint_freq": 2,
         "weight_decay": 0.0,
         "seed": 11,
+        "certify": False,
     },
 }
 
@@ -68,6 +70,7 @@ log_freq = 1
 checkpoint_freq = 2
 weight_decay = 0.0
 seed = 11
+certify = false
 """
 
 

@@ -160,6 +160,7 @@ pub fn train(
         device: device.unwrap_or_else(|| default_device_name().to_string()),
         quiet: !progress,
         reset_optimizer: false,
+        no_certify: false,
     };
     train_with(py, args, parsed, callback)
 }
@@ -371,6 +372,7 @@ impl Run {
             device: self.device.clone(),
             quiet: !progress,
             reset_optimizer,
+            no_certify: false,
         };
         train_with(py, args, None, callback)
     }

@@ -1,0 +1,324 @@
+//! Training that ends certified (`[train] certify`): the config key, the rows and the final
+//! line against `eval`'s certificate of the saved model, and resume inside the certify phase.
+
+mod common;
+
+use common::{neural_oc_ok, path_str, run_parameters, temp_dir};
+use neural_oc::config::{Certify, RunConfig};
+use neural_oc::error::Result;
+use neural_oc::train::{
+    CertifyReport, Checkpointer, Interrupt, IterationReport, MetricsFile, Observer, RunDir, Trainer,
+};
+
+/// Four agents on a ring of radius 2 swapping to their antipodes around a hard disc of radius
+/// 0.6 at the centre (the issue's user scenario, shrunk): width 8, 32 samples, 8 RK4 steps.
+/// `agents` replaces the ring, `certify` the `[train] certify` value.
+fn ring_disc(agents: &str, certify: &str) -> String {
+    format!(
+        r#"
+[problem]
+name = "ring-disc-test"
+agent_dim = 2
+radius = 0.3
+initial_std = 0.05
+alpha = [100.0, 10000.0, 300.0]
+beta = [0.02, 0.02, 0.02]
+
+[problem.agents]
+{agents}
+
+[[problem.obstacles]]
+kind = "truncated_gaussians"
+centres = [[0.0, 0.0]]
+variance = [0.5, 0.5]
+radius = 0.6
+train_margin = 1.0
+
+[model]
+width = 8
+
+[train]
+iters = 30
+n_train = 32
+nt = 8
+nt_val = 8
+lr = 0.05
+lr_freq = 30
+sample_freq = 10
+val_freq = 5
+log_freq = 5
+checkpoint_freq = 10
+seed = 3
+certify = {certify}
+"#
+    )
+}
+
+const RING: &str = "ring = { count = 4, radius = 2.0 }";
+
+fn error_of(certify: &str) -> String {
+    RunConfig::from_toml(&ring_disc(RING, certify), "configs/user.toml")
+        .expect_err("rejected")
+        .to_string()
+}
+
+#[test]
+fn the_certify_key_is_on_by_default_off_with_false_and_checked() {
+    let on = RunConfig::from_toml(&ring_disc(RING, "true"), "t").unwrap();
+    assert_eq!(on.train.certify, Certify::default());
+    let settings = on.train.certify.settings().unwrap();
+    assert_eq!(
+        (settings.rounds, settings.factor, settings.margin),
+        (3, 3.0, 0.01)
+    );
+    // Rounds of ⌈30 / 6⌉ = 5: at most half the schedule in all; all 32 starts (< 100).
+    assert_eq!(settings.round_iters(30), 5);
+    assert_eq!(settings.starts_of(32), 32);
+    let off = RunConfig::from_toml(&ring_disc(RING, "false"), "t").unwrap();
+    assert_eq!(off.train.certify, Certify::Off);
+    // Absent means on; the resolved config round-trips either way.
+    let text = ring_disc(RING, "false").replace("certify = false", "");
+    assert_eq!(
+        RunConfig::from_toml(&text, "t").unwrap().train.certify,
+        Certify::default()
+    );
+    for c in [&on, &off] {
+        assert_eq!(&RunConfig::from_toml(&c.to_toml(), "t").unwrap(), c);
+    }
+    let table = RunConfig::from_toml(
+        &ring_disc(RING, "{ rounds = 5, iters = 7, lr = 1e-3 }"),
+        "t",
+    )
+    .unwrap();
+    let s = table.train.certify.settings().unwrap();
+    assert_eq!((s.rounds, s.iters, s.lr), (5, Some(7), Some(1e-3)));
+    assert_eq!(RunConfig::from_toml(&table.to_toml(), "t").unwrap(), table);
+
+    for (value, key, allowed) in [
+        ("{ factor = 1.0 }", "train.certify.factor", "> 1"),
+        ("{ margin = -0.1 }", "train.certify.margin", "[0, 1)"),
+        ("{ margin = 1.5 }", "train.certify.margin", "[0, 1)"),
+        ("{ iters = 0 }", "train.certify.iters", "≥ 1"),
+        ("{ starts = 33 }", "train.certify.starts", "n_train = 32"),
+        ("{ lr = 0.0 }", "train.certify.lr", "> 0"),
+    ] {
+        let err = error_of(value);
+        assert!(
+            err.contains("configs/user.toml") && err.contains(key) && err.contains(allowed),
+            "{value}: {err}"
+        );
+    }
+    let err = error_of("{ round = 2 }");
+    assert!(
+        err.contains("configs/user.toml") && err.contains("round") && err.contains("rounds"),
+        "{err}"
+    );
+    let err = error_of("\"yes\"");
+    assert!(
+        err.contains("configs/user.toml") && err.contains("certify") && err.contains("true, false"),
+        "{err}"
+    );
+}
+
+/// The `certify` rows of `dir/metrics.jsonl`.
+fn certify_rows(dir: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap())
+        .filter(|r| r["kind"] == "certify")
+        .collect()
+}
+
+#[test]
+fn the_last_certify_row_and_line_agree_with_evals_certificate_of_the_saved_model() {
+    let dir = temp_dir("agree");
+    let config = dir.join("ring.toml");
+    std::fs::write(&config, ring_disc(RING, "{ rounds = 2, iters = 10 }")).unwrap();
+    let run = dir.join("run");
+    let stdout = neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    let rows = certify_rows(&run);
+    let last = rows.last().expect("a certify row");
+    assert_eq!(last["finished"], true, "{last}");
+    assert_eq!(rows.iter().filter(|r| r["finished"] == true).count(), 1);
+    // Rounds 0, 1, … in order, each at the iteration its round ended.
+    for (k, row) in rows.iter().enumerate() {
+        assert_eq!(row["round"], k, "{row}");
+        assert_eq!(row["iteration"], 30 + 10 * k, "{row}");
+    }
+    let state = RunDir::open(&run).unwrap().state;
+    assert_eq!(Some(state.iteration as u64), last["iteration"].as_u64());
+    let certified = last["certified"].as_bool().unwrap();
+    assert_eq!(state.certify.unwrap().certified, Some(certified));
+    let final_line = stdout.lines().last().unwrap_or_default();
+    match certified {
+        true => assert!(final_line.starts_with("certified after"), "{stdout}"),
+        false => assert!(
+            final_line.starts_with("not certified after 2 rounds"),
+            "{stdout}"
+        ),
+    }
+    // eval (x₀, its default n_t = 50) computes the same numbers from the saved best model.
+    let eval: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
+        "eval",
+        "--checkpoint",
+        path_str(&run),
+        "--json",
+    ]))
+    .unwrap();
+    let logged = &last["check"]["x0_eval_nt"];
+    assert_eq!(
+        logged["min_pair_distance_over_2r"],
+        eval["min_pair_distance_over_2r"]
+    );
+    assert_eq!(
+        logged["max_obstacle_penetration"],
+        eval["max_obstacle_penetration"]
+    );
+    if certified {
+        let pair = eval["min_pair_distance_over_2r"].as_f64().unwrap();
+        assert!(pair >= 1.01, "certified, yet eval says {pair}");
+        assert_eq!(eval["max_obstacle_penetration"].as_f64(), Some(0.0));
+        assert_eq!(eval["Q"].as_f64(), Some(0.0));
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Raises `interrupt` after iteration `at`.
+struct StopAfter {
+    at: usize,
+    interrupt: Interrupt,
+}
+
+impl Observer for StopAfter {
+    fn on_iteration(&mut self, _: &Trainer, r: &IterationReport) -> Result<()> {
+        if r.iteration == self.at {
+            self.interrupt.raise();
+        }
+        Ok(())
+    }
+}
+
+/// Collects the certify reports.
+struct Reports(std::sync::Arc<std::sync::Mutex<Vec<CertifyReport>>>);
+
+impl Observer for Reports {
+    fn on_iteration(&mut self, _: &Trainer, _: &IterationReport) -> Result<()> {
+        Ok(())
+    }
+
+    fn on_certify(&mut self, _: &Trainer, r: &CertifyReport) -> Result<()> {
+        self.0.lock().unwrap().push(r.clone());
+        Ok(())
+    }
+}
+
+/// The rows of `metrics.jsonl` without the wall-clock fields.
+fn rows_without_time(dir: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            o.remove("elapsed_s");
+            o.remove("certificate_s");
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_run_resumed_inside_a_certify_round_ends_bit_identical_to_the_uninterrupted_one() {
+    // Two agents whose starts are 1.5 · 2r apart, and a margin that asks for 1.9 · 2r: x₀
+    // itself fails, so every certificate fails, and the run trains both rounds (α₃ × 3 each).
+    let agents = "starts = [[-0.45, 3.0], [0.45, 3.0]]\ntargets = [[0.45, 4.5], [-0.45, 4.5]]";
+    let text = ring_disc(agents, "{ rounds = 2, iters = 8, margin = 0.9 }");
+    let config = RunConfig::from_toml(&text, "t").unwrap();
+    let dir = temp_dir("resume");
+    let device = neural_oc::device::device_by_name("ndarray").unwrap();
+    let train = |run: &std::path::Path, stop: Option<usize>| -> Result<Vec<CertifyReport>> {
+        let reports = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let interrupt = Interrupt::new();
+        let mut trainer = if run.join("state.json").is_file() {
+            Trainer::resume(run, None, &device)?
+        } else {
+            std::fs::create_dir_all(run).unwrap();
+            neural_oc::train::checkpoint::save_config(&config, run)?;
+            Trainer::new(config.clone(), &device)?
+        };
+        let mut observers: Vec<Box<dyn Observer>> = vec![
+            Box::new(MetricsFile::resume(run, 5, trainer.iteration())?),
+            Box::new(Checkpointer {
+                dir: run.to_path_buf(),
+                freq: 10,
+            }),
+            Box::new(Reports(reports.clone())),
+        ];
+        if let Some(at) = stop {
+            observers.push(Box::new(StopAfter {
+                at,
+                interrupt: interrupt.clone(),
+            }));
+        }
+        trainer.run_until(&mut observers, &interrupt)?;
+        Ok(reports.lock().unwrap().clone())
+    };
+    let whole = dir.join("whole");
+    let reports = train(&whole, None).unwrap();
+    assert_eq!(reports.len(), 3, "{reports:?}");
+    assert_eq!(
+        reports
+            .iter()
+            .map(|r| (r.iteration, r.round))
+            .collect::<Vec<_>>(),
+        [(30, 0), (38, 1), (46, 2)]
+    );
+    assert!(reports.iter().all(|r| !r.certified && r.violated.pairs));
+    assert_eq!(reports[1].alpha[2], 900.0);
+    assert_eq!(reports[2].alpha[2], 2700.0);
+    assert!(reports[2].finished && reports[2].next.is_none());
+    assert!(
+        reports[2]
+            .line()
+            .starts_with("not certified after 2 rounds")
+    );
+    assert!(
+        reports[2].line().contains("α₃ 2700"),
+        "{}",
+        reports[2].line()
+    );
+
+    // Stopped at iteration 41 (round 2 is 39 … 46), a checkpoint committed there, resumed.
+    let split = dir.join("split");
+    match train(&split, Some(41)) {
+        Err(neural_oc::Error::Interrupted { iteration: 41, .. }) => {}
+        other => panic!("expected the interrupt at 41, got {other:?}"),
+    }
+    let state = RunDir::open(&split).unwrap().state;
+    let c = state.certify.clone().expect("the certify state is saved");
+    assert_eq!((state.iteration, c.round, c.round_end), (41, 2, 46));
+    assert_eq!(c.multipliers.alpha[2], 2700.0);
+    train(&split, None).unwrap();
+
+    assert_eq!(run_parameters(&split), run_parameters(&whole));
+    assert_eq!(rows_without_time(&split), rows_without_time(&whole));
+    // The whole state but the Adam record's hash: its bytes differ between the two runs,
+    // although every parameter, which Adam's moments move, is the same bit for bit.
+    let state = |dir| {
+        let mut s = RunDir::open(dir).unwrap().state;
+        s.optimizer = None;
+        s
+    };
+    assert_eq!(state(&split), state(&whole));
+    // A finished phase is not trained again.
+    assert!(Trainer::resume(&whole, None, &device).unwrap().iteration() == 46);
+    let _ = std::fs::remove_dir_all(&dir);
+}
