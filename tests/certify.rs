@@ -130,63 +130,109 @@ fn certify_rows(dir: &std::path::Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// Two agents crossing a wall through a gap of width 0.8 between two hard boxes, each to the
+/// mirror image of the other's start (the issue's second user scenario, shrunk).
+const GAP: &str = r#"starts = [[-0.6, -1.5], [0.6, -1.5]]
+targets = [[0.6, 1.5], [-0.6, 1.5]]
+
+[[problem.obstacles]]
+kind = "boxes"
+boxes = [{ lo = [-5.0, -0.2], hi = [-0.4, 0.2] }, { lo = [0.4, -0.2], hi = [5.0, 0.2] }]
+plateau = 10.0
+bumps = [{ mean = [-2.7, 0.0], variance = [2.0, 0.2] }, { mean = [2.7, 0.0], variance = [2.0, 0.2] }]
+train_margin = 1.0
+"#;
+
 #[test]
-fn the_last_certify_row_and_line_agree_with_evals_certificate_of_the_saved_model() {
-    let dir = temp_dir("agree");
-    let config = dir.join("ring.toml");
-    std::fs::write(&config, ring_disc(RING, "{ rounds = 2, iters = 10 }")).unwrap();
-    let run = dir.join("run");
-    let stdout = neural_oc_ok(&[
-        "train",
-        "--config",
-        path_str(&config),
-        "--out",
-        path_str(&run),
-        "--quiet",
-    ]);
-    let rows = certify_rows(&run);
-    let last = rows.last().expect("a certify row");
-    assert_eq!(last["finished"], true, "{last}");
-    assert_eq!(rows.iter().filter(|r| r["finished"] == true).count(), 1);
-    // Rounds 0, 1, … in order, each at the iteration its round ended.
-    for (k, row) in rows.iter().enumerate() {
-        assert_eq!(row["round"], k, "{row}");
-        assert_eq!(row["iteration"], 30 + 10 * k, "{row}");
-    }
-    let state = RunDir::open(&run).unwrap().state;
-    assert_eq!(Some(state.iteration as u64), last["iteration"].as_u64());
-    let certified = last["certified"].as_bool().unwrap();
-    assert_eq!(state.certify.unwrap().certified, Some(certified));
-    let final_line = stdout.lines().last().unwrap_or_default();
-    match certified {
-        true => assert!(final_line.starts_with("certified after"), "{stdout}"),
-        false => assert!(
-            final_line.starts_with("not certified after 2 rounds"),
-            "{stdout}"
-        ),
-    }
-    // eval (x₀, its default n_t = 50) computes the same numbers from the saved best model.
-    let eval: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
-        "eval",
-        "--checkpoint",
-        path_str(&run),
-        "--json",
-    ]))
-    .unwrap();
-    let logged = &last["check"]["x0_eval_nt"];
-    assert_eq!(
-        logged["min_pair_distance_over_2r"],
-        eval["min_pair_distance_over_2r"]
+fn weak_multipliers_collide_after_the_schedule_and_rounds_end_certified_as_eval_says() {
+    // The ring around the disc and the gap, with α₂, α₃ too weak for their 100 iterations:
+    // the agents collide (and the ring's enter the disc) after the schedule; rounds of 30
+    // iterations with the violated α × 10 end certified, and eval of the saved model agrees.
+    let ring = ring_disc(RING, "").replace(
+        "alpha = [100.0, 10000.0, 300.0]",
+        "alpha = [100.0, 10.0, 1.0]",
     );
-    assert_eq!(
-        logged["max_obstacle_penetration"],
-        eval["max_obstacle_penetration"]
-    );
-    if certified {
+    let gap = ring_disc(GAP, "")
+        .replace("radius = 0.3", "radius = 0.15")
+        .replace(
+            "alpha = [100.0, 10000.0, 300.0]",
+            "alpha = [100.0, 100.0, 10.0]",
+        );
+    // The gap scenario's own obstacle replaces the disc.
+    let gap = {
+        let (a, b) = (
+            gap.find("[[problem.obstacles]]\nkind = \"truncated")
+                .unwrap(),
+            gap.find("[model]").unwrap(),
+        );
+        format!("{}{}", &gap[..a], &gap[b..])
+    };
+    let dir = temp_dir("rounds");
+    for (name, text) in [("ring", ring), ("gap", gap)] {
+        let text = text
+            .replace("iters = 30", "iters = 100")
+            .replace("lr_freq = 30", "lr_freq = 100")
+            .replace(
+                "certify = ",
+                "certify = { rounds = 3, iters = 30, factor = 10.0 }",
+            );
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, text).unwrap();
+        let run = dir.join(name);
+        let stdout = neural_oc_ok(&[
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+            "--quiet",
+        ]);
+        let rows = certify_rows(&run);
+        let (first, last) = (&rows[0], rows.last().unwrap());
+        assert_eq!(first["iteration"], 100, "{name}: {first}");
+        assert_eq!(first["certified"], false, "{name}: {first}");
+        assert_eq!(first["violated"]["pairs"], true, "{name}: {first}");
+        assert!(rows.len() >= 2, "{name}: at least one round: {rows:?}");
+        // Rounds 0, 1, … in order, each at the iteration its round ended.
+        for (k, row) in rows.iter().enumerate() {
+            assert_eq!(row["round"], k, "{name}: {row}");
+            assert_eq!(row["iteration"], 100 + 30 * k, "{name}: {row}");
+            assert_eq!(row["finished"], k + 1 == rows.len(), "{name}: {row}");
+        }
+        assert_eq!(last["certified"], true, "{name}: {last}");
+        let final_line = stdout.lines().last().unwrap_or_default();
+        assert!(
+            final_line.starts_with("certified after"),
+            "{name}: {stdout}"
+        );
+        let state = RunDir::open(&run).unwrap().state;
+        assert_eq!(Some(state.iteration as u64), last["iteration"].as_u64());
+        assert_eq!(state.certify.unwrap().certified, Some(true));
+        // eval (x₀, its default n_t = 50) computes the same numbers from the saved best
+        // model, and they pass.
+        let eval: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
+            "eval",
+            "--checkpoint",
+            path_str(&run),
+            "--json",
+        ]))
+        .unwrap();
+        let logged = &last["check"]["x0_eval_nt"];
+        assert_eq!(
+            logged["min_pair_distance_over_2r"],
+            eval["min_pair_distance_over_2r"]
+        );
+        assert_eq!(
+            logged["max_obstacle_penetration"],
+            eval["max_obstacle_penetration"]
+        );
         let pair = eval["min_pair_distance_over_2r"].as_f64().unwrap();
-        assert!(pair >= 1.01, "certified, yet eval says {pair}");
+        assert!(pair >= 1.01, "{name}: certified, yet eval says {pair}");
         assert_eq!(eval["max_obstacle_penetration"].as_f64(), Some(0.0));
-        assert_eq!(eval["Q"].as_f64(), Some(0.0));
+        assert_eq!(
+            (eval["Q"].as_f64(), eval["W"].as_f64()),
+            (Some(0.0), Some(0.0))
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
