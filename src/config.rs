@@ -212,7 +212,8 @@ pub struct CertifySection {
     /// 100, or all of them when `n_train`, the size of the validation set, is smaller).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub starts: Option<usize>,
-    /// The learning rate of the rounds (default: the rate of the schedule's last iteration).
+    /// The learning rate of the rounds (default: the rate of the schedule's last iteration,
+    /// `[train.refine]`'s where that phase holds it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr: Option<f64>,
 }

@@ -6,6 +6,7 @@ mod common;
 use common::{neural_oc_ok, path_str, run_parameters, temp_dir};
 use neural_oc::config::{Certify, RunConfig};
 use neural_oc::error::Result;
+use neural_oc::train::certify::round_lr;
 use neural_oc::train::{
     CertifyReport, Checkpointer, Interrupt, IterationReport, MetricsFile, Observer, RunDir, Trainer,
 };
@@ -108,6 +109,32 @@ fn the_certify_key_is_on_by_default_off_with_false_and_checked() {
             "{value}: {err}"
         );
     }
+    // The rounds' rate: the schedule's last (corridor: iteration 1800 of lr_freq 600 trains at
+    // 1e-2 · 0.1² = 1e-4), refine's fixed rate, or the config's.
+    let corridor = RunConfig::default_corridor();
+    let default = neural_oc::config::CertifySection::default();
+    let rate = |c: &RunConfig| round_lr(&c.train, &default).unwrap();
+    assert!(
+        (rate(&corridor) - 1e-4).abs() < 1e-15,
+        "{}",
+        rate(&corridor)
+    );
+    let mut short = corridor.clone();
+    short.train.iters = 601; // iteration 601 is the first at 1e-3
+    assert!((rate(&short) - 1e-3).abs() < 1e-15, "{}", rate(&short));
+    let mut refined = corridor.clone();
+    refined.train.refine = Some(neural_oc::config::RefineSection {
+        iter: 1000,
+        n_train: None,
+        lr: Some(3e-5),
+    });
+    assert_eq!(rate(&refined), 3e-5);
+    let chosen = neural_oc::config::CertifySection {
+        lr: Some(0.5),
+        ..default.clone()
+    };
+    assert_eq!(round_lr(&corridor.train, &chosen).unwrap(), 0.5);
+
     let err = error_of("{ round = 2 }");
     assert!(
         err.contains("configs/user.toml") && err.contains("round") && err.contains("rounds"),

@@ -320,7 +320,7 @@ fn violated_names(t: Terms) -> &'static str {
 
 /// The learning rate of the rounds: the config's, else the rate of the schedule's last
 /// iteration (`[train.refine]`'s where that phase holds it).
-fn round_lr(t: &TrainSection, settings: &CertifySection) -> Result<f64> {
+pub fn round_lr(t: &TrainSection, settings: &CertifySection) -> Result<f64> {
     if let Some(lr) = settings.lr {
         return Ok(lr);
     }
