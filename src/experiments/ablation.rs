@@ -97,8 +97,6 @@ pub fn variant_config(base: &RunConfig, v: &Variant, seed: u64, weight_decay: f6
     }
     c.train.weight_decay = if v.weight_decay { weight_decay } else { 0.0 };
     c.train.seed = seed;
-    // The study compares the penalizers over one schedule: no certify rounds after it.
-    c.train.certify = crate::config::Certify::Off;
     c
 }
 
@@ -163,6 +161,14 @@ fn train_one(
     device: &Device,
     report: &(dyn Fn(&str) + Sync),
 ) -> Result<()> {
+    // The study compares the penalizers over one schedule: no certify rounds after it.
+    let config = &RunConfig {
+        train: crate::config::TrainSection {
+            certify: crate::config::Certify::Off,
+            ..config.train.clone()
+        },
+        ..config.clone()
+    };
     let iters = config.train.iters;
     // One writer per run, as for `train` (a second study on the same --out fails here).
     create_dir(dir)?;
