@@ -161,6 +161,14 @@ fn train_one(
     device: &Device,
     report: &(dyn Fn(&str) + Sync),
 ) -> Result<()> {
+    // The study compares the penalizers over one schedule: no certify rounds after it.
+    let config = &RunConfig {
+        train: crate::config::TrainSection {
+            certify: crate::config::Certify::Off,
+            ..config.train.clone()
+        },
+        ..config.clone()
+    };
     let iters = config.train.iters;
     // One writer per run, as for `train` (a second study on the same --out fails here).
     create_dir(dir)?;
