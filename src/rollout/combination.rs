@@ -1,7 +1,8 @@
 //! RK4's linear combinations as single operations on the CPU devices.
 //!
 //! A step forms three stage states z + c·k and two updates x + (h/6)(k₁ + 2k₂ + 2k₃ + k₄) (the
-//! state, and the integrals added to their running totals): as tensor operations that is
+//! state, and the integrals added to their running totals), or in evaluation the increments
+//! (h/6)(k₁ + 2k₂ + 2k₃ + k₄) alone, added to compensated sums: as tensor operations that is
 //! eighteen small operations per step, each with its autodiff node, for arrays as small as the
 //! corridor's `[n, 4]`. Here each combination is one operation whose reverse pass hands every
 //! input its weight times the incoming gradient. Other devices use the tensor formulas.
@@ -64,6 +65,20 @@ pub fn rk4_update(x: Tensor<2>, k: [Tensor<2>; 4], h: f32) -> Tensor<2> {
     let (sixth, third) = (h / 6.0, h / 3.0);
     let weights = vec![1.0, sixth, third, third, sixth];
     apply(Arc::new(WeightedSum(weights)), vec![x, k1, k2, k3, k4])
+}
+
+/// RK4's increment (h/6)(k₁ + 2k₂ + 2k₃ + k₄).
+///
+/// # Shapes
+/// - each `k`: `[n, k]`; returns `[n, k]`
+pub fn rk4_increment(k: [Tensor<2>; 4], h: f32) -> Tensor<2> {
+    let [k1, k2, k3, k4] = k;
+    if !supports_host_kernels(&k1.device()) {
+        return (k1 + (k2 + k3).mul_scalar(2.0) + k4).mul_scalar(h / 6.0);
+    }
+    let (sixth, third) = (h / 6.0, h / 3.0);
+    let weights = vec![sixth, third, third, sixth];
+    apply(Arc::new(WeightedSum(weights)), vec![k1, k2, k3, k4])
 }
 
 #[cfg(test)]

@@ -4,13 +4,16 @@
 //! cost ℓ, the HJB residual c_HJt = ∫|∂ₜΦ − H| and, for reporting, ∫Q and ∫W. At the final time
 //! the terminal penalties c_HJfin and c_HJgrad compare Φ and ∇ₓΦ with G and ∇G. The whole loop
 //! is unrolled in the tensor graph, so autodiff differentiates the loss with respect to θ.
+//! In evaluation mode the state and the running integrals are compensated sums (see [`rk4`]),
+//! so that the reported columns do not drift with n_t; training keeps plain f32 sums, whose
+//! tape a compensation would double.
 
 mod combination;
 mod costs;
 mod rk4;
 
 pub use costs::{CostColumns, CostSummary};
-pub use rk4::{Derivative, rk4, rk4_step};
+pub use rk4::{CompensatedSum, Derivative, rk4, rk4_step, rk4_step_compensated};
 
 use burn::tensor::Tensor;
 
@@ -28,6 +31,9 @@ pub struct RolloutOptions {
     pub mode: Mode,
     /// Keep the states and controls at every grid point.
     pub record: bool,
+    /// Carry the state and the integrals as compensated sums ([`CompensatedSum`]): on in
+    /// evaluation mode, where nothing is differentiated.
+    pub compensated: bool,
 }
 
 impl RolloutOptions {
@@ -39,6 +45,7 @@ impl RolloutOptions {
             nt,
             mode,
             record: false,
+            compensated: mode == Mode::Eval,
         }
     }
 
@@ -122,17 +129,34 @@ pub fn rollout(
     };
 
     let mut states = Vec::with_capacity(if opts.record { opts.nt + 1 } else { 0 });
-    let mut z = x;
-    let mut totals: Option<Tensor<2>> = None;
-    for k in 0..opts.nt {
-        let t = opts.t0 + k as f32 * h;
-        if opts.record {
-            states.push(z.clone());
+    let (z, totals) = if opts.compensated {
+        let mut z = CompensatedSum::new(x);
+        let mut totals: Option<CompensatedSum> = None;
+        for k in 0..opts.nt {
+            let t = opts.t0 + k as f32 * h;
+            if opts.record {
+                states.push(z.value());
+            }
+            let totals_in = totals.map(|t| vec![t]);
+            let (z_next, integrals) = rk4_step_compensated(&mut stage, t, z, h, totals_in);
+            z = z_next;
+            totals = integrals.into_iter().next();
         }
-        let (z_next, integrals, _) = rk4_step(&mut stage, t, z, h, totals.map(|t| vec![t]));
-        z = z_next;
-        totals = integrals.into_iter().next();
-    }
+        (z.value(), totals.map(|t| t.value()))
+    } else {
+        let mut z = x;
+        let mut totals: Option<Tensor<2>> = None;
+        for k in 0..opts.nt {
+            let t = opts.t0 + k as f32 * h;
+            if opts.record {
+                states.push(z.clone());
+            }
+            let (z_next, integrals, _) = rk4_step(&mut stage, t, z, h, totals.map(|t| vec![t]));
+            z = z_next;
+            totals = integrals.into_iter().next();
+        }
+        (z, totals)
+    };
 
     // At the final time ∇Φ goes through the same path as at the stages (the host kernel on the
     // CPU devices: its reverse pass is one operation instead of autodiff through the tensor

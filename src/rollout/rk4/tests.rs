@@ -358,3 +358,39 @@ fn rk4_step_quadrature_of_state_dependent_integrand_converges() {
         assert!((3.5..=4.5).contains(&order), "quadrature order {order}");
     }
 }
+
+/// Compensated sums over many small steps: ż = −z with ∫z² over [0, 2] at n_t = 20000 agrees
+/// with the closed forms z0 e^{−2} and z0² (1 − e^{−4}) / 2 to 1e-7 relative, which plain f32
+/// running sums miss (each of the 20000 additions rounds).
+#[test]
+fn compensated_steps_do_not_drift_over_many_steps() {
+    let device = device();
+    let (t_end, nt) = (2.0f32, 20_000);
+    let h = t_end / nt as f32;
+    let mut f = |_s: f32, z: Tensor<2>| Derivative {
+        dz: -z.clone(),
+        integrands: vec![z.clone() * z],
+    };
+    let z0 = [1.5f64, -0.8];
+    let mut z = CompensatedSum::new(matrix(z0.map(|v| v as f32).to_vec(), 1, 2, &device));
+    let mut totals = None;
+    for k in 0..nt {
+        let (zn, ints) = rk4_step_compensated(&mut f, k as f32 * h, z, h, totals);
+        z = zn;
+        totals = Some(ints);
+    }
+    let (z_end, q) = (values(z.value()), values(totals.expect("steps")[0].value()));
+    let t = t_end as f64;
+    for (k, &x) in z0.iter().enumerate() {
+        let (want_z, want_q) = (x * (-t).exp(), x * x * (1.0 - (-2.0 * t).exp()) / 2.0);
+        let (ez, eq) = (
+            (z_end[k] as f64 - want_z).abs() / want_z.abs(),
+            (q[k] as f64 - want_q).abs() / want_q,
+        );
+        // Compensated: at most 5e-8 here; plain f32 sums: 2e-7 to 4e-7.
+        assert!(
+            ez <= 1e-7 && eq <= 1e-7,
+            "z {ez:.1e}, ∫z² {eq:.1e} relative"
+        );
+    }
+}
