@@ -37,7 +37,8 @@ thread_local! {
 }
 
 /// How the host kernels called from this thread spread their work over the cores:
-/// [`Parallelism::Pool`], or [`Parallelism::Serial`] inside [`serially`]. Read where a
+/// [`Parallelism::Pool`], or [`Parallelism::Serial`] inside [`serially`], or as [`cut_for`]
+/// says. Read where a
 /// computation on tensors hands work to the kernels (`value_fn::GradientAt::new`, the
 /// penalty operation), which pass it on explicitly; the kernels crate itself has no such state.
 pub fn parallelism() -> Parallelism {
@@ -48,13 +49,29 @@ pub fn parallelism() -> Parallelism {
 /// every core busy with threads of their own (the data-parallel shards of a training step,
 /// `train/data_parallel.rs`), whose kernel jobs must not wait for a worker another shard uses.
 pub fn serially<T>(f: impl FnOnce() -> T) -> T {
+    with_parallelism(Parallelism::Serial, f)
+}
+
+/// Runs `f` with the host kernels it calls on this thread cutting their work as for `threads`
+/// threads (serial for one), whatever the pool's size: a training step whose sums must be the
+/// same on any thread count (`train/data_parallel.rs`). Inside [`serially`] they stay serial.
+pub fn cut_for<T>(threads: usize, f: impl FnOnce() -> T) -> T {
+    let par = if threads <= 1 || PARALLELISM.get() == Parallelism::Serial {
+        Parallelism::Serial
+    } else {
+        Parallelism::PoolCutFor(threads)
+    };
+    with_parallelism(par, f)
+}
+
+fn with_parallelism<T>(par: Parallelism, f: impl FnOnce() -> T) -> T {
     struct Restore(Parallelism);
     impl Drop for Restore {
         fn drop(&mut self) {
             PARALLELISM.set(self.0);
         }
     }
-    let _restore = Restore(PARALLELISM.replace(Parallelism::Serial));
+    let _restore = Restore(PARALLELISM.replace(par));
     f()
 }
 

@@ -54,6 +54,13 @@ pub struct RunState {
     /// What identifies the checkpoint's `scheduler.bpk`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub scheduler: Option<StateId>,
+    /// The threads the run's steps are laid out for (`train/data_parallel.rs`: a batch of n
+    /// samples is cut into min(threads, n/64) shards, a single shard's kernels as for this many
+    /// threads): those of the process that started the run, reused on every resume whatever
+    /// `NEURAL_OC_THREADS` says then, so that a run's numbers do not depend on it. Runs written
+    /// before it was recorded resume laid out for the resuming process's threads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub layout_threads: Option<usize>,
 }
 
 /// What identifies a saved optimizer or scheduler state: the iteration it was saved at and a

@@ -16,7 +16,11 @@
 //!
 //! The shards and the order in which their gradients are added are fixed, so the result does
 //! not depend on thread scheduling, nor on whether the shards ran side by side or one after
-//! the other. That choice is [`ShardThreads`]'s: when another process keeps one of the cores
+//! the other, nor on the threads there are: a run is laid out for the threads of the process
+//! that started it ([`ShardThreads::layout`], saved in `state.json` and reused on resume), a
+//! batch cut into at most that many shards and a single shard's kernels cut as for that many
+//! threads ([`crate::ops::cut_for`]), so `NEURAL_OC_THREADS` on resume changes only the speed.
+//! Whether the shards run side by side is [`ShardThreads`]'s choice: when another process keeps one of the cores
 //! busy, the scheduler spreads it and the shard threads over both cores, every shard gets about
 //! two thirds of a core, and the step is slower than one thread doing both shards on the core
 //! the other process leaves. A shard thread that ran for well under its wall time (its own CPU
@@ -42,10 +46,10 @@ use crate::value_fn::ValueFn;
 /// Samples below which a shard is not worth its thread.
 const MIN_SHARD_ROWS: usize = 64;
 
-/// The number of shards for a batch of `n` samples: one per core, each of at least
-/// [`MIN_SHARD_ROWS`] samples.
-pub fn shard_count(n: usize) -> usize {
-    pool::cores().min(n / MIN_SHARD_ROWS).max(1)
+/// The number of shards for a batch of `n` samples in a run laid out for `threads` threads: one
+/// per thread, each of at least [`MIN_SHARD_ROWS`] samples.
+pub fn shard_count(n: usize, threads: usize) -> usize {
+    threads.min(n / MIN_SHARD_ROWS).max(1)
 }
 
 /// The rows `[start, end)` of shard `i` of `shards` over `n` samples (sizes differ by at most 1).
@@ -84,18 +88,21 @@ pub fn loss_gradients(
         }
         _ => x,
     };
-    let shards = shard_count(x.dims()[0]);
+    let layout = threads.layout;
+    let shards = shard_count(x.dims()[0], layout);
     let side_by_side = threads.side_by_side();
-    let (part, times) = loss_gradients_over(
-        model,
-        problem,
-        x,
-        n,
-        opts,
-        multipliers,
-        shards,
-        side_by_side,
-    );
+    let (part, times) = crate::ops::cut_for(layout, || {
+        loss_gradients_over(
+            model,
+            problem,
+            x,
+            n,
+            opts,
+            multipliers,
+            shards,
+            side_by_side,
+        )
+    });
     if side_by_side {
         threads.observe(&times);
     }
@@ -195,9 +202,13 @@ pub const RETRY_AFTER: u32 = 32;
 /// and every shard takes about twice as long; on an idle machine the share is above 0.95).
 const CONTENDED: f64 = 0.75;
 
-/// Whether a training step's shards run on one thread per core or one after the other.
-#[derive(Debug, Default)]
+/// The threads a run's steps are laid out for, and whether a step's shards run on one thread
+/// per core or one after the other.
+#[derive(Debug)]
 pub struct ShardThreads {
+    /// The threads the run is laid out for (the shards of a batch, and the pieces a single
+    /// shard's kernels are cut into): the process's when the run starts, `state.json`'s after.
+    layout: usize,
     /// Steps left to run on the calling thread alone.
     serial_for: u32,
     /// Contended side-by-side steps in a row ([`CONTENDED_STEPS`] switch to serial).
@@ -212,7 +223,29 @@ const CONTENDED_STEPS: u32 = 3;
 /// Steps whose times are not judged: a run's first steps also fault in fresh memory.
 const WARM_UP: u32 = 3;
 
+impl Default for ShardThreads {
+    /// Laid out for this process's threads ([`pool::cores`]: `NEURAL_OC_THREADS`, else the cores).
+    fn default() -> Self {
+        ShardThreads::laid_out_for(pool::cores())
+    }
+}
+
 impl ShardThreads {
+    /// For a run laid out for `threads` threads (at least 1).
+    pub fn laid_out_for(threads: usize) -> Self {
+        ShardThreads {
+            layout: threads.max(1),
+            serial_for: 0,
+            contended: 0,
+            observed: 0,
+        }
+    }
+
+    /// The threads the run is laid out for.
+    pub fn layout(&self) -> usize {
+        self.layout
+    }
+
     fn side_by_side(&mut self) -> bool {
         if self.serial_for == 0 {
             return true;

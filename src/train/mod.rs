@@ -184,6 +184,9 @@ impl Trainer {
         trainer.best_iteration = run.state.best_iteration;
         trainer.iteration = run.state.iteration;
         trainer.origin = run.state.origin.clone();
+        if let Some(threads) = run.state.layout_threads {
+            trainer.shard_threads = data_parallel::ShardThreads::laid_out_for(threads);
+        }
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
         // A recorded state must be the one saved with this checkpoint: another run's, or an
@@ -579,6 +582,7 @@ impl Trainer {
                 origin: self.origin.clone(),
                 optimizer: Some(optimizer),
                 scheduler: Some(scheduler),
+                layout_threads: Some(self.shard_threads.layout()),
             },
         )
     }

@@ -182,15 +182,20 @@ pub enum Parallelism {
     /// The pool's workers and the calling thread together.
     #[default]
     Pool,
+    /// The pool, with the work cut as for this many threads whatever the pool's size: a
+    /// caller whose results must not depend on the machine's threads (a training run, whose
+    /// sums over the pieces are then the same wherever it resumes).
+    PoolCutFor(usize),
 }
 
 impl Parallelism {
-    /// The number of threads [`run`] spreads tasks over: 1 for [`Parallelism::Serial`], else
-    /// [`cores`].
+    /// The number of threads a job is cut for: 1 for [`Parallelism::Serial`], [`cores`] for
+    /// [`Parallelism::Pool`], `n` for [`Parallelism::PoolCutFor`]`(n)`.
     pub fn threads(self) -> usize {
         match self {
             Parallelism::Serial => 1,
             Parallelism::Pool => cores(),
+            Parallelism::PoolCutFor(n) => n.max(1),
         }
     }
 }
@@ -202,7 +207,8 @@ pub fn cores() -> usize {
 }
 
 /// Runs `task(0) … task(tasks − 1)` and returns when all have finished: with
-/// [`Parallelism::Pool`] on the workers and the calling thread together (with more tasks than
+/// [`Parallelism::Pool`] or [`Parallelism::PoolCutFor`] on the workers and the calling thread
+/// together (with more tasks than
 /// threads, or while another caller uses the workers, the calling thread runs the rest
 /// itself), with [`Parallelism::Serial`] in order on the calling thread.
 ///

@@ -148,7 +148,15 @@ fn shards_cover_the_batch_once() {
             assert_eq!(next, n);
         }
     }
-    assert_eq!(shard_count(10), 1);
+    assert_eq!(shard_count(10, 2), 1);
+    assert_eq!(
+        (
+            shard_count(128, 1),
+            shard_count(128, 2),
+            shard_count(1000, 3)
+        ),
+        (1, 2, 3)
+    );
 }
 
 #[test]
