@@ -469,6 +469,7 @@ fn missing_metadata_says_what_to_pass() {
         source: "test".to_string(),
         tensors,
         settings: BTreeMap::new(),
+        unused: BTreeMap::new(),
     };
     let both = ImportOptions {
         problem: Some("softcorridor".to_string()),

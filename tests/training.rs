@@ -196,6 +196,7 @@ fn a_nan_stops_training_and_keeps_the_last_good_checkpoint() {
         source: "poison".into(),
         tensors,
         settings: Default::default(),
+        unused: Default::default(),
     };
     // The importer refuses such weights; build Φ from them by hand, as a diverged run would.
     assert!(

@@ -9,7 +9,7 @@ use crate::error::{Error, Result};
 use crate::eval::parse_vector;
 use crate::interop::{
     ImportOptions, ReferenceModel, export_run, import_run_config, imported_config,
-    imported_config_for, problem_from_file, read_pth, read_safetensors,
+    imported_config_for, problem_from_file, read_pth, read_safetensors, settings_note,
 };
 use crate::problem::Multipliers;
 use crate::train::checkpoint::{create_dir, non_finite_parameters, refuse_inside_run};
@@ -59,6 +59,9 @@ pub fn import(args: ImportArgs) -> Result<()> {
             return Err(e);
         }
     };
+    if let Some(note) = settings_note(&model, &run.config) {
+        eprintln!("{note}");
+    }
     eprintln!(
         "imported {} ({}, d = {}, m = {}, n_th = {}) into {}",
         args.weights.display(),

@@ -119,6 +119,7 @@ pub fn imported_config_for(
         problem.beta.get_or_insert(m.beta);
     }
     let shape = model.value_fn_config()?;
+    check_settings(model)?;
     let mut train = RunConfig::default_corridor().train;
     if let Some(nt) = model.setting::<usize>("nt")? {
         train.nt = nt;
@@ -149,6 +150,84 @@ pub fn imported_config_for(
         )));
     }
     Ok(config)
+}
+
+/// The settings an import takes from the file into the run's `[train]`.
+const TRAIN_SETTINGS: [(&str, &str); 3] = [
+    ("nt", "train.nt"),
+    ("nt_val", "train.nt_val"),
+    ("n_train", "train.n_train"),
+];
+
+/// Refuses a file whose settings say what no training has: a step or sample count (`nt`,
+/// `nt_val`, `n_train`) that is not a whole number ≥ 1 (an int wider than 64 bits included),
+/// or an initial spread `var0` or learning rate `lr` that is not a finite number > 0. The last
+/// two are not used (see [`settings_note`]), but such values mean the file's settings are
+/// broken, and a run would otherwise take the others from it silently.
+fn check_settings(model: &ReferenceModel) -> Result<()> {
+    for (key, _) in TRAIN_SETTINGS {
+        if model.setting::<usize>(key)? == Some(0) {
+            return Err(Error::Invalid(format!(
+                "{}: the setting `{key}` = 0; it must be a whole number ≥ 1",
+                model.source
+            )));
+        }
+    }
+    let stated = [
+        ("var0", model.settings.get("var0")),
+        ("lr", model.unused.get("lr")),
+    ];
+    for (key, text) in stated {
+        let Some(text) = text else { continue };
+        let value = text.trim().parse::<f64>().ok();
+        if !value.is_some_and(|v| v.is_finite() && v > 0.0) {
+            return Err(Error::Invalid(format!(
+                "{}: the setting `{key}` = {text}; it must be a finite number > 0 (the file's \
+                 settings look broken: correct `{key}` in the file's args)",
+                model.source
+            )));
+        }
+    }
+    Ok(())
+}
+
+/// What of `model`'s settings the imported `config` took, and what it left, for the user: the
+/// `[train]` counts `nt`, `nt_val` and `n_train` are taken; `m` and `nTh` are read off the
+/// tensors instead; `var0` is the problem's initial spread (`initial_std`), `lr` the run's
+/// `[train]` schedule, neither taken from the file. `None` when the file has no settings.
+pub fn settings_note(model: &ReferenceModel, config: &RunConfig) -> Option<String> {
+    let taken: Vec<String> = TRAIN_SETTINGS
+        .iter()
+        .filter_map(|(key, into)| Some(format!("{into} = {}", model.settings.get(*key)?.trim())))
+        .collect();
+    let mut left = Vec::new();
+    if let Some(v) = model.settings.get("var0") {
+        left.push(format!(
+            "var0 = {} (the problem's own initial spread is used)",
+            v.trim()
+        ));
+    }
+    if let Some(v) = model.unused.get("lr") {
+        left.push(format!(
+            "lr = {} (the run's schedule starts at train.lr = {})",
+            v.trim(),
+            config.train.lr
+        ));
+    }
+    if taken.is_empty() && left.is_empty() {
+        return None;
+    }
+    let mut note = format!("{}: ", model.source);
+    if !taken.is_empty() {
+        note.push_str(&format!("took {} from the file", taken.join(", ")));
+    }
+    if !left.is_empty() {
+        if !taken.is_empty() {
+            note.push_str("; ");
+        }
+        note.push_str(&format!("not used: {}", left.join(", ")));
+    }
+    Some(note)
 }
 
 /// Writes a run directory at `out` holding `model`'s weights as its best and last parameters.

@@ -18,8 +18,8 @@ mod import;
 
 pub use import::{
     ImportOptions, export_run, import_run, import_run_config, imported_config, imported_config_for,
-    problem_from_file, reference_name,
+    problem_from_file, reference_name, settings_note,
 };
 mod pth_file;
 
-pub use pth_file::{SETTING_KEYS, read_pth, read_pth_settings, settings_from_pickle};
+pub use pth_file::{SETTING_KEYS, UNUSED_KEYS, read_pth, read_pth_settings, settings_from_pickle};

@@ -22,6 +22,10 @@ pub const SETTING_KEYS: [&str; 8] = [
     "data", "m", "nTh", "alph", "nt", "nt_val", "var0", "n_train",
 ];
 
+/// The fields of `args` that are read but not used: the reference's learning rate (a run here
+/// takes its `[train]` schedule), checked so that an absurd one is refused rather than ignored.
+pub const UNUSED_KEYS: [&str; 1] = ["lr"];
+
 /// The largest `data.pkl` read for the settings (the reference's are a few KiB).
 const MAX_PICKLE_BYTES: u64 = 16 * 1024 * 1024;
 
@@ -83,16 +87,42 @@ pub fn read_pth(path: &Path) -> Result<ReferenceModel> {
         );
     }
     let settings = read_pth_settings(path).ok().flatten().unwrap_or_default();
+    let unused = if settings.is_empty() {
+        BTreeMap::new()
+    } else {
+        read_pth_unused(path)
+    };
     Ok(ReferenceModel {
         source,
         tensors,
         settings,
+        unused,
     })
 }
 
 /// The settings [`SETTING_KEYS`] from the `args` of the checkpoint at `path`: `Ok(None)` when
 /// it has no `args`, an error when its pickle cannot be read.
 pub fn read_pth_settings(path: &Path) -> Result<Option<BTreeMap<String, String>>> {
+    let bytes = read_data_pkl(path)?;
+    settings_from_pickle(&bytes).map_err(|e| pickle_error(path, e))
+}
+
+/// The fields [`UNUSED_KEYS`] of the `args` of the checkpoint at `path` (none when they cannot
+/// be read: [`read_pth`] leaves the settings empty then).
+fn read_pth_unused(path: &Path) -> BTreeMap<String, String> {
+    let bytes = read_data_pkl(path).ok().unwrap_or_default();
+    args_from_pickle(&bytes, &UNUSED_KEYS)
+        .ok()
+        .flatten()
+        .unwrap_or_default()
+}
+
+fn pickle_error(path: &Path, e: String) -> Error {
+    Error::Invalid(format!("{}: data.pkl: {e}", path.display()))
+}
+
+/// The bytes of the checkpoint's `data.pkl`.
+fn read_data_pkl(path: &Path) -> Result<Vec<u8>> {
     let source = path.display().to_string();
     crate::input::check_regular_file(path, "weights", crate::input::MAX_WEIGHT_BYTES)?;
     let file = File::open(path).map_err(|e| Error::io(path, e))?;
@@ -123,7 +153,7 @@ pub fn read_pth_settings(path: &Path) -> Result<Option<BTreeMap<String, String>>
         .take(MAX_PICKLE_BYTES)
         .read_to_end(&mut bytes)
         .map_err(|e| Error::Invalid(format!("{source}: {name}: {e}")))?;
-    settings_from_pickle(&bytes).map_err(|e| Error::Invalid(format!("{source}: {name}: {e}")))
+    Ok(bytes)
 }
 
 /// The settings [`SETTING_KEYS`] in the `args` entry of the pickled dict `bytes`; `args` may be
@@ -134,6 +164,15 @@ pub fn read_pth_settings(path: &Path) -> Result<Option<BTreeMap<String, String>>
 /// Python prints them (`32`, `1.0`), lists as `[100.0, 10000.0, ...]`; `None` is left out.
 pub fn settings_from_pickle(
     bytes: &[u8],
+) -> std::result::Result<Option<BTreeMap<String, String>>, String> {
+    args_from_pickle(bytes, &SETTING_KEYS)
+}
+
+/// The fields `keys` of the `args` entry of the pickled dict `bytes`, as
+/// [`settings_from_pickle`] writes them.
+fn args_from_pickle(
+    bytes: &[u8],
+    keys: &[&str],
 ) -> std::result::Result<Option<BTreeMap<String, String>>, String> {
     let root = Machine::new(bytes).run()?;
     let Value::Dict(items) = root else {
@@ -161,7 +200,7 @@ pub fn settings_from_pickle(
         }
         other => return Err(format!("`args` is a {}, not a Namespace", other.kind())),
     };
-    let settings = SETTING_KEYS
+    let settings = keys
         .iter()
         .filter_map(|&key| {
             let text = setting_text(lookup(fields, key)?)?;
@@ -180,24 +219,30 @@ fn lookup<'v>(items: &'v [(Value, Value)], key: &str) -> Option<&'v Value> {
         .map(|(_, v)| v)
 }
 
-/// A setting's text as the reference's metadata spells it; `None` for what it has no text for.
+/// A setting's text as the reference's metadata spells it; `None` for `None`. A value that has
+/// no such text (an int wider than 64 bits, an object) is kept as `<its kind>`, which no
+/// setting parses as, so that using it is an error naming it rather than a silent default.
 fn setting_text(value: &Value) -> Option<String> {
     match value {
+        Value::None => None,
         Value::Str(s) => Some(s.clone()),
         Value::List(items) | Value::Tuple(items) => {
             let parts = items
                 .iter()
                 .map(|v| match v {
-                    Value::Str(_) | Value::List(_) | Value::Tuple(_) => None,
-                    v => setting_text(v),
+                    Value::Str(_) | Value::List(_) | Value::Tuple(_) | Value::None => None,
+                    v => setting_text(v).filter(|t| !t.starts_with('<')),
                 })
-                .collect::<Option<Vec<_>>>()?;
-            Some(format!("[{}]", parts.join(", ")))
+                .collect::<Option<Vec<_>>>();
+            Some(match parts {
+                Some(parts) => format!("[{}]", parts.join(", ")),
+                None => format!("<a {} of other values than numbers>", value.kind()),
+            })
         }
         Value::Int(i) => Some(i.to_string()),
         Value::Float(f) => Some(format!("{f:?}")),
         Value::Bool(b) => Some(if *b { "True" } else { "False" }.to_string()),
-        _ => None,
+        other => Some(format!("<{}>", other.kind())),
     }
 }
 

@@ -25,6 +25,8 @@ pub struct ReferenceModel {
     pub tensors: BTreeMap<String, ReferenceTensor>,
     /// Settings as strings (`data`, `m`, `nTh`, `alph`, `nt`, `nt_val`, `var0`, `n_train`).
     pub settings: BTreeMap<String, String>,
+    /// Settings the file carries that an import reads only to check them (a `.pth`'s `lr`).
+    pub unused: BTreeMap<String, String>,
 }
 
 impl ReferenceModel {

@@ -50,6 +50,7 @@ pub fn read_safetensors(path: &Path) -> Result<ReferenceModel> {
         source,
         tensors,
         settings,
+        unused: BTreeMap::new(),
     })
 }
 

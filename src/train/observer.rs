@@ -93,7 +93,15 @@ impl ConsoleLog {
                          (metrics.jsonl has every logged row)"
                     );
                 }
-                Err(e) => return Err(e),
+                // A full disk or device (`train > /dev/full`): the log is a copy of
+                // metrics.jsonl, so losing it must not stop the run half-made.
+                Err(e) => {
+                    self.stdout_closed = true;
+                    eprintln!(
+                        "{e}; training goes on without the log on stdout (metrics.jsonl has \
+                         every logged row)"
+                    );
+                }
             },
         }
         Ok(())

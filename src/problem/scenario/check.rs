@@ -269,8 +269,22 @@ fn check(s: &mut ProblemSection) -> Result<(), KeyError> {
         }
     }
     let d = n * stride;
-    for (k, shock) in s.shocks.iter().flatten().enumerate() {
+    let shocks = s.shocks.as_deref().unwrap_or_default();
+    for (k, shock) in shocks.iter().enumerate() {
         let key = format!("shocks[{k}]");
+        // A shock's name labels its row of the `compare` table and names its figures.
+        if let Some(j) = shocks[..k]
+            .iter()
+            .position(|other| other.name == shock.name)
+        {
+            return err(
+                &format!("{key}.name"),
+                format!(
+                    "`{}` is already the name of shocks[{j}]; each shock needs a name of its own",
+                    shock.name
+                ),
+            );
+        }
         if !(shock.time.is_finite() && shock.time > 0.0 && shock.time < 1.0) {
             return err(
                 &format!("{key}.time"),
