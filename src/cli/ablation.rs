@@ -5,9 +5,10 @@ use crate::config::RunConfig;
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
 use crate::experiments::ablation::{
-    StudyOptions, VARIANTS, read_study, run_study, study_table, variant,
+    StudyOptions, VARIANTS, read_study, run_study_until, study_table, variant,
 };
 use crate::plot::ablation::write_study_figure;
+use crate::train::Interrupt;
 use crate::train::checkpoint::{create_dir, write_atomic};
 
 pub fn run(args: AblationArgs) -> Result<()> {
@@ -53,9 +54,9 @@ pub fn run(args: AblationArgs) -> Result<()> {
         options.jobs,
         args.out.display()
     );
-    run_study(&base, &args.out, &options, &device, &|line| {
-        eprintln!("{line}")
-    })?;
+    let interrupt = Interrupt::install()?;
+    let report = |line: &str| eprintln!("{line}");
+    run_study_until(&base, &args.out, &options, &device, &report, &interrupt)?;
     let curves = read_study(&args.out, &options, base.train.seed)?;
     let table = study_table(&curves);
     write_atomic(&args.out.join("ablation.md"), table.as_bytes())?;

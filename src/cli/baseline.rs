@@ -102,6 +102,7 @@ pub fn run(args: BaselineArgs) -> Result<()> {
     let (t0, start, nt) = match &args.shock {
         Some(text) => {
             let shock = Shock::parse(text, d)?;
+            super::shock_on_grid(&shock, args.nt)?;
             let model = model.as_ref().ok_or_else(|| needs_network("--shock"))?;
             let z = shocked_state(model, problem.as_ref(), &x0, args.nt, &shock, &device);
             (shock.start_time(args.nt), z, shock.steps_after(args.nt))

@@ -61,12 +61,11 @@ pub fn run(args: CompareArgs) -> Result<()> {
         baseline: Baseline::new(),
         warm_start: args.warm_start,
     };
-    let comparison = compare(
-        &model,
-        problem.as_ref(),
-        &table_scenarios(problem.as_ref()),
-        &options,
-    )?;
+    let scenarios = table_scenarios(problem.as_ref());
+    for shock in scenarios.iter().filter_map(|s| s.shock.as_ref()) {
+        super::shock_on_grid(shock, args.nt)?;
+    }
+    let comparison = compare(&model, problem.as_ref(), &scenarios, &options)?;
     let results = Results {
         problem: &comparison.problem,
         nt: comparison.nt,

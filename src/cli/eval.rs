@@ -97,14 +97,7 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
         }
         Some(text) => {
             let shock = Shock::parse(text, d)?;
-            let ts = shock.grid_time(args.nt)?;
-            if (ts - shock.time).abs() > 1e-6 {
-                eprintln!(
-                    "note: the shock at t = {} is applied at t = {ts}, the grid point \
-                     ⌊t·n_t⌋/n_t of --nt {}",
-                    shock.time, args.nt
-                );
-            }
+            let ts = super::shock_on_grid(&shock, args.nt)?;
             let (nt, mode) = (args.nt, Mode::Eval);
             let legs = shocked_rollout(&model, problem.as_ref(), states, nt, &shock, mode, false);
             let report = legs.after.costs.summary(&problem.multipliers()).into();

@@ -214,6 +214,19 @@ pub fn exit_code(error: &Error) -> i32 {
 /// corridor from x₀: 62.3792 from 10³ to 3·10⁴ steps, 62.3674 at 10⁵, 62.6338 at 10⁶).
 pub const MAX_NT: usize = 30_000;
 
+/// Where `eval`, `baseline`, `plot` and `compare` apply `shock` on the `nt`-step grid: a time
+/// before the first grid point is refused, one off the grid is said on stderr with the grid
+/// time used ([`Shock::placed_on_grid`]).
+///
+/// [`Shock::placed_on_grid`]: crate::experiments::shock::Shock::placed_on_grid
+pub fn shock_on_grid(shock: &crate::experiments::shock::Shock, nt: usize) -> Result<f32> {
+    let (ts, note) = shock.placed_on_grid(nt)?;
+    if let Some(note) = note {
+        eprintln!("{note}");
+    }
+    Ok(ts)
+}
+
 /// Refuses a step count `--nt` of 0 or above [`MAX_NT`].
 pub fn check_nt(nt: usize) -> Result<()> {
     if nt == 0 || nt > MAX_NT {

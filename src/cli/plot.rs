@@ -96,6 +96,9 @@ pub fn run(args: PlotArgs) -> Result<()> {
         .as_deref()
         .map(|s| Shock::parse(s, d))
         .transpose()?;
+    if let Some(shock) = &shock {
+        super::shock_on_grid(shock, args.nt)?;
+    }
     let mut scene = if args.safety_filter {
         if shock.is_some() {
             return Err(Error::Invalid(

@@ -4,7 +4,8 @@
 //! only, HJfin only, HJgrad only, all three, and no penalizer with weight decay. Each is trained
 //! with several seeds into `OUT/<variant>/seed-<s>/`, a normal run directory whose
 //! `metrics.jsonl` holds the validation curve. Finished runs are skipped and unfinished ones
-//! resumed, so an interrupted study picks up where it stopped.
+//! resumed, so an interrupted study picks up where it stopped; Ctrl-C (SIGINT) or SIGTERM
+//! makes the runs in progress commit a checkpoint and starts no new one.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -16,7 +17,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::RunConfig;
 use crate::error::{Error, Result};
 use crate::train::checkpoint::{create_dir, save_config};
-use crate::train::{Checkpointer, MetricsFile, Observer, RunDir, RunLock, Trainer};
+use crate::train::{Checkpointer, Interrupt, MetricsFile, Observer, RunDir, RunLock, Trainer};
 
 /// One variant of the study.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -126,6 +127,20 @@ pub fn run_study(
     device: &Device,
     report: &(dyn Fn(&str) + Sync),
 ) -> Result<Vec<(Variant, u64, PathBuf)>> {
+    run_study_until(base, out, options, device, report, &Interrupt::new())
+}
+
+/// [`run_study`], stopping when `interrupt` is raised: the runs in progress commit a checkpoint
+/// and no new one starts, and the result is [`Error::Interrupted`] (the same command then
+/// continues the study: finished runs are skipped, unfinished ones resumed).
+pub fn run_study_until(
+    base: &RunConfig,
+    out: &Path,
+    options: &StudyOptions,
+    device: &Device,
+    report: &(dyn Fn(&str) + Sync),
+    interrupt: &Interrupt,
+) -> Result<Vec<(Variant, u64, PathBuf)>> {
     let mut runs = Vec::new();
     for v in &options.variants {
         for k in 0..options.seeds as u64 {
@@ -139,20 +154,42 @@ pub fn run_study(
         for _ in 0..options.jobs.max(1) {
             scope.spawn(|| {
                 loop {
+                    if interrupt.is_raised() {
+                        break;
+                    }
                     let next = queue.lock().expect("queue lock").pop_front();
                     let Some((v, seed, dir)) = next else { break };
                     let config = variant_config(base, &v, seed, options.weight_decay);
-                    if let Err(e) = train_one(&config, &dir, device, report) {
+                    if let Err(e) = train_one(&config, &dir, device, report, interrupt) {
                         errors.lock().expect("error lock").push(e);
                     }
                 }
             });
         }
     });
-    match errors.into_inner().expect("error lock").into_iter().next() {
-        Some(e) => Err(e),
-        None => Ok(runs),
+    let mut errors = errors.into_inner().expect("error lock");
+    // A real failure first; else an interrupt, said once for the whole study.
+    if let Some(i) = errors
+        .iter()
+        .position(|e| !matches!(e, Error::Interrupted { .. }))
+    {
+        return Err(errors.swap_remove(i));
     }
+    if interrupt.is_raised() {
+        let iteration = match errors.first() {
+            Some(Error::Interrupted { iteration, .. }) => *iteration,
+            _ => 0,
+        };
+        return Err(Error::Interrupted {
+            iteration,
+            message: format!(
+                "the runs in progress committed their checkpoints in {}; run the same command \
+                 again to continue the study (finished runs are skipped, the others resumed)",
+                out.display()
+            ),
+        });
+    }
+    Ok(runs)
 }
 
 fn train_one(
@@ -160,6 +197,7 @@ fn train_one(
     dir: &Path,
     device: &Device,
     report: &(dyn Fn(&str) + Sync),
+    interrupt: &Interrupt,
 ) -> Result<()> {
     let iters = config.train.iters;
     // One writer per run, as for `train` (a second study on the same --out fails here).
@@ -198,7 +236,7 @@ fn train_one(
             freq: t.checkpoint_freq,
         }),
     ];
-    trainer.run(&mut observers)?;
+    trainer.run_until(&mut observers, interrupt)?;
     report(&format!(
         "{}: done, best validation loss {:.4}",
         dir.display(),

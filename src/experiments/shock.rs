@@ -58,6 +58,20 @@ impl Shock {
         Ok(self.start_time(nt))
     }
 
+    /// [`Shock::grid_time`], with what a command says when the time is off the grid: the note
+    /// names the time asked for and the grid time used (`None` on the grid).
+    pub fn placed_on_grid(&self, nt: usize) -> Result<(f32, Option<String>)> {
+        let ts = self.grid_time(nt)?;
+        let note = ((ts - self.time).abs() > 1e-6).then(|| {
+            format!(
+                "note: the shock at t = {} is applied at t = {ts}, the grid point ⌊t·n_t⌋/n_t \
+                 of --nt {nt}",
+                self.time
+            )
+        });
+        Ok((ts, note))
+    }
+
     /// The RK4 steps before the shock on the n_t-step grid, ⌊t_s·n_t⌋ (at least 1).
     pub fn steps_before(&self, nt: usize) -> usize {
         (((self.time as f64) * nt as f64 + 1e-6).floor() as usize).clamp(1, nt)
