@@ -474,6 +474,7 @@ fn wgpu_without_a_driver_is_a_clear_error() {
             path_str(&shipped_corridor()),
             "--nt",
             "2",
+            "--json",
         ])
         .args(["--device", "wgpu"])
         .env("VK_ICD_FILENAMES", "/nonexistent/vulkan-icd.json")
@@ -486,7 +487,20 @@ fn wgpu_without_a_driver_is_a_clear_error() {
         .expect("run neural-oc");
     let stderr = String::from_utf8_lossy(&out.stderr);
     if out.status.success() {
-        eprintln!("no adapter: not checked: wgpu still found an adapter with the drivers hidden");
+        // An adapter the loaders' variables do not hide (a driver found another way): the
+        // error cannot be provoked here, so check what that adapter computes instead.
+        let got: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim())
+                .expect("eval --json prints one JSON object");
+        assert_same_columns(
+            &got,
+            &eval_json(&shipped_corridor(), 2, "ndarray"),
+            "wgpu with the drivers hidden",
+        );
+        eprintln!(
+            "no adapter: SKIPPED the no-driver error: wgpu still found an adapter with the \
+             drivers hidden (its columns were checked against ndarray's instead)"
+        );
         return;
     }
     assert!(

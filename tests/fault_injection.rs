@@ -342,6 +342,95 @@ fn eval_of_a_run_in_training_reads_a_whole_checkpoint_every_time() {
     writer.kill();
 }
 
+/// The race the test above cannot be sure to provoke, played out in order: a reader that has
+/// read `state.json` at iteration 3 loads its checkpoint after the writer committed 4 (the
+/// commit keeps the folder the previous state named, so the reader gets the whole checkpoint
+/// of 3, not a missing or a newer file), and only a second commit removes it (the reader then
+/// fails with an error naming the file, never a mixture of two checkpoints).
+#[test]
+fn a_reader_that_read_the_state_loads_its_checkpoint_after_the_next_commit() {
+    let dir = temp_dir("reader-race");
+    let config = write_small_config(&dir, "c.toml", 3, 1);
+    let run = dir.join("A");
+    let (status, err) = finish(spawn(
+        &["--config", path_str(&config), "--out", path_str(&run)],
+        None,
+    ));
+    assert!(status.success(), "{err}");
+    let device = neural_oc::device::device_by_name("ndarray").unwrap();
+    let reader = neural_oc::train::RunDir::open(&run).unwrap();
+    assert_eq!(reader.state.iteration, 3);
+    let at_3 = run_parameters(&run);
+    let resume = |iters: &str| {
+        let (status, err) = finish(spawn(&["--resume", path_str(&run), "--iters", iters], None));
+        assert!(status.success(), "{err}");
+    };
+    resume("4");
+    let bits = |m: neural_oc::value_fn::ValueFn| -> Vec<Vec<u32>> {
+        neural_oc::interop::ReferenceModel::from_value_fn(&m)
+            .into_values()
+            .map(|t| t.values.iter().map(|v| v.to_bits()).collect())
+            .collect()
+    };
+    let last = bits(
+        reader
+            .last_model(&device)
+            .expect("the checkpoint the reader's state named"),
+    );
+    let best = bits(reader.best_model(&device).expect("its best parameters"));
+    let want: Vec<Vec<u32>> = at_3.iter().map(|(_, v)| v.clone()).collect();
+    assert!(
+        [last, best].concat() == want,
+        "the reader loaded other parameters than iteration 3's"
+    );
+    resume("5");
+    let err = reader
+        .last_model(&device)
+        .expect_err("ckpt-000003 is gone after two commits");
+    assert!(err.to_string().contains("ckpt-000003"), "{err}");
+}
+
+/// Ctrl-C on `ablation`: the runs in progress commit a checkpoint, the study exits with status
+/// 130 saying how to continue, and the same command then resumes it.
+#[test]
+fn sigint_stops_an_ablation_study_cleanly() {
+    let dir = temp_dir("ablation-sigint");
+    let config = write_small_config(&dir, "c.toml", 100_000, 5);
+    let out = dir.join("study");
+    let args = [
+        "ablation",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&out),
+        "--seeds",
+        "1",
+        "--variants",
+        "none",
+    ];
+    let child = Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("start neural-oc ablation");
+    let child = Training(Some(child));
+    let seed = out.join("none/seed-11");
+    wait_for("the study's first checkpoint", || {
+        committed_iteration(&seed).is_some()
+    });
+    signal(&child, "INT");
+    let (status, err) = finish(child);
+    assert_eq!(status.code(), Some(130), "{err}");
+    assert!(err.contains("run the same command again"), "{err}");
+    let at = committed_iteration(&seed).expect("a committed checkpoint");
+    assert!(at >= 5, "{at}");
+    assert!(at < 100_000, "the run went on to the end");
+    let rows = metrics_iterations(&seed);
+    assert_eq!(rows.last().copied(), Some(at), "{rows:?}");
+}
+
 /// A pipe whose reader is already closed, as stdout.
 fn closed_pipe() -> std::io::PipeWriter {
     let (reader, writer) = std::io::pipe().expect("a pipe");

@@ -1,6 +1,6 @@
 //! The reference check of the swarm (issue 5, SPEC §5.2): the authors' published `swarm50`
 //! weights, imported and evaluated from x₀ with n_t = 80 in evaluation mode, give
-//! ℓ + G = 1596.88 (within 1e-3 relative) with ∫Q = ∫W = 0, and the collision certificate of
+//! ℓ + G = 1596.8814 (within 1e-6 relative: ours is 1596.88174, 2e-7 off) with ∫Q = ∫W = 0, and the collision certificate of
 //! that rollout finds no agents closer than 2r and no agent inside an obstacle.
 //!
 //! 1596.88 is not a number printed in the paper: it is what the reference implementation
@@ -15,7 +15,7 @@ use common::{import_weights, neural_oc_ok, path_str, reference_file, temp_dir};
 
 /// ℓ + G of the published swarm weights from x₀, n_t = 80, as the reference implementation
 /// evaluates them (not a value from the paper).
-const REFERENCE_CODE_L_PLUS_G: f64 = 1596.88;
+const REFERENCE_CODE_L_PLUS_G: f64 = 1596.8814;
 
 fn number(report: &serde_json::Value, key: &str) -> f64 {
     report[key]
@@ -45,7 +45,7 @@ fn imported_swarm_reproduces_the_reference_codes_cost_without_collisions() {
     let lg = number(&report, "l_plus_G");
     let rel = (lg - REFERENCE_CODE_L_PLUS_G).abs() / REFERENCE_CODE_L_PLUS_G;
     assert!(
-        rel <= 1e-3,
+        rel <= 1e-6,
         "ℓ + G = {lg}, the reference code gives {REFERENCE_CODE_L_PLUS_G} (relative gap {rel:e})"
     );
     let (l, g) = (number(&report, "l"), number(&report, "G"));

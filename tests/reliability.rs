@@ -6,7 +6,7 @@
 mod common;
 use common::{
     committed_iteration, metrics_iterations, neural_oc, neural_oc_err, neural_oc_ok, path_str,
-    temp_dir, write_small_config,
+    run_parameters, small_config_toml, temp_dir, write_small_config,
 };
 
 use std::path::Path;
@@ -743,4 +743,348 @@ fn step_counts_beyond_the_ceiling_are_refused_at_once() {
             "{args:?}: {err}"
         );
     }
+}
+
+// Issue 29, item 7: the cost integrals drifted with n_t (float32 running sums).
+
+/// The corridor's shipped model from x₀ at n_t = 1000 (where RK4's error is ~1e-12) and at
+/// n_t = 20000: the same ℓ + G and ℓ to 1e-6 relative (plain float32 sums moved ℓ + G by 1.8e-5
+/// at 20000 and by 2e-4 at 10⁵).
+#[test]
+fn the_reported_integrals_do_not_drift_with_the_step_count() {
+    let device = neural_oc::device::device_by_name("ndarray").unwrap();
+    let run = neural_oc::train::RunDir::open(Path::new("checkpoints/corridor")).unwrap();
+    let problem = run.problem().unwrap();
+    let model = run.best_model(&device).unwrap();
+    let x0 = problem.initial_state().to_vec();
+    let x0 = neural_oc::tensor_io::matrix(x0.clone(), 1, x0.len(), &device);
+    let at = |nt| neural_oc::eval::evaluate(&model, problem.as_ref(), x0.clone(), nt, 0.0);
+    let (coarse, fine) = (at(1000), at(20000));
+    let scale = coarse.l_plus_g;
+    for (what, a, b) in [
+        ("l+G", coarse.l_plus_g, fine.l_plus_g),
+        ("l", coarse.l, fine.l),
+    ] {
+        let rel = (a - b).abs() / scale;
+        assert!(
+            rel <= 1e-6,
+            "{what}: {a} at n_t = 1000, {b} at 20000 ({rel:.1e})"
+        );
+    }
+}
+
+// Issue 29, item 8: the thread setting changed a run.
+
+/// `neural-oc train ARGS` with `NEURAL_OC_THREADS=threads`, which must succeed.
+fn train_with_threads(threads: &str, args: &[&str]) {
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+        .arg("train")
+        .args(args)
+        .arg("--quiet")
+        .env("NEURAL_OC_THREADS", threads)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// A run started on 2 threads (a batch of 128 samples: 2 shards) and resumed on 1, and one
+/// started on 1 and resumed on 2, end bit for bit as the uninterrupted runs of their first
+/// setting: the layout is the run's (state.json's `layout_threads`), not the resuming
+/// process's.
+#[test]
+fn a_run_resumed_on_other_threads_ends_as_an_uninterrupted_one() {
+    let dir = temp_dir("layout");
+    let config = dir.join("c.toml");
+    let text = small_config_toml(6, 3).replace("n_train = 64", "n_train = 128");
+    assert!(text.contains("n_train = 128"), "{text}");
+    std::fs::write(&config, text).unwrap();
+    let c = path_str(&config);
+    for (first, then) in [("2", "1"), ("1", "2")] {
+        let whole = dir.join(format!("whole{first}"));
+        train_with_threads(first, &["--config", c, "--out", path_str(&whole)]);
+        let state = std::fs::read_to_string(whole.join("state.json")).unwrap();
+        assert!(
+            state.contains(&format!("\"layout_threads\": {first}")),
+            "{state}"
+        );
+        let run = dir.join(format!("resumed{first}"));
+        let r = path_str(&run);
+        train_with_threads(first, &["--config", c, "--out", r, "--iters", "3"]);
+        train_with_threads(then, &["--resume", r, "--iters", "6"]);
+        assert_eq!(committed_iteration(&run), Some(6));
+        assert!(
+            run_parameters(&run) == run_parameters(&whole),
+            "started on {first} threads, resumed on {then}: the parameters differ"
+        );
+    }
+}
+
+// Issue 29, item 9: smaller ones.
+
+#[test]
+fn duplicate_shock_names_are_refused_naming_the_file_and_key() {
+    let dir = temp_dir("shock-names");
+    let config = dir.join("c.toml");
+    let shock = "[[problem.shocks]]\nname = \"kick\"\ntime = 0.5\nxi = [0.0, 0.0, 0.0, 0.0]\n";
+    let text = small_config_toml(1, 1);
+    std::fs::write(&config, format!("{text}\n{shock}\n{shock}")).unwrap();
+    let err = neural_oc_err(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&dir.join("R")),
+    ]);
+    assert!(
+        err.contains(path_str(&config))
+            && err.contains("problem.shocks[3].name")
+            && err.contains("`kick`"),
+        "{err}"
+    );
+}
+
+/// The reference corridor's `.pth` with `old` replaced by `new` in its pickled `args`
+/// (`None` where the reference files are absent).
+fn pth_with(dir: &Path, name: &str, old: &[u8], new: &[u8]) -> Option<std::path::PathBuf> {
+    use std::io::{Read, Write};
+    let seed = std::fs::read(common::reference_file("softcorridor.pth")?).unwrap();
+    let mut archive = zip::ZipArchive::new(std::io::Cursor::new(seed)).unwrap();
+    let mut out = zip::ZipWriter::new(std::io::Cursor::new(Vec::new()));
+    let options =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    for i in 0..archive.len() {
+        let mut entry = archive.by_index(i).unwrap();
+        let mut data = Vec::new();
+        entry.read_to_end(&mut data).unwrap();
+        let entry_name = entry.name().unwrap().to_string();
+        if entry_name.ends_with("data.pkl") {
+            let at = data
+                .windows(old.len())
+                .position(|w| w == old)
+                .expect("the field");
+            data.splice(at..at + old.len(), new.iter().copied());
+        }
+        out.start_file(entry_name.as_str(), options).unwrap();
+        out.write_all(&data).unwrap();
+    }
+    let path = dir.join(name);
+    std::fs::write(&path, out.finish().unwrap().into_inner()).unwrap();
+    Some(path)
+}
+
+/// `nt = 10³⁰` (an int wider than 64 bits) and `lr = nan` in a `.pth`'s `args` were ignored
+/// silently; now each is refused naming the file and the setting, and a good file's import
+/// says what it took and what it did not use.
+#[test]
+fn absurd_pth_args_are_refused_and_the_import_says_what_it_uses() {
+    let dir = temp_dir("pth-args");
+    let nt = b"X\x02\x00\x00\x00ntq\x07K\x14";
+    // LONG1 with 13 bytes: 10³⁰, little-endian.
+    let mut huge = b"X\x02\x00\x00\x00ntq\x07\x8a\x0d".to_vec();
+    let mut v: u128 = 10u128.pow(30);
+    for _ in 0..13 {
+        huge.push((v & 0xff) as u8);
+        v >>= 8;
+    }
+    let lr = b"X\x02\x00\x00\x00lrq\x0eG?\x84z\xe1G\xae\x14{";
+    let nan_lr = b"X\x02\x00\x00\x00lrq\x0eG\x7f\xf8\x00\x00\x00\x00\x00\x00";
+    for (name, old, new, key) in [
+        ("huge-nt.pth", &nt[..], &huge[..], "`nt`"),
+        ("nan-lr.pth", &lr[..], &nan_lr[..], "`lr`"),
+    ] {
+        let Some(file) = pth_with(&dir, name, old, new) else {
+            return;
+        };
+        let out = dir.join(name.replace(".pth", ""));
+        let err = neural_oc_err(&[
+            "import",
+            "--weights",
+            path_str(&file),
+            "--out",
+            path_str(&out),
+        ]);
+        assert!(err.contains(path_str(&file)) && err.contains(key), "{err}");
+        assert!(
+            !out.exists(),
+            "{name}: a refused import left {}",
+            out.display()
+        );
+    }
+    let good = common::reference_file("softcorridor.pth").unwrap();
+    let out = neural_oc(&[
+        "import",
+        "--weights",
+        path_str(&good),
+        "--out",
+        path_str(&dir.join("good")),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("took train.nt = 20")
+            && err.contains("not used: var0")
+            && err.contains("lr = 0.01"),
+        "{err}"
+    );
+}
+
+/// `train > /dev/full` failed after writing the run's config, leaving a directory that a fresh
+/// `train` then refused; the log on stdout is a copy of metrics.jsonl, so the run goes on.
+#[test]
+fn a_full_stdout_does_not_stop_a_training_half_made() {
+    let dir = temp_dir("dev-full");
+    let config = write_small_config(&dir, "c.toml", 3, 3);
+    let run = dir.join("R");
+    let full = std::fs::OpenOptions::new()
+        .write(true)
+        .open("/dev/full")
+        .unwrap();
+    let out = std::process::Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+        .args([
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+        ])
+        .stdout(full)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(err.contains("without the log on stdout"), "{err}");
+    assert_eq!(committed_iteration(&run), Some(3));
+    assert_eq!(metrics_iterations(&run), vec![1, 2, 3]);
+}
+
+// Issue 29, item 10: off-grid shock times, the same everywhere.
+
+/// `baseline --shock`, `plot --shock` and `compare` (its config's shocks) refuse a time before
+/// the first grid point and report one off the grid as `eval --shock` does.
+#[test]
+fn off_grid_shocks_are_refused_or_reported_by_every_command() {
+    let dir = temp_dir("shock-grid");
+    let c = "checkpoints/corridor";
+    let gif = dir.join("p.svg");
+    let g = path_str(&gif);
+    let commands = |nt: &'static str, shock: &'static str| -> Vec<Vec<&str>> {
+        vec![
+            vec![
+                "baseline",
+                "--checkpoint",
+                c,
+                "--nt",
+                nt,
+                "--shock",
+                shock,
+                "--max-iters",
+                "1",
+            ],
+            vec![
+                "plot",
+                "--checkpoint",
+                c,
+                "--nt",
+                nt,
+                "--shock",
+                shock,
+                "--out",
+                g,
+            ],
+        ]
+    };
+    for args in commands("2", "0.01:0,0,0,0") {
+        let err = neural_oc_err(&args);
+        assert!(
+            err.contains("0.01") && err.contains("grid"),
+            "{args:?}: {err}"
+        );
+    }
+    for args in commands("4", "0.3:0,0,0,0") {
+        let out = neural_oc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{args:?}: {err}");
+        assert!(err.contains("applied at t = 0.25"), "{args:?}: {err}");
+    }
+    // compare: the shipped corridor's shocks at t = 0.1 are off the grid of --nt 12.
+    let out = neural_oc(&["compare", "--checkpoint", c, "--nt", "12"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains("the shock at t = 0.1 is applied at t = 0.0833"),
+        "{err}"
+    );
+    let err = neural_oc_err(&["compare", "--checkpoint", c, "--nt", "5"]);
+    assert!(err.contains("0.1") && err.contains("grid"), "{err}");
+}
+
+// Issue 29, item 12: commands without a test.
+
+/// `bench` on a tiny workload of each kind prints one JSON row with its fields, and an unknown
+/// workload is an error that lists the allowed ones.
+#[test]
+fn bench_prints_its_rows_and_names_the_allowed_workloads() {
+    for (workload, has_rss) in [("corridor-control", false), ("corridor-train", true)] {
+        let stdout = neural_oc_ok(&["bench", "--workload", workload, "--repeats", "1", "--json"]);
+        let row: serde_json::Value = serde_json::from_str(stdout.trim()).expect("one JSON row");
+        assert_eq!(row["workload"], workload, "{row}");
+        assert_eq!(row["repeats"], 1, "{row}");
+        let (min, median, max) = (
+            row["min_s"].as_f64().unwrap(),
+            row["median_s"].as_f64().unwrap(),
+            row["max_s"].as_f64().unwrap(),
+        );
+        assert!(0.0 < min && min <= median && median <= max, "{row}");
+        assert_eq!(row["peak_rss_bytes"].as_u64().is_some(), has_rss, "{row}");
+    }
+    let err = neural_oc_err(&["bench", "--workload", "nope"]);
+    assert!(
+        err.contains("unknown workload `nope`") && err.contains("corridor-train"),
+        "{err}"
+    );
+}
+
+/// `compare --warm-start` starts each baseline from the network's own controls: L-BFGS only
+/// descends from there, so no baseline row is above its network row (beyond the gap between
+/// the baseline's Euler and the network's RK4), and the rows differ from the straight-line
+/// start's.
+#[test]
+fn compare_warm_start_descends_from_the_networks_controls() {
+    let rows = |extra: &[&str]| -> Vec<serde_json::Value> {
+        let args = [
+            &[
+                "compare",
+                "--checkpoint",
+                "checkpoints/corridor",
+                "--nt",
+                "20",
+                "--json",
+            ][..],
+            extra,
+        ]
+        .concat();
+        let v: serde_json::Value = serde_json::from_str(neural_oc_ok(&args).trim()).unwrap();
+        v["rows"].as_array().unwrap().clone()
+    };
+    let (warm, cold) = (rows(&["--warm-start"]), rows(&[]));
+    assert_eq!(warm.len(), 6);
+    let cost = |r: &serde_json::Value| r["l_plus_G"].as_f64().unwrap();
+    for pair in warm.chunks(2) {
+        let (nn, baseline) = (&pair[0], &pair[1]);
+        assert_eq!(
+            (nn["method"].as_str(), baseline["method"].as_str()),
+            (Some("NN"), Some("baseline"))
+        );
+        assert!(cost(baseline) <= cost(nn) * 1.01, "{baseline} above {nn}");
+    }
+    assert!(
+        warm.iter()
+            .zip(&cold)
+            .any(|(w, c)| w["iterations"] != c["iterations"]),
+        "--warm-start changed nothing"
+    );
 }

@@ -73,8 +73,13 @@ fn the_shipped_quad4_model_crosses_without_collisions() {
     assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");
     assert_eq!(report.q, 0.0, "∫Q");
     assert_eq!(report.w, 0.0, "∫W");
-    // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above.
-    assert!(report.l_plus_g <= 9100.0, "l+G = {}", report.l_plus_g);
+    // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above,
+    // and far below only if it skipped part of the cost.
+    assert!(
+        (8940.0..=9030.0).contains(&report.l_plus_g),
+        "l+G = {}",
+        report.l_plus_g
+    );
 }
 
 #[test]
