@@ -209,9 +209,9 @@ pub fn exit_code(error: &Error) -> i32 {
     }
 }
 
-/// The most RK4 or Euler steps `eval`, `baseline` and `plot` take: the cost integrals are
-/// accumulated in float32, and up to 3·10⁴ steps they agree to every printed digit (the
-/// corridor from x₀: 62.3792 from 10³ to 3·10⁴ steps, 62.3674 at 10⁵, 62.6338 at 10⁶).
+/// The most RK4 or Euler steps `eval`, `baseline` and `plot` take: beyond it a rollout takes
+/// minutes, and nothing is gained (the evaluation's integrals are compensated sums, so the
+/// corridor from x₀ gives ℓ + G = 62.379259 at 10³ steps and 62.379261 at 3·10⁴).
 pub const MAX_NT: usize = 30_000;
 
 /// Where `eval`, `baseline`, `plot` and `compare` apply `shock` on the `nt`-step grid: a time
@@ -231,8 +231,8 @@ pub fn shock_on_grid(shock: &crate::experiments::shock::Shock, nt: usize) -> Res
 pub fn check_nt(nt: usize) -> Result<()> {
     if nt == 0 || nt > MAX_NT {
         return Err(Error::Invalid(format!(
-            "--nt {nt}: allowed 1 to {MAX_NT} (the cost integrals are float32 sums, whose \
-             rounding shows beyond that, and such a rollout takes minutes)"
+            "--nt {nt}: allowed 1 to {MAX_NT} (a longer rollout takes minutes, and its \
+             columns agree with those of 10³ steps to about 1e-7 already)"
         )));
     }
     Ok(())

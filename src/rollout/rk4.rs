@@ -8,7 +8,7 @@
 //! In evaluation the state and the integrals are carried as compensated sums
 //! ([`CompensatedSum`], [`rk4_step_compensated`]): each step adds an increment of size h to a
 //! total of size 1, and f32 rounds every such addition, so plain running sums drift with n_t
-//! (the corridor's ℓ + G moved by 2e-4 relative at n_t = 10⁵); compensated, they keep what the
+//! (the corridor's ℓ + G moved by 1.8e-5 relative from n_t = 10³ to 2·10⁴); compensated, they keep what the
 //! roundings drop and agree across n_t to the f32 precision of the increments.
 
 use burn::tensor::Tensor;
