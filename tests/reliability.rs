@@ -1088,3 +1088,27 @@ fn compare_warm_start_descends_from_the_networks_controls() {
         "--warm-start changed nothing"
     );
 }
+
+/// README, "Pose your own problem", said the swarm's straight-line baseline gives 3·10⁷ at
+/// n_t = 20; it gives 1596.57, stalled (L-BFGS from straight lines through the boxes), and the
+/// README says so.
+#[test]
+fn the_readmes_swarm_baseline_figure_is_what_the_code_gives() {
+    let stdout = neural_oc_ok(&[
+        "baseline",
+        "--checkpoint",
+        "checkpoints/swarm50",
+        "--nt",
+        "20",
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap();
+    let lg = v["l_plus_G"].as_f64().unwrap();
+    assert!((lg - 1596.57).abs() <= 1e-4 * 1596.57, "{v}");
+    assert_eq!(v["status"], "stalled", "{v}");
+    let readme = std::fs::read_to_string("README.md").unwrap();
+    assert!(
+        readme.contains("1596.57 for the shipped swarm, n_t = 20"),
+        "the README's figure"
+    );
+}
