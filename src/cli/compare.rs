@@ -66,12 +66,11 @@ pub fn run(args: CompareArgs) -> Result<()> {
         warm_start: args.warm_start,
         safety_filter: args.safety_filter,
     };
-    let comparison = compare(
-        &model,
-        problem.as_ref(),
-        &table_scenarios(problem.as_ref()),
-        &options,
-    )?;
+    let scenarios = table_scenarios(problem.as_ref());
+    for shock in scenarios.iter().filter_map(|s| s.shock.as_ref()) {
+        super::shock_on_grid(shock, args.nt)?;
+    }
+    let comparison = compare(&model, problem.as_ref(), &scenarios, &options)?;
     let results = Results {
         problem: &comparison.problem,
         nt: comparison.nt,

@@ -113,18 +113,11 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
     Ok(report)
 }
 
-/// `--shock T:ξ` for a problem of dimension `d` on the `nt`-step grid, with a note when the
-/// time is off the grid (the shock is applied at the grid point before it).
+/// `--shock T:ξ` for a problem of dimension `d`, placed on the `nt`-step grid
+/// ([`super::shock_on_grid`]: refused before the first grid point, a note when off the grid).
 fn parse_shock(text: &str, d: usize, nt: usize) -> Result<Shock> {
     let shock = Shock::parse(text, d)?;
-    let ts = shock.grid_time(nt)?;
-    if (ts - shock.time).abs() > 1e-6 {
-        eprintln!(
-            "note: the shock at t = {} is applied at t = {ts}, the grid point ⌊t·n_t⌋/n_t of \
-             --nt {nt}",
-            shock.time
-        );
-    }
+    super::shock_on_grid(&shock, nt)?;
     Ok(shock)
 }
 

@@ -193,6 +193,9 @@ impl Trainer {
         let schedule_iters = trainer.config.train.iters;
         trainer.certify =
             (run.state.certify.clone()).filter(|c| c.schedule_iters == schedule_iters);
+        if let Some(threads) = run.state.layout_threads {
+            trainer.shard_threads = data_parallel::ShardThreads::laid_out_for(threads);
+        }
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
         // A recorded state must be the one saved with this checkpoint: another run's, or an
@@ -606,6 +609,7 @@ impl Trainer {
                 optimizer: Some(optimizer),
                 scheduler: Some(scheduler),
                 certify: self.certify.clone(),
+                layout_threads: Some(self.shard_threads.layout()),
             },
         )
     }
