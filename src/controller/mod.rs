@@ -3,7 +3,10 @@
 //!
 //! Built once from a trained Φ and its problem (or from a run directory), the controller copies
 //! the weights into one flat vector and evaluates the gradient layer of SPEC §1 with plain `f32`
-//! loops over preallocated buffers: no tensor, no allocation per call. It serves every
+//! loops over preallocated buffers: no tensor, no allocation per call. Many states at one time
+//! ([`Controller::control_batch`], [`Controller::gradient_batch`], [`Controller::step_batch`])
+//! go through the batched host kernel [`crate::value_fn::host_gradient`] instead (the whole
+//! block of rows as matrix products, spread over the cores), with the same θ. It serves every
 //! control-affine problem: u = −R⁻¹B(t, x)ᵀ∇ₓΦ and the closed loop ż = a + Bu come from the
 //! system's host form ([`crate::problem::dynamics`]); for the ż = u problems that is u = −∇ₓΦ.
 //! Its numbers are pinned to the tensor path ([`crate::rollout::feedback_control`]) by the tests.
@@ -35,8 +38,8 @@ use crate::problem::{ControlAffine, Problem};
 use crate::safety::{FilterStats, SafetyFilter};
 use crate::tensor_io::values;
 use crate::train::RunDir;
-use crate::value_fn::Layout;
-use crate::value_fn::ValueFn;
+use crate::value_fn::host_gradient;
+use crate::value_fn::{Layout, PackedTheta, ValueFn};
 
 /// Feedback control and closed-loop RK4 steps of one state, from a trained Φ.
 #[derive(Debug, Clone)]
@@ -45,8 +48,9 @@ pub struct Controller {
     system: Arc<dyn ControlAffine>,
     closed_loop: HostClosedLoop,
     layout: Layout,
-    /// θ packed as [`Layout`] orders it.
-    theta: Vec<f32>,
+    /// θ packed as [`Layout`] orders it: its values for one state's loops, its weight matrices
+    /// for the batched kernel (shared by the controller's clones).
+    theta: Arc<PackedTheta>,
     work: Workspace,
     /// The safety filter on u*, and what it did since the last reset.
     safety: Option<(SafetyFilter, FilterStats)>,
@@ -105,7 +109,7 @@ impl Controller {
             });
         }
         let layout = value_fn.layout();
-        let theta = values(value_fn.packed().detach());
+        let theta = Arc::new(PackedTheta::new(layout, values(value_fn.packed().detach())));
         let system: Arc<dyn ControlAffine> = Arc::from(problem.system().clone_box());
         Ok(Controller {
             work: Workspace::new(&layout, system.control_dim()),
@@ -144,6 +148,27 @@ impl Controller {
         grad.copy_from_slice(&self.work.grad);
     }
 
+    /// ∇ₛΦ(x, t) of `n` states at one time, `[n, d+1]` (∇ₓΦ then ∂ₜΦ in each row): the whole
+    /// block of rows through the batched host kernel's matrix products
+    /// ([`host_gradient::gradient`]), spread over the cores as [`crate::ops::parallelism`] says
+    /// on this thread. [`Controller::gradient`] row by row, to float rounding.
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`, row-major; returns `[n, d+1]`
+    ///
+    /// # Panics
+    /// If `x.len()` is not a multiple of d.
+    pub fn gradient_batch(&self, t: f32, x: &[f32]) -> Vec<f32> {
+        assert_eq!(
+            x.len() % self.layout.d,
+            0,
+            "gradient_batch: x must be [n, d]"
+        );
+        let z = Arc::new(x.to_vec());
+        let par = crate::ops::parallelism();
+        host_gradient::gradient(Arc::clone(&self.theta), z, t, false, par).0
+    }
+
     /// The feedback control u = u*(t, x, ∇ₓΦ(x, t)) = −R⁻¹B(t, x)ᵀ∇ₓΦ into `u` (control
     /// dimension).
     ///
@@ -151,14 +176,38 @@ impl Controller {
     /// If `x.len()` is not d or `u.len()` is not the control dimension.
     pub fn control(&mut self, t: f32, x: &[f32], u: &mut [f32]) {
         self.eval_gradient(t, x);
+        let grad = std::mem::take(&mut self.work.grad);
+        self.control_from_gradient(t, x, &grad[..self.layout.d], u);
+        self.work.grad = grad;
+    }
+
+    /// [`Controller::control`] of `n` states at one time, `[n, c]`: ∇ₓΦ of every row from
+    /// [`Controller::gradient_batch`], then u* (and the safety filter) row by row.
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`, row-major; returns `[n, control_dim]`
+    ///
+    /// # Panics
+    /// If `x.len()` is not a multiple of d.
+    pub fn control_batch(&mut self, t: f32, x: &[f32]) -> Vec<f32> {
+        let (d, d1, c) = (self.layout.d, self.layout.d1(), self.control_dim());
+        let grad = self.gradient_batch(t, x);
+        let mut u = vec![0.0f32; x.len() / d * c];
+        let rows = x.chunks_exact(d).zip(grad.chunks_exact(d1));
+        for ((xi, gi), ui) in rows.zip(u.chunks_exact_mut(c)) {
+            self.control_from_gradient(t, xi, &gi[..d], ui);
+        }
+        u
+    }
+
+    /// u*(t, x, p) into `u` for p = ∇ₓΦ(x, t) `[d]`, through the safety filter when one is set.
+    fn control_from_gradient(&mut self, t: f32, x: &[f32], p: &[f32], u: &mut [f32]) {
         assert_eq!(
             u.len(),
             self.control_dim(),
             "control: u must have control_dim entries"
         );
-        let d = self.layout.d;
-        self.closed_loop
-            .control(self.system.as_ref(), t, x, &self.work.grad[..d], u);
+        self.closed_loop.control(self.system.as_ref(), t, x, p, u);
         if let Some((filter, stats)) = &mut self.safety {
             let nominal = u.iter().map(|v| (*v as f64).powi(2)).sum::<f64>().sqrt();
             let intervention = filter.filter(t, x, u);
@@ -208,34 +257,39 @@ impl Controller {
         dt: f32,
         mut law: impl FnMut(f32, &[f32], &mut [f32]),
     ) {
-        let d = self.layout.d;
-        assert_eq!(x.len(), d, "step: x must have d entries");
-        let half = 0.5 * dt;
-        let stage_times = [t, t + half, t + half, t + dt];
-        let stage_weights = [half, half, dt];
-        for j in 0..4 {
-            let mut stage = std::mem::take(&mut self.work.stage);
-            if j == 0 {
-                stage.copy_from_slice(x);
-            } else {
-                let prev = &self.work.k[j - 1];
-                for ((s, xi), k) in stage.iter_mut().zip(x.iter()).zip(prev) {
-                    *s = xi + stage_weights[j - 1] * k;
-                }
+        assert_eq!(x.len(), self.layout.d, "step: x must have d entries");
+        let mut k = std::mem::take(&mut self.work.k);
+        let mut stage = std::mem::take(&mut self.work.stage);
+        let mut u = std::mem::take(&mut self.work.u);
+        rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
+            self.control(ts, z, &mut u);
+            law(ts, z, &mut u);
+            HostClosedLoop::velocity(self.system.as_ref(), ts, z, &u, kz);
+        });
+        self.work.k = k;
+        self.work.stage = stage;
+        self.work.u = u;
+    }
+
+    /// [`Controller::step`] of `n` states at once, in place: each RK4 stage's controls from
+    /// [`Controller::control_batch`].
+    ///
+    /// # Shapes
+    /// - `x`: `[n, d]`, row-major
+    ///
+    /// # Panics
+    /// If `x.len()` is not a multiple of d.
+    pub fn step_batch(&mut self, t: f32, x: &mut [f32], dt: f32) {
+        let (d, c) = (self.layout.d, self.control_dim());
+        assert_eq!(x.len() % d, 0, "step_batch: x must be [n, d]");
+        let (mut k, mut stage) = (std::array::from_fn(|_| Vec::new()), Vec::new());
+        rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
+            let u = self.control_batch(ts, z);
+            let rows = z.chunks_exact(d).zip(u.chunks_exact(c));
+            for ((zi, ui), ki) in rows.zip(kz.chunks_exact_mut(d)) {
+                HostClosedLoop::velocity(self.system.as_ref(), ts, zi, ui, ki);
             }
-            let ts = stage_times[j];
-            let mut u = std::mem::take(&mut self.work.u);
-            self.control(ts, &stage, &mut u);
-            law(ts, &stage, &mut u);
-            HostClosedLoop::velocity(self.system.as_ref(), ts, &stage, &u, &mut self.work.k[j]);
-            self.work.u = u;
-            self.work.stage = stage;
-        }
-        let sixth = dt / 6.0;
-        let [k1, k2, k3, k4] = &self.work.k;
-        for (i, xi) in x.iter_mut().enumerate() {
-            *xi += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
-        }
+        });
     }
 
     /// `nt` RK4 steps of the closed loop over [t0, t1] from `x`, in place (the grid of
@@ -266,7 +320,7 @@ impl Controller {
         let (d, d1, m, l) = (lay.d, lay.d1(), lay.m, lay.n_th - 1);
         let h = lay.h();
         assert_eq!(x.len(), d, "x must have d entries");
-        let theta = &self.theta;
+        let theta = self.theta.values();
         let w = &mut self.work;
         w.s[..d].copy_from_slice(x);
         w.s[d] = t;
@@ -331,6 +385,42 @@ impl Controller {
                 *gi += a_t[i * r + q] * sa;
             }
         }
+    }
+}
+
+/// One classical RK4 step of ż = v(t, z) from (t, x) to t + dt, in place, for one state or a
+/// block of rows: `velocity(t, z, k)` writes v at the stage states z into k (both shaped as
+/// x). `k` and `stage` are buffers, resized to x.
+fn rk4_step(
+    x: &mut [f32],
+    t: f32,
+    dt: f32,
+    k: &mut [Vec<f32>; 4],
+    stage: &mut Vec<f32>,
+    mut velocity: impl FnMut(f32, &[f32], &mut [f32]),
+) {
+    let half = 0.5 * dt;
+    let stage_times = [t, t + half, t + half, t + dt];
+    let stage_weights = [half, half, dt];
+    stage.resize(x.len(), 0.0);
+    for kj in k.iter_mut() {
+        kj.resize(x.len(), 0.0);
+    }
+    for j in 0..4 {
+        if j == 0 {
+            stage.copy_from_slice(x);
+        } else {
+            let prev = &k[j - 1];
+            for ((s, xi), kv) in stage.iter_mut().zip(x.iter()).zip(prev) {
+                *s = xi + stage_weights[j - 1] * kv;
+            }
+        }
+        velocity(stage_times[j], stage, &mut k[j]);
+    }
+    let sixth = dt / 6.0;
+    let [k1, k2, k3, k4] = &*k;
+    for (i, xi) in x.iter_mut().enumerate() {
+        *xi += (k1[i] + (k2[i] + k3[i]) * 2.0 + k4[i]) * sixth;
     }
 }
 

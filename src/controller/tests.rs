@@ -314,3 +314,110 @@ fn built_from_a_run_directory() {
     assert_close(&u, &want, 1e-5, "u from the run directory");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The batched path against the one-state path row by row: ∇ₛΦ, u* (a system that is not
+/// ż = u among them) and an RK4 step, for `n` states at one time.
+fn check_batch(value_fn: &ValueFn, problem: &dyn Problem, n: usize, what: &str) {
+    let (d, c) = (problem.state_dim(), problem.control_dim());
+    let mut ctl = Controller::new(value_fn, problem).expect("a control-affine problem");
+    let (xs, ts) = states(problem.initial_state(), 1.5, n, 21);
+    let x: Vec<f32> = xs.concat();
+    let t = ts[0];
+    let grad = ctl.gradient_batch(t, &x);
+    let u = ctl.control_batch(t, &x);
+    let mut z = x.clone();
+    ctl.step_batch(t, &mut z, 0.05);
+    assert_eq!((grad.len(), u.len(), z.len()), (n * (d + 1), n * c, n * d));
+    let (mut g1, mut u1) = (vec![0.0; d + 1], vec![0.0; c]);
+    for (i, xi) in xs.iter().enumerate() {
+        ctl.gradient(t, xi, &mut g1);
+        assert_close(
+            &grad[i * (d + 1)..][..d + 1],
+            &g1,
+            1e-6,
+            &format!("{what} ∇Φ row {i}"),
+        );
+        ctl.control(t, xi, &mut u1);
+        assert_close(&u[i * c..][..c], &u1, 1e-6, &format!("{what} u row {i}"));
+        let mut zi = xi.clone();
+        ctl.step(t, &mut zi, 0.05);
+        assert_close(&z[i * d..][..d], &zi, 1e-6, &format!("{what} step row {i}"));
+    }
+}
+
+#[test]
+fn batches_match_one_state_at_a_time() {
+    let device = device();
+    let corridor = ValueFnConfig {
+        d: 4,
+        m: 32,
+        n_th: 2,
+    };
+    // 37 rows: not a multiple of any tile or chunk size.
+    let f = perturbed(corridor, 6, &device);
+    check_batch(
+        &f,
+        &crate::problem::tests::named("corridor"),
+        37,
+        "corridor",
+    );
+    let deep = ValueFnConfig {
+        d: 3,
+        m: 16,
+        n_th: 4,
+    };
+    check_batch(
+        &perturbed(deep, 7, &device),
+        &steered(3),
+        37,
+        "steered n_th=4",
+    );
+    // No rows: nothing to do.
+    let mut ctl = Controller::new(&f, &crate::problem::tests::named("corridor")).expect("ctl");
+    assert!(ctl.control_batch(0.5, &[]).is_empty());
+}
+
+#[test]
+fn batched_gradient_is_the_finite_difference_of_the_value() {
+    // An independent truth for the batched kernel: central differences of Φ (the tensor path,
+    // float32, so the step is large and the tolerance carries Φ's rounding).
+    let device = device();
+    let cfg = ValueFnConfig {
+        d: 4,
+        m: 32,
+        n_th: 3,
+    };
+    let f = perturbed(cfg, 8, &device);
+    let problem = crate::problem::tests::named("corridor");
+    let ctl = Controller::new(&f, &problem).expect("corridor");
+    let (xs, _) = states(problem.initial_state(), 1.5, 6, 23);
+    let t = 0.4f32;
+    let grad = ctl.gradient_batch(t, &xs.concat());
+    let h = 1e-2f32;
+    // s = (x, t) rows: each state, then each state ± h e_j for j = 0 … d.
+    let d1 = 5;
+    let mut s = Vec::new();
+    for x in &xs {
+        for j in 0..d1 {
+            for sign in [1.0f32, -1.0] {
+                let mut p: Vec<f32> = x.iter().copied().chain([t]).collect();
+                p[j] += sign * h;
+                s.extend(p);
+            }
+        }
+    }
+    let rows = s.len() / d1;
+    let phi = values(f.value(matrix(s, rows, d1, &device)));
+    for (i, g) in grad.chunks_exact(d1).enumerate() {
+        for j in 0..d1 {
+            let (plus, minus) = (phi[(i * d1 + j) * 2], phi[(i * d1 + j) * 2 + 1]);
+            let fd = (plus - minus) / (2.0 * h);
+            let tol = 2e-3 * fd.abs().max(1.0) + 1e-6 * plus.abs() / h;
+            assert!(
+                (g[j] - fd).abs() <= tol,
+                "∂Φ/∂s_{j} of state {i}: batch {} vs difference {fd}",
+                g[j]
+            );
+        }
+    }
+}
