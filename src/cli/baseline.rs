@@ -64,6 +64,31 @@ pub struct BaselineArgs {
 }
 
 pub fn run(args: BaselineArgs) -> Result<()> {
+    let solved = solve(&args)?;
+    if args.json {
+        crate::stdout::line(
+            &serde_json::to_string(&solved.report.summary()).expect("summary serialises"),
+        )?;
+    } else {
+        print_table(&solved)?;
+    }
+    Ok(())
+}
+
+/// What `neural-oc baseline` solved: the solution, and the discrete problem its table names.
+pub struct Solved {
+    /// The solution (`--json` prints its summary).
+    pub report: BaselineReport,
+    problem: String,
+    /// The discrete problem's initial state, start time and Euler steps.
+    start: Vec<f32>,
+    t0: f32,
+    steps: usize,
+}
+
+/// `neural-oc baseline` without its printing (for a library caller, the Python binding): solves
+/// the discrete problem `args` pose, and writes `--out` when given.
+pub fn solve(args: &BaselineArgs) -> Result<Solved> {
     super::check_nt(args.nt)?;
     if let Some(out) = &args.out {
         crate::train::checkpoint::refuse_inside_run(out, "--out")?;
@@ -130,14 +155,13 @@ pub fn run(args: BaselineArgs) -> Result<()> {
         let json = serde_json::to_string_pretty(&solution).expect("solution serialises");
         write_atomic(path, json.as_bytes())?;
     }
-    if args.json {
-        crate::stdout::line(
-            &serde_json::to_string(&report.summary()).expect("summary serialises"),
-        )?;
-    } else {
-        print_table(problem.as_ref(), &discrete, &report)?;
-    }
-    Ok(())
+    Ok(Solved {
+        report,
+        problem: problem.name().to_string(),
+        start: discrete.initial_state().to_vec(),
+        t0: discrete.start_time(),
+        steps: discrete.steps(),
+    })
 }
 
 /// The file `--out` writes.
@@ -166,22 +190,15 @@ fn shocked_state(
     before.iter().zip(&shock.xi).map(|(z, xi)| z + xi).collect()
 }
 
-fn print_table(
-    problem: &dyn Problem,
-    discrete: &DiscreteProblem,
-    report: &BaselineReport,
-) -> Result<()> {
-    let x0: Vec<String> = discrete
-        .initial_state()
-        .iter()
-        .map(|v| format!("{v:.4}"))
-        .collect();
+fn print_table(solved: &Solved) -> Result<()> {
+    let x0: Vec<String> = solved.start.iter().map(|v| format!("{v:.4}")).collect();
+    let report = &solved.report;
     crate::stdout::line(&format!(
         "baseline: {} from ({}) on [{}, 1], {} Euler steps, L-BFGS",
-        problem.name(),
+        solved.problem,
         x0.join(", "),
-        discrete.start_time(),
-        discrete.steps()
+        solved.t0,
+        solved.steps
     ))?;
     crate::stdout::line(&format!(
         "{:>10} {:>10} {:>10} {:>10} {:>10} {:>10}  status",

@@ -8,7 +8,9 @@ use serde::Serialize;
 use crate::baseline::Baseline;
 use crate::device::{default_device_name, device_by_name};
 use crate::error::{Error, Result};
-use crate::experiments::compare::{CompareOptions, CompareRow, compare, table_scenarios};
+use crate::experiments::compare::{
+    CompareOptions, CompareRow, Comparison, compare, table_scenarios,
+};
 use crate::train::RunDir;
 use crate::train::checkpoint::{create_dir, save_config, write_atomic};
 
@@ -37,14 +39,39 @@ pub struct CompareArgs {
 }
 
 /// `results.json` and the `--json` output.
-#[derive(Serialize)]
-struct Results<'a> {
-    problem: &'a str,
-    nt: usize,
-    rows: &'a [CompareRow],
+#[derive(Debug, Serialize)]
+pub struct Results {
+    pub problem: String,
+    pub nt: usize,
+    pub rows: Vec<CompareRow>,
+    /// The Markdown table (`table.md`, what `compare` prints without `--json`).
+    #[serde(skip)]
+    pub table: String,
 }
 
 pub fn run(args: CompareArgs) -> Result<()> {
+    let results = results(&args)?;
+    if args.json {
+        crate::stdout::line(&serde_json::to_string(&results).expect("results serialise"))?;
+    } else {
+        crate::stdout::text(&results.table)?;
+        crate::stdout::line(&format!(
+            "\nNN seconds: the feedback rollout of the reported trajectory (after a shock, from \
+             the shocked state); baseline seconds: its L-BFGS (re-)solve, {}.",
+            if args.warm_start {
+                "warm-started from the network's controls"
+            } else {
+                "from the straight line (for a control that is not the state's velocity, \
+                 from the control that holds x₀ still)"
+            }
+        ))?;
+    }
+    Ok(())
+}
+
+/// `neural-oc compare` without its printing (for a library caller, the Python binding): the
+/// table's rows, with the files of `--out` written when it is given.
+pub fn results(args: &CompareArgs) -> Result<Results> {
     if args.nt < 2 {
         return Err(Error::Invalid("--nt must be at least 2".into()));
     }
@@ -67,11 +94,6 @@ pub fn run(args: CompareArgs) -> Result<()> {
         &table_scenarios(problem.as_ref()),
         &options,
     )?;
-    let results = Results {
-        problem: &comparison.problem,
-        nt: comparison.nt,
-        rows: &comparison.rows,
-    };
     let table = comparison.markdown();
     if let Some(dir) = &args.out {
         create_dir(dir)?;
@@ -79,26 +101,21 @@ pub fn run(args: CompareArgs) -> Result<()> {
         // rebuilds the problem, a user's scenario included.
         save_config(&run.config, dir)?;
         write_atomic(&dir.join("table.md"), table.as_bytes())?;
-        let json = serde_json::to_string_pretty(&results).expect("results serialise");
+        let json = serde_json::to_string_pretty(&results_of(&comparison, &table))
+            .expect("results serialise");
         write_atomic(&dir.join("results.json"), json.as_bytes())?;
         let json =
             serde_json::to_string(&comparison.trajectory_file()).expect("trajectories serialise");
         write_atomic(&dir.join("trajectories.json"), json.as_bytes())?;
     }
-    if args.json {
-        crate::stdout::line(&serde_json::to_string(&results).expect("results serialise"))?;
-    } else {
-        crate::stdout::text(&table)?;
-        crate::stdout::line(&format!(
-            "\nNN seconds: the feedback rollout of the reported trajectory (after a shock, from \
-             the shocked state); baseline seconds: its L-BFGS (re-)solve, {}.",
-            if args.warm_start {
-                "warm-started from the network's controls"
-            } else {
-                "from the straight line (for a control that is not the state's velocity, \
-                 from the control that holds x₀ still)"
-            }
-        ))?;
+    Ok(results_of(&comparison, &table))
+}
+
+fn results_of(comparison: &Comparison, table: &str) -> Results {
+    Results {
+        problem: comparison.problem.clone(),
+        nt: comparison.nt,
+        rows: comparison.rows.clone(),
+        table: table.to_string(),
     }
-    Ok(())
 }

@@ -6,11 +6,12 @@ use burn::tensor::{Device, Tensor};
 use crate::controller::Controller;
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
-use crate::eval::{EvalReport, evaluate, parse_vector, read_states};
+use crate::eval::{EvalReport, parse_vector, read_states};
 use crate::experiments::certificate::{POINTS_PER_STEP, certify};
 use crate::experiments::filtered::evaluate_filtered;
 use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem};
+use crate::rollout::{CostColumns, RolloutOptions, rollout};
 use crate::safety::{FilterOptions, SafetyFilter};
 use crate::stdout;
 use crate::tensor_io::{matrix, row, values};
@@ -51,8 +52,9 @@ struct Setup {
     device: Device,
 }
 
-/// Opens the run and reads the initial states of `args`, with the step count checked.
-fn setup(args: &EvalArgs) -> Result<Setup> {
+/// Opens the run and reads the initial states of `args` (or takes `given`, `[n, d]` row-major),
+/// with the step count checked.
+fn setup(args: &EvalArgs, given: Option<&[f32]>) -> Result<Setup> {
     super::check_nt(args.nt)?;
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
@@ -63,10 +65,19 @@ fn setup(args: &EvalArgs) -> Result<Setup> {
     } else {
         run.best_model(&device)?
     };
-    let states = match (&args.x0, &args.states) {
-        (_, Some(path)) => read_states(path, d, &device)?,
-        (Some(text), None) => matrix(parse_vector(text, d, "--x0")?, 1, d, &device),
-        (None, None) => matrix(problem.initial_state().to_vec(), 1, d, &device),
+    let states = match (given, &args.x0, &args.states) {
+        (Some(x), _, _) => {
+            if x.is_empty() || !x.len().is_multiple_of(d) {
+                return Err(Error::Invalid(format!(
+                    "eval: the states must be a non-empty [n, {d}] array, got {} numbers",
+                    x.len()
+                )));
+            }
+            matrix(x.to_vec(), x.len() / d, d, &device)
+        }
+        (None, _, Some(path)) => read_states(path, d, &device)?,
+        (None, Some(text), None) => matrix(parse_vector(text, d, "--x0")?, 1, d, &device),
+        (None, None, None) => matrix(problem.initial_state().to_vec(), 1, d, &device),
     };
     let n = states.dims()[0];
     budget::check_eval(&run.config, d, n, args.nt, "eval")?;
@@ -81,19 +92,110 @@ fn setup(args: &EvalArgs) -> Result<Setup> {
 /// What `neural-oc eval` prints (its `--json` object), checked finite: for a library caller
 /// (the Python binding).
 pub fn report(args: &EvalArgs) -> Result<EvalReport> {
+    let Evaluated {
+        problem,
+        model,
+        costs,
+        states,
+        nt,
+        t0,
+    } = evaluated(args, None)?;
+    let mut report: EvalReport = costs.summary(&problem.multipliers()).into();
+    if let Some(cert) = certify(&model, problem.as_ref(), states, nt, t0) {
+        report.min_pair_distance_over_2r = cert.min_pair_distance_over_2r;
+        report.max_obstacle_penetration = Some(cert.max_obstacle_penetration);
+    }
+    check_finite(&report, args)?;
+    Ok(report)
+}
+
+/// The evaluation columns of each initial state, `[n]` each, whose means are [`report`]'s
+/// (`eval --states` prints those means): for a library caller (the Python binding).
+#[derive(Debug, Clone, PartialEq)]
+pub struct StateColumns {
+    pub l_plus_g: Vec<f64>,
+    pub l: Vec<f64>,
+    pub g: Vec<f64>,
+    pub hjt: Vec<f64>,
+    pub hjfin: Vec<f64>,
+    pub hjgrad: Vec<f64>,
+    pub q: Vec<f64>,
+    pub w: Vec<f64>,
+}
+
+impl StateColumns {
+    /// Each column with its key in `eval --json`.
+    pub fn columns(&self) -> [(&'static str, &[f64]); 8] {
+        [
+            ("l_plus_G", &self.l_plus_g),
+            ("l", &self.l),
+            ("G", &self.g),
+            ("HJt", &self.hjt),
+            ("HJfin", &self.hjfin),
+            ("HJgrad", &self.hjgrad),
+            ("Q", &self.q),
+            ("W", &self.w),
+        ]
+    }
+}
+
+/// [`report`]'s columns for each of the initial states `x` (`[n, d]` row-major; `None`: those
+/// of `args`), checked finite; `args.shock` applies to every state.
+pub fn state_columns(args: &EvalArgs, x: Option<&[f32]>) -> Result<StateColumns> {
+    let costs = evaluated(args, x)?.costs;
+    let column =
+        |t: &Tensor<2>| -> Vec<f64> { values(t.clone()).into_iter().map(f64::from).collect() };
+    let (l, g) = (column(&costs.l), column(&costs.g));
+    let columns = StateColumns {
+        l_plus_g: l.iter().zip(&g).map(|(a, b)| a + b).collect(),
+        l,
+        g,
+        hjt: column(&costs.hjt),
+        hjfin: column(&costs.hjfin),
+        hjgrad: column(&costs.hjgrad),
+        q: column(&costs.q),
+        w: column(&costs.w),
+    };
+    for (name, values) in columns.columns() {
+        if let Some(i) = values.iter().position(|v| !v.is_finite()) {
+            return Err(Error::NonFiniteResult {
+                what: format!("the evaluated column {name} of state {i}"),
+                value: values[i].to_string(),
+                advice: "the rollout left the range of f32 (an initial state too far out, or \
+                         parameters that are not finite)"
+                    .into(),
+            });
+        }
+    }
+    Ok(columns)
+}
+
+/// An evaluation's rollout: the per-state costs of the leg the columns are of, and that leg's
+/// initial states `[n, d]`, step count and start time (with a shock, [t_s, 1] from z(t_s) + ξ).
+struct Evaluated {
+    problem: Box<dyn Problem>,
+    model: ValueFn,
+    costs: CostColumns,
+    states: Tensor<2>,
+    nt: usize,
+    t0: f32,
+}
+
+fn evaluated(args: &EvalArgs, given: Option<&[f32]>) -> Result<Evaluated> {
     let Setup {
         problem,
         model,
         states,
         device,
-    } = setup(args)?;
+    } = setup(args, given)?;
     let d = problem.state_dim();
     // With a shock, the columns and the certificate are those of the leg [t_s, 1] from
     // z(t_s) + ξ; its rollout is the protocol's second leg.
-    let (mut report, states, nt, t0): (EvalReport, _, _, _) = match &args.shock {
+    let (costs, states, nt, t0) = match &args.shock {
         None => {
-            let report = evaluate(&model, problem.as_ref(), states.clone(), args.nt, 0.0);
-            (report, states, args.nt, 0.0)
+            let opts = RolloutOptions::new(args.nt, Mode::Eval).span(0.0, 1.0);
+            let out = rollout(&model, problem.as_ref(), states.clone(), opts);
+            (out.costs, states, args.nt, 0.0)
         }
         Some(text) => {
             let shock = Shock::parse(text, d)?;
@@ -107,17 +209,18 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
             }
             let (nt, mode) = (args.nt, Mode::Eval);
             let legs = shocked_rollout(&model, problem.as_ref(), states, nt, &shock, mode, false);
-            let report = legs.after.costs.summary(&problem.multipliers()).into();
             let shocked = legs.before.final_state + row(&shock.xi, &device);
-            (report, shocked, shock.steps_after(args.nt), ts)
+            (legs.after.costs, shocked, shock.steps_after(args.nt), ts)
         }
     };
-    if let Some(cert) = certify(&model, problem.as_ref(), states, nt, t0) {
-        report.min_pair_distance_over_2r = cert.min_pair_distance_over_2r;
-        report.max_obstacle_penetration = Some(cert.max_obstacle_penetration);
-    }
-    check_finite(&report, args)?;
-    Ok(report)
+    Ok(Evaluated {
+        problem,
+        model,
+        costs,
+        states,
+        nt,
+        t0,
+    })
 }
 
 /// `eval --safety-filter`: the filtered closed loop on the host.
@@ -127,7 +230,7 @@ fn run_filtered(args: &EvalArgs) -> Result<()> {
         model,
         states,
         device,
-    } = setup(args)?;
+    } = setup(args, None)?;
     let problem = problem.as_ref();
     let mut controller = Controller::new(&model, problem)?;
     controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));

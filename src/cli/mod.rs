@@ -10,8 +10,12 @@ mod plot;
 mod train;
 
 // For library callers (the Python binding): the commands' work without their printing.
+pub use baseline::{BaselineArgs, Solved as BaselineSolved, solve as baseline_solve};
+pub use compare::{CompareArgs, Results as CompareResults, results as compare_results};
 pub use eval::report as eval_report;
+pub use eval::{StateColumns, state_columns as eval_state_columns};
 pub use interop::{export, import};
+pub use plot::{PlotArgs, Written as PlotWritten, figures as plot_figures};
 pub use train::train_run;
 
 use std::path::PathBuf;
@@ -46,11 +50,11 @@ pub enum Command {
     /// Time the training iteration and other workloads.
     Bench(bench::BenchArgs),
     /// Solve the discrete problem of one initial state with the paper's baseline (L-BFGS).
-    Baseline(baseline::BaselineArgs),
+    Baseline(BaselineArgs),
     /// Table I: the network against the baseline on the corridor, without and after shocks.
-    Compare(compare::CompareArgs),
+    Compare(CompareArgs),
     /// Draw one rollout (SVG, PNG, or a GIF animation), or Fig. 2 from `compare --out`.
-    Plot(plot::PlotArgs),
+    Plot(PlotArgs),
 }
 
 #[derive(Debug, Args)]

@@ -59,6 +59,27 @@ pub struct PlotArgs {
 }
 
 pub fn run(args: PlotArgs) -> Result<()> {
+    for file in figures(&args)? {
+        match &file.title {
+            Some(title) => {
+                crate::stdout::line(&format!("wrote {} ({title})", file.path.display()))?
+            }
+            None => crate::stdout::line(&format!("wrote {}", file.path.display()))?,
+        }
+    }
+    Ok(())
+}
+
+/// A file `neural-oc plot` wrote, with the figure's title for a rollout.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Written {
+    pub path: PathBuf,
+    pub title: Option<String>,
+}
+
+/// `neural-oc plot` without its printing (for a library caller, the Python binding): draws what
+/// `args` ask and returns the files written.
+pub fn figures(args: &PlotArgs) -> Result<Vec<Written>> {
     let size = Size::parse(&args.size)?;
     check_size(size)?;
     super::check_nt(args.nt)?;
@@ -69,10 +90,11 @@ pub fn run(args: PlotArgs) -> Result<()> {
             dir.clone()
         };
         let run = args.checkpoint.as_deref();
-        for path in table_one_figures_sized(&json, run, &args.out, size)? {
-            crate::stdout::line(&format!("wrote {}", path.display()))?;
-        }
-        return Ok(());
+        let paths = table_one_figures_sized(&json, run, &args.out, size)?;
+        return Ok(paths
+            .into_iter()
+            .map(|path| Written { path, title: None })
+            .collect());
     }
     let checkpoint = args.checkpoint.as_ref().ok_or_else(|| {
         Error::Invalid("plot needs --checkpoint DIR or --from-compare DIR".into())
@@ -121,8 +143,10 @@ pub fn run(args: PlotArgs) -> Result<()> {
     }
     scene.sample_obstacle(problem.as_ref(), &device);
     crate::plot::write_figure(&scene, &args.out, size)?;
-    crate::stdout::line(&format!("wrote {} ({})", args.out.display(), scene.title))?;
-    Ok(())
+    Ok(vec![Written {
+        path: args.out.clone(),
+        title: Some(scene.title),
+    }])
 }
 
 /// Adds the baseline of `path` to the scene: the one trajectory of a {"times", "states"} file,
