@@ -6,9 +6,11 @@ this package converts types and releases the GIL around training and batched cal
 
 >>> import neural_oc
 >>> run = neural_oc.train("configs/corridor.toml", out="runs/corridor", iters=100)
->>> run.eval()["l_plus_g"]                                  # doctest: +SKIP
+>>> run.eval()["l_plus_G"]                                  # doctest: +SKIP
 >>> ctl = run.controller()
->>> ctl.control(0.0, run.config["problem"]["x0"])           # doctest: +SKIP
+>>> ctl.control(0.0, [-2.0, -2.0, 2.0, -2.0])               # doctest: +SKIP
+>>> run.eval_states(np.random.randn(100, 4))["l_plus_G"]    # doctest: +SKIP
+>>> run.plot("corridor.svg")                                # doctest: +SKIP
 """
 
 from ._neural_oc import (

@@ -1,7 +1,8 @@
 """Type stubs of neural_oc (the compiled module neural_oc._neural_oc)."""
 
 import os
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple, Union, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -9,6 +10,7 @@ import numpy.typing as npt
 _Path = Union[str, "os.PathLike[str]"]
 _Array = npt.ArrayLike
 _Shock = Union[str, Tuple[float, Sequence[float]]]
+_Size = Union[str, Tuple[int, int]]
 
 class Error(Exception):
     """Every error of neural_oc (the CLI's message)."""
@@ -39,7 +41,7 @@ class Controller:
     @property
     def control_dim(self) -> int: ...
     def control(self, t: float, x: _Array) -> np.ndarray:
-        """u*(t, x): shape (c,) or (n, c), the dtype of x."""
+        """u*(t, x): shape (c,) or (n, c), the dtype of x (a batch as matrix products)."""
     def value(self, t: float, x: _Array) -> Union[np.floating[Any], np.ndarray]:
         """Φ(x, t): shape () or (n,)."""
     def gradient(self, t: float, x: _Array) -> np.ndarray:
@@ -52,7 +54,7 @@ class Run:
 
     def __init__(self, path: _Path, *, device: Optional[str] = None) -> None: ...
     @property
-    def path(self) -> str: ...
+    def path(self) -> Path: ...
     @property
     def config(self) -> Dict[str, Any]: ...
     def metrics(self) -> List[Dict[str, Any]]: ...
@@ -63,9 +65,62 @@ class Run:
         shock: Optional[_Shock] = None,
         last: bool = False,
     ) -> Dict[str, Any]: ...
+    def eval_states(
+        self,
+        x: _Array,
+        nt: int = 50,
+        shock: Optional[_Shock] = None,
+        last: bool = False,
+    ) -> Dict[str, np.ndarray]:
+        """eval's columns for each state of x (n, d): float64 arrays of shape (n,)."""
     def rollout(
         self, x0: Optional[Sequence[float]] = None, nt: int = 50
     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    def baseline(
+        self,
+        x0: Optional[Sequence[float]] = None,
+        *,
+        t0: Optional[float] = None,
+        nt: int = 50,
+        shock: Optional[_Shock] = None,
+        warm_start: bool = False,
+        max_iters: int = 1000,
+        out: Optional[_Path] = None,
+    ) -> Dict[str, Any]:
+        """`baseline --json`'s dict, with times (nt+1,), states (nt+1, d), controls (nt, c)."""
+    def compare(
+        self,
+        *,
+        nt: int = 50,
+        warm_start: bool = False,
+        last: bool = False,
+        out: Optional[_Path] = None,
+    ) -> Dict[str, Any]:
+        """`compare --json`'s dict: {"problem", "nt", "rows"}."""
+    @overload
+    def plot(
+        self,
+        path: _Path,
+        *,
+        x0: Optional[Sequence[float]] = None,
+        nt: int = 50,
+        shock: Optional[_Shock] = None,
+        safety_filter: bool = False,
+        baseline: Optional[_Path] = None,
+        size: Optional[_Size] = None,
+        last: bool = False,
+        from_compare: None = None,
+    ) -> Path:
+        """One rollout drawn to path (.svg, .png, .gif); returns path."""
+    @overload
+    def plot(
+        self,
+        path: _Path,
+        *,
+        size: Optional[_Size] = None,
+        from_compare: _Path,
+    ) -> List[Path]:
+        """Fig. 2 from a compare(out=...) folder into the folder path; returns the files."""
     def controller(self, *, safety_filter: bool = False) -> Controller: ...
     def resume(
         self,

@@ -19,7 +19,9 @@ def test_scenarios_list_the_shipped_problems():
 
 
 def test_help_documents_the_calls():
-    for f in [neural_oc.train, neural_oc.Run.eval, neural_oc.Run.rollout, neural_oc.Controller.control]:
+    calls = [neural_oc.train, neural_oc.Run.eval, neural_oc.Run.rollout, neural_oc.Controller.control]
+    calls += [neural_oc.Run.eval_states, neural_oc.Run.baseline, neural_oc.Run.compare, neural_oc.Run.plot]
+    for f in calls:
         assert f.__doc__ and len(f.__doc__) > 40, f
 
 
@@ -95,13 +97,17 @@ def test_controller_shapes_and_dtypes(corridor):
 def test_batches_equal_one_state_at_a_time(corridor):
     ctl = corridor.controller()
     rng = np.random.default_rng(3)
-    X = rng.normal(size=(50, 4)).astype(np.float32) * 2
+    # a batch goes through the batched kernel (matrix products over row blocks, several
+    # threads' chunks for 300 rows), one state through the one-state loops
+    X = rng.normal(size=(300, 4)).astype(np.float32) * 2
     for name in ["control", "gradient", "value"]:
         f = getattr(ctl, name)
         batch = f(0.4, X)
         rows = np.stack([f(0.4, x) for x in X])
-        np.testing.assert_allclose(batch, rows, rtol=1e-6, atol=1e-6, err_msg=name)
-    np.testing.assert_array_equal(ctl.step(0.2, X, 0.1), np.stack([ctl.step(0.2, x, 0.1) for x in X]))
+        # float32 rounding, summed in another order: 1e-6 of the largest entry
+        np.testing.assert_allclose(batch, rows, rtol=0, atol=1e-6 * np.abs(rows).max(), err_msg=name)
+    steps = np.stack([ctl.step(0.2, x, 0.1) for x in X])
+    np.testing.assert_allclose(ctl.step(0.2, X, 0.1), steps, rtol=0, atol=1e-6 * np.abs(steps).max())
     # non-contiguous input
     Xt = np.asfortranarray(X)
     np.testing.assert_array_equal(ctl.control(0.4, Xt), ctl.control(0.4, X))

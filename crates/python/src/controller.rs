@@ -16,7 +16,8 @@ use crate::arrays::{States, output, states};
 /// read as float64); results come back in the dtype of `x`.
 ///
 /// Safe to share between Python threads: one state at a time goes through one workspace under
-/// a lock; a batch copies the workspace and runs without the GIL.
+/// a lock; a batch copies the workspace and runs without the GIL, its rows as matrix products
+/// (the library's batched host kernel) spread over the cores.
 #[pyclass(frozen, module = "neural_oc")]
 pub struct Controller {
     /// The library's controller; its workspace is reused by one-state calls.
@@ -39,29 +40,22 @@ impl Controller {
         }
     }
 
-    /// Runs `each(controller, t, state, out)` over the rows of `x` into `[n, width]`: one state
-    /// under the lock, a batch on a copy of the controller without the GIL.
-    fn map_rows(
+    /// `one(controller, x)` for one state, under the lock with the GIL held (a call of a few
+    /// microseconds); `batch(controller, x)` for `(n, d)` on a copy of the controller (θ is
+    /// shared, not copied) without the GIL, so that other threads run meanwhile.
+    fn compute(
         &self,
         py: Python<'_>,
         x: &States,
-        width: usize,
-        each: impl Fn(&mut controller::Controller, &[f32], &mut [f32]) + Send + Sync,
+        one: impl FnOnce(&mut controller::Controller, &[f32]) -> Vec<f32>,
+        batch: impl FnOnce(&mut controller::Controller, &[f32]) -> Vec<f32> + Send,
     ) -> Vec<f32> {
-        let d = self.state_dim;
-        let mut out = vec![0.0f32; x.n() * width];
         if x.rows.is_none() {
             let mut ctl = self.inner.lock().unwrap_or_else(|e| e.into_inner());
-            each(&mut ctl, &x.values, &mut out);
-            return out;
+            return one(&mut ctl, &x.values);
         }
         let mut ctl = self.inner.lock().unwrap_or_else(|e| e.into_inner()).clone();
-        py.detach(|| {
-            for (xi, oi) in x.values.chunks_exact(d).zip(out.chunks_exact_mut(width)) {
-                each(&mut ctl, xi, oi);
-            }
-        });
-        out
+        py.detach(|| batch(&mut ctl, &x.values))
     }
 }
 
@@ -89,7 +83,12 @@ impl Controller {
     ) -> PyResult<Bound<'py, PyAny>> {
         let x = states(x, self.state_dim, "x")?;
         let c = self.control_dim;
-        let u = self.map_rows(py, &x, c, |ctl, xi, ui| ctl.control(t, xi, ui));
+        let one = |ctl: &mut controller::Controller, x: &[f32]| {
+            let mut u = vec![0.0; c];
+            ctl.control(t, x, &mut u);
+            u
+        };
+        let u = self.compute(py, &x, one, |ctl, x| ctl.control_batch(t, x));
         output(py, u, x.rows, Some(c), x.dtype)
     }
 
@@ -102,7 +101,12 @@ impl Controller {
     ) -> PyResult<Bound<'py, PyAny>> {
         let x = states(x, self.state_dim, "x")?;
         let d1 = self.state_dim + 1;
-        let g = self.map_rows(py, &x, d1, |ctl, xi, gi| ctl.gradient(t, xi, gi));
+        let one = |ctl: &mut controller::Controller, x: &[f32]| {
+            let mut g = vec![0.0; d1];
+            ctl.gradient(t, x, &mut g);
+            g
+        };
+        let g = self.compute(py, &x, one, |ctl, x| ctl.gradient_batch(t, x));
         output(py, g, x.rows, Some(d1), x.dtype)
     }
 
@@ -116,12 +120,18 @@ impl Controller {
         dt: f32,
     ) -> PyResult<Bound<'py, PyAny>> {
         let x = states(x, self.state_dim, "x")?;
-        let d = self.state_dim;
-        let z = self.map_rows(py, &x, d, |ctl, xi, zi| {
-            zi.copy_from_slice(xi);
-            ctl.step(t, zi, dt);
-        });
-        output(py, z, x.rows, Some(d), x.dtype)
+        let one = |ctl: &mut controller::Controller, x: &[f32]| {
+            let mut z = x.to_vec();
+            ctl.step(t, &mut z, dt);
+            z
+        };
+        let batch = |ctl: &mut controller::Controller, x: &[f32]| {
+            let mut z = x.to_vec();
+            ctl.step_batch(t, &mut z, dt);
+            z
+        };
+        let z = self.compute(py, &x, one, batch);
+        output(py, z, x.rows, Some(self.state_dim), x.dtype)
     }
 
     /// The value Φ(x, t): shape `()` for `x` of shape `(d,)`, `(n,)` for `(n, d)`.

@@ -4,15 +4,17 @@
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use neural_oc::cli::{EvalArgs, ExportArgs, ImportArgs, TrainArgs};
+use neural_oc::cli::{
+    BaselineArgs, CompareArgs, EvalArgs, ExportArgs, ImportArgs, PlotArgs, TrainArgs,
+};
 use neural_oc::config::RunConfig;
 use neural_oc::device::{default_device_name, device_by_name};
 use neural_oc::train::{Interrupt, IterationReport, Observer, RunDir, Trainer};
 use pyo3::exceptions::PyKeyboardInterrupt;
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyString};
+use pyo3::types::{PyDict, PyList, PyString};
 
-use crate::arrays::{Dtype, matrix_f64, output};
+use crate::arrays::{Dtype, matrix_f64, output, states};
 use crate::controller::Controller;
 use crate::errors::{ConfigError, to_py};
 
@@ -199,6 +201,23 @@ pub fn scenarios() -> Vec<String> {
     neural_oc::problem::scenario::problem_names()
 }
 
+/// A shock given as ``"T:ξ1,…,ξd"`` or ``(T, ξ)``, as the CLI's text.
+fn shock_text(shock: Option<&Bound<'_, PyAny>>) -> PyResult<Option<String>> {
+    match shock {
+        None => Ok(None),
+        Some(s) if s.is_instance_of::<PyString>() => Ok(Some(s.extract::<String>()?)),
+        Some(s) => {
+            let (time, xi): (f64, Vec<f64>) = s.extract()?;
+            Ok(Some(format!("{time}:{}", join(&xi))))
+        }
+    }
+}
+
+/// An error of the arguments, as the library's (an [`crate::errors::InvalidInputError`]).
+fn invalid(message: String) -> PyErr {
+    to_py(neural_oc::Error::Invalid(message))
+}
+
 /// `v` as the CLI's comma-separated vector.
 fn join(v: &[f64]) -> String {
     v.iter().map(f64::to_string).collect::<Vec<_>>().join(",")
@@ -286,21 +305,13 @@ impl Run {
         shock: Option<&Bound<'py, PyAny>>,
         last: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let shock = match shock {
-            None => None,
-            Some(s) if s.is_instance_of::<PyString>() => Some(s.extract::<String>()?),
-            Some(s) => {
-                let (time, xi): (f64, Vec<f64>) = s.extract()?;
-                Some(format!("{time}:{}", join(&xi)))
-            }
-        };
         let args = EvalArgs {
             checkpoint: self.dir.clone(),
             nt,
             x0: x0.map(|v| join(&v)),
             states: None,
             last,
-            shock,
+            shock: shock_text(shock)?,
             safety_filter: false,
             json: true,
             device: self.device.clone(),
@@ -312,6 +323,202 @@ impl Run {
             py,
             &serde_json::to_string(&report).expect("report serialises"),
         )
+    }
+
+    /// Evaluates each of the initial states `x` (shape ``(n, d)``; one state ``(d,)`` counts
+    /// as n = 1; float32 or float64) as :meth:`eval` does all of them (``eval --states``
+    /// prints the means of these columns): a dict of float64 arrays of shape ``(n,)`` with
+    /// the keys of ``eval --json`` (``l_plus_G``, ``l``, ``G``, ``HJt``, ``HJfin``,
+    /// ``HJgrad``, ``Q``, ``W``; not the collision certificate, a worst case over the states).
+    /// `shock` (as in :meth:`eval`) is applied to every state. The GIL is released.
+    #[pyo3(signature = (x, nt=50, shock=None, last=false))]
+    fn eval_states<'py>(
+        &self,
+        py: Python<'py>,
+        x: &Bound<'py, PyAny>,
+        nt: usize,
+        shock: Option<&Bound<'py, PyAny>>,
+        last: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let d = self.open()?.problem().map_err(to_py)?.state_dim();
+        let x = states(x, d, "x")?;
+        let args = EvalArgs {
+            checkpoint: self.dir.clone(),
+            nt,
+            x0: None,
+            states: None,
+            last,
+            shock: shock_text(shock)?,
+            safety_filter: false,
+            json: true,
+            device: self.device.clone(),
+        };
+        let columns = py
+            .detach(|| neural_oc::cli::eval_state_columns(&args, Some(&x.values)))
+            .map_err(to_py)?;
+        let dict = PyDict::new(py);
+        for (key, values) in columns.columns() {
+            dict.set_item(key, numpy::PyArray1::from_slice(py, values))?;
+        }
+        Ok(dict)
+    }
+
+    /// Solves the discrete problem of one initial state with the paper's baseline (L-BFGS on
+    /// the controls of an Euler grid), as ``neural-oc baseline --checkpoint RUN --json``: from
+    /// `x0` (default: the problem's x₀) at `t0` (default 0) on `nt` Euler steps; with `shock`
+    /// (``"T:ξ"`` or ``(T, ξ)``) from the network's state at T plus ξ, re-solved on [T, 1];
+    /// `warm_start` starts from the network's own controls; `out` also writes the solution's
+    /// JSON file. Returns the ``--json`` dict (``l_plus_G``, ``l``, ``G``, ``iterations``,
+    /// ``evaluations``, ``seconds``, ``status``) with the solution as float64 arrays:
+    /// ``times`` ``(nt+1,)``, ``states`` ``(nt+1, d)``, ``controls`` ``(nt, c)``. The GIL is
+    /// released.
+    #[pyo3(signature = (x0=None, *, t0=None, nt=50, shock=None, warm_start=false, max_iters=1000, out=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn baseline<'py>(
+        &self,
+        py: Python<'py>,
+        x0: Option<Vec<f64>>,
+        t0: Option<f32>,
+        nt: usize,
+        shock: Option<&Bound<'py, PyAny>>,
+        warm_start: bool,
+        max_iters: usize,
+        out: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let shock = shock_text(shock)?;
+        if t0.is_some() && shock.is_some() {
+            // The CLI's parser refuses --t0 with --shock.
+            return Err(invalid("baseline: give t0 or shock, not both".into()));
+        }
+        let args = BaselineArgs {
+            config: None,
+            checkpoint: Some(self.dir.clone()),
+            x0: x0.map(|v| join(&v)),
+            t0,
+            nt,
+            shock,
+            warm_start,
+            max_iters,
+            json: true,
+            out,
+            device: self.device.clone(),
+        };
+        let solved = py
+            .detach(|| neural_oc::cli::baseline_solve(&args))
+            .map_err(to_py)?;
+        let report = &solved.report;
+        let summary = serde_json::to_string(&report.summary()).expect("summary serialises");
+        let dict = from_json(py, &summary)?;
+        let rows = |m: &[Vec<f32>]| {
+            let cols = m.first().map_or(0, Vec::len);
+            matrix_f64(py, m.concat(), m.len(), cols)
+        };
+        let times: Vec<f64> = report.times.iter().map(|&t| f64::from(t)).collect();
+        dict.set_item("times", numpy::PyArray1::from_vec(py, times))?;
+        dict.set_item("states", rows(&report.states))?;
+        dict.set_item("controls", rows(&report.controls))?;
+        Ok(dict)
+    }
+
+    /// Table I of the paper for this run, as ``neural-oc compare --json``: the network against
+    /// the baseline from x₀ and after each of the problem's shocks, `nt` RK4 steps of the
+    /// network (and Euler steps of the baseline). `warm_start` starts the baseline from the
+    /// network's controls; `last` takes the last parameters; `out` is a folder for
+    /// ``table.md``, ``results.json`` and ``trajectories.json`` (for ``plot(...,
+    /// from_compare=out)``). Returns ``{"problem", "nt", "rows": [...]}``. The GIL is
+    /// released.
+    #[pyo3(signature = (*, nt=50, warm_start=false, last=false, out=None))]
+    fn compare<'py>(
+        &self,
+        py: Python<'py>,
+        nt: usize,
+        warm_start: bool,
+        last: bool,
+        out: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let args = CompareArgs {
+            checkpoint: self.dir.clone(),
+            nt,
+            warm_start,
+            last,
+            json: true,
+            out,
+            device: self.device.clone(),
+        };
+        let results = py
+            .detach(|| neural_oc::cli::compare_results(&args))
+            .map_err(to_py)?;
+        from_json(
+            py,
+            &serde_json::to_string(&results).expect("results serialise"),
+        )
+    }
+
+    /// Draws one closed-loop rollout to `path` (``.svg``, ``.png``, or ``.gif`` an animation),
+    /// as ``neural-oc plot``: from `x0` (default: the problem's x₀) with `nt` RK4 steps, a
+    /// `shock` (``"T:ξ"`` or ``(T, ξ)``) drawn as arrows, or the closed loop with the
+    /// `safety_filter`; `baseline` a JSON file of a baseline trajectory to draw in grey
+    /// (``baseline(out=...)``'s file, or a ``compare`` folder's ``trajectories.json``);
+    /// `size` ``(width, height)`` or ``"WxH"`` in pixels. Returns `path`.
+    ///
+    /// With ``from_compare=DIR`` (a ``compare(out=DIR)`` folder) it draws the paper's Fig. 2
+    /// instead, one ``fig2-<scenario>.svg`` and ``.png`` per scenario, into the folder `path`,
+    /// and returns the list of files. The GIL is released.
+    #[pyo3(signature = (path, *, x0=None, nt=50, shock=None, safety_filter=false, baseline=None, size=None, last=false, from_compare=None))]
+    #[allow(clippy::too_many_arguments)]
+    fn plot<'py>(
+        &self,
+        py: Python<'py>,
+        path: PathBuf,
+        x0: Option<Vec<f64>>,
+        nt: usize,
+        shock: Option<&Bound<'py, PyAny>>,
+        safety_filter: bool,
+        baseline: Option<PathBuf>,
+        size: Option<&Bound<'py, PyAny>>,
+        last: bool,
+        from_compare: Option<PathBuf>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let size = match size {
+            None => "800x800".to_string(),
+            Some(s) if s.is_instance_of::<PyString>() => s.extract::<String>()?,
+            Some(s) => {
+                let (w, h): (u32, u32) = s.extract()?;
+                format!("{w}x{h}")
+            }
+        };
+        let shock = shock_text(shock)?;
+        if from_compare.is_some() && (x0.is_some() || shock.is_some() || baseline.is_some() || last)
+        {
+            // The CLI's parser refuses --from-compare with these.
+            return Err(invalid(
+                "plot: from_compare draws the saved trajectories; x0, shock, baseline and last \
+                 do not apply"
+                    .into(),
+            ));
+        }
+        let compare_figures = from_compare.is_some();
+        let args = PlotArgs {
+            checkpoint: Some(self.dir.clone()),
+            from_compare,
+            x0: x0.map(|v| join(&v)),
+            shock,
+            safety_filter,
+            nt,
+            baseline,
+            out: path,
+            size,
+            last,
+            device: self.device.clone(),
+        };
+        let written = py
+            .detach(|| neural_oc::cli::plot_figures(&args))
+            .map_err(to_py)?;
+        let paths: Vec<PathBuf> = written.into_iter().map(|w| w.path).collect();
+        if compare_figures {
+            return Ok(PyList::new(py, paths)?.into_any());
+        }
+        Ok(paths.into_iter().next().into_pyobject(py)?.into_any())
     }
 
     /// The closed loop from `x0` (default: the problem's x₀) on `nt` RK4 steps over [0, 1]:
