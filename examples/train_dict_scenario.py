@@ -2,8 +2,8 @@
 
     python examples/train_dict_scenario.py [--iters N] [--out runs/py-swap2] [--png swap2.png]
 
-Two agents swap places (the shipped `swap2` scenario) with a small network; a few hundred
-iterations give a visible result in a minute or two on one core.
+Two agents swap places (the shipped `swap2` scenario) with a small network; the 300
+iterations took 7 s on a 2-vCPU Xeon (README "From Python").
 """
 
 import argparse

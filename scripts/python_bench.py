@@ -4,7 +4,8 @@
 
 1. one `Controller.control(t, x)` of the shipped corridor from Python, the call included
    (target <= 5 us), for float64 and float32 x of shape (4,);
-2. one call on a batch of 10,000 corridor states (target <= 5 ms);
+2. one call on a batch of 10,000 corridor states (target <= 5 ms for `control`; `gradient`,
+   `value` and `step` beside it);
 3. `neural_oc.train` against `neural-oc train` on the corridor config: seconds per iteration
    from each run's last metrics row (`elapsed_s / iteration`), the two alternated `--rounds`
    times (target: Python within 3 % of the CLI).
@@ -64,6 +65,14 @@ def main() -> None:
         Xd = X.astype(dtype)
         s = per_call(lambda: ctl.control(0.3, Xd), 20)
         print(f"control(t, X), X {np.dtype(dtype).name} (10000, 4): {s * 1e3:.2f} ms per call (median of 7)")
+    Xf = X.astype(np.float32)
+    for name, f in [
+        ("gradient(t, X)", lambda: ctl.gradient(0.3, Xf)),
+        ("value(t, X)", lambda: ctl.value(0.3, Xf)),
+        ("step(t, X, dt)", lambda: ctl.step(0.3, Xf, 0.02)),
+    ]:
+        s = per_call(f, 10)
+        print(f"{name}, X float32 (10000, 4): {s * 1e3:.2f} ms per call (median of 7)")
 
     if args.skip_train:
         return
