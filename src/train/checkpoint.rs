@@ -57,11 +57,13 @@ pub struct RunState {
     /// The certify phase, from the end of the schedule on ([`super::certify`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub certify: Option<super::CertifyState>,
-    /// The threads the run's steps are laid out for (`train/data_parallel.rs`: a batch of n
-    /// samples is cut into min(threads, n/64) shards, a single shard's kernels as for this many
-    /// threads): those of the process that started the run, reused on every resume whatever
-    /// `NEURAL_OC_THREADS` says then, so that a run's numbers do not depend on it. Runs written
-    /// before it was recorded resume laid out for the resuming process's threads.
+    /// The threads the run's steps are laid out for, over all the ranks of its job
+    /// (`train/data_parallel.rs`: a batch of n samples is cut into min(threads, n/64) shards, a
+    /// single shard's kernels as for this many threads; a job of K ranks lays each rank's slice
+    /// out for threads / K): those of the job that started the run, reused on every resume
+    /// whatever `NEURAL_OC_THREADS` or the rank count says then, so that a run's numbers do not
+    /// depend on them (K ranks of one thread each are one process of K threads, bit for bit).
+    /// Runs written before it was recorded resume laid out for the resuming process's threads.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub layout_threads: Option<usize>,
 }

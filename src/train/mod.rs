@@ -83,6 +83,9 @@ pub struct Trainer {
     started: Instant,
     /// Whether the step's shards run side by side (see [`data_parallel`]).
     shard_threads: data_parallel::ShardThreads,
+    /// The threads of the whole job the run is laid out for, when resumed from a state that
+    /// records them (`RunState::layout_threads`); [`Trainer::with_ranks`] divides them.
+    job_layout: Option<usize>,
     /// The other ranks of a data-parallel job, if this process is one of several.
     ranks: Option<Box<dyn Collective>>,
     /// What the last step's gradients cost.
@@ -154,6 +157,7 @@ impl Trainer {
             origin: "trained".into(),
             started: Instant::now(),
             shard_threads: Default::default(),
+            job_layout: None,
             ranks: None,
             last_times: StepTimes::default(),
             certify: None,
@@ -195,6 +199,7 @@ impl Trainer {
             (run.state.certify.clone()).filter(|c| c.schedule_iters == schedule_iters);
         if let Some(threads) = run.state.layout_threads {
             trainer.shard_threads = data_parallel::ShardThreads::laid_out_for(threads);
+            trainer.job_layout = Some(threads);
         }
         let advice = "resume with --reset-optimizer to start Adam and the learning-rate \
                       schedule afresh (the run is then no longer identical to an uninterrupted one)";
@@ -275,6 +280,10 @@ impl Trainer {
     /// its losses are sent to the others, so that every rank keeps the same best parameters.
     /// Observers (logs, metrics, checkpoints) are the caller's business: rank 0's alone.
     pub fn with_ranks(mut self, ranks: Box<dyn Collective>) -> Self {
+        if let Some(threads) = self.job_layout {
+            let per_rank = (threads / ranks.size()).max(1);
+            self.shard_threads = data_parallel::ShardThreads::laid_out_for(per_rank);
+        }
         self.ranks = (ranks.size() > 1).then_some(ranks);
         self
     }
@@ -609,7 +618,9 @@ impl Trainer {
                 optimizer: Some(optimizer),
                 scheduler: Some(scheduler),
                 certify: self.certify.clone(),
-                layout_threads: Some(self.shard_threads.layout()),
+                layout_threads: Some(
+                    self.shard_threads.layout() * self.ranks.as_ref().map_or(1, |r| r.size()),
+                ),
             },
         )
     }
