@@ -62,17 +62,22 @@ fn the_shipped_quadcopter_model_is_within_five_percent_of_the_reference() {
     assert!(report.l_plus_g > 2000.0, "l+G = {}", report.l_plus_g);
 }
 
-#[test]
-fn the_shipped_quad4_model_crosses_without_collisions() {
-    let (report, cert) = shipped("quad4", "quad4", 50);
-    // Collision-free by the certificate, on the quadcopters' positions: no pair closer than 2r
-    // and no centre inside the column at any of 10 points per RK4 step.
+/// Collision-free by the certificate (no pair closer than 2r and no centre inside a hard
+/// obstacle at any of 10 points per RK4 step) and by the grid's integrals (∫Q = ∫W = 0).
+fn assert_collision_free(report: &EvalReport, cert: Option<Certificate>) {
     let cert = cert.expect("a multi-agent certificate");
     let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
     assert!(closest > 1.0, "closest pair at {closest} · 2r");
     assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");
     assert_eq!(report.q, 0.0, "∫Q");
     assert_eq!(report.w, 0.0, "∫W");
+}
+
+#[test]
+fn the_shipped_quad4_model_crosses_without_collisions() {
+    let (report, cert) = shipped("quad4", "quad4", 50);
+    // On the quadcopters' positions, around the column.
+    assert_collision_free(&report, cert);
     // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above,
     // and far below only if it skipped part of the cost.
     assert!(
@@ -86,10 +91,7 @@ fn the_shipped_quad4_model_crosses_without_collisions() {
 fn the_shipped_double_integrators_cross_without_collisions() {
     // Your own dynamics (issue 24): four double integrators with drag written in the config.
     let (report, cert) = shipped("double-integrators", "double-integrators", 50);
-    let cert = cert.expect("a multi-agent certificate");
-    let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
-    assert!(closest > 1.0, "closest pair at {closest} · 2r");
-    assert_eq!(report.w, 0.0, "∫W");
+    assert_collision_free(&report, cert);
     // README, "Your own dynamics": the shipped model gives 503.76.
     assert!(report.l_plus_g <= 520.0, "l+G = {}", report.l_plus_g);
     assert!(report.l_plus_g > 400.0, "l+G = {}", report.l_plus_g);
@@ -102,12 +104,7 @@ const UNICYCLE_BOUNDS: [[f32; 2]; 2] = [[-16.0, 16.0], [-2.5, 2.5]];
 fn the_shipped_unicycles_pass_the_gap_without_collisions() {
     // Your own dynamics with control bounds (issue 24): three unicycles close up through a gap.
     let (report, cert) = shipped("unicycles", "unicycles", 50);
-    let cert = cert.expect("a multi-agent certificate");
-    let closest = cert.min_pair_distance_over_2r.expect("pairs of agents");
-    assert!(closest > 1.0, "closest pair at {closest} · 2r");
-    assert_eq!(cert.max_obstacle_penetration, 0.0, "penetration");
-    assert_eq!(report.q, 0.0, "∫Q");
-    assert_eq!(report.w, 0.0, "∫W");
+    assert_collision_free(&report, cert);
     // The bounded baseline from the network's own controls (projected L-BFGS in the box, 50
     // Euler steps): `neural-oc baseline --checkpoint checkpoints/unicycles --warm-start` gives
     // UNICYCLE_BASELINE (README, "Your own dynamics"; it takes about ten seconds, too long for

@@ -233,6 +233,27 @@ pub struct Run {
 }
 
 impl Run {
+    /// `eval --json`'s arguments for this run (no states file, no filter).
+    fn eval_args(
+        &self,
+        nt: usize,
+        x0: Option<String>,
+        shock: Option<&Bound<'_, PyAny>>,
+        last: bool,
+    ) -> PyResult<EvalArgs> {
+        Ok(EvalArgs {
+            checkpoint: self.dir.clone(),
+            nt,
+            x0,
+            states: None,
+            last,
+            shock: shock_text(shock)?,
+            safety_filter: false,
+            json: true,
+            device: self.device.clone(),
+        })
+    }
+
     fn open(&self) -> PyResult<RunDir> {
         RunDir::open(&self.dir).map_err(to_py)
     }
@@ -306,17 +327,7 @@ impl Run {
         shock: Option<&Bound<'py, PyAny>>,
         last: bool,
     ) -> PyResult<Bound<'py, PyAny>> {
-        let args = EvalArgs {
-            checkpoint: self.dir.clone(),
-            nt,
-            x0: x0.map(|v| join(&v)),
-            states: None,
-            last,
-            shock: shock_text(shock)?,
-            safety_filter: false,
-            json: true,
-            device: self.device.clone(),
-        };
+        let args = self.eval_args(nt, x0.map(|v| join(&v)), shock, last)?;
         let report = py
             .detach(|| neural_oc::cli::eval_report(&args))
             .map_err(to_py)?;
@@ -343,17 +354,7 @@ impl Run {
     ) -> PyResult<Bound<'py, PyDict>> {
         let d = self.open()?.problem().map_err(to_py)?.state_dim();
         let x = states(x, d, "x")?;
-        let args = EvalArgs {
-            checkpoint: self.dir.clone(),
-            nt,
-            x0: None,
-            states: None,
-            last,
-            shock: shock_text(shock)?,
-            safety_filter: false,
-            json: true,
-            device: self.device.clone(),
-        };
+        let args = self.eval_args(nt, None, shock, last)?;
         let columns = py
             .detach(|| neural_oc::cli::eval_state_columns(&args, Some(&x.values)))
             .map_err(to_py)?;
