@@ -7,7 +7,7 @@
 2. one call on a batch of 10,000 corridor states (target <= 5 ms for `control`; `gradient`,
    `value` and `step` beside it);
 3. `neural_oc.train` against `neural-oc train` on the corridor config: seconds per iteration
-   from each run's last metrics row (`elapsed_s / iteration`), the two alternated `--rounds`
+   from each run's last metrics row of the schedule (`elapsed_s / iteration`), the two alternated `--rounds`
    times (target: Python within 3 % of the CLI).
 
 Prints medians. Figures belong in docs/performance.md, with the machine's load.
@@ -40,9 +40,12 @@ def per_call(f, number: int, repeat: int = 7) -> float:
     return statistics.median(rounds)
 
 
-def seconds_per_iteration(run_dir: Path) -> float:
+def seconds_per_iteration(run_dir: Path, iters: int) -> float:
+    """Seconds per iteration of the schedule: its last logged row up to `iters` (the certify
+    phase after it logs rows of its own, without `elapsed_s`, and may train further rounds)."""
     rows = [json.loads(l) for l in (run_dir / "metrics.jsonl").read_text().splitlines() if l]
-    return rows[-1]["elapsed_s"] / rows[-1]["iteration"]
+    last = [r for r in rows if "elapsed_s" in r and r["iteration"] <= iters][-1]
+    return last["elapsed_s"] / last["iteration"]
 
 
 def main() -> None:
@@ -82,14 +85,14 @@ def main() -> None:
         for k in range(args.rounds):
             out = Path(tmp) / f"py{k}"
             neural_oc.train(config, out=out, iters=args.iters, progress=False)
-            py.append(seconds_per_iteration(out))
+            py.append(seconds_per_iteration(out, args.iters))
             out = Path(tmp) / f"cli{k}"
             subprocess.run(
                 [args.bin, "train", "--config", str(config), "--iters", str(args.iters), "--out", str(out), "--quiet"],
                 check=True,
                 stdout=subprocess.DEVNULL,
             )
-            cli.append(seconds_per_iteration(out))
+            cli.append(seconds_per_iteration(out, args.iters))
     a, b = statistics.median(py), statistics.median(cli)
     print(f"train, corridor, {args.iters} iterations x {args.rounds} rounds: Python {a * 1e3:.1f} ms, "
           f"CLI {b * 1e3:.1f} ms per iteration (medians); Python/CLI = {a / b:.3f}")
