@@ -39,6 +39,10 @@ pub struct EvalReport {
     /// (0 when none, and for the corridor, which has no hard obstacle).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub max_obstacle_penetration: Option<f64>,
+    /// The farthest any agent ends from its target, divided by 2r (worst over the states):
+    /// "every agent within 2r of its target" is a value ≤ 1.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_target_distance_over_2r: Option<f64>,
 }
 
 impl From<CostSummary> for EvalReport {
@@ -54,6 +58,7 @@ impl From<CostSummary> for EvalReport {
             w: s.w,
             min_pair_distance_over_2r: None,
             max_obstacle_penetration: None,
+            max_target_distance_over_2r: None,
         }
     }
 }

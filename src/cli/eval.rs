@@ -29,18 +29,25 @@ pub fn run(args: EvalArgs) -> Result<()> {
     } else {
         stdout::line(&report.table())?;
         if let Some(depth) = report.max_obstacle_penetration {
-            print_certificate(report.min_pair_distance_over_2r, depth)?;
+            print_certificate(
+                report.min_pair_distance_over_2r,
+                depth,
+                report.max_target_distance_over_2r,
+            )?;
         }
     }
     Ok(())
 }
 
 /// The certificate's line under the table.
-fn print_certificate(pair: Option<f64>, depth: f64) -> Result<()> {
+fn print_certificate(pair: Option<f64>, depth: f64, target: Option<f64>) -> Result<()> {
     let pair = pair.map_or("-".to_string(), |v| format!("{v:.4}"));
+    let target = target.map_or(String::new(), |v| {
+        format!(", max distance to target / 2r {v:.4}")
+    });
     stdout::line(&format!(
         "certificate ({POINTS_PER_STEP} points per RK4 step): min pair distance / 2r {pair}, \
-         max obstacle penetration {depth:.4}"
+         max obstacle penetration {depth:.4}{target}"
     ))
 }
 
@@ -104,6 +111,7 @@ pub fn report(args: &EvalArgs) -> Result<EvalReport> {
     if let Some(cert) = certify(&model, problem.as_ref(), states, nt, t0) {
         report.min_pair_distance_over_2r = cert.min_pair_distance_over_2r;
         report.max_obstacle_penetration = Some(cert.max_obstacle_penetration);
+        report.max_target_distance_over_2r = cert.max_target_distance_over_2r;
     }
     check_finite(&report, args)?;
     Ok(report)
@@ -260,6 +268,7 @@ fn run_filtered(args: &EvalArgs) -> Result<()> {
             print_certificate(
                 cert.min_pair_distance_over_2r,
                 cert.max_obstacle_penetration,
+                cert.max_target_distance_over_2r,
             )?;
         }
     }
@@ -281,6 +290,10 @@ fn check_finite(report: &EvalReport, args: &EvalArgs) -> Result<()> {
     let extra = [
         ("min pair distance / 2r", report.min_pair_distance_over_2r),
         ("max obstacle penetration", report.max_obstacle_penetration),
+        (
+            "max distance to target / 2r",
+            report.max_target_distance_over_2r,
+        ),
     ];
     let bad = columns
         .into_iter()

@@ -42,6 +42,11 @@ pub struct Certificate {
     /// max over fine times, samples and agents of the depth of the agent's centre inside an
     /// obstacle box (distance to the nearest face), 0 when no agent is inside any.
     pub max_obstacle_penetration: f64,
+    /// max over samples and agents of |p_i(T) − y_i| / (2r), the distance of each agent's end
+    /// from its target (G = (α₁/2) Σ_i |p_i(T) − y_i|² only bounds it, by √(2G/α₁));
+    /// `None` where the path's end was not looked at ([`certify_path`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_target_distance_over_2r: Option<f64>,
 }
 
 /// The grid states and velocities of a rollout, on the host.
@@ -206,7 +211,37 @@ pub fn certify_path(geometry: &Geometry, path: &GridPath, points_per_step: usize
             .is_finite()
             .then(|| min_dist / (2.0 * geometry.radius as f64)),
         max_obstacle_penetration: max_depth,
+        max_target_distance_over_2r: None,
     }
+}
+
+/// [`certify_path`] at [`POINTS_PER_STEP`] with the path's end measured against the joint
+/// target `y` (`[d]`).
+pub fn certify_path_to(geometry: &Geometry, path: &GridPath, target: &[f32]) -> Certificate {
+    let mut cert = certify_path(geometry, path, POINTS_PER_STEP);
+    cert.max_target_distance_over_2r = path
+        .states
+        .last()
+        .map(|end| max_target_distance_over_2r(geometry, end, target));
+    cert
+}
+
+/// max over the rows of `end` (`[n, d]` row-major) and the agents of |p_i − y_i| / (2r), `y`
+/// the joint target (`[d]`).
+pub fn max_target_distance_over_2r(geometry: &Geometry, end: &[f32], target: &[f32]) -> f64 {
+    let lay = geometry.layout;
+    let d = target.len();
+    let mut worst = 0.0f64;
+    for z in end.chunks_exact(d) {
+        for i in 0..lay.count {
+            let o = lay.offset(i);
+            let d2: f64 = (0..lay.dim)
+                .map(|k| (z[o + k] as f64 - target[o + k] as f64).powi(2))
+                .sum();
+            worst = worst.max(d2.sqrt());
+        }
+    }
+    worst / (2.0 * geometry.radius as f64)
 }
 
 /// Rolls the feedback law out from `states` over [t0, 1] with `nt` RK4 steps in evaluation mode
@@ -227,7 +262,7 @@ pub fn certify(
         .recording();
     let trajectory = rollout(value_fn, problem, states, opts).trajectory?;
     let path = GridPath::from_trajectory(problem, &trajectory);
-    Some(certify_path(&geometry, &path, POINTS_PER_STEP))
+    Some(certify_path_to(&geometry, &path, problem.target()))
 }
 
 #[cfg(test)]

@@ -11,7 +11,7 @@ use burn::tensor::Device;
 use serde::Serialize;
 
 use crate::controller::Controller;
-use crate::experiments::certificate::{Certificate, GridPath, POINTS_PER_STEP, certify_path};
+use crate::experiments::certificate::{Certificate, GridPath, certify_path_to};
 use crate::experiments::shock::Shock;
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{Mode, Problem};
@@ -217,7 +217,7 @@ fn leg(
     };
     let certificate = problem
         .geometry()
-        .map(|geometry| certify_path(&geometry, &path, POINTS_PER_STEP));
+        .map(|geometry| certify_path_to(&geometry, &path, problem.target()));
     let report = FilteredReport {
         l_plus_g: l + g,
         l,

@@ -520,6 +520,7 @@ mod tests {
         Certificate {
             min_pair_distance_over_2r: pair,
             max_obstacle_penetration: depth,
+            max_target_distance_over_2r: None,
         }
     }
 

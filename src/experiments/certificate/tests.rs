@@ -235,3 +235,24 @@ fn min_pair_distance_is_the_all_pairs_minimum() {
         }
     }
 }
+
+/// The end's distance to the target is the farthest agent's, over every sample: agent 1 ends
+/// (3, 4) from its target (5), agent 2 exactly on it; a second sample puts agent 2 at 6.
+#[test]
+fn the_farthest_agent_sets_the_distance_to_target() {
+    let g = corridor_geometry(); // r = 0.5, so 2r = 1
+    let target = [1.0f32, 1.0, -1.0, 0.0];
+    let one = [4.0f32, 5.0, -1.0, 0.0];
+    assert!((max_target_distance_over_2r(&g, &one, &target) - 5.0).abs() < 1e-12);
+    let two = [4.0f32, 5.0, -1.0, 0.0, 1.0, 1.0, -1.0, 6.0];
+    assert!((max_target_distance_over_2r(&g, &two, &target) - 6.0).abs() < 1e-12);
+    // Through a path: its last state is the end.
+    let path = straight_path(&[0.0, 0.0, 0.0, 0.0], &[1.0, 1.0, -1.0, 0.0], 4);
+    let cert = certify_path_to(&g, &path, &target);
+    let got = cert.max_target_distance_over_2r.expect("measured");
+    assert!(
+        got.abs() < 1e-6,
+        "the straight path ends on the target: {got}"
+    );
+    assert_eq!(certify_path(&g, &path, 1).max_target_distance_over_2r, None);
+}
