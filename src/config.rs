@@ -37,6 +37,30 @@ pub struct ModelSection {
     /// ResNet depth n_th (≥ 2).
     #[serde(default = "defaults::depth")]
     pub depth: usize,
+    /// Where Φ starts ([`ModelInit`]).
+    #[serde(default, skip_serializing_if = "ModelInit::is_reference")]
+    pub init: ModelInit,
+}
+
+/// `[model] init`: where training starts from.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelInit {
+    /// The reference's initialisation (SPEC §1): Φ's gradient starts near 0, the agents at rest.
+    #[default]
+    Reference,
+    /// The reference's initialisation with the linear term b set so that Φ's feedback starts as
+    /// the straight line from x₀ to the target at constant speed: bₓ = R (x₀ − y),
+    /// b_t = ½ (x₀ − y)ᵀ R (x₀ − y) (zero HJB residual for that line away from obstacles). For
+    /// ż = u only (point agents); it spares a large swarm the thousands of iterations the
+    /// network takes to build up the speed of a long crossing.
+    Straight,
+}
+
+impl ModelInit {
+    fn is_reference(&self) -> bool {
+        *self == ModelInit::Reference
+    }
 }
 
 /// `[train]`: the schedule of SPEC §4.

@@ -118,4 +118,21 @@ impl Error {
             message: message.to_string(),
         }
     }
+
+    /// A config error raised where only "config" was known (building a trainer from a parsed
+    /// config), with `origin` (the file) in its place; any other error unchanged.
+    pub fn in_config(self, origin: &str) -> Self {
+        match self {
+            Error::Config { path, message } if path == "config" => Error::Config {
+                path: origin.to_string(),
+                message,
+            },
+            Error::ConfigKey { path, key, message } if path == "config" => Error::ConfigKey {
+                path: origin.to_string(),
+                key,
+                message,
+            },
+            other => other,
+        }
+    }
 }

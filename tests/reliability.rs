@@ -1112,3 +1112,34 @@ fn the_readmes_swarm_baseline_figure_is_what_the_code_gives() {
         "the README's figure"
     );
 }
+
+#[test]
+fn a_straight_start_for_dynamics_other_than_point_agents_is_refused_naming_the_file() {
+    let dir = temp_dir("straight-init");
+    let config = dir.join("di.toml");
+    let text = std::fs::read_to_string("configs/double-integrators.toml").unwrap();
+    assert!(text.contains("[model]\n"));
+    std::fs::write(
+        &config,
+        text.replacen("[model]\n", "[model]\ninit = \"straight\"\n", 1),
+    )
+    .unwrap();
+    let run = dir.join("run");
+    let out = neural_oc(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    for part in [path_str(&config), "model.init", "`reference`", "`straight`"] {
+        assert!(err.contains(part), "no {part}: {err}");
+    }
+    assert!(
+        !run.join("config.toml").exists(),
+        "nothing of the run is written"
+    );
+}

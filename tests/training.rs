@@ -156,6 +156,7 @@ fn a_checkpoint_of_another_shape_or_a_corrupt_one_is_a_clear_error() {
         model: neural_oc::config::ModelSection {
             width: 16,
             depth: 2,
+            init: Default::default(),
         },
         ..config.clone()
     };

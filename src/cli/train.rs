@@ -98,18 +98,26 @@ fn open_with(
                 config.train.certify = crate::config::Certify::Off;
             }
             config.resolve("command line")?;
+            let origin = args
+                .config
+                .as_ref()
+                .map_or("the default config".to_string(), |p| {
+                    p.display().to_string()
+                });
+            let new_trainer =
+                |config: RunConfig| Trainer::new(config, device).map_err(|e| e.in_config(&origin));
             let dir = args
                 .out
                 .clone()
                 .unwrap_or_else(|| Path::new("runs").join(&name));
             if !writer {
-                return Ok((Trainer::new(config, device)?, dir, None));
+                return Ok((new_trainer(config)?, dir, None));
             }
             create_dir(&dir)?;
             let lock = RunLock::acquire(&dir)?;
             check_fresh(&dir)?;
             // Sizes are checked before anything of the run is written.
-            let trainer = Trainer::new(config.clone(), device)?;
+            let trainer = new_trainer(config.clone())?;
             save_config(&config, &dir)?;
             eprintln!("training {} into {}", config.problem.name, dir.display());
             (trainer, dir, Some(lock))

@@ -135,6 +135,7 @@ pub fn imported_config_for(
         model: ModelSection {
             width: shape.m,
             depth: shape.n_th,
+            init: Default::default(),
         },
         train,
     };

@@ -36,7 +36,7 @@ use burn::optim::decay::WeightDecayConfig;
 use burn::optim::{AdamConfig, ModuleOptimizer, OptimizerRecord};
 use burn::tensor::{Device, Tensor};
 
-use crate::config::RunConfig;
+use crate::config::{ModelInit, RunConfig};
 use crate::error::{Error, Result};
 use crate::problem::{Mode, Multipliers, Problem, build_problem};
 use crate::rollout::{CostSummary, RolloutOptions, rollout};
@@ -100,9 +100,12 @@ impl Trainer {
         let problem = Self::checked_problem(&config)?;
         let plain = device.clone().without_autodiff();
         let ad = plain.clone().autodiff();
-        let model = config
+        let mut model = config
             .value_fn_config(problem.state_dim())
             .init(config.train.seed, &ad);
+        if config.model.init == ModelInit::Straight {
+            model = straight_line_start(model, problem.as_ref())?;
+        }
         Self::assemble(config, problem, model, plain, ad)
     }
 
@@ -657,6 +660,64 @@ fn pause_for_tests(dir: &Path, iteration: usize) {
         let _ = std::fs::write(dir.join(PAUSE_MARKER), checkpoint_name(iteration));
         std::thread::sleep(std::time::Duration::from_secs(600));
     }
+}
+
+/// Φ with its linear term b set for `[model] init = "straight"` ([`ModelInit::Straight`]): the
+/// feedback −R⁻¹∇ₓΦ of the initialised Φ plus bₓ = R (x₀ − y) starts as the straight line from
+/// x₀ to y over [0, 1]; b_t = ½ (x₀ − y)ᵀ R (x₀ − y) = H(bₓ) makes that line's HJB residual 0
+/// where Q = W = 0. Only for ż = u (checked at x₀: no drift, B = I), where that line is a
+/// control.
+///
+/// # Errors
+/// [`Error::ConfigKey`] naming `model.init` for any other dynamics.
+pub fn straight_line_start(model: ValueFn, problem: &dyn Problem) -> Result<ValueFn> {
+    let sys = problem.system();
+    let d = problem.state_dim();
+    let x0 = problem.initial_state();
+    let y = problem.target();
+    let refuse = || Error::ConfigKey {
+        path: "config".into(),
+        key: "model.init".into(),
+        message: format!(
+            "`straight` needs point agents (ż = u: no drift and B = I), which problem `{}` \
+                 does not have; allowed: `reference` (the default) or `straight`",
+            problem.name()
+        ),
+    };
+    if sys.control_dim() != d {
+        return Err(refuse());
+    }
+    let mut drift = vec![0.0f32; d];
+    sys.drift_host(0.0, x0, &mut drift);
+    if drift.iter().any(|&v| v != 0.0) {
+        return Err(refuse());
+    }
+    let mut u = vec![0.0f32; d];
+    let mut moved = vec![0.0f32; d];
+    for k in 0..d {
+        u[k] = 1.0;
+        moved.iter_mut().for_each(|v| *v = 0.0);
+        sys.add_input_host(0.0, x0, &u, &mut moved);
+        u[k] = 0.0;
+        if moved
+            .iter()
+            .enumerate()
+            .any(|(j, &v)| v != if j == k { 1.0 } else { 0.0 })
+        {
+            return Err(refuse());
+        }
+    }
+    let weights = sys.control_weights();
+    let mut b = vec![0.0f32; d + 1];
+    let mut h = 0.0f64;
+    for k in 0..d {
+        let gap = (x0[k] - y[k]) as f64;
+        let r = weights.get(k).copied().unwrap_or(1.0) as f64;
+        b[k] = (r * gap) as f32;
+        h += 0.5 * r * gap * gap;
+    }
+    b[d] = h as f32;
+    Ok(model.with_linear_term(&b))
 }
 
 #[cfg(test)]

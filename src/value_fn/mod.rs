@@ -68,6 +68,14 @@ pub struct ForwardPass {
 }
 
 impl ValueFn {
+    /// This Φ with the linear term b (`[d+1]`: ∂/∂x then ∂/∂t) replaced, on b's device.
+    pub fn with_linear_term(mut self, b: &[f32]) -> Self {
+        assert_eq!(b.len(), self.d + 1, "b has d + 1 entries");
+        let device = self.b.val().device();
+        self.b = Param::from_tensor(crate::tensor_io::matrix(b.to_vec(), 1, self.d + 1, &device));
+        self
+    }
+
     /// The ResNet step size h = 1/(n_th − 1).
     pub fn step(&self) -> f32 {
         1.0 / (self.n_th as f32 - 1.0)
