@@ -1,4 +1,4 @@
-//! The models that ship in checkpoints/ (corridor, swarm50, singlequad, quad4) meet their
+//! The models that ship in checkpoints/ (corridor, swarm50, singlequad, quad4, swarm1000, …) meet their
 //! issues' bars, and each was trained with its shipped config.
 
 use neural_oc::config::RunConfig;
@@ -19,7 +19,16 @@ fn shipped(name: &str, config: &str, nt: usize) -> (EvalReport, Option<Certifica
         RunConfig::from_file(format!("configs/{config}.toml").as_ref()).unwrap(),
         "checkpoints/{name} was trained with configs/{config}.toml"
     );
-    assert_eq!(run.state.iteration, run.config.train.iters);
+    match &run.state.certify {
+        None => assert_eq!(run.state.iteration, run.config.train.iters),
+        Some(phase) => {
+            assert_eq!(phase.schedule_iters, run.config.train.iters);
+            assert!(
+                !phase.pending(),
+                "checkpoints/{name}: the certify phase ended"
+            );
+        }
+    }
     let problem = run.problem().unwrap();
     let x0 = problem.initial_state().to_vec();
     let x0 = matrix(x0.clone(), 1, x0.len(), &device);
@@ -189,4 +198,25 @@ fn the_shipped_unicycles_keep_their_bounds_everywhere_on_the_path() {
     assert!(tensor_on_bound > 0, "no control of the rollout on a bound");
     assert!(on_bound[0] > 0, "the acceleration never reached its bound");
     assert!(on_bound[1] > 0, "the turn rate never reached its bound");
+}
+
+#[test]
+fn the_shipped_thousand_agents_cross_the_wall_without_collisions_onto_their_targets() {
+    let (report, cert) = shipped("swarm1000", "swarm1000-cpu", 50);
+    // Issue 28: from x₀ at n_t = 50, no pair closer than 2r, no centre in the wall, ∫Q = ∫W = 0,
+    // and every one of the 1000 agents ends within 2r of its target.
+    assert_collision_free(&report, cert);
+    let cert = cert.expect("a multi-agent certificate");
+    let farthest = cert.max_target_distance_over_2r.expect("the path's end");
+    assert!(
+        farthest < 1.0,
+        "an agent ends {farthest} · 2r from its target"
+    );
+    // Without the wall the optimum is the straight line stopped at α₁/(1 + α₁) of the way:
+    // 1000 · ½ · 12² · 300/301 = 71760.8; the detours through the openings add a little.
+    assert!(
+        report.l_plus_g > 71760.0 && report.l_plus_g < 72500.0,
+        "l+G = {}",
+        report.l_plus_g
+    );
 }

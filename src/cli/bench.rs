@@ -362,7 +362,10 @@ fn train_config(workload: &str, agents: Option<usize>) -> Result<RunConfig> {
             )));
         }
     };
-    config.train.n_train = 1024;
+    if workload != "scale" {
+        // The batch for the paper's problems; `scale` keeps its own (256 samples).
+        config.train.n_train = 1024;
+    }
     config.train.iters = 1_000_000;
     config.train.val_freq = 1_000_000;
     config.train.switch = None;
