@@ -33,7 +33,7 @@ use crate::value_fn::{ValueFn, ValueFnConfig};
 
 /// The workloads `bench` knows, in the order of the table, then the later issues'
 /// (the last, `scale`, runs only when named).
-pub const WORKLOADS: [&str; 11] = [
+pub const WORKLOADS: [&str; 12] = [
     "corridor-train",
     "swarm-train",
     "corridor-control",
@@ -44,6 +44,7 @@ pub const WORKLOADS: [&str; 11] = [
     "quad-expr-train",
     "quad-expr-control",
     "swarm-filter",
+    "filter-scale",
     "scale",
 ];
 
@@ -66,7 +67,8 @@ pub struct BenchArgs {
     /// iterations of the quadcopter built in and written as expressions, configs/
     /// singlequad-cpu.toml and configs/quadcopter-expr.toml), quad-expr-control, swarm-filter
     /// (swarm-control with the safety filter, at a state where agents crowd: many barriers in
-    /// every program), scale (one training iteration of N point agents in space on a grid, for
+    /// every program), filter-scale (the safety filter alone, u* given, on the 50- and the
+    /// 1000-agent swarm crowded the same way; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
     /// each N of `--agents`, and the fitted exponent of the time in N).
     #[arg(long)]
     pub workload: Option<String>,
@@ -230,6 +232,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
                 }
                 rows
             }
+            "filter-scale" => filter_scale_rows(&args)?,
             _ => vec![control_row(workload, &args)?],
         };
         for row in rows {
@@ -586,6 +589,12 @@ fn crowded_swarm(args: &BenchArgs) -> Result<Vec<f32>> {
             &RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec(),
         )?,
     };
+    crowded(problem.as_ref())
+}
+
+/// `problem`'s x₀ drawn together about its centre until the nearest two agents are 1.1 · 2r
+/// apart.
+fn crowded(problem: &dyn Problem) -> Result<Vec<f32>> {
     let geometry = problem
         .geometry()
         .ok_or_else(|| Error::Invalid("bench swarm-filter: the problem has no agents".into()))?;
@@ -617,6 +626,55 @@ fn crowded_swarm(args: &BenchArgs) -> Result<Vec<f32>> {
         }
     }
     Ok(x)
+}
+
+/// Times [`SafetyFilter::filter`] alone (u* computed once, by a fresh Φ with m = 128):
+/// `filter-swarm50` at the crowded x₀ of `swarm-filter`, `filter-swarm1000` at the x₀ of the
+/// scenario swarm1000 (a block 0.5 apart, 2r = 0.2: the pair search is the work; crowded as
+/// the swarm, its one program of thousands of coupled rows would take minutes).
+fn filter_scale_rows(args: &BenchArgs) -> Result<Vec<BenchRow>> {
+    #[allow(deprecated)]
+    let device = Device::ndarray();
+    let mut rows = Vec::new();
+    for (name, scenario, crowd) in [
+        ("filter-swarm50", "swarm50", true),
+        ("filter-swarm1000", "swarm1000", false),
+    ] {
+        let problem = named_problem(scenario)?;
+        let x = if crowd {
+            crowded(problem.as_ref())?
+        } else {
+            problem.initial_state().to_vec()
+        };
+        let value_fn: ValueFn = ValueFnConfig {
+            d: problem.state_dim(),
+            m: 128,
+            n_th: 2,
+        }
+        .init(0, &device);
+        let mut controller = Controller::new(&value_fn, problem.as_ref())?;
+        let mut nominal = vec![0.0f32; problem.control_dim()];
+        controller.control(0.0, &x, &mut nominal);
+        let mut filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default())?;
+        let mut u = nominal.clone();
+        let program_rows = filter.filter(0.0, &x, &mut u).barriers;
+        let calls = if problem.state_dim() > 1000 { 5 } else { 50 };
+        let mut one_batch = || {
+            let start = Instant::now();
+            for _ in 0..calls {
+                u.copy_from_slice(&nominal);
+                std::hint::black_box(filter.filter(0.0, &x, &mut u));
+            }
+            start.elapsed().as_secs_f64() / calls as f64
+        };
+        one_batch();
+        let repeats = args.repeats.unwrap_or(25).max(1);
+        let times = (0..repeats).map(|_| one_batch()).collect();
+        // The program's size beside the time: the pair search's share depends on it.
+        let name = format!("{name}:{program_rows}rows");
+        rows.push(summarise(&name, "cpu", times, None));
+    }
+    Ok(rows)
 }
 
 /// Times the controller: one feedback control u(t, x) (`*-control`) or one n_t = 50 rollout
