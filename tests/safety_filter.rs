@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{neural_oc_err, neural_oc_ok, path_str, temp_dir};
+use common::{neural_oc_ok, path_str, temp_dir};
 use neural_oc::controller::Controller;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
@@ -208,12 +208,87 @@ fn compare_adds_a_filtered_row_per_scenario() {
 }
 
 #[test]
-fn a_quadcopter_run_is_refused_with_a_message() {
-    let err = neural_oc_err(&[
-        "eval",
-        "--checkpoint",
-        "checkpoints/quad4",
-        "--safety-filter",
+fn a_quadcopter_run_is_filtered_at_relative_degree_two() {
+    // quad4's thrust moves its velocity, not its position: second-order barriers. The shipped
+    // model keeps its distances; the filtered loop stays collision-free and finite.
+    let (pair, depth) = certificate("checkpoints/quad4", None, true);
+    assert!(
+        pair >= 1.0 && depth == 0.0,
+        "quad4 filtered: {pair}, {depth}"
+    );
+}
+
+/// 100 validation starts of `run` (x₀ + initial_std · N(0, I), as training samples them) as a
+/// CSV file in `dir`.
+fn validation_starts(run: &std::path::Path, dir: &std::path::Path) -> std::path::PathBuf {
+    let problem = RunDir::open(run).unwrap().problem().unwrap();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let starts = problem.sample_initial_states(100, &mut rng, false);
+    let csv: String = starts
+        .chunks(problem.state_dim())
+        .map(|s| {
+            s.iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+                + "\n"
+        })
+        .collect();
+    let states = dir.join("starts.csv");
+    std::fs::write(&states, csv).unwrap();
+    states
+}
+
+#[test]
+fn an_under_trained_double_integrators_model_collides_and_the_filter_prevents_it() {
+    // Relative degree two: the control is the acceleration.
+    let dir = temp_dir("safety-filter-double-integrators");
+    let run = dir.join("run");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        "configs/double-integrators.toml",
+        "--iters",
+        UNDER_TRAINED_DOUBLE_INTEGRATORS,
+        "--no-certify",
+        "--out",
+        path_str(&run),
     ]);
-    assert!(err.contains("relative degree one"), "{err}");
+    let states = validation_starts(&run, &dir);
+    let (run, states) = (path_str(&run), path_str(&states));
+    let plain = [
+        certificate(run, None, false),
+        certificate(run, Some(states), false),
+    ];
+    assert!(
+        plain.iter().any(|&(pair, depth)| pair < 1.0 || depth > 0.0),
+        "the under-trained model must collide somewhere without the filter: {plain:?}"
+    );
+    for (what, states) in [("x₀", None), ("100 starts", Some(states))] {
+        let (pair, depth) = certificate(run, states, true);
+        assert!(
+            pair >= 1.0 && depth == 0.0,
+            "filtered, from {what}: min pair distance / 2r {pair}, penetration {depth}"
+        );
+    }
+}
+
+/// Iterations that leave the double integrators colliding (W not learnt yet).
+const UNDER_TRAINED_DOUBLE_INTEGRATORS: &str = "100";
+
+#[test]
+fn the_unicycles_are_filtered_and_stay_collision_free() {
+    // Custom expressions (ṗ = v (cos θ, sin θ)), bounded acceleration and turn rate: relative
+    // degree two through the heading and the speed.
+    let problem = RunDir::open(std::path::Path::new("checkpoints/unicycles"))
+        .unwrap()
+        .problem()
+        .unwrap();
+    let filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default()).unwrap();
+    assert_eq!(filter.relative_degree(), 2);
+    let (pair, depth) = certificate("checkpoints/unicycles", None, true);
+    assert!(
+        pair >= 1.0 && depth == 0.0,
+        "unicycles filtered: {pair}, {depth}"
+    );
 }

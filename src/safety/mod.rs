@@ -23,9 +23,24 @@
 //! never cost a solve and no barrier is left broken because it was not looked at. Where
 //! nothing is near, u = u* exactly.
 //!
-//! The condition involves u only where the control moves the positions directly (relative
-//! degree one: point agents ż = u); [`SafetyFilter::new`] refuses a system whose positions it
-//! does not (a quadcopter's position is moved through its attitude and velocity). A system with
+//! Only barriers that can be taken are looked at. A pair's ḣ = n · (v_i − v_j) is at least
+//! −2 v_max (v_max the fastest agent's speed), so a pair with h ≥ max(reach, 2 v_max / γ) is
+//! neither within reach nor broken at that velocity: the pairs closer than the search radius
+//! 2r(1 + margin) + max(reach, 2 v_max / γ) are all that can enter the program. From
+//! [`GRID_FROM`] agents a cell grid of that side lists them in O(N) at bounded density
+//! ([`PairSearch`]); the radius is recomputed from the filtered control's velocities before each
+//! check, and the search widened when they are faster. The barriers found are those of the
+//! loop over every pair, in its order, so the filtered control is the same bit for bit.
+//!
+//! The condition involves u where the control moves the positions directly (relative degree
+//! one: point agents ż = u). Where it moves none of them (double integrators, unicycles,
+//! quadcopters: the position moves through velocity, heading or attitude) ḣ has no u, and the
+//! filter keeps ψ₁ = ḣ + γ₁h ≥ 0 through ψ̇₁ + γ₂ψ₁ ≥ 0 instead, affine in u again
+//! ([`second_order`]); [`SafetyFilter::new`] decides which at x₀ and at two other states, and
+//! refuses a system that moves some positions directly and others not. A row without u (a
+//! quadcopter's barrier whose normal is across its thrust axis) that the state breaks makes
+//! the program infeasible: the least-violating control, [`qp::Status::Infeasible`]. Every pair
+//! is looked at in the second-order case (its systems have a few agents). A system with
 //! control bounds has them as rows of every program that has a barrier (u* itself is within
 //! them).
 //!
@@ -33,16 +48,20 @@
 //! controller; [`crate::experiments::filtered`] evaluates the filtered closed loop.
 
 pub mod qp;
+mod second_order;
 
 use std::sync::Arc;
 
+use neural_oc_kernels::pairs::CellGrid;
 use serde::Serialize;
 
 use crate::error::{Error, Result};
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{ControlAffine, Geometry, HardRegion, Problem};
+use second_order::SecondOrder;
 
-/// The filter's settings.
+/// The filter's settings. A system of relative degree two (see the module docs) uses
+/// γ₁ = γ₂ = `gamma` unless [`SafetyFilter::with_second_order_gammas`] sets them.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct FilterOptions {
     /// γ of ḣ + γh ≥ 0 (1/time): how fast a barrier may be approached, γh.
@@ -63,6 +82,23 @@ impl Default for FilterOptions {
             reach: 0.0,
         }
     }
+}
+
+/// Agents from which [`PairSearch::Auto`] finds the pairs by the cell grid: about where the two
+/// cost the same (docs/performance.md, "Safety filter at scale").
+pub const GRID_FROM: usize = 64;
+
+/// How [`SafetyFilter`] finds the pairs within the search radius (see the module docs); every
+/// choice gives the same barriers in the same order.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PairSearch {
+    /// Every pair below [`GRID_FROM`] agents, the cell grid from there on.
+    #[default]
+    Auto,
+    /// Every pair i < j, one by one: O(N²).
+    AllPairs,
+    /// The candidates of a cell grid whose side is the search radius: O(N) at bounded density.
+    Grid,
 }
 
 /// What one call of [`SafetyFilter::filter`] did.
@@ -110,6 +146,9 @@ impl FilterStats {
 /// agent `i`, and −n at agent `j` for a pair).
 #[derive(Debug, Clone, Copy)]
 struct Barrier {
+    /// The barrier's place in the loop over every pair i < j, then every agent and region:
+    /// i · 2³² + j for a pair, (n + i) · 2³² + region for an agent and a region.
+    key: u64,
     h: f64,
     i: usize,
     j: Option<usize>,
@@ -133,6 +172,22 @@ pub struct SafetyFilter {
     barriers: Vec<Barrier>,
     taken: Vec<bool>,
     in_program: Vec<bool>,
+    // The pair search: the largest h the barriers collected cover, and the previous list
+    // with its flags while the search widens.
+    search: PairSearch,
+    limit: f64,
+    grid: CellGrid,
+    candidates: Vec<u64>,
+    previous: Vec<Barrier>,
+    previous_taken: Vec<bool>,
+    previous_in_program: Vec<bool>,
+    /// Tests only: every barrier collected, as before the search radius.
+    #[cfg(test)]
+    unpruned: bool,
+    /// The second-order barriers' terms, for a system of relative degree two.
+    second: Option<SecondOrder>,
+    /// A barrier row without u that the state breaks (degree two): the program is infeasible.
+    stuck: bool,
     program: qp::HalfSpaces,
     work: qp::Workspace,
     nominal: Vec<f64>,
@@ -144,8 +199,9 @@ impl SafetyFilter {
     /// The filter for `problem`'s agents and hard obstacles.
     ///
     /// # Errors
-    /// [`Error::Invalid`] when the problem has no agents, or when its control does not move the
-    /// agents' positions directly (checked at the problem's x₀).
+    /// [`Error::Invalid`] when the problem has no agents, when its control moves some of the
+    /// agents' positions directly and others not (at x₀ or at two other states), or, at relative
+    /// degree two, when an agent's drift depends on another agent's state.
     pub fn new(problem: &dyn Problem, options: FilterOptions) -> Result<Self> {
         let geometry = problem.geometry().ok_or_else(|| {
             Error::Invalid(format!(
@@ -157,24 +213,47 @@ impl SafetyFilter {
         let (d, c) = (system.state_dim(), system.control_dim());
         let lay = geometry.layout;
         let x0 = problem.initial_state();
-        // Relative degree one: Bᵀ e moves every position coordinate e at x₀.
-        let mut e = vec![0.0f32; d];
-        let mut out = vec![0.0f32; c];
-        for i in 0..lay.count {
-            for k in 0..lay.dim {
-                e[lay.offset(i) + k] = 1.0;
-                system.input_transpose_host(0.0, x0, &e, &mut out);
-                e[lay.offset(i) + k] = 0.0;
-                if out.iter().all(|&v| v == 0.0) {
-                    return Err(Error::Invalid(format!(
-                        "--safety-filter: the control of problem `{}` does not move its agents' \
-                         positions directly (the filter needs relative degree one, as point \
-                         agents ż = u have); it is not available for this problem",
-                        problem.name()
-                    )));
+        // Relative degree one: Bᵀ e moves every position coordinate e at x₀; two: none at x₀
+        // and at two other states.
+        let moved = |x: &[f32]| {
+            let mut e = vec![0.0f32; d];
+            let mut out = vec![0.0f32; c];
+            let mut moved = 0;
+            for i in 0..lay.count {
+                for k in 0..lay.dim {
+                    e[lay.offset(i) + k] = 1.0;
+                    system.input_transpose_host(0.0, x, &e, &mut out);
+                    e[lay.offset(i) + k] = 0.0;
+                    moved += usize::from(out.iter().any(|&v| v != 0.0));
                 }
             }
-        }
+            moved
+        };
+        let others: Vec<Vec<f32>> = [0.3f32, 1.1]
+            .iter()
+            .map(|&s| {
+                x0.iter()
+                    .enumerate()
+                    .map(|(q, &v)| v + s * (1.0 + v.abs()) * (1.7 * q as f32 + s).sin())
+                    .collect()
+            })
+            .collect();
+        let second = match moved(x0) {
+            m if m == lay.count * lay.dim => None,
+            0 if others.iter().all(|x| moved(x) == 0) => {
+                SecondOrder::check_separable(system.as_ref(), lay, problem.name(), &others[0])?;
+                Some(SecondOrder::new(lay, options.gamma, options.gamma))
+            }
+            _ => {
+                return Err(Error::Invalid(format!(
+                    "--safety-filter: the control of problem `{}` moves some of its agents' \
+                     position coordinates directly and others not; the filter needs relative \
+                     degree one (every position moved by u, as point agents ż = u) or two \
+                     (none: double integrators, unicycles, quadcopters)",
+                    problem.name()
+                )));
+            }
+        };
         Ok(SafetyFilter {
             geometry,
             system,
@@ -188,12 +267,43 @@ impl SafetyFilter {
             barriers: Vec::new(),
             taken: Vec::new(),
             in_program: Vec::new(),
+            search: PairSearch::Auto,
+            limit: f64::INFINITY,
+            grid: CellGrid::new(),
+            candidates: Vec::new(),
+            previous: Vec::new(),
+            previous_taken: Vec::new(),
+            previous_in_program: Vec::new(),
+            #[cfg(test)]
+            unpruned: false,
+            second,
+            stuck: false,
             program: qp::HalfSpaces::new(c),
             work: qp::Workspace::default(),
             nominal: vec![0.0; c],
             filtered: vec![0.0; c],
             filtered_f32: vec![0.0; c],
         })
+    }
+
+    /// The filter with the pairs found by `search` (the default is [`PairSearch::Auto`]).
+    pub fn with_pair_search(mut self, search: PairSearch) -> Self {
+        self.search = search;
+        self
+    }
+
+    /// Sets γ₁ and γ₂ of the second-order barriers (no effect at relative degree one).
+    pub fn with_second_order_gammas(mut self, gamma1: f64, gamma2: f64) -> Self {
+        if let Some(s) = &mut self.second {
+            (s.gamma1, s.gamma2) = (gamma1, gamma2);
+        }
+        self
+    }
+
+    /// The relative degree of the barriers: 1 where u moves the positions, 2 where it moves
+    /// them through the drift.
+    pub fn relative_degree(&self) -> usize {
+        if self.second.is_some() { 2 } else { 1 }
     }
 
     /// The problem's geometry (agents, radius, hard regions).
@@ -213,17 +323,18 @@ impl SafetyFilter {
         }
         sys.drift_host(t, x, &mut self.drift);
         HostClosedLoop::velocity(sys, t, x, u, &mut self.velocity);
-        self.collect_barriers();
+        let limit = self.pair_limit();
+        self.collect_barriers(limit);
+        self.prepare_second_order(t, x);
         for (n, &v) in self.nominal.iter_mut().zip(u.iter()) {
             *n = v as f64;
         }
-        let gamma = self.options.gamma;
         let reach = self.options.reach;
         self.taken.clear();
         self.taken.resize(self.barriers.len(), false);
+        self.stuck = false;
         for b in 0..self.barriers.len() {
-            let bar = self.barriers[b];
-            self.taken[b] = bar.h < reach || self.rate(&bar) + gamma * bar.h < 0.0;
+            self.taken[b] = self.barriers[b].h < reach || self.condition(b) < 0.0;
         }
         self.program.clear();
         // The control bounds, when the system has them, hold in every program.
@@ -270,11 +381,14 @@ impl SafetyFilter {
                 *f = v as f32;
             }
             HostClosedLoop::velocity(sys, t, x, &self.filtered_f32, &mut self.velocity);
+            let limit = self.pair_limit();
+            if limit > self.limit {
+                self.widen(limit);
+            }
             let mut broken = false;
             for b in 0..self.barriers.len() {
                 if !self.taken[b] {
-                    let bar = self.barriers[b];
-                    if self.rate(&bar) + gamma * bar.h < -qp::TOLERANCE {
+                    if self.condition(b) < -qp::TOLERANCE {
                         self.taken[b] = true;
                         broken = true;
                     }
@@ -295,10 +409,89 @@ impl SafetyFilter {
             *ui = v as f32;
         }
         Intervention {
-            status: outcome.status,
+            status: if self.stuck && outcome.status == qp::Status::Solved {
+                qp::Status::Infeasible
+            } else {
+                outcome.status
+            },
             correction,
             barriers: self.program.len(),
         }
+    }
+
+    /// The barrier condition of barrier `b` at the velocity in `self.velocity`, ≥ 0 where it
+    /// holds: ḣ + γh, or ψ̇₁ + γ₂ψ₁ at relative degree two.
+    fn condition(&self, b: usize) -> f64 {
+        let bar = self.barriers[b];
+        match &self.second {
+            None => self.rate(&bar) + self.options.gamma * bar.h,
+            Some(s) => {
+                let lay = self.geometry.layout;
+                s.rate(lay, b, bar.i, bar.j, &self.velocity) + s.gamma2 * s.psi[b]
+            }
+        }
+    }
+
+    /// ψ₁, ∇ₓψ₁ and ∂ₜψ₁ of every barrier collected, at relative degree two.
+    fn prepare_second_order(&mut self, t: f32, x: &[f32]) {
+        let Some(mut s) = self.second.take() else {
+            return;
+        };
+        let lay = self.geometry.layout;
+        s.prepare(self.system.as_ref(), lay, t, x, &self.drift);
+        for bar in &self.barriers {
+            let v = s.relative_velocity(lay.dim, bar.i, bar.j);
+            let curvature = self.curvature(bar, &v);
+            s.push(lay, bar.h, &bar.normal, bar.i, bar.j, &curvature);
+        }
+        self.second = Some(s);
+    }
+
+    /// H v for the Hessian H of barrier `bar`'s h in the relative position (p_i − p_j, or
+    /// p_i): (P − n nᵀ) v / ρ with ρ the distance whose gradient n is (P = I for a pair and a
+    /// ball, the axes outside the box for a box; 0 on a face, inside a box, and where ρ = 0).
+    fn curvature(&self, bar: &Barrier, v: &[f64; 3]) -> [f64; 3] {
+        let lay = self.geometry.layout;
+        let dim = lay.dim;
+        let p = |i: usize| &self.positions[i * dim..(i + 1) * dim];
+        let mut axes = [true; 3];
+        let rho = match bar.j {
+            Some(j) => p(bar.i)
+                .iter()
+                .zip(p(j))
+                .map(|(a, b)| (a - b) * (a - b))
+                .sum::<f64>()
+                .sqrt(),
+            None => {
+                let region = (bar.key & 0xffff_ffff) as usize;
+                match &self.geometry.hard[region] {
+                    HardRegion::Ball(b) => p(bar.i)
+                        .iter()
+                        .zip(&b.centre)
+                        .map(|(a, c)| (a - *c as f64) * (a - *c as f64))
+                        .sum::<f64>()
+                        .sqrt(),
+                    HardRegion::Box(b) => {
+                        let mut out2 = 0.0;
+                        for (k, &pk) in p(bar.i).iter().enumerate() {
+                            let q = pk.clamp(b.lo[k] as f64, b.hi[k] as f64);
+                            axes[k] = pk != q;
+                            out2 += (pk - q) * (pk - q);
+                        }
+                        out2.sqrt()
+                    }
+                }
+            }
+        };
+        let mut hv = [0.0f64; 3];
+        if rho > 0.0 && rho.is_finite() {
+            let nv: f64 = (0..dim).map(|k| bar.normal[k] * v[k]).sum();
+            for k in 0..dim {
+                let pv = if axes[k] { v[k] } else { 0.0 };
+                hv[k] = (pv - bar.normal[k] * nv) / rho;
+            }
+        }
+        hv
     }
 
     /// ḣ of a barrier at the velocity in `self.velocity`.
@@ -325,6 +518,10 @@ impl SafetyFilter {
             }
             self.in_program[b] = true;
             let bar = self.barriers[b];
+            if self.second.is_some() {
+                self.add_second_order_row(t, x, b);
+                continue;
+            }
             // ∇ₓh, then Bᵀ∇ₓh and ∇ₓh · a.
             let mut lf = 0.0f64;
             for (k, &n) in bar.normal[..lay.dim].iter().enumerate() {
@@ -348,44 +545,185 @@ impl SafetyFilter {
         }
     }
 
-    /// Every pair and agent–region barrier of the state in `self.positions`.
-    fn collect_barriers(&mut self) {
+    /// The row Bᵀ∇ₓψ₁ ≥ −γ₂ψ₁ − ∇ₓψ₁ · a − ∂ₜψ₁ of barrier `b` at relative degree two; a row
+    /// without u is left out, and marks the program infeasible when the state breaks it.
+    fn add_second_order_row(&mut self, t: f32, x: &[f32], b: usize) {
+        let Some(s) = self.second.take() else { return };
+        self.second_order_row(&s, t, x, b);
+        self.second = Some(s);
+    }
+
+    fn second_order_row(&mut self, s: &SecondOrder, t: f32, x: &[f32], b: usize) {
+        let lay = self.geometry.layout;
+        let stride = lay.stride;
+        let bar = self.barriers[b];
+        let g = &s.grad[b * 2 * stride..(b + 1) * 2 * stride];
+        let mut lf = s.dt[b];
+        for (slot, agent) in [(0, Some(bar.i)), (1, bar.j)] {
+            if let Some(a) = agent {
+                let o = lay.offset(a);
+                for q in 0..stride {
+                    self.grad[o + q] = g[slot * stride + q] as f32;
+                    lf += g[slot * stride + q] * self.drift[o + q] as f64;
+                }
+            }
+        }
+        let bound = -s.gamma2 * s.psi[b] - lf;
+        self.system
+            .input_transpose_host(t, x, &self.grad, &mut self.row_f32);
+        for (r, &v) in self.row.iter_mut().zip(&self.row_f32) {
+            *r = v as f64;
+        }
+        for a in [Some(bar.i), bar.j].into_iter().flatten() {
+            let o = lay.offset(a);
+            self.grad[o..o + stride].iter_mut().for_each(|v| *v = 0.0);
+        }
+        if self.row.iter().all(|&r| r == 0.0) {
+            self.stuck |= bound > qp::TOLERANCE * (1.0 + bound.abs());
+            return;
+        }
+        self.program.push(&self.row, bound);
+    }
+
+    /// The h from which no barrier can be taken at the velocities in `self.velocity`:
+    /// max(reach, 2 v_max / γ), with a margin over the rounding of ḣ (f32 velocity differences);
+    /// infinite when γ ≤ 0 or a velocity is not finite.
+    fn pair_limit(&self) -> f64 {
+        #[cfg(test)]
+        if self.unpruned {
+            return f64::INFINITY;
+        }
+        if self.second.is_some() {
+            return f64::INFINITY;
+        }
+        let lay = self.geometry.layout;
+        let mut fastest = 0.0f64;
+        for i in 0..lay.count {
+            let v2: f64 = lay
+                .position(&self.velocity, i)
+                .iter()
+                .map(|&v| v as f64 * v as f64)
+                .sum();
+            if !v2.is_finite() {
+                return f64::INFINITY;
+            }
+            fastest = fastest.max(v2);
+        }
+        let gamma = self.options.gamma;
+        let closing = if gamma > 0.0 {
+            2.0 * fastest.sqrt() * (1.0 + 1e-6) / gamma
+        } else {
+            f64::INFINITY
+        };
+        let limit = self.options.reach.max(closing);
+        if limit.is_nan() { f64::INFINITY } else { limit }
+    }
+
+    /// The pair and agent–region barriers of the state in `self.positions` with h < `limit`,
+    /// in the order of their keys (those with h ≥ `limit` cannot be taken, see
+    /// [`SafetyFilter::pair_limit`]).
+    fn collect_barriers(&mut self, limit: f64) {
         let lay = self.geometry.layout;
         let dim = lay.dim;
         let two_r = 2.0 * self.geometry.radius as f64;
         let margin = self.options.margin * two_r;
         self.barriers.clear();
-        let p = |i: usize| &self.positions[i * dim..(i + 1) * dim];
-        for i in 0..lay.count {
-            for j in i + 1..lay.count {
-                let mut normal = [0.0f64; 3];
-                let mut dist2 = 0.0;
-                for ((n, a), b) in normal.iter_mut().zip(p(i)).zip(p(j)) {
-                    *n = a - b;
-                    dist2 += *n * *n;
+        self.limit = limit;
+        // Pairs closer than this have h < limit; no pair is when it is ≤ 0.
+        let radius = two_r + margin + limit;
+        let grid = match self.search {
+            PairSearch::Auto => lay.count >= GRID_FROM,
+            PairSearch::Grid => true,
+            PairSearch::AllPairs => false,
+        };
+        let side = radius * (1.0 + 1e-9);
+        let positions = &self.positions;
+        let p = |i: usize| &positions[i * dim..(i + 1) * dim];
+        let pair = |i: usize, j: usize| {
+            let mut normal = [0.0f64; 3];
+            let mut dist2 = 0.0;
+            for ((n, a), b) in normal.iter_mut().zip(p(i)).zip(p(j)) {
+                *n = a - b;
+                dist2 += *n * *n;
+            }
+            let dist = dist2.sqrt();
+            unit(&mut normal, dist);
+            Barrier {
+                key: ((i as u64) << 32) | j as u64,
+                h: dist - two_r - margin,
+                i,
+                j: Some(j),
+                normal,
+            }
+        };
+        if grid && side.is_finite() && side > 0.0 {
+            self.grid.build(lay.count, side, |i| {
+                let mut q = [0.0f64; 3];
+                q[..dim].copy_from_slice(p(i));
+                q
+            });
+            let candidates = &mut self.candidates;
+            candidates.clear();
+            self.grid
+                .candidates(|i, j| candidates.push(((i as u64) << 32) | j as u64));
+            candidates.sort_unstable();
+            for &c in candidates.iter() {
+                let bar = pair((c >> 32) as usize, (c & 0xffff_ffff) as usize);
+                if bar.h < limit {
+                    self.barriers.push(bar);
                 }
-                let dist = dist2.sqrt();
-                unit(&mut normal, dist);
-                self.barriers.push(Barrier {
-                    h: dist - two_r - margin,
-                    i,
-                    j: Some(j),
-                    normal,
-                });
+            }
+        } else if !(radius <= 0.0) {
+            for i in 0..lay.count {
+                for j in i + 1..lay.count {
+                    let bar = pair(i, j);
+                    if bar.h < limit {
+                        self.barriers.push(bar);
+                    }
+                }
             }
         }
         for i in 0..lay.count {
-            for region in &self.geometry.hard {
+            for (r, region) in self.geometry.hard.iter().enumerate() {
                 if let Some((sd, normal)) = signed_distance(region, p(i)) {
-                    self.barriers.push(Barrier {
-                        h: sd - margin,
-                        i,
-                        j: None,
-                        normal,
-                    });
+                    let h = sd - margin;
+                    if h < limit {
+                        self.barriers.push(Barrier {
+                            key: (((lay.count + i) as u64) << 32) | r as u64,
+                            h,
+                            i,
+                            j: None,
+                            normal,
+                        });
+                    }
                 }
             }
         }
+    }
+
+    /// Collects the barriers again with the larger `limit`, keeping the flags of those
+    /// collected before (a subsequence of the new list, in the same order).
+    fn widen(&mut self, limit: f64) {
+        std::mem::swap(&mut self.barriers, &mut self.previous);
+        std::mem::swap(&mut self.taken, &mut self.previous_taken);
+        std::mem::swap(&mut self.in_program, &mut self.previous_in_program);
+        self.collect_barriers(limit);
+        self.taken.clear();
+        self.in_program.clear();
+        let mut old = 0;
+        for bar in &self.barriers {
+            let same = self.previous.get(old).is_some_and(|b| b.key == bar.key);
+            self.taken.push(same && self.previous_taken[old]);
+            self.in_program.push(same && self.previous_in_program[old]);
+            if same {
+                old += 1;
+            }
+        }
+        debug_assert_eq!(
+            old,
+            self.previous.len(),
+            "the wider search keeps every barrier"
+        );
     }
 }
 

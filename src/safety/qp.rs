@@ -58,8 +58,15 @@ impl HalfSpaces {
         self.bounds.is_empty()
     }
 
-    fn row(&self, k: usize) -> &[f64] {
+    /// a_k.
+    pub(crate) fn row(&self, k: usize) -> &[f64] {
         &self.rows[k * self.c..(k + 1) * self.c]
+    }
+
+    /// b_k.
+    #[cfg(test)]
+    pub(crate) fn bound(&self, k: usize) -> f64 {
+        self.bounds[k]
     }
 
     /// max_k (b_k − a_kᵀ u), at least 0: how far `u` is from satisfying every constraint.

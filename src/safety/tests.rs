@@ -1,6 +1,7 @@
 use super::*;
 use crate::config::RunConfig;
 use crate::problem::{build_problem, named_problem};
+use std::sync::Arc;
 
 /// The `[model]` and `[train]` sections a config needs (only `[problem]` is used here).
 const REST: &str = "
@@ -234,4 +235,477 @@ control_bounds = [[-30.0, 30.0], [-30.0, 30.0]]
     assert!(i.correction > 1.0, "the filter acted: {i:?}");
     let (dist, _, _) = closed_loop(p.as_ref(), true, 0.01);
     assert!(dist >= 1.0, "filtered: min distance / 2r {dist}");
+}
+
+/// `count` point agents (radius 0.5) in the plane or in space, with a hard ball at
+/// (−1, −1(, −1)) when `ball`.
+fn cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
+    let starts: Vec<String> = (0..count)
+        .map(|i| {
+            let c: Vec<String> = (0..dim).map(|k| format!("{}.0", i * 3 + k)).collect();
+            format!("[{}]", c.join(", "))
+        })
+        .collect();
+    let obstacle = if ball {
+        format!(
+            "[[problem.obstacles]]\nkind = \"truncated_gaussians\"\ncentres = [[{}]]\nvariance = [{}]\nradius = 1.5\n",
+            vec!["-1.0"; dim].join(", "),
+            vec!["1.0"; dim].join(", ")
+        )
+    } else {
+        String::new()
+    };
+    problem_from(&format!(
+        r#"
+[problem]
+name = "cloud"
+agent_dim = {dim}
+radius = 0.5
+initial_std = 0.1
+alpha = [100.0, 1e4, 0.0]
+beta = [1.0, 1.0, 1.0]
+[problem.agents]
+starts = [{s}]
+targets = [{s}]
+{obstacle}"#,
+        s = starts.join(", "),
+    ))
+}
+
+/// A small deterministic generator (the tests must not depend on a crate's stream).
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> f32 {
+        self.0 = self
+            .0
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32) / (1u64 << 24) as f32
+    }
+}
+
+/// Clouds to search: (name, positions, controls), `count` agents in `dim` dimensions.
+fn clouds(count: usize, dim: usize, seed: u64) -> Vec<(String, Vec<f32>, Vec<f32>)> {
+    let mut rng = Lcg(seed);
+    let mut out = Vec::new();
+    for (name, spread, speed) in [
+        ("dense", 0.6 * (count as f32).powf(1.0 / dim as f32), 3.0),
+        ("sparse", 10.0 * (count as f32).powf(1.0 / dim as f32), 1.0),
+        ("fast", 10.0 * (count as f32).powf(1.0 / dim as f32), 400.0),
+    ] {
+        let x: Vec<f32> = (0..count * dim)
+            .map(|_| spread * (rng.next() - 0.5))
+            .collect();
+        let u: Vec<f32> = (0..count * dim)
+            .map(|_| speed * (rng.next() - 0.5))
+            .collect();
+        out.push((name.to_string(), x, u));
+    }
+    // Coincident agents: every agent on one of three points.
+    let points: Vec<f32> = (0..3 * dim).map(|_| 2.0 * (rng.next() - 0.5)).collect();
+    let x: Vec<f32> = (0..count)
+        .flat_map(|i| points[(i % 3) * dim..(i % 3 + 1) * dim].to_vec())
+        .collect();
+    let u: Vec<f32> = (0..count * dim).map(|_| 4.0 * (rng.next() - 0.5)).collect();
+    out.push(("coincident".to_string(), x, u));
+    out
+}
+
+/// The barriers of `f` after collecting at `limit`, as (key, h bits, normal bits).
+fn barrier_set(f: &SafetyFilter) -> Vec<(u64, u64, [u64; 3])> {
+    f.barriers
+        .iter()
+        .map(|b| (b.key, b.h.to_bits(), b.normal.map(f64::to_bits)))
+        .collect()
+}
+
+fn load_positions(f: &mut SafetyFilter, x: &[f32]) {
+    let lay = f.geometry.layout;
+    for i in 0..lay.count {
+        for (k, &v) in lay.position(x, i).iter().enumerate() {
+            f.positions[i * lay.dim + k] = v as f64;
+        }
+    }
+}
+
+#[test]
+fn the_grid_finds_the_barriers_of_every_pair() {
+    for (count, dim) in [(1, 2), (2, 2), (40, 2), (150, 2), (120, 3)] {
+        let p = cloud_problem(count, dim, true);
+        let base = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+        let mut grid = base.clone().with_pair_search(PairSearch::Grid);
+        let mut brute = base.with_pair_search(PairSearch::AllPairs);
+        for (name, x, _) in clouds(count, dim, 3 + count as u64) {
+            for limit in [0.0, 0.01, 0.5, 3.0, 1e3] {
+                load_positions(&mut grid, &x);
+                load_positions(&mut brute, &x);
+                grid.collect_barriers(limit);
+                brute.collect_barriers(limit);
+                assert_eq!(
+                    barrier_set(&grid),
+                    barrier_set(&brute),
+                    "{count} agents in {dim}D, {name} cloud, limit {limit}"
+                );
+                let all = brute.barriers.iter().filter(|b| b.j.is_some()).count();
+                let unpruned = (0..count)
+                    .flat_map(|i| (i + 1..count).map(move |j| (i, j)))
+                    .filter(|&(i, j)| {
+                        let d: f64 = (0..dim)
+                            .map(|k| ((x[i * dim + k] - x[j * dim + k]) as f64).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        d - 1.05 < limit
+                    })
+                    .count();
+                assert_eq!(all, unpruned, "{name}: the pairs with h < limit");
+            }
+        }
+    }
+}
+
+#[test]
+fn pairs_exactly_at_the_search_radius_are_found_by_both() {
+    // Agents on a line, each the search radius 2r(1 + margin) + limit from the next: on the
+    // boundary of the grid's cells and of the h < limit test.
+    let p = cloud_problem(70, 2, false);
+    let base = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    let mut grid = base.clone().with_pair_search(PairSearch::Grid);
+    let mut brute = base.with_pair_search(PairSearch::AllPairs);
+    for limit in [0.25f64, 0.5, 1.0] {
+        let step = (1.05 + limit) as f32;
+        for shift in [0.0f32, 0.5 * step, -3.0 * step] {
+            let x: Vec<f32> = (0..70)
+                .flat_map(|i| [shift + i as f32 * step, (i % 2) as f32 * 1e-7])
+                .collect();
+            load_positions(&mut grid, &x);
+            load_positions(&mut brute, &x);
+            grid.collect_barriers(limit);
+            brute.collect_barriers(limit);
+            assert_eq!(barrier_set(&grid), barrier_set(&brute), "limit {limit}");
+        }
+    }
+}
+
+/// States where the filter works but solves programs of tens of rows: (name, positions,
+/// controls) of `count` agents jittered about a lattice 1.1 apart (2r(1 + margin) = 1.05),
+/// closing at speeds about 3 (and 400), one cloud with agents 2k and 2k + 1 coincident.
+fn lattices(count: usize, dim: usize, seed: u64) -> Vec<(String, Vec<f32>, Vec<f32>)> {
+    let mut rng = Lcg(seed);
+    let side = (count as f64).powf(1.0 / dim as f64).ceil() as usize;
+    let site = |i: usize, k: usize| ((i / side.pow(k as u32)) % side) as f32 * 1.1;
+    let mut out = Vec::new();
+    for (name, jitter, speed, coincide) in [
+        ("lattice", 0.04, 3.0, false),
+        ("lattice, fast", 0.04, 400.0, false),
+        ("lattice, coincident pairs", 0.04, 3.0, true),
+    ] {
+        let mut x: Vec<f32> = (0..count * dim)
+            .map(|q| 5.0 + site(q / dim, q % dim) + jitter * (rng.next() - 0.5))
+            .collect();
+        if coincide {
+            for i in (1..count).step_by(2) {
+                for k in 0..dim {
+                    x[i * dim + k] = x[(i - 1) * dim + k];
+                }
+            }
+        }
+        let u: Vec<f32> = (0..count * dim)
+            .map(|_| speed * (rng.next() - 0.5))
+            .collect();
+        out.push((name.to_string(), x, u));
+    }
+    out
+}
+
+#[test]
+fn the_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
+    // Against the filter that collects every barrier (no search radius, as before it): the
+    // same control bit for bit, the same status and rows, by either search.
+    for (count, dim) in [(1, 2), (2, 3), (20, 2), (70, 2), (64, 3)] {
+        let p = cloud_problem(count, dim, true);
+        let base = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+        let mut everything = base.clone().with_pair_search(PairSearch::AllPairs);
+        everything.unpruned = true;
+        let mut states = lattices(count, dim, 11 + count as u64);
+        states.extend(
+            clouds(count, dim, 5 + count as u64)
+                .into_iter()
+                .filter(|(name, _, _)| name == "sparse" || name == "fast"),
+        );
+        for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
+            let mut f = base.clone().with_pair_search(search);
+            for (name, x, u) in &states {
+                let (mut a, mut b) = (u.clone(), u.clone());
+                let ia = f.filter(0.25, x, &mut a);
+                let ib = everything.filter(0.25, x, &mut b);
+                assert_eq!(
+                    a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                    "{count} agents, {dim}D, {name}, {search:?}"
+                );
+                assert_eq!(ia, ib, "{count} agents, {dim}D, {name}, {search:?}");
+                if count >= 20 && name.starts_with("lattice") {
+                    assert!(ia.barriers > 5, "{name}: the filter acts: {ia:?}");
+                }
+            }
+        }
+    }
+}
+
+/// The double integrators of configs/double-integrators.toml: ṗ = v, v̇ = −0.5 v + u.
+fn double_integrators() -> Box<dyn Problem> {
+    problem_from(
+        r#"
+[problem]
+name = "double-integrators"
+agent_dim = 2
+radius = 0.2
+initial_std = 0.1
+alpha = [100.0, 0.0, 300.0]
+beta = [0.02, 0.02, 0.02]
+[problem.agents]
+starts = [[-2.0, 0.0, 0.0, 1.0], [2.0, 0.0, 0.0, -1.0], [0.0, -2.0, -1.0, 0.0], [0.0, 2.0, 1.0, 0.0]]
+targets = [[2.0, 0.0], [-2.0, 0.0], [0.0, 2.0], [0.0, -2.0]]
+[problem.dynamics]
+state = ["px", "py", "vx", "vy"]
+control = ["ax", "ay"]
+parameters = { drag = 0.5 }
+drift = ["vx", "vy", "-drag*vx", "-drag*vy"]
+input = [[0, 0], [0, 0], [1, 0], [0, 1]]
+control_weight = [1.0, 2.0]
+"#,
+    )
+}
+
+/// Every barrier's second-order terms at (t, x): (key, ψ₁, row Bᵀ∇ₓψ₁, ∇ₓψ₁ · a + ∂ₜψ₁).
+fn second_order_terms(f: &mut SafetyFilter, t: f32, x: &[f32]) -> Vec<(u64, f64, Vec<f64>, f64)> {
+    load_positions(f, x);
+    let system = Arc::clone(&f.system);
+    system.drift_host(t, x, &mut f.drift);
+    f.collect_barriers(f64::INFINITY);
+    f.prepare_second_order(t, x);
+    let gamma2 = f.second.as_ref().expect("degree two").gamma2;
+    let mut out = Vec::new();
+    for b in 0..f.barriers.len() {
+        f.program.clear();
+        f.add_second_order_row(t, x, b);
+        let psi = f.second.as_ref().unwrap().psi[b];
+        let row = f.program.row(0).to_vec();
+        out.push((
+            f.barriers[b].key,
+            psi,
+            row,
+            -f.program.bound(0) - gamma2 * psi,
+        ));
+    }
+    out
+}
+
+/// ψ₁ and ψ̇₁'s terms of the pair (i, j) of the double integrators by hand: d = p_i − p_j,
+/// w = v_i − v_j, n = d/|d|, h = |d| − 2r(1 + margin); ḣ = n·w and
+/// ḧ = (|w|² − (n·w)²)/|d| + n·(−0.5 w + u_i − u_j): (ψ₁, the u_i coefficient n,
+/// ψ̇₁ − n·(u_i − u_j)).
+fn by_hand(x: &[f64], i: usize, j: usize, gamma1: f64) -> (f64, [f64; 2], f64) {
+    let (pi, pj) = (&x[4 * i..4 * i + 4], &x[4 * j..4 * j + 4]);
+    let d = [pi[0] - pj[0], pi[1] - pj[1]];
+    let w = [pi[2] - pj[2], pi[3] - pj[3]];
+    let dist = (d[0] * d[0] + d[1] * d[1]).sqrt();
+    let n = [d[0] / dist, d[1] / dist];
+    let h = dist - 0.4 * 1.05;
+    let hdot = n[0] * w[0] + n[1] * w[1];
+    let w2 = w[0] * w[0] + w[1] * w[1];
+    let drift_part = (w2 - hdot * hdot) / dist - 0.5 * hdot;
+    (hdot + gamma1 * h, n, drift_part + gamma1 * hdot)
+}
+
+#[test]
+fn second_order_terms_of_the_double_integrators_match_the_closed_form() {
+    let p = double_integrators();
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    assert_eq!(f.relative_degree(), 2);
+    let gamma1 = FilterOptions::default().gamma;
+    let x: Vec<f32> = vec![
+        -0.3, 0.1, 1.5, -0.2, 0.25, -0.05, -1.0, 0.4, 0.1, 0.9, 0.3, -1.2, -1.4, 1.3, 2.0, 0.5,
+    ];
+    let xf: Vec<f64> = x.iter().map(|&v| v as f64).collect();
+    let terms = second_order_terms(&mut f, 0.3, &x);
+    let pairs: Vec<_> = terms.iter().filter(|t| (t.0 >> 32) < 4).collect();
+    assert_eq!(pairs.len(), 6);
+    for (key, psi, row, rest) in pairs {
+        let (i, j) = ((key >> 32) as usize, (key & 0xffff_ffff) as usize);
+        let (want_psi, n, want_rest) = by_hand(&xf, i, j, gamma1);
+        assert!(
+            (psi - want_psi).abs() < 1e-9 * (1.0 + want_psi.abs()),
+            "ψ₁ {psi} vs {want_psi}"
+        );
+        for (k, &r) in row.iter().enumerate() {
+            let want = match k / 2 {
+                a if a == i => n[k % 2],
+                a if a == j => -n[k % 2],
+                _ => 0.0,
+            };
+            assert!((r - want).abs() < 1e-6, "({i}, {j}) row[{k}] {r} vs {want}");
+        }
+        assert!(
+            (rest - want_rest).abs() < 1e-5 * (1.0 + want_rest.abs()),
+            "({i}, {j}): ∇ψ₁·a {rest} vs {want_rest}"
+        );
+    }
+}
+
+#[test]
+fn second_order_rate_matches_finite_differences_along_a_trajectory() {
+    // The exact path of the double integrators under constant controls u (v̇ = −0.5 v + u):
+    // ψ₁(t) along it in f64, differenced centrally, against the filter's row · u + ∇ψ₁·a.
+    let p = double_integrators();
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    let gamma1 = FilterOptions::default().gamma;
+    let x0 = [
+        -1.0f64, 0.2, 2.0, 0.0, 1.0, -0.1, -2.0, 0.3, 0.0, -1.5, 0.2, 1.0, 0.3, 1.2, -0.5, -1.0,
+    ];
+    let u = [1.0f64, -2.0, 0.5, 3.0, -1.0, 0.0, 2.0, -0.5];
+    let state = |t: f64| {
+        let mut x = [0.0f64; 16];
+        for a in 0..4 {
+            for k in 0..2 {
+                let (p0, v0, uk) = (x0[4 * a + k], x0[4 * a + 2 + k], u[2 * a + k]);
+                let e = (-0.5 * t).exp();
+                x[4 * a + 2 + k] = uk / 0.5 + (v0 - uk / 0.5) * e;
+                x[4 * a + k] = p0 + uk * t / 0.5 + (v0 - uk / 0.5) * (1.0 - e) / 0.5;
+            }
+        }
+        x
+    };
+    for t in [0.0, 0.1, 0.25, 0.4] {
+        let x = state(t);
+        let xf: Vec<f32> = x.iter().map(|&v| v as f32).collect();
+        let terms = second_order_terms(&mut f, t as f32, &xf);
+        for (key, _, row, rest) in terms.iter().filter(|t| (t.0 >> 32) < 4) {
+            let (i, j) = ((key >> 32) as usize, (key & 0xffff_ffff) as usize);
+            let psi = |s: f64| by_hand(&state(s), i, j, gamma1).0;
+            let delta = 1e-5;
+            let fd = (psi(t + delta) - psi(t - delta)) / (2.0 * delta);
+            let rate: f64 = row.iter().zip(&u).map(|(r, u)| r * u).sum::<f64>() + rest;
+            assert!(
+                (rate - fd).abs() < 1e-4 * (1.0 + fd.abs()),
+                "t {t}, ({i}, {j}): ψ̇₁ {rate} vs finite differences {fd}"
+            );
+        }
+    }
+}
+
+#[test]
+fn far_from_every_barrier_a_second_order_control_is_unchanged() {
+    let p = double_integrators();
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    let x = p.initial_state().to_vec();
+    let mut u = vec![0.5f32, -1.0, 2.0, 0.25, -0.75, 1.5, 0.0, -2.0];
+    let before = u.clone();
+    let i = f.filter(0.0, &x, &mut u);
+    for (a, b) in u.iter().zip(&before) {
+        assert!((a - b).abs() <= 1e-6, "{u:?} vs {before:?}");
+    }
+    assert_eq!((i.correction, i.status), (0.0, qp::Status::Solved));
+}
+
+#[test]
+fn the_filter_keeps_double_integrators_apart_that_the_straight_law_crashes() {
+    // Two double integrators head-on at speed 4 each, the nominal control pushing them on.
+    let p = problem_from(
+        r#"
+[problem]
+name = "two-double-integrators"
+agent_dim = 2
+radius = 0.2
+initial_std = 0.1
+alpha = [100.0, 0.0, 0.0]
+beta = [0.02, 0.02, 0.02]
+[problem.agents]
+starts = [[-2.0, 0.0, 4.0, 0.0], [2.0, 0.05, -4.0, 0.0]]
+targets = [[2.0, 0.0], [-2.0, 0.05]]
+[problem.dynamics]
+state = ["px", "py", "vx", "vy"]
+control = ["ax", "ay"]
+drift = ["vx", "vy", "0", "0"]
+input = [[0, 0], [0, 0], [1, 0], [0, 1]]
+control_weight = [1.0, 1.0]
+"#,
+    );
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    let sys = p.system();
+    let lay = f.geometry().layout;
+    let dt = 0.005f32;
+    for filtered in [false, true] {
+        let mut x = p.initial_state().to_vec();
+        let mut min_dist = f64::INFINITY;
+        let mut k = vec![vec![0.0f32; 8]; 4];
+        let mut u = vec![0.0f32; 4];
+        for s in 0..200 {
+            let t = s as f32 * dt;
+            for stage in 0..4 {
+                let w = [0.0, dt / 2.0, dt / 2.0, dt][stage];
+                let z: Vec<f32> = if stage == 0 {
+                    x.clone()
+                } else {
+                    x.iter()
+                        .zip(&k[stage - 1])
+                        .map(|(a, b)| a + w * b)
+                        .collect()
+                };
+                // Keep the approach speed: the nominal acceleration pushes each agent on.
+                for a in 0..2 {
+                    u[2 * a] = if a == 0 { 1.0 } else { -1.0 };
+                    u[2 * a + 1] = 0.0;
+                }
+                if filtered {
+                    let i = f.filter(t + w, &z, &mut u);
+                    assert!(u.iter().all(|v| v.is_finite()), "{i:?}");
+                }
+                HostClosedLoop::velocity(sys, t + w, &z, &u, &mut k[stage]);
+            }
+            for (q, xq) in x.iter_mut().enumerate() {
+                *xq += dt / 6.0 * (k[0][q] + 2.0 * k[1][q] + 2.0 * k[2][q] + k[3][q]);
+            }
+            let d: f64 = lay
+                .position(&x, 0)
+                .iter()
+                .zip(lay.position(&x, 1))
+                .map(|(a, b)| ((a - b) as f64).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            min_dist = min_dist.min(d / 0.4);
+        }
+        if filtered {
+            assert!(min_dist >= 1.0, "filtered: min distance / 2r {min_dist}");
+        } else {
+            assert!(min_dist < 0.5, "unfiltered must collide: {min_dist}");
+        }
+    }
+}
+
+#[test]
+fn a_quadcopter_row_without_thrust_reports_infeasible_not_nan() {
+    // quad4 is of relative degree two (thrust moves v, v moves p). Two quadcopters level
+    // (thrust axis vertical) closing fast along x: ψ̇₁'s row has no u (the normal is across the
+    // thrust axis), the condition is broken: infeasible, the least-violating control u*.
+    let p = named_problem("quad4").expect("quad4");
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    assert_eq!(f.relative_degree(), 2);
+    let d = p.state_dim();
+    let mut x = vec![0.0f32; d];
+    for a in 0..d / 12 {
+        x[12 * a] = 10.0 * a as f32;
+        x[12 * a + 1] = 5.0 * a as f32;
+    }
+    // Quadcopters 0 and 1 side by side along x, clear of the column, closing at 5 each.
+    (x[0], x[1], x[12], x[13]) = (3.0, 3.0, 3.5, 3.0);
+    x[6] = 5.0;
+    x[12 + 6] = -5.0;
+    let mut u = vec![9.81f32, 0.1, -0.2, 0.0].repeat(d / 12);
+    let nominal = u.clone();
+    let i = f.filter(0.0, &x, &mut u);
+    assert_eq!(i.status, qp::Status::Infeasible, "{i:?}");
+    assert!(u.iter().all(|v| v.is_finite()));
+    assert_eq!(u, nominal, "no control helps: u* stays");
 }
