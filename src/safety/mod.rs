@@ -387,11 +387,9 @@ impl SafetyFilter {
             }
             let mut broken = false;
             for b in 0..self.barriers.len() {
-                if !self.taken[b] {
-                    if self.condition(b) < -qp::TOLERANCE {
-                        self.taken[b] = true;
-                        broken = true;
-                    }
+                if !self.taken[b] && self.condition(b) < -qp::TOLERANCE {
+                    self.taken[b] = true;
+                    broken = true;
                 }
             }
             if !broken {
@@ -673,7 +671,7 @@ impl SafetyFilter {
                     self.barriers.push(bar);
                 }
             }
-        } else if !(radius <= 0.0) {
+        } else if radius > 0.0 || radius.is_nan() {
             for i in 0..lay.count {
                 for j in i + 1..lay.count {
                     let bar = pair(i, j);

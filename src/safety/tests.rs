@@ -723,7 +723,7 @@ fn a_quadcopter_row_without_thrust_reports_infeasible_not_nan() {
     (x[0], x[1], x[12], x[13]) = (3.0, 3.0, 3.5, 3.0);
     x[6] = 5.0;
     x[12 + 6] = -5.0;
-    let mut u = vec![9.81f32, 0.1, -0.2, 0.0].repeat(d / 12);
+    let mut u = [9.81f32, 0.1, -0.2, 0.0].repeat(d / 12);
     let nominal = u.clone();
     let i = f.filter(0.0, &x, &mut u);
     assert_eq!(i.status, qp::Status::Infeasible, "{i:?}");
