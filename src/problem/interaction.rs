@@ -9,6 +9,8 @@
 //! swarm; 2r in evaluation). Written once: as a host penalty for the kernel of
 //! [`super::penalty_kernel`] and as a tensor formula (the definition, and the GPU devices' path).
 
+use std::ops::Range;
+
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
@@ -186,48 +188,116 @@ fn pairs_found(
     w
 }
 
-/// The squared distances |p_i − p_j|² between all agents of each sample.
+/// The most agent pairs of one sample in a block of W's tensor formula (its rows times its
+/// columns): the block's largest temporary, the differences `[n, rows, columns, k]`, then holds
+/// at most n·k·2¹⁶ numbers whatever the number of agents (50 MB at n = 64, k = 3), where all
+/// pairs at once are n·k·N² (770 MB at N = 1000). Up to N = 256 agents one block holds every
+/// pair, as before the blocks.
+pub const PAIRS_PER_BLOCK: usize = 1 << 16;
+
+/// The agent rows of a block among `agents`: B = max(1, min(N, ⌊2¹⁶ / N⌋)).
+pub fn block_rows(agents: usize) -> usize {
+    (PAIRS_PER_BLOCK / agents.max(1)).clamp(1, agents.max(1))
+}
+
+/// The differences and squared distances of the agents `rows` against the agents from
+/// `rows.start` on (the columns j ≥ the block's first row: no block lies wholly below the
+/// diagonal), from the exact differences p_i − p_j (to f32 rounding of d² itself).
 ///
-/// The value comes from the differences p_i − p_j (to f32 rounding of d² itself); the
-/// derivative from the Gram form |q_i|² + |q_j|² − 2 q_i·q_j, whose graph keeps only the
-/// `[n, agents, k]` positions instead of the `[n, agents, agents, k]` differences: the result is
-/// gram + (exact − gram) with the bracket outside the autodiff graph. The Gram form alone
-/// loses ~1e-7 × |q|² to cancellation (a 1e-3 relative error in d² for agents 0.05 apart at 4
-/// from the centre); its derivative 2(q_i − q_j) only loses ~1e-7 × |q|/d relative. The Gram
-/// form uses positions centred on the sample's mean, q = p − p̄, p̄ a constant for autodiff
-/// (d² does not depend on a common shift, so the derivative through p̄ is 0 anyway).
+/// # Shapes
+/// - `p`: `[n, agents, k]`; returns `[n, rows, columns, k]` and `[n, rows, columns]`, with
+///   columns = agents − `rows.start`
+fn pair_block(p: &Tensor<3>, rows: Range<usize>) -> (Tensor<4>, Tensor<3>) {
+    let [n, agents, k] = p.dims();
+    let (b, c) = (rows.len(), agents - rows.start);
+    let part = |r: Range<usize>| {
+        if r.len() == agents {
+            p.clone()
+        } else {
+            p.clone().narrow(1, r.start, r.len())
+        }
+    };
+    let diff =
+        part(rows.clone()).reshape([n, b, 1, k]) - part(rows.start..agents).reshape([n, 1, c, k]);
+    let d2 = (diff.clone() * diff.clone()).sum_dim(3).reshape([n, b, c]);
+    (diff, d2)
+}
+
+/// The squared distances |p_i − p_j|² between all agents of each sample: one block of
+/// [`pair_block`] (tests compare against it; it is N² per sample, so nothing else calls it).
 ///
 /// # Shapes
 /// - `p`: `[n, agents, k]`; returns `[n, agents, agents]`
+#[cfg(test)]
 pub fn pairwise_square_distances(p: Tensor<3>) -> Tensor<3> {
-    let [n, agents, k] = p.dims();
-    let fixed = p.clone().detach();
-    let diff = fixed.clone().reshape([n, agents, 1, k]) - fixed.reshape([n, 1, agents, k]);
-    let exact = (diff.clone() * diff)
-        .sum_dim(3)
-        .reshape([n, agents, agents]);
-    let centre = p.clone().mean_dim(1).detach(); // [n, 1, k]
-    let q = p - centre;
-    let sq = (q.clone() * q.clone()).sum_dim(2); // [n, agents, 1]
-    let cross = q.clone().matmul(q.swap_dims(1, 2)); // [n, agents, agents]
-    let gram = sq.clone() + sq.swap_dims(1, 2) - cross.mul_scalar(2.0);
-    gram.clone() + (exact - gram.detach())
+    let agents = p.dims()[1];
+    pair_block(&p, 0..agents).1
 }
 
-/// W = Σ_{i<j, d_ij < cutoff} exp(−d_ij²/(2r²)) for each sample.
+/// W = Σ_{i<j, d_ij < cutoff} exp(−d_ij²/(2r²)) for each sample, in blocks of [`block_rows`]
+/// agent rows (one block up to 256 agents).
 ///
 /// # Shapes
 /// - `p`: `[n, agents, k]`; returns `[n, 1]`
 pub fn pair_interaction(p: Tensor<3>, radius: f32, cutoff: f32) -> Tensor<2> {
-    let [n, agents, _] = p.dims();
-    let d2 = pairwise_square_distances(p);
-    let far = d2.clone().greater_equal_elem(cutoff * cutoff);
-    let w = d2
-        .mul_scalar(-0.5 / (radius * radius))
-        .exp()
-        .mask_fill(far, 0.0)
-        .triu(1); // unordered pairs i < j
-    w.reshape([n, agents * agents]).sum_dim(1)
+    let rows = block_rows(p.dims()[1]);
+    pair_interaction_in_blocks(p, radius, cutoff, rows)
+}
+
+/// [`pair_interaction`] in blocks of `rows` agent rows: each block, rows i against the
+/// columns j ≥ its first row, adds its pairs i < j to W and, when autodiff tracks `p`, their
+/// derivative ∂W/∂p_i = −Σ_j w_ij (p_i − p_j)/r² to the rows i and, with the other sign, to the
+/// columns j, from the exact differences. The blocks run outside the autodiff graph; W enters it
+/// as W + ⟨∂W/∂p, p⟩ − ⟨∂W/∂p, p⟩|detached, whose value is W and whose derivative is ∂W/∂p
+/// (first order, all burn's autodiff takes). So a stage's graph keeps the `[n, agents, k]`
+/// derivative, not every block's `[n, rows, columns]` weights and masks, which over the blocks
+/// would again be N²/2 per sample and stage.
+///
+/// # Shapes
+/// - `p`: `[n, agents, k]`; returns `[n, 1]`
+fn pair_interaction_in_blocks(p: Tensor<3>, radius: f32, cutoff: f32, rows: usize) -> Tensor<2> {
+    let [n, agents, k] = p.dims();
+    let device = p.device();
+    let tracked = p.is_require_grad();
+    let fixed = p.clone().detach();
+    let scale = -0.5 / (radius * radius);
+    let mut w = Tensor::zeros([n, 1], &device);
+    let mut grad_rows = Vec::new(); // [n, rows, k] per block
+    let mut grad = Tensor::zeros([n, agents, k], &device);
+    for start in (0..agents).step_by(rows.max(1)) {
+        let block = start..(start + rows.max(1)).min(agents);
+        let (diff, d2) = pair_block(&fixed, block.clone());
+        let [_, b, c] = d2.dims();
+        let far = d2.clone().greater_equal_elem(cutoff * cutoff);
+        let weights = d2.mul_scalar(scale).exp().mask_fill(far, 0.0).triu(1); // the unordered pairs i < j: local column > local row
+        w = w + weights.clone().reshape([n, b * c]).sum_dim(1);
+        if tracked {
+            // ∂w_ij/∂p_i = 2·scale·w_ij (p_i − p_j) = −∂w_ij/∂p_j
+            let share = diff * weights.reshape([n, b, c, 1]).mul_scalar(2.0 * scale);
+            grad_rows.push(share.clone().sum_dim(2).reshape([n, b, k]));
+            let cols = share.sum_dim(1).reshape([n, c, k]).neg();
+            grad = grad + pad_front(cols, start);
+        }
+    }
+    if !tracked {
+        return w;
+    }
+    let grad = grad + Tensor::cat(grad_rows, 1); // ∂W/∂p, [n, agents, k]
+    let linear = (grad * p).reshape([n, agents * k]).sum_dim(1); // [n, 1]
+    w + (linear.clone() - linear.detach())
+}
+
+/// `t` after `count` rows of zeros along dimension 1.
+///
+/// # Shapes
+/// - `t`: `[n, c, k]`; returns `[n, count + c, k]`
+fn pad_front(t: Tensor<3>, count: usize) -> Tensor<3> {
+    if count == 0 {
+        return t;
+    }
+    let [n, _, k] = t.dims();
+    let zeros = Tensor::zeros([n, count, k], &t.device());
+    Tensor::cat(vec![zeros, t], 1)
 }
 
 #[cfg(test)]

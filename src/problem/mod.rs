@@ -179,6 +179,12 @@ pub trait Problem: Send + Sync + std::fmt::Debug {
         None
     }
 
+    /// Whether the agents start as a block on a grid (the scenarios' `grid` generator), each
+    /// column of it along the direction of travel: the figures colour such agents by column.
+    fn starts_on_grid(&self) -> bool {
+        false
+    }
+
     /// The running cost L(t, z, u) = ½uᵀRu + ℓ(t, z) + α₂Q(z) + α₃W(z), with Q and W.
     ///
     /// # Shapes

@@ -212,6 +212,10 @@ impl Problem for MultiAgent {
         }
     }
 
+    fn starts_on_grid(&self) -> bool {
+        self.scenario.starts_on_grid
+    }
+
     fn geometry(&self) -> Option<Geometry> {
         Some(Geometry {
             layout: self.layout,

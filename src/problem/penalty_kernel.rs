@@ -1,8 +1,8 @@
 //! The obstacle term Q and the interaction term W of every multi-agent scenario as one host
 //! kernel with its own backward pass, for the CPU devices.
 //!
-//! As tensor operations, W builds the `[n, agents, agents]` pair distances and their masks at
-//! every RK4 stage, and Q a dozen `[n, agents, q]` temporaries; on the CPU that element-wise
+//! As tensor operations, W builds the pair distances and their masks (in blocks of agent rows,
+//! [`super::interaction::block_rows`]) at every RK4 stage, and Q a dozen `[n, agents, q]` temporaries; on the CPU that element-wise
 //! traffic, not the network, was most of a small swarm model's training time. Here one pass over
 //! each sample's agents gives the per-sample value and, when autodiff tracks the states, its
 //! derivative ∂/∂z `[n, d]`, which the reverse pass scales by the incoming gradient. What a

@@ -145,6 +145,9 @@ pub struct Scenario {
     /// One start and target per agent: a position `[agent_dim]` or a whole agent state.
     pub starts: Vec<Vec<f32>>,
     pub targets: Vec<Vec<f32>>,
+    /// Whether the starts are a `grid` generator's block ([`agents`]), whose agents move in
+    /// columns along the direction of travel.
+    pub starts_on_grid: bool,
     pub obstacles: Vec<ObstacleSpec>,
     /// `None` with a single agent.
     pub interaction: Option<InteractionSpec>,
@@ -202,6 +205,7 @@ impl ProblemSection {
             first_batch: self.first_batch.unwrap_or_default(),
             starts,
             targets,
+            starts_on_grid: self.agents.as_ref().is_some_and(|a| a.grid.is_some()),
             obstacles: self.obstacles.clone().unwrap_or_default(),
             interaction: self.interaction,
             shocks: self.shocks.clone().unwrap_or_default(),
