@@ -12,8 +12,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::{Scene, Track};
 use super::style::{
-    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_EDGE, OBSTACLE_FACE, SHOCK, Sizes, agent_colour,
-    arrow_head, circle_points, crowded, equal_aspect, heat_colour, text, tick,
+    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_EDGE, OBSTACLE_FACE, SHOCK, Sizes, arrow_head,
+    circle_points, colour_of, crowded, equal_aspect, heat_colour, text, tick,
 };
 
 /// Line widths and mark sizes in nominal pixels, for a few agents or for many.
@@ -128,7 +128,7 @@ pub fn draw<DB: DrawingBackend>(
     for (l, track) in scene.nn.iter().enumerate() {
         let shown = until(track, time_now, frame.map(|(fl, k)| (fl, k, l)));
         for i in 0..n {
-            let colour = agent_colour(i, n);
+            let colour = colour_of(agents, i);
             let pts: Vec<(f64, f64)> = shown.iter().map(|z| pos(z, i)).collect();
             chart.draw_series(LineSeries::new(
                 pts.clone(),
@@ -196,7 +196,7 @@ pub fn draw<DB: DrawingBackend>(
     };
     if let Some(z) = now.filter(|_| agents.radius > 0.0) {
         for i in 0..n {
-            let colour = agent_colour(i, n);
+            let colour = colour_of(agents, i);
             let ring = circle_points(pos(z, i), agents.radius);
             let alpha = if frame.is_some() { 0.45 } else { 0.22 };
             chart.draw_series(std::iter::once(Polygon::new(
@@ -215,7 +215,7 @@ pub fn draw<DB: DrawingBackend>(
         .or(scene.baseline.first())
         .map(|t| t.first().to_vec());
     for i in 0..n {
-        let colour = agent_colour(i, n);
+        let colour = colour_of(agents, i);
         if let Some(z) = &start {
             chart.draw_series(std::iter::once(Circle::new(
                 pos(z, i),
@@ -325,15 +325,20 @@ fn until(track: &Track, now: Option<f64>, at: Option<(usize, usize, usize)>) -> 
 pub(super) fn legend_entries(scene: &Scene) -> Vec<Vec<(Glyph, String)>> {
     let n = scene.agents.count;
     let mut paths: Vec<(Glyph, String)> = if crowded(n) {
+        let by = if scene.agents.columns.is_some() {
+            "start column"
+        } else {
+            "agent"
+        };
         vec![(
-            Glyph::Path(agent_colour(0, n)),
-            format!("{n} agents (NN), colour by agent"),
+            Glyph::Path(colour_of(&scene.agents, 0)),
+            format!("{n} agents (NN), colour by {by}"),
         )]
     } else {
         (0..n)
             .map(|i| {
                 (
-                    Glyph::Path(agent_colour(i, n)),
+                    Glyph::Path(colour_of(&scene.agents, i)),
                     format!("agent {} (NN)", i + 1),
                 )
             })

@@ -9,7 +9,7 @@ use plotters::prelude::*;
 
 use super::scene::Scene;
 use super::style::{
-    self, Drawn, Glyph, INK, OBSTACLE_FACE, PLUM, SHOCK, Sizes, agent_colour, text, tick,
+    self, Drawn, Glyph, INK, OBSTACLE_FACE, PLUM, SHOCK, Sizes, colour_of, text, tick,
 };
 use super::views::{self, Look, VIEWS, Window, caption};
 use crate::problem::dynamics::quadcopter::{QUAD_CONTROL_DIM, QUAD_STATE_DIM};
@@ -173,7 +173,7 @@ pub fn draw<DB: DrawingBackend>(
         format!("{n} quadcopters (NN)")
     };
     let mut entries = vec![
-        (Glyph::Path(agent_colour(0, n)), what),
+        (Glyph::Path(colour_of(&scene.agents, 0)), what),
         (Glyph::Ring(INK), "start".into()),
         (Glyph::Cross(INK), "target".into()),
         (Glyph::Path(PLUM), "thrust axis".into()),
@@ -279,7 +279,11 @@ fn draw_controls<DB: DrawingBackend>(
                 .zip(&track.values[..upto])
                 .map(move |(&t, u)| (t, u[i * QUAD_CONTROL_DIM + j]))
         };
-        let thrust = if n == 1 { INK } else { agent_colour(i, n) };
+        let thrust = if n == 1 {
+            INK
+        } else {
+            colour_of(&scene.agents, i)
+        };
         chart.draw_series(LineSeries::new(
             series(0),
             thrust.stroke_width(sizes.px(2.0)),

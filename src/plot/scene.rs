@@ -28,6 +28,12 @@ pub struct Agents {
     pub boxes: Vec<AxisBox>,
     /// Hard discs (agents in the plane) or balls: (centre, radius).
     pub balls: Vec<(Vec<f64>, f64)>,
+    /// For agents that start as a block on a grid ([`Problem::starts_on_grid`]), each agent's
+    /// start column: its start's coordinates across the direction of travel, each scaled to
+    /// [0, 1] over the block (in the plane the second is ½). The figures colour by it, so that
+    /// a column's agents share a colour and lanes can be followed; `None` otherwise (colour by
+    /// agent).
+    pub columns: Option<Vec<[f64; 2]>>,
 }
 
 impl Agents {
@@ -63,14 +69,86 @@ impl Agents {
                 )),
             }
         }
-        Ok(Agents {
+        let mut agents = Agents {
             dim,
             count: d / stride,
             stride,
             radius,
             boxes,
             balls,
-        })
+            columns: None,
+        };
+        if problem.starts_on_grid() {
+            let as_f64 = |z: &[f32]| z.iter().map(|&v| v as f64).collect::<Vec<_>>();
+            agents.columns =
+                agents.start_columns(&as_f64(problem.initial_state()), &as_f64(problem.target()));
+        }
+        Ok(agents)
+    }
+
+    /// Each agent's start column in `x0` for the travel to `y`: the start's coordinates along
+    /// two unit vectors e₁, e₂ across the mean direction of travel u (in space e₂ is the
+    /// height, or y when u is nearly vertical, with u's share taken out, and e₁ = e₂ × u; in the
+    /// plane e₁ is u turned by 90°), each scaled to [0, 1] over the agents. `None` when the
+    /// agents do not travel.
+    fn start_columns(&self, x0: &[f64], y: &[f64]) -> Option<Vec<[f64; 2]>> {
+        let mut u = [0.0f64; 3];
+        for i in 0..self.count {
+            let (s, t) = (self.position(x0, i), self.position(y, i));
+            for k in 0..3 {
+                u[k] += t[k] - s[k];
+            }
+        }
+        let unit = |v: [f64; 3]| {
+            let norm = v.iter().map(|a| a * a).sum::<f64>().sqrt();
+            (norm > 0.0 && norm.is_finite()).then(|| v.map(|a| a / norm))
+        };
+        let u = unit(u)?;
+        let (e1, e2) = if self.dim == 2 {
+            ([-u[1], u[0], 0.0], None)
+        } else {
+            let up = if u[2].abs() > 0.9 {
+                [0.0, 1.0, 0.0]
+            } else {
+                [0.0, 0.0, 1.0]
+            };
+            let along: f64 = (0..3).map(|k| up[k] * u[k]).sum();
+            let e2 = unit([0, 1, 2].map(|k| up[k] - along * u[k]))?;
+            let e1 = [
+                e2[1] * u[2] - e2[2] * u[1],
+                e2[2] * u[0] - e2[0] * u[2],
+                e2[0] * u[1] - e2[1] * u[0],
+            ];
+            (e1, Some(e2))
+        };
+        let dot = |p: [f64; 3], e: [f64; 3]| (0..3).map(|k| p[k] * e[k]).sum::<f64>();
+        let raw: Vec<[f64; 2]> = (0..self.count)
+            .map(|i| {
+                let p = self.position(x0, i);
+                [dot(p, e1), e2.map_or(0.0, |e| dot(p, e))]
+            })
+            .collect();
+        let ranges = [0, 1].map(|k| {
+            raw.iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), c| {
+                    (a.min(c[k]), b.max(c[k]))
+                })
+        });
+        let scaled = |k: usize, v: f64| {
+            let (lo, hi) = ranges[k];
+            let s = if hi - lo > 1e-9 * (1.0 + hi.abs()) {
+                (v - lo) / (hi - lo)
+            } else {
+                0.5
+            };
+            // Rounded, so that the float noise of the projection does not split a column.
+            (s * 1e6).round() / 1e6
+        };
+        Some(
+            raw.iter()
+                .map(|c| [scaled(0, c[0]), scaled(1, c[1])])
+                .collect(),
+        )
     }
 
     /// Whether the point `p` (length `dim`) lies inside a hard obstacle.

@@ -9,8 +9,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::{Scene, Track};
 use super::style::{
-    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_FACE, SHOCK, Sizes, agent_colour, circle_points,
-    text,
+    self, BASELINE, Drawn, Glyph, INK, OBSTACLE_FACE, SHOCK, Sizes, circle_points, colour_of,
+    crowd_scale, text,
 };
 use super::views::{self, Look, VIEWS, Window};
 
@@ -49,10 +49,15 @@ pub fn draw<DB: DrawingBackend>(
         draw_projection(panel, scene, frame, &sizes, &window, view)?;
     }
     let n = scene.agents.count;
+    let by = if scene.agents.columns.is_some() {
+        "start column"
+    } else {
+        "agent"
+    };
     let mut entries = vec![
         (
-            Glyph::Path(agent_colour(0, n)),
-            format!("{n} agents (NN), colour by agent"),
+            Glyph::Path(colour_of(&scene.agents, 0)),
+            format!("{n} agents (NN), colour by {by}"),
         ),
         (Glyph::Ring(INK), "start".into()),
         (Glyph::Cross(INK), "target".into()),
@@ -159,14 +164,14 @@ fn draw_3d<DB: DrawingBackend>(
         let p3 = |p: [f64; 3]| (p[0], p[2], p[1]);
         views::draw_hard_3d(chart, scene, win, sizes)?;
         let agents = &scene.agents;
-        let n = agents.count;
         draw_tracks(chart, p3, scene, frame, sizes)?;
         if let Some(z) = now_state(scene, frame).filter(|_| frame.is_some()) {
-            chart.draw_series((0..n).map(|i| {
+            let crowd = crowd_scale(agents.count);
+            chart.draw_series((0..agents.count).map(|i| {
                 Circle::new(
                     p3(agents.position(z, i)),
-                    sizes.px(4.0),
-                    agent_colour(i, n).filled(),
+                    sizes.px(4.0 * crowd),
+                    colour_of(agents, i).filled(),
                 )
             }))?;
         }
@@ -188,14 +193,13 @@ fn draw_projection<DB: DrawingBackend>(
     views::in_view(area, sizes, win, view, &LOOK, |chart| {
         views::draw_hard_in_view(chart, scene, win, (a, b), sizes)?;
         let agents = &scene.agents;
-        let n = agents.count;
         let p2 = |p: [f64; 3]| (p[a], p[b]);
         draw_tracks(chart, p2, scene, frame, sizes)?;
         views::draw_box_edges_in_view(chart, scene, win, (a, b), sizes)?;
         // The agents' extent r, now (animation) or at t = T.
         if let Some(z) = now_state(scene, frame).filter(|_| agents.radius > 0.0) {
-            for i in 0..n {
-                let colour = agent_colour(i, n);
+            for i in 0..agents.count {
+                let colour = colour_of(agents, i);
                 let ring = circle_points(p2(agents.position(z, i)), agents.radius);
                 let alpha = if frame.is_some() { 0.7 } else { 0.3 };
                 chart.draw_series(std::iter::once(Polygon::new(ring, colour.mix(alpha))))?;

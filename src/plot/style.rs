@@ -5,6 +5,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::font::FAMILY;
+use super::scene::Agents;
 
 /// The result of a drawing step on backend `DB`.
 pub type Drawn<DB> = Result<(), DrawingAreaErrorKind<<DB as DrawingBackend>::ErrorType>>;
@@ -66,6 +67,50 @@ pub fn agent_colour(i: usize, n: usize) -> RGBColor {
         v.round().clamp(0.0, 255.0) as u8
     };
     RGBColor(shade(r), shade(g), shade(b))
+}
+
+/// The colour of agent `i` of `agents`: by its start column where the agents start on a grid
+/// ([`column_colour`]), else by agent ([`agent_colour`]).
+pub fn colour_of(agents: &Agents, i: usize) -> RGBColor {
+    match &agents.columns {
+        Some(columns) => column_colour(columns[i]),
+        None => agent_colour(i, agents.count),
+    }
+}
+
+/// The colour of a start column at (a, b) ∈ [0, 1]² across the direction of travel: the hue by
+/// a (from orange through green and blue to purple, 30° to 300°, clear of the shock's red), the
+/// lightness by b (dark at 0, light at 1), so that columns side by side differ in hue and
+/// columns one above the other in lightness.
+pub fn column_colour([a, b]: [f64; 2]) -> RGBColor {
+    let hue = 30.0 + 270.0 * a.clamp(0.0, 1.0);
+    let lightness = 0.28 + 0.42 * b.clamp(0.0, 1.0);
+    hsl(hue, 0.85, lightness)
+}
+
+/// The colour of hue `h` (degrees), saturation `s` and lightness `l` (both in [0, 1]).
+fn hsl(h: f64, s: f64, l: f64) -> RGBColor {
+    let c = (1.0 - (2.0 * l - 1.0).abs()) * s;
+    let hp = h.rem_euclid(360.0) / 60.0;
+    let x = c * (1.0 - (hp % 2.0 - 1.0).abs());
+    let (r, g, b) = match hp as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = l - c / 2.0;
+    let byte = |v: f64| ((v + m) * 255.0).round().clamp(0.0, 255.0) as u8;
+    RGBColor(byte(r), byte(g), byte(b))
+}
+
+/// How the marks of `n` agents in space shrink so that a crowd stays readable: 1 up to 100
+/// agents (the swarm's figure as it was), then √(100/n), down to 0.3 (0.32 at 1,000 agents).
+/// Line widths, markers and the paths' opacity scale with it.
+pub fn crowd_scale(n: usize) -> f64 {
+    (100.0 / n.max(1) as f64).sqrt().clamp(0.3, 1.0)
 }
 
 /// Whether `n` agents are too many to tell apart by a legend entry each or to draw with the

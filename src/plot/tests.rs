@@ -968,3 +968,94 @@ fn space_draws_balls_and_any_box() {
     let faces = count_near(&pixels, samples, hard_face(), 6);
     assert!(faces > 3000, "{faces} pixels of obstacle faces");
 }
+
+/// swarm1000's agents start on a grid: each gets the colour of its start column across the
+/// direction of travel (x), its start's (y, z). The ten agents of a column share a colour,
+/// the hundred columns have a hundred colours, columns side by side differ; no agent has the
+/// shock's red.
+#[test]
+fn grid_agents_are_coloured_by_start_column() {
+    let problem = crate::problem::tests::named("swarm1000");
+    let agents = Agents::of(&problem).expect("swarm1000's layout");
+    assert_eq!(agents.count, 1000);
+    let columns = agents.columns.as_ref().expect("start columns of a grid");
+    let x0: Vec<f64> = problem.initial_state().iter().map(|&v| v as f64).collect();
+    let mut by_column: std::collections::BTreeMap<(i64, i64), Vec<usize>> = Default::default();
+    for i in 0..agents.count {
+        let p = agents.position(&x0, i);
+        let key = ((p[1] * 1e3).round() as i64, (p[2] * 1e3).round() as i64);
+        by_column.entry(key).or_default().push(i);
+    }
+    assert_eq!(by_column.len(), 100, "a 10 × 10 face");
+    let colour = |i: usize| {
+        let c = style::colour_of(&agents, i);
+        [c.0 as i32, c.1 as i32, c.2 as i32]
+    };
+    let mut seen: Vec<([i32; 3], (i64, i64))> = Vec::new();
+    for (key, members) in &by_column {
+        assert_eq!(members.len(), 10, "column {key:?}");
+        for &i in members {
+            assert_eq!(colour(i), colour(members[0]), "column {key:?}, agent {i}");
+            assert_eq!(columns[i], columns[members[0]], "column {key:?}, agent {i}");
+        }
+        let c = colour(members[0]);
+        let dist =
+            |a: &[i32; 3], b: &[i32; 3]| -> i32 { (0..3).map(|k| (a[k] - b[k]).abs()).sum() };
+        assert!(
+            dist(&c, &[213, 0, 0]) > 90,
+            "column {key:?} looks like a shock"
+        );
+        for (other, at) in &seen {
+            let d = dist(&c, other);
+            assert!(d > 0, "columns {at:?} and {key:?} share a colour");
+            // Neighbours on the grid (0.5 apart in y or z).
+            let step = (at.0 - key.0).abs() + (at.1 - key.1).abs();
+            assert!(step != 500 || d >= 20, "neighbours {at:?} and {key:?}: {d}");
+        }
+        seen.push((c, *key));
+    }
+}
+
+/// Scenarios whose agents do not start on a grid keep their colours by agent: the swarm's
+/// fifty, two agents, the corridor.
+#[test]
+fn other_scenarios_keep_their_colours_by_agent() {
+    for name in ["swarm50", "swap2", "corridor", "midcross30"] {
+        let problem = crate::problem::tests::named(name);
+        let agents = Agents::of(&problem).expect("layout");
+        assert!(agents.columns.is_none(), "{name}: start columns");
+        for i in 0..agents.count {
+            assert_eq!(
+                style::colour_of(&agents, i),
+                style::agent_colour(i, agents.count),
+                "{name}, agent {i}"
+            );
+        }
+        assert_eq!(style::crowd_scale(agents.count), 1.0, "{name}: the marks");
+    }
+}
+
+/// A figure of 1,000 agents in space (straight paths, 11 grid times) is drawn in bounded
+/// time; it shows the columns' colours.
+#[test]
+fn a_thousand_agents_plot_in_bounded_time() {
+    let problem = crate::problem::tests::named("swarm1000");
+    let scene = straight_scene(&problem);
+    let png = temp_dir("swarm1000").join("swarm1000.png");
+    let clock = std::time::Instant::now();
+    write_figure(&scene, &png, Size::DEFAULT).expect("write");
+    let elapsed = clock.elapsed().as_secs_f64();
+    assert!(elapsed < 60.0, "{elapsed:.1} s for the figure");
+    let (w, h, samples, pixels) = decode_png(&png);
+    assert_eq!((w, h), (800, 800));
+    // Paths of columns far apart in colour: a column of the first hue, dark and light.
+    for (a, b) in [(0.0, 0.0), (0.0, 1.0), (1.0, 0.5)] {
+        let c = style::column_colour([a, b]);
+        // The paths' colour over white at the crowd's opacity, or the solid markers'.
+        let alpha = 0.8 * style::crowd_scale(1000).sqrt();
+        let over_white = [c.0, c.1, c.2].map(|v| (255.0 + alpha * (v as f64 - 255.0)) as u8);
+        let near = count_near(&pixels, samples, over_white, 30)
+            + count_near(&pixels, samples, [c.0, c.1, c.2], 30);
+        assert!(near > 20, "column ({a}, {b}): {near} pixels");
+    }
+}

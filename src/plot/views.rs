@@ -12,7 +12,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::scene::Scene;
 use super::style::{
-    self, Drawn, INK, OBSTACLE_EDGE, OBSTACLE_FACE, Sizes, agent_colour, circle_points,
+    self, Drawn, INK, OBSTACLE_EDGE, OBSTACLE_FACE, Sizes, circle_points, colour_of, crowd_scale,
     equal_aspect, text, tick,
 };
 
@@ -209,7 +209,7 @@ pub fn shown_legs(scene: &Scene, frame: Option<(usize, usize)>) -> Vec<&[Vec<f64
 }
 
 /// Each agent's path along the network's legs up to the frame, in its colour, with positions
-/// mapped by `project`.
+/// mapped by `project`; thinner and fainter for a crowd ([`crowd_scale`]).
 pub fn draw_paths<DB: DrawingBackend, CT: CoordTranslate>(
     chart: &mut ChartContext<'_, DB, CT>,
     project: impl Fn([f64; 3]) -> CT::From,
@@ -221,13 +221,15 @@ where
     CT::From: Clone + 'static,
 {
     let agents = &scene.agents;
-    let n = agents.count;
+    let crowd = crowd_scale(agents.count);
     for states in shown_legs(scene, frame) {
-        for i in 0..n {
+        for i in 0..agents.count {
             let pts = states.iter().map(|z| project(agents.position(z, i)));
             chart.draw_series(LineSeries::new(
                 pts,
-                agent_colour(i, n).mix(0.8).stroke_width(sizes.px(1.5)),
+                colour_of(agents, i)
+                    .mix(0.8 * crowd.sqrt())
+                    .stroke_width(sizes.px(1.5 * crowd)),
             ))?;
         }
     }
@@ -235,7 +237,8 @@ where
 }
 
 /// Each agent's start (a ring of radius `ring`, when there is a network trajectory) and target
-/// (a cross of size `cross`), in pixels at unit scale, with positions mapped by `project`.
+/// (a cross of size `cross`), in pixels at unit scale and smaller for a crowd
+/// ([`crowd_scale`]), with positions mapped by `project`.
 pub fn draw_starts_and_targets<DB: DrawingBackend, CT: CoordTranslate>(
     chart: &mut ChartContext<'_, DB, CT>,
     project: impl Fn([f64; 3]) -> CT::From,
@@ -247,21 +250,22 @@ where
     CT::From: Clone + 'static,
 {
     let agents = &scene.agents;
-    let n = agents.count;
+    let crowd = crowd_scale(agents.count);
     let start = scene.nn.first().map(|t| t.first().to_vec());
-    for i in 0..n {
-        let colour = agent_colour(i, n);
+    for i in 0..agents.count {
+        let colour = colour_of(agents, i);
+        let stroke = colour.stroke_width(sizes.px(1.5 * crowd));
         if let Some(z) = &start {
             chart.draw_series(std::iter::once(Circle::new(
                 project(agents.position(z, i)),
-                sizes.px(ring),
-                colour.stroke_width(sizes.px(1.5)),
+                sizes.px(ring * crowd),
+                stroke,
             )))?;
         }
         chart.draw_series(std::iter::once(Cross::new(
             project(agents.position(&scene.targets, i)),
-            sizes.px(cross) as i32,
-            colour.stroke_width(sizes.px(1.5)),
+            sizes.px(cross * crowd) as i32,
+            stroke,
         )))?;
     }
     Ok(())
