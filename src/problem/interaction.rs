@@ -269,7 +269,8 @@ fn pair_interaction_in_blocks(p: Tensor<3>, radius: f32, cutoff: f32, rows: usiz
         let (diff, d2) = pair_block(&fixed, block.clone());
         let [_, b, c] = d2.dims();
         let far = d2.clone().greater_equal_elem(cutoff * cutoff);
-        let weights = d2.mul_scalar(scale).exp().mask_fill(far, 0.0).triu(1); // the unordered pairs i < j: local column > local row
+        // The unordered pairs i < j: the block's column above its row.
+        let weights = d2.mul_scalar(scale).exp().mask_fill(far, 0.0).triu(1);
         w = w + weights.clone().reshape([n, b * c]).sum_dim(1);
         if tracked {
             // ∂w_ij/∂p_i = 2·scale·w_ij (p_i − p_j) = −∂w_ij/∂p_j
