@@ -258,7 +258,7 @@ pub fn pair_interaction(p: Tensor<3>, radius: f32, cutoff: f32) -> Tensor<2> {
 fn pair_interaction_in_blocks(p: Tensor<3>, radius: f32, cutoff: f32, rows: usize) -> Tensor<2> {
     let [n, agents, k] = p.dims();
     let device = p.device();
-    let tracked = p.is_require_grad();
+    let tracked = p.is_tracked();
     let fixed = p.clone().detach();
     let scale = -0.5 / (radius * radius);
     let mut w = Tensor::zeros([n, 1], &device);
