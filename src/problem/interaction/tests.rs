@@ -202,7 +202,8 @@ fn w_in_f64(p: &[f32], agents: usize, k: usize, radius: f64, cutoff: f64) -> (f6
 /// `cutoff` of each, in `k` dimensions.
 fn cloud(n: usize, agents: usize, k: usize, cutoff: f32, seed: u64) -> Vec<f32> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let ball = if k == 3 { 4.19 } else { 3.14 } * cutoff.powi(k as i32);
+    let pi = std::f32::consts::PI;
+    let ball = if k == 3 { 4.0 / 3.0 * pi } else { pi } * cutoff.powi(k as i32);
     let half = 0.5 * (agents as f32 * ball / 10.0).powf(1.0 / k as f32);
     (0..n * agents * k)
         .map(|_| rng.random_range(-half..half))
@@ -360,7 +361,7 @@ fn blocks_at_the_cut_off_edges() {
             2,
             (-(inside * inside) / (2.0 * radius * radius)).exp(),
         ),
-        ("three coincident", vec![1.5, -2.0, 0.25].repeat(3), 3, 3.0),
+        ("three coincident", [1.5, -2.0, 0.25].repeat(3), 3, 3.0),
         ("one agent", vec![0.3, 0.1, -0.2], 1, 0.0),
     ];
     for (what, p, agents, want) in cases {
