@@ -53,21 +53,7 @@ fn an_under_trained_swap2_collides_and_the_filter_prevents_it() {
         path_str(&run),
     ]);
     // 100 validation starts: x₀ + initial_std · N(0, I), as training samples them.
-    let problem = RunDir::open(&run).unwrap().problem().unwrap();
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-    let starts = problem.sample_initial_states(100, &mut rng, false);
-    let csv: String = starts
-        .chunks(problem.state_dim())
-        .map(|s| {
-            s.iter()
-                .map(|v| v.to_string())
-                .collect::<Vec<_>>()
-                .join(",")
-                + "\n"
-        })
-        .collect();
-    let states = dir.join("starts.csv");
-    std::fs::write(&states, csv).unwrap();
+    let states = validation_starts(&run, &dir);
     let states = path_str(&states);
     let run = path_str(&run);
 
