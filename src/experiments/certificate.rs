@@ -234,9 +234,11 @@ pub fn max_target_distance_over_2r(geometry: &Geometry, end: &[f32], target: &[f
     let mut worst = 0.0f64;
     for z in end.chunks_exact(d) {
         for i in 0..lay.count {
-            let o = lay.offset(i);
-            let d2: f64 = (0..lay.dim)
-                .map(|k| (z[o + k] as f64 - target[o + k] as f64).powi(2))
+            let (p, y) = (lay.position(z, i), lay.position(target, i));
+            let d2: f64 = p
+                .iter()
+                .zip(y)
+                .map(|(&a, &b)| (a as f64 - b as f64).powi(2))
                 .sum();
             worst = worst.max(d2.sqrt());
         }
