@@ -3,13 +3,23 @@
 //! sorted by cell, then each cell against its own points and a half shell of 13 neighbours).
 //!
 //! Cell (k_x, k_y, k_z) = ⌊p / side⌋ per axis, computed in f64 from each coordinate and clamped
-//! to a range of 2²¹ cells per axis: both maps are monotone and move two values less than one
-//! side apart at most one cell apart, so no pair closer than `side` is missed whatever the
-//! coordinates (huge ones share a clamped cell and are all compared). A point with a NaN or
-//! infinite coordinate has no cell: it is paired with every other point.
+//! to what 31 key bits hold (2¹⁰ − 2 cells per axis at least): both maps are monotone and move
+//! two values less than one side apart at most one cell apart, so no pair closer than `side` is
+//! missed whatever the coordinates (huge ones share a clamped cell and are all compared). A
+//! point with a NaN or infinite coordinate has no cell: it is paired with every other point.
+//! ⌊·⌋ has two routes ([`CellRoute`]) that give the same cells.
 
-/// The bits of a packed cell key: the three axes' cells, then the point in the low 32 bits.
-const KEY_BITS: u32 = 32;
+/// The bits of a packed cell key: 31, so that a key plus a neighbour row's offset stays below
+/// the end sentinel `u32::MAX` (the spare cells at each axis's ends keep it below 2³¹).
+const KEY_BITS: u32 = 31;
+
+/// The end of the sorted keys: above every key and every neighbour bound, so that the scans
+/// stop on it without a length check.
+const SENTINEL: u32 = u32::MAX;
+
+/// Sentinels after the keys: the branch-free search in `candidates` reads up to 3 keys past a
+/// position that is at most the first sentinel's.
+const PADDING: usize = 4;
 
 /// Reusable storage of a cell grid.
 #[derive(Debug, Clone, Default)]
@@ -18,12 +28,47 @@ pub struct CellGrid {
     sorted: Vec<u64>,
     /// The radix sort's other buffer.
     spare: Vec<u64>,
+    /// The cell keys of `sorted`, in its order, then [`PADDING`] times [`SENTINEL`].
+    keys: Vec<u32>,
+    /// The points of `sorted`, in its order.
+    points: Vec<u32>,
     /// Points with a non-finite coordinate.
     wild: Vec<u32>,
     /// Each point's cell before packing.
     cells: Vec<[i64; 3]>,
     /// Bits of the y and z cells in the key.
     shift: [u32; 2],
+}
+
+/// How [`CellGrid::build`] computes ⌊v⌋ of a finite v (saturating at the ends of i64): the two
+/// give the same cells (tests compare them).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CellRoute {
+    /// Truncation corrected by one below it: no library call, where `floor` is one on
+    /// x86-64's baseline (no SSE4.1 rounding).
+    Baseline,
+    /// `floor` compiled for AVX2 (x86-64): one rounding instruction.
+    Avx2,
+}
+
+impl CellRoute {
+    /// Whether this CPU runs `self`.
+    pub fn available(self) -> bool {
+        match self {
+            CellRoute::Baseline => true,
+            #[cfg(target_arch = "x86_64")]
+            CellRoute::Avx2 => crate::simd::Isa::Avx2.available(),
+            #[cfg(not(target_arch = "x86_64"))]
+            CellRoute::Avx2 => false,
+        }
+    }
+}
+
+/// ⌊v⌋ without the library call: `v as i64` truncates (and saturates), one less below it.
+#[inline(always)]
+fn floor_by_truncation(v: f64) -> i64 {
+    let t = v as i64;
+    t.saturating_sub(((t as f64) > v) as i64)
 }
 
 impl CellGrid {
@@ -33,12 +78,64 @@ impl CellGrid {
     }
 
     /// Sorts `count` points, point i at `position(i)` (unused coordinates 0), into cells of
-    /// `side`. Cells per axis beyond what 32 key bits hold are merged at the far end (still
+    /// `side`. Cells per axis beyond what 31 key bits hold are merged at the far end (still
     /// correct: more candidates, not fewer).
     ///
     /// # Panics
     /// If `side` is not finite and > 0, or `count` passes `u32::MAX`.
     pub fn build(&mut self, count: usize, side: f64, position: impl Fn(usize) -> [f64; 3]) {
+        #[cfg(target_arch = "x86_64")]
+        if CellRoute::Avx2.available() {
+            // SAFETY: the CPU has AVX2 (checked just above).
+            return unsafe { self.build_avx2(count, side, position) };
+        }
+        self.build_with(count, side, position, floor_by_truncation)
+    }
+
+    /// [`CellGrid::build`] on `route`: for tests that compare the routes. `false`, and the
+    /// grid untouched, when the CPU lacks the route.
+    pub fn build_on(
+        &mut self,
+        route: CellRoute,
+        count: usize,
+        side: f64,
+        position: impl Fn(usize) -> [f64; 3],
+    ) -> bool {
+        match route {
+            CellRoute::Baseline => self.build_with(count, side, position, floor_by_truncation),
+            #[cfg(target_arch = "x86_64")]
+            CellRoute::Avx2 if route.available() => {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                unsafe { self.build_avx2(count, side, position) }
+            }
+            CellRoute::Avx2 => return false,
+        }
+        true
+    }
+
+    /// The sorted keys (cell key · 2³² + point) and the points without a cell: what a route
+    /// of [`CellGrid::build`] computed (tests compare them).
+    #[cfg(test)]
+    pub(super) fn sorted(&self) -> (&[u64], &[u32]) {
+        (&self.sorted, &self.wild)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn build_avx2(&mut self, count: usize, side: f64, position: impl Fn(usize) -> [f64; 3]) {
+        // A saturating cast: beyond ±2⁶³ cells pins to the ends, as the truncation does.
+        self.build_with(count, side, position, |v| v.floor() as i64)
+    }
+
+    /// The body of [`CellGrid::build`], inlined into each route with its own ⌊·⌋.
+    #[inline(always)]
+    fn build_with(
+        &mut self,
+        count: usize,
+        side: f64,
+        position: impl Fn(usize) -> [f64; 3],
+        floor: impl Fn(f64) -> i64,
+    ) {
         assert!(side.is_finite() && side > 0.0, "cell side {side}");
         assert!(u32::try_from(count).is_ok(), "{count} points");
         self.sorted.clear();
@@ -53,15 +150,15 @@ impl CellGrid {
                 self.cells.push([0; 3]);
                 continue;
             }
-            // A saturating cast: beyond ±2⁶³ cells pins to the ends, monotone still.
-            let cell = p.map(|v| (v * inverse).floor() as i64);
+            // Saturating: beyond ±2⁶³ cells pins to the ends, monotone still.
+            let cell = p.map(|v| floor(v * inverse));
             for k in 0..3 {
                 (low[k], high[k]) = (low[k].min(cell[k]), high[k].max(cell[k]));
             }
             self.cells.push(cell);
         }
         // Bits per axis for its cells offset by 1 and one spare cell at each end (a
-        // neighbour's ±1 stays in range); the widest axis gives bits up until 32 remain.
+        // neighbour's ±1 stays in range); the widest axis gives bits up until 31 remain.
         let mut bits = [0, 1, 2].map(|k| {
             let range = high[k].saturating_sub(low[k]).saturating_add(3).max(3) as u64;
             64 - (range - 1).leading_zeros()
@@ -83,59 +180,67 @@ impl CellGrid {
             self.sorted.push((key << 32) | i as u64);
         }
         radix_sort(&mut self.sorted, &mut self.spare, bits.iter().sum());
+        self.keys.clear();
+        self.points.clear();
+        self.keys
+            .extend(self.sorted.iter().map(|&v| (v >> 32) as u32));
+        self.keys.extend([SENTINEL; PADDING]);
+        self.points.extend(self.sorted.iter().map(|&v| v as u32));
     }
 
     /// Calls `visit(i, j)`, i < j, once for every pair of points in the same or adjacent cells
     /// and every pair with a point without a cell, in no particular order.
     pub fn candidates(&self, mut visit: impl FnMut(usize, usize)) {
-        let s = &self.sorted;
-        let key = |q: usize| s[q] >> 32;
-        let point = |q: usize| (s[q] & 0xffff_ffff) as u32;
-        let pair = |a: u32, b: u32| (a.min(b) as usize, a.max(b) as usize);
+        let (keys, points) = (&self.keys[..], &self.points[..]);
+        let mut pair = |i: u32, j: u32| visit(i.min(j) as usize, i.max(j) as usize);
         let [sx, sy] = self.shift;
         // The half shell beyond the cell's own z + 1: the rows (x, y + 1), (x + 1, y − 1),
-        // (x + 1, y), (x + 1, y + 1), three cells z − 1 … z + 1 each, contiguous in key order.
-        let rows: [u64; 4] = [
-            1 << sy,
-            (1 << sx) - (1 << sy),
-            1 << sx,
-            (1 << sx) + (1 << sy),
+        // (x + 1, y), (x + 1, y + 1), three cells z − 1 … z + 1 each, contiguous in key order:
+        // each row's cells start at key + offset − 1.
+        let below_row = [
+            (1u32 << sy) - 1,
+            (1 << sx) - (1 << sy) - 1,
+            (1 << sx) - 1,
+            (1 << sx) + (1 << sy) - 1,
         ];
-        let mut row_start = [0usize; 4];
+        // Where each row's scan starts: the first key ≥ its lowest cell. The starts move
+        // forward only, as the cells are visited in key order.
+        let mut starts = [0usize; 4];
         let mut a = 0;
-        while a < s.len() {
-            let k = key(a);
+        while a < points.len() {
+            let k = keys[a];
             let mut b = a + 1;
-            while b < s.len() && key(b) == k {
+            while keys[b] == k {
                 b += 1;
             }
-            for p in a..b {
-                for q in p + 1..b {
-                    let (i, j) = pair(point(p), point(q));
-                    visit(i, j);
+            let own = &points[a..b];
+            for (p, &i) in own.iter().enumerate() {
+                for &j in &own[p + 1..] {
+                    pair(i, j);
                 }
             }
             // Cell z + 1 of the same row follows this one directly when it is not empty.
             let mut e = b;
-            while e < s.len() && key(e) == k + 1 {
-                for p in a..b {
-                    let (i, j) = pair(point(p), point(e));
-                    visit(i, j);
-                }
+            while keys[e] == k + 1 {
+                own.iter().for_each(|&i| pair(i, points[e]));
                 e += 1;
             }
-            for (start, &offset) in row_start.iter_mut().zip(&rows) {
-                let (lo, hi) = (k + offset - 1, k + offset + 1);
-                // The starts move forward only: the cells are visited in key order.
-                while *start < s.len() && key(*start) < lo {
-                    *start += 1;
-                }
+            for (start, &offset) in starts.iter_mut().zip(&below_row) {
+                let (lo, hi) = (k + offset, k + offset + 2);
+                // Most advances are 0 to 7 keys: a search of the 7 keys from the start in three
+                // steps without a branch (the keys are sorted; the sentinels bound it), where a
+                // loop's exit after a varying count was mispredicted at most cells of a sparse
+                // cloud; then a loop for longer ones.
                 let mut q = *start;
-                while q < s.len() && key(q) <= hi {
-                    for p in a..b {
-                        let (i, j) = pair(point(p), point(q));
-                        visit(i, j);
-                    }
+                q += ((keys[q + 3] < lo) as usize) << 2;
+                q += ((keys[q + 1] < lo) as usize) << 1;
+                q += (keys[q] < lo) as usize;
+                while keys[q] < lo {
+                    q += 1;
+                }
+                *start = q;
+                while keys[q] <= hi {
+                    own.iter().for_each(|&i| pair(i, points[q]));
                     q += 1;
                 }
             }
@@ -145,8 +250,7 @@ impl CellGrid {
             for other in 0..self.cells.len() as u32 {
                 // Pairs of two wild points once, from the first of them.
                 if other != w && self.wild[..k].binary_search(&other).is_err() {
-                    let (i, j) = pair(w, other);
-                    visit(i, j);
+                    pair(w, other);
                 }
             }
         }

@@ -206,6 +206,79 @@ fn the_grid_finds_the_pairs_of_edge_clouds() {
     }
 }
 
+/// The cell routes (⌊·⌋ by truncation, and AVX2's rounding) sort the same points into the same
+/// cells: at and beside integers of cells, at ±0, below the smallest normal, beyond ±2⁶³ cells
+/// (saturated), at ±∞ and NaN, and in a random cloud. Skipped (said) where the CPU lacks AVX2:
+/// then only the baseline route runs anywhere.
+#[test]
+fn the_cell_routes_sort_into_the_same_cells() {
+    if !CellRoute::Avx2.available() {
+        eprintln!("skipped: this CPU has no AVX2, the baseline cell route is the only one");
+        return;
+    }
+    let side = 0.25f64;
+    let mut values = vec![
+        0.0,
+        -0.0,
+        1e-310,
+        -1e-310,
+        f64::MIN_POSITIVE,
+        -f64::MIN_POSITIVE,
+        0.25,
+        -0.25,
+        0.25f64.next_up(),
+        -(0.25f64.next_up()),
+        0.25f64.next_down(),
+        -(0.25f64.next_down()),
+        1.0e15,
+        -1.0e15 - 0.5,
+        4503599627370495.5 * side,
+        -4503599627370495.5 * side,
+        9.2e18 * side,
+        -9.2e18 * side,
+        9.3e18 * side,
+        -9.3e18 * side,
+        -9.223372036854775808e18 * side,
+        1e300,
+        -1e300,
+        f64::MAX,
+        -f64::MAX,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+    ];
+    let mut rng = ChaCha8Rng::seed_from_u64(9);
+    values.extend((0..200).map(|_| rng.random_range(-30.0..30.0f64)));
+    let count = values.len();
+    // Each value on each axis, beside the others.
+    let position = |i: usize| {
+        [
+            values[i],
+            values[(i + 7) % count],
+            values[(i * 3 + 1) % count],
+        ]
+    };
+    let mut base = CellGrid::new();
+    let mut avx2 = CellGrid::new();
+    assert!(base.build_on(CellRoute::Baseline, count, side, position));
+    assert!(avx2.build_on(CellRoute::Avx2, count, side, position));
+    assert_eq!(base.sorted(), avx2.sorted());
+    // Finite values only, so that the cells (not the wild points) decide everything.
+    let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
+    let count = finite.len();
+    let position = |i: usize| {
+        [
+            finite[i],
+            finite[(i + 5) % count],
+            finite[(i * 7 + 2) % count],
+        ]
+    };
+    assert!(base.build_on(CellRoute::Baseline, count, side, position));
+    assert!(avx2.build_on(CellRoute::Avx2, count, side, position));
+    assert_eq!(base.sorted(), avx2.sorted());
+    assert!(base.sorted().1.is_empty());
+}
+
 /// Grid candidates cover every pair closer than the side and list no pair twice.
 #[test]
 fn grid_candidates_cover_close_pairs_once() {
