@@ -1143,3 +1143,57 @@ fn a_straight_start_for_dynamics_other_than_point_agents_is_refused_naming_the_f
         "nothing of the run is written"
     );
 }
+
+// Issue 28: the kernels' instruction sets capped with NEURAL_OC_ISA, to run an AVX2-only
+// CPU's routes on a wider one.
+
+/// `neural-oc eval --checkpoint checkpoints/swarm50 --json` under `NEURAL_OC_ISA=isa`.
+fn eval_swarm_with_isa(isa: &str) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_neural-oc"))
+        .args([
+            "eval",
+            "--checkpoint",
+            "checkpoints/swarm50",
+            "--nt",
+            "20",
+            "--json",
+        ])
+        .env("NEURAL_OC_ISA", isa)
+        .output()
+        .unwrap()
+}
+
+/// A value that names no instruction set is refused, naming the variable, the value and the
+/// allowed ones; the shipped swarm evaluated on the baseline routes (every pair one by one
+/// below the grid's 64 agents, no AVX-512 or AVX2 product) gives the best routes' ℓ + G to
+/// f32 rounding: the routes are compared, not one route with itself.
+#[test]
+fn the_isa_ceiling_is_checked_and_its_routes_agree() {
+    let out = eval_swarm_with_isa("sse4");
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    for part in ["NEURAL_OC_ISA", "sse4", "avx512", "avx2", "baseline"] {
+        assert!(err.contains(part), "{err}");
+    }
+    let l_plus_g = |isa: &str| {
+        let out = eval_swarm_with_isa(isa);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let text = String::from_utf8_lossy(&out.stdout);
+        let line = text
+            .lines()
+            .find(|l| l.contains("l_plus_G"))
+            .expect("a JSON line");
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        v["l_plus_G"].as_f64().expect("l_plus_G")
+    };
+    let (best, baseline) = (l_plus_g("avx512"), l_plus_g("baseline"));
+    let rel = (best - baseline).abs() / best.abs();
+    assert!(
+        rel <= 1e-5,
+        "best routes {best}, baseline {baseline} ({rel:.1e})"
+    );
+}

@@ -42,8 +42,11 @@ impl Isa {
     /// Every instruction set, the widest first.
     pub const ALL: [Isa; 3] = [Isa::Avx512, Isa::Avx2, Isa::Baseline];
 
-    /// Whether this CPU runs code compiled for `self`.
+    /// Whether this CPU runs code compiled for `self`, and [`ceiling`] allows it.
     pub fn available(self) -> bool {
+        if self.rank() > ceiling().unwrap_or(Isa::Avx512).rank() {
+            return false;
+        }
         match self {
             #[cfg(target_arch = "x86_64")]
             Isa::Avx512 => {
@@ -59,12 +62,50 @@ impl Isa {
         }
     }
 
+    /// 0 for the baseline, then wider.
+    fn rank(self) -> u8 {
+        match self {
+            Isa::Baseline => 0,
+            Isa::Avx2 => 1,
+            Isa::Avx512 => 2,
+        }
+    }
+
     /// The widest instruction set this CPU runs.
     pub fn best() -> Isa {
         Isa::ALL
             .into_iter()
             .find(|isa| isa.available())
             .unwrap_or(Isa::Baseline)
+    }
+}
+
+/// The environment variable that caps the instruction sets of this crate's kernels.
+pub const ISA_VAR: &str = "NEURAL_OC_ISA";
+
+/// The widest instruction set that `NEURAL_OC_ISA` lets this crate's kernels use: `avx512`
+/// (or unset: every set the CPU has), `avx2` or `baseline`. It lets the routes of a narrower
+/// CPU (an AVX2-only one: the all-pairs search without AVX-512, the cell grid from 64 points)
+/// be timed, profiled and tested on a wider one. The `gemm` crate's micro-kernels pick their
+/// own instruction set and are not capped; the tile unit (AMX) needs AVX-512 and goes with it.
+/// Read once per process; `Err` names the variable, its value and the allowed values.
+pub fn ceiling() -> Result<Isa, String> {
+    static CEILING: std::sync::OnceLock<Result<Isa, String>> = std::sync::OnceLock::new();
+    CEILING
+        .get_or_init(|| parse_ceiling(std::env::var(ISA_VAR).ok().as_deref()))
+        .clone()
+}
+
+/// [`ceiling`] of a value of `NEURAL_OC_ISA` (`None`: unset).
+pub fn parse_ceiling(value: Option<&str>) -> Result<Isa, String> {
+    match value.map(|v| v.trim().to_ascii_lowercase()).as_deref() {
+        None | Some("" | "avx512") => Ok(Isa::Avx512),
+        Some("avx2") => Ok(Isa::Avx2),
+        Some("baseline") => Ok(Isa::Baseline),
+        Some(_) => Err(format!(
+            "{ISA_VAR}={:?}: allowed values are avx512 (the default), avx2 and baseline",
+            value.unwrap_or_default()
+        )),
     }
 }
 

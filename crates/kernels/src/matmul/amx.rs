@@ -70,14 +70,14 @@ static CONFIG: Config = {
 };
 
 /// Whether products go to the tile unit: the CPU has AMX-TILE and AMX-BF16 (and AVX-512 with
-/// its bfloat16 conversions, for the packing), Linux granted the
+/// its bfloat16 conversions, for the packing, which `NEURAL_OC_ISA` allows), Linux granted the
 /// process the tile state, and `NEURAL_OC_AMX` is not `0`. Asked once per process.
 pub(super) fn usable() -> bool {
     static USABLE: OnceLock<bool> = OnceLock::new();
     *USABLE.get_or_init(|| {
         let off = std::env::var("NEURAL_OC_AMX").is_ok_and(|v| v.trim() == "0");
         let vectors =
-            std::is_x86_feature_detected!("avx512f") && std::is_x86_feature_detected!("avx512bf16");
+            crate::simd::Isa::Avx512.available() && std::is_x86_feature_detected!("avx512bf16");
         !off && vectors && cpu_has_amx() && permission()
     })
 }

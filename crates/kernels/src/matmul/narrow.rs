@@ -20,9 +20,9 @@
 /// The longest side that counts as short.
 pub const SHORT: usize = 8;
 
-/// Whether this CPU runs the loops here (AVX2 and FMA).
+/// Whether this CPU runs the loops here (AVX2 and FMA), and `NEURAL_OC_ISA` allows it.
 pub fn usable() -> bool {
-    std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma")
+    crate::simd::Isa::Avx2.available()
 }
 
 /// c ← α·v + β·c, without reading c when β = 0 (it may hold anything).

@@ -26,9 +26,9 @@ use std::borrow::Cow;
 
 use super::epilogue::Epilogue;
 
-/// Whether this CPU runs the loops here (AVX-512F).
+/// Whether this CPU runs the loops here (AVX-512F, with FMA), and `NEURAL_OC_ISA` allows it.
 pub fn usable() -> bool {
-    std::is_x86_feature_detected!("avx512f")
+    crate::simd::Isa::Avx512.available()
 }
 
 /// Whether a row width is one of those handled here.

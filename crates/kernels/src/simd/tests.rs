@@ -78,3 +78,19 @@ fn dispatch_up_to_stays_at_or_below_the_limit() {
         dispatch(Axpb(&[x], x, -1.0))
     );
 }
+
+/// `NEURAL_OC_ISA`'s values: unset, empty and `avx512` allow every set; `avx2` and `baseline`
+/// cap it (case and spaces aside); anything else is an error naming the variable, the value
+/// and the allowed values.
+#[test]
+fn the_isa_ceiling_parses_its_values_and_names_the_allowed_ones() {
+    assert_eq!(parse_ceiling(None), Ok(Isa::Avx512));
+    assert_eq!(parse_ceiling(Some("")), Ok(Isa::Avx512));
+    assert_eq!(parse_ceiling(Some("avx512")), Ok(Isa::Avx512));
+    assert_eq!(parse_ceiling(Some(" AVX2 ")), Ok(Isa::Avx2));
+    assert_eq!(parse_ceiling(Some("baseline")), Ok(Isa::Baseline));
+    let e = parse_ceiling(Some("sse4")).unwrap_err();
+    for part in ["NEURAL_OC_ISA", "\"sse4\"", "avx512", "avx2", "baseline"] {
+        assert!(e.contains(part), "{e}");
+    }
+}
