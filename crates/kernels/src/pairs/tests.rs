@@ -238,7 +238,7 @@ fn the_cell_routes_sort_into_the_same_cells() {
         -9.2e18 * side,
         9.3e18 * side,
         -9.3e18 * side,
-        -9.223372036854775808e18 * side,
+        -(2f64.powi(63)) * side,
         1e300,
         -1e300,
         f64::MAX,
