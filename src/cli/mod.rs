@@ -192,7 +192,7 @@ pub struct AblationArgs {
 
 /// Runs a parsed command line.
 pub fn run(cli: Cli) -> Result<()> {
-    neural_oc_kernels::simd::ceiling().map_err(Error::Invalid)?;
+    crate::ops::check_environment()?;
     neural_oc_kernels::buffers::keep_freed_memory();
     match cli.command {
         Command::Train(args) => train::run(args),

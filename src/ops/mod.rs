@@ -98,3 +98,12 @@ fn tensor_path_forced() -> bool {
         std::env::var("NEURAL_OC_TENSOR_PATH").is_ok_and(|v| !v.is_empty() && v != "0")
     })
 }
+
+/// Checks the environment settings of the host kernels that can be wrong: `NEURAL_OC_ISA`
+/// (which caps their instruction sets: `avx512`, `avx2` or `baseline`). The CLI and the Python
+/// package call it before anything else, so that a typo is an error naming the variable and
+/// the allowed values instead of a setting silently ignored.
+pub fn check_environment() -> crate::Result<()> {
+    neural_oc_kernels::simd::ceiling().map_err(crate::Error::Invalid)?;
+    Ok(())
+}

@@ -16,11 +16,13 @@ use pyo3::prelude::*;
 /// The compiled part of the `neural_oc` package (see `python/neural_oc/__init__.py`).
 #[pymodule]
 fn _neural_oc(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    errors::register(m)?;
+    // A bad NEURAL_OC_ISA fails the import with the package's InvalidInputError.
+    neural_oc::ops::check_environment().map_err(errors::to_py)?;
     m.add_class::<run::Run>()?;
     m.add_class::<controller::Controller>()?;
     m.add_function(wrap_pyfunction!(run::train, m)?)?;
     m.add_function(wrap_pyfunction!(run::import_weights, m)?)?;
     m.add_function(wrap_pyfunction!(run::scenarios, m)?)?;
-    errors::register(m)?;
     Ok(())
 }
