@@ -1190,6 +1190,13 @@ fn the_isa_ceiling_is_checked_and_its_routes_agree() {
         let v: serde_json::Value = serde_json::from_str(line).unwrap();
         v["l_plus_G"].as_f64().expect("l_plus_G")
     };
+    if !neural_oc_kernels::simd::Isa::Avx2.available() {
+        // Both would take the baseline routes: one route against itself.
+        eprintln!(
+            "skipped the comparison: this CPU has no AVX2, the baseline routes are the only ones"
+        );
+        return;
+    }
     let (best, baseline) = (l_plus_g("avx512"), l_plus_g("baseline"));
     let rel = (best - baseline).abs() / best.abs();
     assert!(

@@ -7,6 +7,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from conftest import CORRIDOR
 
@@ -25,7 +26,18 @@ def test_a_bad_isa_ceiling_fails_the_import_naming_the_allowed_values():
         assert part in done.stderr, done.stderr
 
 
+def cpu_has_avx2() -> bool:
+    try:
+        with open("/proc/cpuinfo") as f:
+            return any(l.startswith("flags") and " avx2" in l for l in f)
+    except OSError:
+        return False
+
+
 def test_the_baseline_routes_give_the_best_routes_controls(tmp_path):
+    if not cpu_has_avx2():
+        # Without AVX2 both runs would take the baseline routes: one route against itself.
+        pytest.skip("no AVX2 on this CPU (or no /proc/cpuinfo): the baseline routes are the only ones")
     code = (
         "import sys, neural_oc, numpy as np\n"
         "ctl = neural_oc.Run(sys.argv[1]).controller()\n"
@@ -38,4 +50,7 @@ def test_the_baseline_routes_give_the_best_routes_controls(tmp_path):
         done = run_python(code, isa, str(CORRIDOR), str(out))
         assert done.returncode == 0, done.stderr
         u[isa] = np.load(out)
-    np.testing.assert_allclose(u["baseline"], u["avx512"], rtol=1e-5, atol=1e-6)
+    # f32 rounding of controls up to ~50 in size: an entry near 0 (a difference of large
+    # terms) differs by that size's rounding, not its own.
+    scale = np.abs(u["avx512"]).max()
+    np.testing.assert_allclose(u["baseline"], u["avx512"], rtol=1e-5, atol=1e-5 * scale)
