@@ -104,6 +104,7 @@ fn tensor_path_forced() -> bool {
 /// package call it before anything else, so that a typo is an error naming the variable and
 /// the allowed values instead of a setting silently ignored.
 pub fn check_environment() -> crate::Result<()> {
-    neural_oc_kernels::simd::ceiling().map_err(crate::Error::Invalid)?;
-    Ok(())
+    neural_oc_kernels::simd::ceiling()
+        .map(|_| ())
+        .map_err(|e| crate::Error::Invalid(e.to_string()))
 }

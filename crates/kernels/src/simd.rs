@@ -88,12 +88,14 @@ pub const ISA_VAR: &str = "NEURAL_OC_ISA";
 /// CPU (an AVX2-only one: the all-pairs search without AVX-512, the cell grid from 64 points)
 /// be timed, profiled and tested on a wider one. The `gemm` crate's micro-kernels pick their
 /// own instruction set and are not capped; the tile unit (AMX) needs AVX-512 and goes with it.
-/// Read once per process; `Err` names the variable, its value and the allowed values.
-pub fn ceiling() -> Result<Isa, String> {
+/// Read once per process (every [`Isa::available`] asks, so this allocates nothing); `Err`
+/// names the variable, its value and the allowed values.
+pub fn ceiling() -> Result<Isa, &'static str> {
     static CEILING: std::sync::OnceLock<Result<Isa, String>> = std::sync::OnceLock::new();
-    CEILING
-        .get_or_init(|| parse_ceiling(std::env::var(ISA_VAR).ok().as_deref()))
-        .clone()
+    match CEILING.get_or_init(|| parse_ceiling(std::env::var(ISA_VAR).ok().as_deref())) {
+        Ok(isa) => Ok(*isa),
+        Err(e) => Err(e.as_str()),
+    }
 }
 
 /// [`ceiling`] of a value of `NEURAL_OC_ISA` (`None`: unset).
