@@ -13,7 +13,7 @@
 
 mod grid;
 
-pub use grid::{CellGrid, CellRoute};
+pub use grid::CellGrid;
 
 #[cfg(target_arch = "x86_64")]
 use crate::simd::Isa;

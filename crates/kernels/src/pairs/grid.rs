@@ -7,7 +7,11 @@
 //! two values less than one side apart at most one cell apart, so no pair closer than `side` is
 //! missed whatever the coordinates (huge ones share a clamped cell and are all compared). A
 //! point with a NaN or infinite coordinate has no cell: it is paired with every other point.
-//! ⌊·⌋ has two routes ([`CellRoute`]) that give the same cells.
+//! ⌊·⌋ has two routes that give the same cells: AVX2's rounding where the CPU has AVX2, else
+//! truncation corrected by one (`floor` is a library call on x86-64's baseline, without
+//! SSE4.1's rounding).
+
+use crate::simd::Isa;
 
 /// The bits of a packed cell key: 31, so that a key plus a neighbour row's offset stays below
 /// the end sentinel `u32::MAX` (the spare cells at each axis's ends keep it below 2³¹).
@@ -40,30 +44,6 @@ pub struct CellGrid {
     shift: [u32; 2],
 }
 
-/// How [`CellGrid::build`] computes ⌊v⌋ of a finite v (saturating at the ends of i64): the two
-/// give the same cells (tests compare them).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum CellRoute {
-    /// Truncation corrected by one below it: no library call, where `floor` is one on
-    /// x86-64's baseline (no SSE4.1 rounding).
-    Baseline,
-    /// `floor` compiled for AVX2 (x86-64): one rounding instruction.
-    Avx2,
-}
-
-impl CellRoute {
-    /// Whether this CPU runs `self`.
-    pub fn available(self) -> bool {
-        match self {
-            CellRoute::Baseline => true,
-            #[cfg(target_arch = "x86_64")]
-            CellRoute::Avx2 => crate::simd::Isa::Avx2.available(),
-            #[cfg(not(target_arch = "x86_64"))]
-            CellRoute::Avx2 => false,
-        }
-    }
-}
-
 /// ⌊v⌋ without the library call: `v as i64` truncates (and saturates), one less below it.
 #[inline(always)]
 fn floor_by_truncation(v: f64) -> i64 {
@@ -84,31 +64,31 @@ impl CellGrid {
     /// # Panics
     /// If `side` is not finite and > 0, or `count` passes `u32::MAX`.
     pub fn build(&mut self, count: usize, side: f64, position: impl Fn(usize) -> [f64; 3]) {
-        #[cfg(target_arch = "x86_64")]
-        if CellRoute::Avx2.available() {
-            // SAFETY: the CPU has AVX2 (checked just above).
-            return unsafe { self.build_avx2(count, side, position) };
+        if !self.build_on(Isa::Avx2, count, side, &position) {
+            self.build_with(count, side, position, floor_by_truncation);
         }
-        self.build_with(count, side, position, floor_by_truncation)
     }
 
-    /// [`CellGrid::build`] on `route`: for tests that compare the routes. `false`, and the
-    /// grid untouched, when the CPU lacks the route.
+    /// [`CellGrid::build`] with ⌊·⌋ compiled for `isa`: AVX2's rounding for [`Isa::Avx2`] and
+    /// [`Isa::Avx512`] (the same route), truncation for [`Isa::Baseline`]; for tests that
+    /// compare the routes. `false`, and the grid untouched, when the CPU lacks `isa`.
     pub fn build_on(
         &mut self,
-        route: CellRoute,
+        isa: Isa,
         count: usize,
         side: f64,
         position: impl Fn(usize) -> [f64; 3],
     ) -> bool {
-        match route {
-            CellRoute::Baseline => self.build_with(count, side, position, floor_by_truncation),
+        if !isa.available() {
+            return false;
+        }
+        match isa {
+            Isa::Baseline => self.build_with(count, side, position, floor_by_truncation),
             #[cfg(target_arch = "x86_64")]
-            CellRoute::Avx2 if route.available() => {
-                // SAFETY: the CPU has AVX2 (checked just above).
-                unsafe { self.build_avx2(count, side, position) }
-            }
-            CellRoute::Avx2 => return false,
+            // SAFETY: the CPU has AVX2 (`isa` is available, and AVX-512 CPUs have AVX2).
+            Isa::Avx2 | Isa::Avx512 => unsafe { self.build_avx2(count, side, position) },
+            #[cfg(not(target_arch = "x86_64"))]
+            Isa::Avx2 | Isa::Avx512 => unreachable!("no x86-64 instruction set elsewhere"),
         }
         true
     }

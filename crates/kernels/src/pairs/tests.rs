@@ -212,7 +212,7 @@ fn the_grid_finds_the_pairs_of_edge_clouds() {
 /// then only the baseline route runs anywhere.
 #[test]
 fn the_cell_routes_sort_into_the_same_cells() {
-    if !CellRoute::Avx2.available() {
+    if !crate::simd::Isa::Avx2.available() {
         eprintln!("skipped: this CPU has no AVX2, the baseline cell route is the only one");
         return;
     }
@@ -260,8 +260,8 @@ fn the_cell_routes_sort_into_the_same_cells() {
     };
     let mut base = CellGrid::new();
     let mut avx2 = CellGrid::new();
-    assert!(base.build_on(CellRoute::Baseline, count, side, position));
-    assert!(avx2.build_on(CellRoute::Avx2, count, side, position));
+    assert!(base.build_on(crate::simd::Isa::Baseline, count, side, position));
+    assert!(avx2.build_on(crate::simd::Isa::Avx2, count, side, position));
     assert_eq!(base.sorted(), avx2.sorted());
     // Finite values only, so that the cells (not the wild points) decide everything.
     let finite: Vec<f64> = values.iter().copied().filter(|v| v.is_finite()).collect();
@@ -273,8 +273,8 @@ fn the_cell_routes_sort_into_the_same_cells() {
             finite[(i * 7 + 2) % count],
         ]
     };
-    assert!(base.build_on(CellRoute::Baseline, count, side, position));
-    assert!(avx2.build_on(CellRoute::Avx2, count, side, position));
+    assert!(base.build_on(crate::simd::Isa::Baseline, count, side, position));
+    assert!(avx2.build_on(crate::simd::Isa::Avx2, count, side, position));
     assert_eq!(base.sorted(), avx2.sorted());
     assert!(base.sorted().1.is_empty());
 }
