@@ -67,8 +67,8 @@ pub struct BenchArgs {
     /// iterations of the quadcopter built in and written as expressions, configs/
     /// singlequad-cpu.toml and configs/quadcopter-expr.toml), quad-expr-control, swarm-filter
     /// (swarm-control with the safety filter, at a state where agents crowd: many barriers in
-    /// every program), filter-scale (the safety filter alone, u* given, on the 50- and the
-    /// 1000-agent swarm crowded the same way; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
+    /// every program), filter-scale (the safety filter alone, u* given, on the 50-agent swarm crowded
+    /// the same way, the 1000-agent swarm at x₀ and crowded; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
     /// each N of `--agents`, and the fitted exponent of the time in N).
     #[arg(long)]
     pub workload: Option<String>,
@@ -642,6 +642,7 @@ fn filter_scale_rows(args: &BenchArgs) -> Result<Vec<BenchRow>> {
     for (name, scenario, crowd) in [
         ("filter-swarm50", "swarm50", true),
         ("filter-swarm1000", "swarm1000", false),
+        ("filter-swarm1000-crowded", "swarm1000", true),
     ] {
         let problem = named_problem(scenario)?;
         let x = if crowd {

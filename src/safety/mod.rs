@@ -39,10 +39,13 @@
 //! ([`second_order`]); [`SafetyFilter::new`] decides which at x₀ and at two other states, and
 //! refuses a system that moves some positions directly and others not. A row without u (a
 //! quadcopter's barrier whose normal is across its thrust axis) that the state breaks makes
-//! the program infeasible: the least-violating control, [`qp::Status::Infeasible`]. Every pair
-//! is looked at in the second-order case (its systems have a few agents). A system with
-//! control bounds has them as rows of every program that has a barrier (u* itself is within
-//! them).
+//! the program infeasible: the least-violating control, [`qp::Status::Infeasible`]. There the
+//! search radius bounds ψ̇₁ + γ₂ψ₁ = gᵀp̈ + ṗᵀHṗ + (γ₁ + γ₂)gᵀṗ + γ₁γ₂h over the relative motion
+//! (H ⪰ 0 for pairs, balls and boxes from outside) by γ₁γ₂h − 2A − 2(γ₁ + γ₂)V, with V and A the
+//! fastest agent's speed and acceleration p̈ = J_p ẋ + ∂ₜa_p (the terms the condition itself
+//! uses): a barrier with h ≥ max(reach, (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂)) cannot be taken. A system
+//! with control bounds has them as rows of every program that has a barrier (u* itself is
+//! within them).
 //!
 //! [`crate::controller::Controller::set_safety_filter`] puts a filter on the real-time
 //! controller; [`crate::experiments::filtered`] evaluates the filtered closed loop.
@@ -189,7 +192,7 @@ pub struct SafetyFilter {
     /// A barrier row without u that the state breaks (degree two): the program is infeasible.
     stuck: bool,
     program: qp::HalfSpaces,
-    work: qp::Workspace,
+    work: qp::SplitWorkspace,
     nominal: Vec<f64>,
     filtered: Vec<f64>,
     filtered_f32: Vec<f32>,
@@ -279,7 +282,7 @@ impl SafetyFilter {
             second,
             stuck: false,
             program: qp::HalfSpaces::new(c),
-            work: qp::Workspace::default(),
+            work: qp::SplitWorkspace::default(),
             nominal: vec![0.0; c],
             filtered: vec![0.0; c],
             filtered_f32: vec![0.0; c],
@@ -323,9 +326,10 @@ impl SafetyFilter {
         }
         sys.drift_host(t, x, &mut self.drift);
         HostClosedLoop::velocity(sys, t, x, u, &mut self.velocity);
+        self.prepare_second_order(t, x);
         let limit = self.pair_limit();
         self.collect_barriers(limit);
-        self.prepare_second_order(t, x);
+        self.push_second_order();
         for (n, &v) in self.nominal.iter_mut().zip(u.iter()) {
             *n = v as f64;
         }
@@ -366,7 +370,7 @@ impl SafetyFilter {
             if self.program.len() == bound_rows {
                 break;
             }
-            outcome = qp::project(
+            outcome = qp::project_split(
                 &self.nominal,
                 &self.program,
                 &mut self.work,
@@ -384,6 +388,7 @@ impl SafetyFilter {
             let limit = self.pair_limit();
             if limit > self.limit {
                 self.widen(limit);
+                self.push_second_order();
             }
             let mut broken = false;
             for b in 0..self.barriers.len() {
@@ -430,13 +435,28 @@ impl SafetyFilter {
         }
     }
 
-    /// ψ₁, ∇ₓψ₁ and ∂ₜψ₁ of every barrier collected, at relative degree two.
+    /// At relative degree two, each agent's a_p, J_p and ∂ₜa_p at (t, x) (the drift in
+    /// `self.drift`).
     fn prepare_second_order(&mut self, t: f32, x: &[f32]) {
+        if let Some(s) = &mut self.second {
+            s.prepare(
+                self.system.as_ref(),
+                self.geometry.layout,
+                t,
+                x,
+                &self.drift,
+            );
+        }
+    }
+
+    /// ψ₁, ∇ₓψ₁ and ∂ₜψ₁ of every barrier collected, at relative degree two (after
+    /// [`SafetyFilter::prepare_second_order`]).
+    fn push_second_order(&mut self) {
         let Some(mut s) = self.second.take() else {
             return;
         };
         let lay = self.geometry.layout;
-        s.prepare(self.system.as_ref(), lay, t, x, &self.drift);
+        s.clear_barriers();
         for bar in &self.barriers {
             let v = s.relative_velocity(lay.dim, bar.i, bar.j);
             let curvature = self.curvature(bar, &v);
@@ -584,14 +604,12 @@ impl SafetyFilter {
     }
 
     /// The h from which no barrier can be taken at the velocities in `self.velocity`:
-    /// max(reach, 2 v_max / γ), with a margin over the rounding of ḣ (f32 velocity differences);
-    /// infinite when γ ≤ 0 or a velocity is not finite.
+    /// max(reach, 2 v_max / γ), at relative degree two max(reach, (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂))
+    /// (module docs), with a margin over the rounding of ḣ (f32 velocity differences); infinite
+    /// when a γ ≤ 0 or a velocity or acceleration is not finite.
     fn pair_limit(&self) -> f64 {
         #[cfg(test)]
         if self.unpruned {
-            return f64::INFINITY;
-        }
-        if self.second.is_some() {
             return f64::INFINITY;
         }
         let lay = self.geometry.layout;
@@ -607,11 +625,27 @@ impl SafetyFilter {
             }
             fastest = fastest.max(v2);
         }
-        let gamma = self.options.gamma;
-        let closing = if gamma > 0.0 {
-            2.0 * fastest.sqrt() * (1.0 + 1e-6) / gamma
-        } else {
-            f64::INFINITY
+        let closing = match &self.second {
+            None => {
+                let gamma = self.options.gamma;
+                if gamma > 0.0 {
+                    2.0 * fastest.sqrt() * (1.0 + 1e-6) / gamma
+                } else {
+                    f64::INFINITY
+                }
+            }
+            // ψ̇₁ + γ₂ψ₁ = gᵀ(p̈_i − p̈_j) + ṗᵀHṗ + (γ₁ + γ₂) gᵀṗ + γ₁γ₂h over the relative
+            // motion, with H ⪰ 0 (module docs of `second_order`): at least
+            // γ₁γ₂h − 2 A − 2(γ₁ + γ₂) V for the fastest speed V and acceleration A.
+            Some(s) => {
+                let (g1, g2) = (s.gamma1, s.gamma2);
+                let accel = s.fastest_acceleration(lay, &self.velocity);
+                if g1 > 0.0 && g2 > 0.0 && accel.is_finite() {
+                    2.0 * (accel + (g1 + g2) * fastest.sqrt()) * (1.0 + 1e-6) / (g1 * g2)
+                } else {
+                    f64::INFINITY
+                }
+            }
         };
         let limit = self.options.reach.max(closing);
         if limit.is_nan() { f64::INFINITY } else { limit }

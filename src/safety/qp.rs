@@ -16,13 +16,26 @@
 //! about ε|λ| (1e-12 relative here); where it is not, the result is the control of least squared
 //! violation nearest u₀, which [`Status::Infeasible`] reports with the violation left. No input
 //! gives a NaN: a non-finite row, bound or u₀ returns u₀ with [`Status::NonFinite`].
+//!
+//! The objective is a sum over the control's entries, so the program falls apart into
+//! independent ones over the groups of entries that the rows tie together (two entries are in
+//! one group when some row has both, directly or through a chain of rows): [`project_split`]
+//! solves each group that u₀ violates on its own, which is the same projection at a fraction of
+//! the cost when the rows are sparse (a pair barrier has the controls of its two agents) and
+//! many (a crowded swarm's).
 
-/// The constraints a_kᵀ u ≥ b_k on a control of `c` entries, row-major `[K, c]`.
+/// The constraints a_kᵀ u ≥ b_k on a control of `c` entries, row-major `[K, c]`, with each
+/// row's nonzero entries listed (a barrier's row has the controls of one or two agents, so the
+/// products with u and the split into groups cost the nonzeros, not K · c).
 #[derive(Debug, Clone, Default)]
 pub struct HalfSpaces {
     c: usize,
     rows: Vec<f64>,
     bounds: Vec<f64>,
+    /// The nonzero entries' indices of every row, in order; row k's are
+    /// `nonzeros[starts[k]..starts[k + 1]]`.
+    nonzeros: Vec<usize>,
+    starts: Vec<usize>,
 }
 
 impl HalfSpaces {
@@ -32,6 +45,8 @@ impl HalfSpaces {
             c,
             rows: Vec::new(),
             bounds: Vec::new(),
+            nonzeros: Vec::new(),
+            starts: vec![0],
         }
     }
 
@@ -39,6 +54,9 @@ impl HalfSpaces {
     pub fn clear(&mut self) {
         self.rows.clear();
         self.bounds.clear();
+        self.nonzeros.clear();
+        self.starts.clear();
+        self.starts.push(0);
     }
 
     /// Adds aᵀ u ≥ b; `a` has `c` entries.
@@ -46,6 +64,13 @@ impl HalfSpaces {
         assert_eq!(a.len(), self.c, "a constraint row has c entries");
         self.rows.extend_from_slice(a);
         self.bounds.push(b);
+        self.nonzeros.extend(
+            a.iter()
+                .enumerate()
+                .filter(|(_, v)| **v != 0.0)
+                .map(|(e, _)| e),
+        );
+        self.starts.push(self.nonzeros.len());
     }
 
     /// The number of constraints K.
@@ -63,6 +88,17 @@ impl HalfSpaces {
         &self.rows[k * self.c..(k + 1) * self.c]
     }
 
+    /// The indices of a_k's nonzero entries (NaN counts as nonzero).
+    fn support(&self, k: usize) -> &[usize] {
+        &self.nonzeros[self.starts[k]..self.starts[k + 1]]
+    }
+
+    /// a_kᵀ u over a_k's nonzero entries.
+    fn row_dot(&self, k: usize, u: &[f64]) -> f64 {
+        let row = self.row(k);
+        self.support(k).iter().map(|&e| row[e] * u[e]).sum()
+    }
+
     /// b_k.
     #[cfg(test)]
     pub(crate) fn bound(&self, k: usize) -> f64 {
@@ -72,8 +108,18 @@ impl HalfSpaces {
     /// max_k (b_k − a_kᵀ u), at least 0: how far `u` is from satisfying every constraint.
     pub fn violation(&self, u: &[f64]) -> f64 {
         (0..self.len())
-            .map(|k| self.bounds[k] - dot(self.row(k), u))
+            .map(|k| self.bounds[k] - self.row_dot(k, u))
             .fold(0.0, f64::max)
+    }
+
+    /// Whether every row, bound and entry of `u` is finite (only the rows' nonzero entries
+    /// need looking at).
+    fn finite_with(&self, u: &[f64]) -> bool {
+        u.iter().chain(&self.bounds).all(|v| v.is_finite())
+            && (0..self.len()).all(|k| {
+                let row = self.row(k);
+                self.support(k).iter().all(|&e| row[e].is_finite())
+            })
     }
 }
 
@@ -116,29 +162,46 @@ pub struct Workspace {
     rhs: Vec<f64>,
 }
 
+/// The outcome without a solve, where there is none to do: `u0` or a row not finite, or `u0`
+/// satisfying every row.
+fn settled(u0: &[f64], hs: &HalfSpaces) -> Option<Outcome> {
+    if !hs.finite_with(u0) {
+        return Some(Outcome {
+            status: Status::NonFinite,
+            violation: f64::INFINITY,
+            steps: 0,
+        });
+    }
+    (hs.violation(u0) == 0.0).then_some(Outcome {
+        status: Status::Solved,
+        violation: 0.0,
+        steps: 0,
+    })
+}
+
+/// The outcome of the result `u` after `steps` steps: solved where every row holds to
+/// [`TOLERANCE`], else infeasible, with the violation left.
+fn judged(hs: &HalfSpaces, u: &[f64], steps: usize) -> Outcome {
+    let violation = hs.violation(u);
+    let tolerance = TOLERANCE * (1.0 + hs.bounds.iter().fold(0.0f64, |m, b| m.max(b.abs())));
+    Outcome {
+        status: if violation <= tolerance {
+            Status::Solved
+        } else {
+            Status::Infeasible
+        },
+        violation,
+        steps,
+    }
+}
+
 /// The control nearest `u0` with every constraint of `hs` satisfied, into `u` (both `[c]`).
 pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64]) -> Outcome {
     let (c, k) = (hs.c, hs.len());
     assert!(u0.len() == c && u.len() == c, "u0 and u have c entries");
     u.copy_from_slice(u0);
-    let finite = u0
-        .iter()
-        .chain(&hs.rows)
-        .chain(&hs.bounds)
-        .all(|v| v.is_finite());
-    if !finite {
-        return Outcome {
-            status: Status::NonFinite,
-            violation: f64::INFINITY,
-            steps: 0,
-        };
-    }
-    if hs.violation(u0) == 0.0 {
-        return Outcome {
-            status: Status::Solved,
-            violation: 0.0,
-            steps: 0,
-        };
+    if let Some(done) = settled(u0, hs) {
+        return done;
     }
     // The dual's matrix AAᵀ + εI and vector r = b − A u₀.
     let w = work;
@@ -159,7 +222,7 @@ pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64])
     }
     w.residual.clear();
     w.residual
-        .extend((0..k).map(|i| hs.bounds[i] - dot(hs.row(i), u0)));
+        .extend((0..k).map(|i| hs.bounds[i] - hs.row_dot(i, u0)));
     w.lambda.clear();
     w.lambda.resize(k, 0.0);
     w.free.clear();
@@ -171,17 +234,130 @@ pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64])
             }
         }
     }
-    let violation = hs.violation(u);
-    let tolerance = TOLERANCE * (1.0 + hs.bounds.iter().fold(0.0f64, |m, b| m.max(b.abs())));
-    Outcome {
-        status: if violation <= tolerance {
-            Status::Solved
-        } else {
-            Status::Infeasible
-        },
-        violation,
-        steps,
+    judged(hs, u, steps)
+}
+
+/// Reusable buffers of [`project_split`].
+#[derive(Debug, Clone, Default)]
+pub struct SplitWorkspace {
+    /// Union–find over the control's entries.
+    parent: Vec<usize>,
+    /// Each row's first nonzero entry (`usize::MAX`: a row of zeros).
+    first: Vec<usize>,
+    /// Rows and entries sorted by group.
+    rows: Vec<(usize, usize)>,
+    entries: Vec<(usize, usize)>,
+    /// The local index of each entry within its group.
+    local: Vec<usize>,
+    group: HalfSpaces,
+    u0: Vec<f64>,
+    u: Vec<f64>,
+    inner: Workspace,
+}
+
+/// The root of `a`'s set in the union–find forest `parent`, halving the path on the way.
+fn find(parent: &mut [usize], mut a: usize) -> usize {
+    while parent[a] != a {
+        parent[a] = parent[parent[a]];
+        a = parent[a];
     }
+    a
+}
+
+/// [`project`], solved group by group (see the module docs): the same projection, one
+/// program per group of control entries that the rows tie together, each group that `u0`
+/// satisfies left at `u0`. The outcome is that of the whole program: its status by the
+/// violation of every row at the result, its steps summed over the groups.
+pub fn project_split(
+    u0: &[f64],
+    hs: &HalfSpaces,
+    work: &mut SplitWorkspace,
+    u: &mut [f64],
+) -> Outcome {
+    let (c, k) = (hs.c, hs.len());
+    assert!(u0.len() == c && u.len() == c, "u0 and u have c entries");
+    u.copy_from_slice(u0);
+    if let Some(done) = settled(u0, hs) {
+        return done;
+    }
+    let w = work;
+    w.parent.clear();
+    w.parent.extend(0..c);
+    w.first.clear();
+    for r in 0..k {
+        let support = hs.support(r);
+        let first = support.first().copied().unwrap_or(usize::MAX);
+        for &e in support.iter().skip(1) {
+            let (x, y) = (find(&mut w.parent, first), find(&mut w.parent, e));
+            if x != y {
+                w.parent[x.max(y)] = x.min(y);
+            }
+        }
+        w.first.push(first);
+    }
+    // Rows by group (their root), entries by group; rows of zeros have no group: they hold or
+    // not whatever u is, and count only in the violation at the end.
+    w.rows.clear();
+    for r in 0..k {
+        if w.first[r] != usize::MAX {
+            let root = find(&mut w.parent, w.first[r]);
+            w.rows.push((root, r));
+        }
+    }
+    w.rows.sort_unstable();
+    w.entries.clear();
+    for e in 0..c {
+        let root = find(&mut w.parent, e);
+        w.entries.push((root, e));
+    }
+    w.entries.sort_unstable();
+    w.local.clear();
+    w.local.resize(c, 0);
+    let mut steps = 0;
+    let (mut ri, mut ei) = (0, 0);
+    while ri < w.rows.len() {
+        let root = w.rows[ri].0;
+        let r_end = ri + w.rows[ri..].partition_point(|&(g, _)| g == root);
+        while w.entries[ei].0 < root {
+            ei += 1;
+        }
+        let e_end = ei + w.entries[ei..].partition_point(|&(g, _)| g == root);
+        let group_rows = &w.rows[ri..r_end];
+        let group_entries = &w.entries[ei..e_end];
+        let violated = group_rows
+            .iter()
+            .any(|&(_, r)| hs.bounds[r] - hs.row_dot(r, u0) > 0.0);
+        if violated {
+            let cg = group_entries.len();
+            for (l, &(_, e)) in group_entries.iter().enumerate() {
+                w.local[e] = l;
+            }
+            w.group.c = cg;
+            w.group.clear();
+            w.u0.clear();
+            w.u0.extend(group_entries.iter().map(|&(_, e)| u0[e]));
+            for &(_, r) in group_rows {
+                let start = w.group.rows.len();
+                w.group.rows.resize(start + cg, 0.0);
+                let row = hs.row(r);
+                for &e in hs.support(r) {
+                    w.group.rows[start + w.local[e]] = row[e];
+                    w.group.nonzeros.push(w.local[e]);
+                }
+                w.group.bounds.push(hs.bounds[r]);
+                w.group.starts.push(w.group.nonzeros.len());
+            }
+            w.u.clear();
+            w.u.resize(cg, 0.0);
+            steps += project(&w.u0, &w.group, &mut w.inner, &mut w.u).steps;
+            for (l, &(_, e)) in group_entries.iter().enumerate() {
+                u[e] = w.u[l];
+            }
+        }
+        ri = r_end;
+        ei = e_end;
+    }
+    judged(hs, u, steps)
 }
 
 /// Lawson–Hanson on min ½λᵀHλ − rᵀλ, λ ≥ 0, H = `work.gram` (positive definite), r =

@@ -163,9 +163,41 @@ impl SecondOrder {
                 }
             }
         }
+        self.clear_barriers();
+    }
+
+    /// Forgets the barriers' terms (before they are pushed again, in a new list's order).
+    pub fn clear_barriers(&mut self) {
         self.psi.clear();
         self.grad.clear();
         self.dt.clear();
+    }
+
+    /// max over agents of |p̈_i| = |J_{p_i} ẋ_i + ∂ₜa_{p_i}| for the state velocity `v` (`[d]`),
+    /// the acceleration the barriers' condition sees (after [`SecondOrder::prepare`]); ∞ when
+    /// one is not finite.
+    pub fn fastest_acceleration(&self, layout: AgentLayout, v: &[f32]) -> f64 {
+        let (dim, stride) = (layout.dim, layout.stride);
+        let mut fastest = 0.0f64;
+        for i in 0..layout.count {
+            let o = layout.offset(i);
+            let mut a2 = 0.0;
+            for k in 0..dim {
+                let row = &self.jac[(i * dim + k) * stride..(i * dim + k + 1) * stride];
+                let a: f64 = row
+                    .iter()
+                    .zip(&v[o..o + stride])
+                    .map(|(j, &x)| j * x as f64)
+                    .sum::<f64>()
+                    + self.pdot_t[i * dim + k];
+                a2 += a * a;
+            }
+            if !a2.is_finite() {
+                return f64::INFINITY;
+            }
+            fastest = fastest.max(a2);
+        }
+        fastest.sqrt()
     }
 
     /// The relative position velocity a_{p_i} − a_{p_j} (a_{p_i} for a region's barrier).

@@ -503,8 +503,9 @@ fn second_order_terms(f: &mut SafetyFilter, t: f32, x: &[f32]) -> Vec<(u64, f64,
     load_positions(f, x);
     let system = Arc::clone(&f.system);
     system.drift_host(t, x, &mut f.drift);
-    f.collect_barriers(f64::INFINITY);
     f.prepare_second_order(t, x);
+    f.collect_barriers(f64::INFINITY);
+    f.push_second_order();
     let gamma2 = f.second.as_ref().expect("degree two").gamma2;
     let mut out = Vec::new();
     for b in 0..f.barriers.len() {
@@ -729,4 +730,135 @@ fn a_quadcopter_row_without_thrust_reports_infeasible_not_nan() {
     assert_eq!(i.status, qp::Status::Infeasible, "{i:?}");
     assert!(u.iter().all(|v| v.is_finite()));
     assert_eq!(u, nominal, "no control helps: u* stays");
+}
+
+/// `count` double integrators with drag (ṗ = v, v̇ = −0.5 v + u) in the plane or in space,
+/// radius 0.5, with a hard ball at (−1, −1(, −1)) when `ball`.
+fn double_integrator_cloud(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
+    let agent = |i: usize| {
+        let c: Vec<String> = (0..2 * dim)
+            .map(|k| format!("{}.0", if k < dim { i * 3 + k } else { 0 }))
+            .collect();
+        format!("[{}]", c.join(", "))
+    };
+    let target = |i: usize| {
+        let c: Vec<String> = (0..dim).map(|k| format!("{}.0", i * 3 + k)).collect();
+        format!("[{}]", c.join(", "))
+    };
+    let names = ["x", "y", "z"];
+    let state: Vec<String> = (0..2 * dim)
+        .map(|k| {
+            let (kind, axis) = if k < dim { ("p", k) } else { ("v", k - dim) };
+            format!("\"{kind}{}\"", names[axis])
+        })
+        .collect();
+    let control: Vec<String> = (0..dim).map(|k| format!("\"a{}\"", names[k])).collect();
+    let drift: Vec<String> = (0..2 * dim)
+        .map(|k| {
+            if k < dim {
+                format!("\"v{}\"", names[k])
+            } else {
+                format!("\"-drag*v{}\"", names[k - dim])
+            }
+        })
+        .collect();
+    let input: Vec<String> = (0..2 * dim)
+        .map(|k| {
+            let row: Vec<&str> = (0..dim)
+                .map(|c| if k >= dim && k - dim == c { "1" } else { "0" })
+                .collect();
+            format!("[{}]", row.join(", "))
+        })
+        .collect();
+    let obstacle = if ball {
+        format!(
+            "[[problem.obstacles]]\nkind = \"truncated_gaussians\"\ncentres = [[{}]]\nvariance = [{}]\nradius = 1.5\n",
+            vec!["-1.0"; dim].join(", "),
+            vec!["1.0"; dim].join(", ")
+        )
+    } else {
+        String::new()
+    };
+    problem_from(&format!(
+        r#"
+[problem]
+name = "double-integrator-cloud"
+agent_dim = {dim}
+radius = 0.5
+initial_std = 0.1
+alpha = [100.0, 1e4, 300.0]
+beta = [0.02, 0.02, 0.02]
+[problem.agents]
+starts = [{starts}]
+targets = [{targets}]
+[problem.dynamics]
+state = [{state}]
+control = [{control}]
+parameters = {{ drag = 0.5 }}
+drift = [{drift}]
+input = [{input}]
+control_weight = [{weights}]
+{obstacle}"#,
+        weights = vec!["1.0"; dim].join(", "),
+        starts = (0..count).map(agent).collect::<Vec<_>>().join(", "),
+        targets = (0..count).map(target).collect::<Vec<_>>().join(", "),
+        state = state.join(", "),
+        control = control.join(", "),
+        drift = drift.join(", "),
+        input = input.join(", "),
+    ))
+}
+
+#[test]
+fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
+    // Relative degree two: only pairs with h below (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂) can be taken
+    // (A, V the fastest acceleration and speed). Against the filter that collects every
+    // barrier: the same control bit for bit, status and rows, by either search, on clouds whose
+    // velocities and nominal accelerations range from slow to fast.
+    for (count, dim) in [(2, 2), (20, 2), (70, 2), (64, 3)] {
+        let p = double_integrator_cloud(count, dim, true);
+        let base = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+        assert_eq!(base.relative_degree(), 2);
+        let mut everything = base.clone().with_pair_search(PairSearch::AllPairs);
+        everything.unpruned = true;
+        let mut rng = Lcg(17 + count as u64);
+        let mut fewer = 0;
+        // The dense and coincident clouds of more agents make programs of hundreds of rows,
+        // the same for both filters and slow to solve: 2 and 20 agents show those cases.
+        let states = clouds(count, dim, 3 + count as u64)
+            .into_iter()
+            .filter(|(name, _, _)| count <= 20 || name == "sparse" || name == "fast");
+        for (name, x, u) in states {
+            for speed in [0.0f32, 1.0, 30.0] {
+                // The state: the cloud's positions and velocities of about `speed`.
+                let mut state = vec![0.0f32; 2 * dim * count];
+                for i in 0..count {
+                    for k in 0..dim {
+                        state[2 * dim * i + k] = x[dim * i + k];
+                        state[2 * dim * i + dim + k] = speed * (rng.next() - 0.5);
+                    }
+                }
+                for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
+                    let mut f = base.clone().with_pair_search(search);
+                    let (mut a, mut b) = (u.clone(), u.clone());
+                    let ia = f.filter(0.25, &state, &mut a);
+                    let ib = everything.filter(0.25, &state, &mut b);
+                    let what = format!("{count} agents, {dim}D, {name}, speed {speed}, {search:?}");
+                    assert_eq!(
+                        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "{what}"
+                    );
+                    assert_eq!(ia, ib, "{what}");
+                    fewer += usize::from(f.barriers.len() < everything.barriers.len());
+                }
+            }
+        }
+        if count >= 20 {
+            assert!(
+                fewer > 0,
+                "{count} agents: the radius never left a barrier out"
+            );
+        }
+    }
 }

@@ -167,3 +167,144 @@ fn duplicate_and_dependent_constraints_are_solved() {
     // The projection of 0 onto u₁ + 2u₂ ≥ 3: (3/5, 6/5, 0).
     assert!((u[0] - 0.6).abs() < 1e-6 && (u[1] - 1.2).abs() < 1e-6 && u[2].abs() < 1e-9);
 }
+
+fn solve_split(u0: &[f64], hs: &HalfSpaces) -> (Vec<f64>, Outcome) {
+    let mut u = vec![0.0; u0.len()];
+    let out = project_split(u0, hs, &mut SplitWorkspace::default(), &mut u);
+    (u, out)
+}
+
+/// A program shaped like the filter's: `agents` agents of two control entries each, rows on one
+/// agent (an obstacle, a control bound) or two (a pair), through a point `uf` that satisfies
+/// them all when `feasible`; rows are drawn on a few agents only, so that some agents are in
+/// no row and the rest fall into several groups.
+fn agent_program(
+    rng: &mut ChaCha8Rng,
+    agents: usize,
+    rows: usize,
+    feasible: bool,
+) -> (Vec<f64>, HalfSpaces) {
+    let c = 2 * agents;
+    let uf: Vec<f64> = (0..c).map(|_| rng.random_range(-1.0..1.0)).collect();
+    let u0: Vec<f64> = (0..c).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let mut hs = HalfSpaces::new(c);
+    let used = rng.random_range(1..=agents);
+    for _ in 0..rows {
+        let mut a = vec![0.0; c];
+        let i = rng.random_range(0..used);
+        for v in &mut a[2 * i..2 * i + 2] {
+            *v = rng.random_range(-1.0..1.0);
+        }
+        if rng.random_bool(0.6) {
+            let j = rng.random_range(0..used);
+            if j != i {
+                a.copy_within(2 * i..2 * i + 2, 2 * j);
+                for v in &mut a[2 * j..2 * j + 2] {
+                    *v = -*v;
+                }
+            }
+        }
+        let slack = if feasible {
+            rng.random_range(0.0..0.5)
+        } else {
+            rng.random_range(-0.5..0.5)
+        };
+        hs.push(&a, dot(&a, &uf) - slack);
+    }
+    (u0, hs)
+}
+
+#[test]
+fn the_split_program_is_the_whole_one_and_the_brute_force_projection() {
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (mut compared, mut brute, mut several) = (0, 0, 0);
+    for _ in 0..300 {
+        let agents = rng.random_range(1..=6);
+        let rows = rng.random_range(1..=9);
+        let (u0, hs) = agent_program(&mut rng, agents, rows, true);
+        let (whole, whole_out) = solve(&u0, &hs);
+        let (split, out) = solve_split(&u0, &hs);
+        assert_eq!(out.status, Status::Solved, "{out:?}");
+        assert_eq!(whole_out.status, Status::Solved);
+        for (a, b) in split.iter().zip(&whole) {
+            assert!(
+                (a - b).abs() < 1e-9 * (1.0 + b.abs()),
+                "{split:?} vs {whole:?}"
+            );
+        }
+        // Entries that no row has, and groups u₀ satisfies, are u₀ exactly.
+        for e in 0..u0.len() {
+            if (0..hs.len()).all(|r| hs.row(r)[e] == 0.0) {
+                assert_eq!(split[e], u0[e]);
+            }
+        }
+        if let Some(truth) = brute_force(&u0, &hs) {
+            for (a, b) in split.iter().zip(&truth) {
+                assert!(
+                    (a - b).abs() < 1e-6 * (1.0 + b.abs()),
+                    "{split:?} vs brute force {truth:?}"
+                );
+            }
+            brute += 1;
+        }
+        let mut ws = SplitWorkspace::default();
+        let mut u = vec![0.0; u0.len()];
+        project_split(&u0, &hs, &mut ws, &mut u);
+        let roots: std::collections::BTreeSet<usize> = ws.rows.iter().map(|&(g, _)| g).collect();
+        several += usize::from(roots.len() > 1);
+        compared += 1;
+    }
+    assert!(
+        compared == 300 && brute > 250 && several > 30,
+        "{compared} {brute} {several}"
+    );
+}
+
+#[test]
+fn the_split_program_reports_infeasible_groups_with_the_least_violating_control() {
+    let mut rng = ChaCha8Rng::seed_from_u64(12);
+    let mut infeasible = 0;
+    for _ in 0..300 {
+        let agents = rng.random_range(1..=5);
+        let rows = rng.random_range(2..=10);
+        let (u0, hs) = agent_program(&mut rng, agents, rows, false);
+        let (whole, whole_out) = solve(&u0, &hs);
+        let (split, out) = solve_split(&u0, &hs);
+        assert!(split.iter().all(|v| v.is_finite()));
+        assert_eq!(out.status, whole_out.status, "{out:?} vs {whole_out:?}");
+        // The soft program has one solution: the least-violating control, split or whole.
+        for (a, b) in split.iter().zip(&whole) {
+            assert!(
+                (a - b).abs() < 1e-6 * (1.0 + b.abs()),
+                "{split:?} vs {whole:?}"
+            );
+        }
+        assert!((out.violation - hs.violation(&split)).abs() < 1e-15);
+        infeasible += usize::from(out.status == Status::Infeasible);
+    }
+    assert!(infeasible > 20, "only {infeasible} infeasible programs");
+    // Two groups, one contradictory (u₀ ≥ 1 and u₀ ≤ −1), one solvable: the first ends at the
+    // least violation, the second at its projection; the status is the whole program's.
+    let mut hs = HalfSpaces::new(3);
+    hs.push(&[1.0, 0.0, 0.0], 1.0);
+    hs.push(&[-1.0, 0.0, 0.0], 1.0);
+    hs.push(&[0.0, 1.0, 1.0], 2.0);
+    let (u, out) = solve_split(&[0.4, 0.0, 0.0], &hs);
+    assert_eq!(out.status, Status::Infeasible);
+    assert!(
+        u[0].abs() < 1e-6 && (u[1] - 1.0).abs() < 1e-9 && (u[2] - 1.0).abs() < 1e-9,
+        "{u:?}"
+    );
+    // A violated row of zeros belongs to no group and still makes the program infeasible.
+    let mut hs = HalfSpaces::new(2);
+    hs.push(&[0.0, 0.0], 1.0);
+    hs.push(&[1.0, 0.0], 0.5);
+    let (u, out) = solve_split(&[0.0, 0.2], &hs);
+    assert_eq!(out.status, Status::Infeasible);
+    assert!((u[0] - 0.5).abs() < 1e-6 && u[1] == 0.2, "{u:?}");
+    // Non-finite input: u₀ unchanged.
+    let mut hs = HalfSpaces::new(2);
+    hs.push(&[f64::NAN, 1.0], 1.0);
+    let (u, out) = solve_split(&[0.1, 0.2], &hs);
+    assert_eq!((out.status, u), (Status::NonFinite, vec![0.1, 0.2]));
+}
