@@ -240,6 +240,14 @@ pub struct CertifySection {
     /// `[train.refine]`'s where that phase holds it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lr: Option<f64>,
+    /// RK4 steps of the rounds' training rollouts (default: the schedule's `nt`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub nt: Option<usize>,
+    /// The fraction of each round's training batch given to hard starts: the starts of a
+    /// fresh pool of draws from ρ₀ (four batches' worth) whose certificates under the
+    /// parameters being certified are worst. 0 trains the rounds on plain batches.
+    #[serde(default = "defaults::certify_hard")]
+    pub hard: f64,
 }
 
 impl Default for CertifySection {
@@ -251,6 +259,8 @@ impl Default for CertifySection {
             margin: defaults::certify_margin(),
             starts: None,
             lr: None,
+            nt: None,
+            hard: defaults::certify_hard(),
         }
     }
 }
@@ -271,7 +281,10 @@ impl CertifySection {
 
 mod defaults {
     pub fn certify_rounds() -> usize {
-        3
+        6
+    }
+    pub fn certify_hard() -> f64 {
+        0.25
     }
     pub fn certify_factor() -> f64 {
         3.0
@@ -455,6 +468,21 @@ impl RunConfig {
                 return Err(key_error(
                     "train.certify.lr",
                     format!("must be > 0, got {lr}"),
+                ));
+            }
+            if c.nt == Some(0) {
+                return Err(key_error(
+                    "train.certify.nt",
+                    "must be a whole number ≥ 1, got 0".into(),
+                ));
+            }
+            if !(c.hard.is_finite() && (0.0..1.0).contains(&c.hard)) {
+                return Err(key_error(
+                    "train.certify.hard",
+                    format!(
+                        "must be in [0, 1) (a fraction of the batch), got {}",
+                        c.hard
+                    ),
                 ));
             }
         }

@@ -57,6 +57,9 @@ certify = {certify}
 
 const RING: &str = "ring = { count = 4, radius = 2.0 }";
 
+/// `val_freq` of [`ring_disc`]'s runs.
+const VAL_FREQ: usize = 5;
+
 fn error_of(certify: &str) -> String {
     RunConfig::from_toml(&ring_disc(RING, certify), "configs/user.toml")
         .expect_err("rejected")
@@ -69,11 +72,17 @@ fn the_certify_key_is_on_by_default_off_with_false_and_checked() {
     assert_eq!(on.train.certify, Certify::default());
     let settings = on.train.certify.settings().unwrap();
     assert_eq!(
-        (settings.rounds, settings.factor, settings.margin),
-        (3, 3.0, 0.01)
+        (
+            settings.rounds,
+            settings.factor,
+            settings.margin,
+            settings.hard
+        ),
+        (6, 3.0, 0.01, 0.25)
     );
-    // Rounds of ⌈30 / 6⌉ = 5: at most half the schedule in all; all 32 starts (< 100).
-    assert_eq!(settings.round_iters(30), 5);
+    assert_eq!((settings.nt, settings.lr), (None, None));
+    // Rounds of ⌈30 / 12⌉ = 3: at most half the schedule in all; all 32 starts (< 100).
+    assert_eq!(settings.round_iters(30), 3);
     assert_eq!(settings.starts_of(32), 32);
     let off = RunConfig::from_toml(&ring_disc(RING, "false"), "t").unwrap();
     assert_eq!(off.train.certify, Certify::Off);
@@ -102,6 +111,9 @@ fn the_certify_key_is_on_by_default_off_with_false_and_checked() {
         ("{ iters = 0 }", "train.certify.iters", "≥ 1"),
         ("{ starts = 33 }", "train.certify.starts", "n_train = 32"),
         ("{ lr = 0.0 }", "train.certify.lr", "> 0"),
+        ("{ nt = 0 }", "train.certify.nt", "≥ 1"),
+        ("{ hard = 1.0 }", "train.certify.hard", "[0, 1)"),
+        ("{ hard = -0.5 }", "train.certify.hard", "[0, 1)"),
     ] {
         let err = error_of(value);
         assert!(
@@ -109,19 +121,22 @@ fn the_certify_key_is_on_by_default_off_with_false_and_checked() {
             "{value}: {err}"
         );
     }
-    // The rounds' rate: the schedule's last (corridor: iteration 1800 of lr_freq 600 trains at
-    // 1e-2 · 0.1² = 1e-4), refine's fixed rate, or the config's.
+    // The rounds' rate: one decay above the schedule's last (corridor: iteration 1800 of
+    // lr_freq 600 trains at 1e-2 · 0.1² = 1e-4, so 1e-3), at most the first rate, refine's
+    // fixed rate, or the config's.
     let corridor = RunConfig::default_corridor();
     let default = neural_oc::config::CertifySection::default();
     let rate = |c: &RunConfig| round_lr(&c.train, &default).unwrap();
     assert!(
-        (rate(&corridor) - 1e-4).abs() < 1e-15,
+        (rate(&corridor) - 1e-3).abs() < 1e-15,
         "{}",
         rate(&corridor)
     );
     let mut short = corridor.clone();
-    short.train.iters = 601; // iteration 601 is the first at 1e-3
-    assert!((rate(&short) - 1e-3).abs() < 1e-15, "{}", rate(&short));
+    short.train.iters = 601; // iteration 601 is the first at 1e-3: one decay above is 1e-2
+    assert!((rate(&short) - 1e-2).abs() < 1e-15, "{}", rate(&short));
+    short.train.iters = 600; // never decayed: the first rate, not above it
+    assert!((rate(&short) - 1e-2).abs() < 1e-15, "{}", rate(&short));
     let mut refined = corridor.clone();
     refined.train.refine = Some(neural_oc::config::RefineSection {
         iter: 1000,
@@ -220,10 +235,18 @@ fn weak_multipliers_collide_after_the_schedule_and_rounds_end_certified_as_eval_
         assert_eq!(first["certified"], false, "{name}: {first}");
         assert_eq!(first["violated"]["pairs"], true, "{name}: {first}");
         assert!(rows.len() >= 2, "{name}: at least one round: {rows:?}");
-        // Rounds 0, 1, … in order, each at the iteration its round ended.
+        // Rounds 0, 1, … in order, each at the iteration its round ended: its last, or the
+        // validation point whose parameters passed (then the run's last certificate).
         for (k, row) in rows.iter().enumerate() {
             assert_eq!(row["round"], k, "{name}: {row}");
-            assert_eq!(row["iteration"], 100 + 30 * k, "{name}: {row}");
+            let iteration = row["iteration"].as_u64().unwrap() as usize;
+            if row["early"] == true {
+                assert_eq!(row["certified"], true, "{name}: {row}");
+                assert!(k >= 1 && iteration > 100 + 30 * (k - 1) && iteration < 100 + 30 * k);
+                assert_eq!(iteration % VAL_FREQ, 0, "{name}: {row}");
+            } else {
+                assert_eq!(iteration, 100 + 30 * k, "{name}: {row}");
+            }
             assert_eq!(row["finished"], k + 1 == rows.len(), "{name}: {row}");
         }
         assert_eq!(last["certified"], true, "{name}: {last}");
@@ -234,7 +257,12 @@ fn weak_multipliers_collide_after_the_schedule_and_rounds_end_certified_as_eval_
         );
         let state = RunDir::open(&run).unwrap().state;
         assert_eq!(Some(state.iteration as u64), last["iteration"].as_u64());
-        assert_eq!(state.certify.unwrap().certified, Some(true));
+        let phase = state.certify.unwrap();
+        assert_eq!(phase.certified, Some(true));
+        // The last round trained on ⌊0.25 · n_train⌋ = 8 hard starts of d = 4 or 8 entries,
+        // none of which collides at t = 0.
+        let d = if name == "ring" { 8 } else { 4 };
+        assert_eq!(phase.hard_starts.len(), 8 * d, "{name}");
         // eval (x₀, its default n_t = 50) computes the same numbers from the saved best
         // model, and they pass.
         let eval: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
@@ -394,4 +422,187 @@ fn a_run_resumed_inside_a_certify_round_ends_bit_identical_to_the_uninterrupted_
     // A finished phase is not trained again.
     assert!(Trainer::resume(&whole, None, &device).unwrap().iteration() == 46);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `eval --certify` gives the certify phase's check of a saved run, and `train --resume` of a
+/// finished run that never had the phase (trained with it off, or before it existed) runs it;
+/// the check of the model it ends with is the phase's last, number for number.
+#[test]
+fn eval_certify_checks_a_run_and_resume_runs_the_phase_a_run_never_had() {
+    let ring = ring_disc(RING, "false").replace(
+        "alpha = [100.0, 10000.0, 300.0]",
+        "alpha = [100.0, 10.0, 1.0]",
+    );
+    let dir = temp_dir("certify-resume-never");
+    let config = dir.join("ring.toml");
+    std::fs::write(&config, &ring).unwrap();
+    let run = dir.join("ring");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ]);
+    assert!(certify_rows(&run).is_empty(), "certify = false: no phase");
+    let check = |run: &std::path::Path| -> serde_json::Value {
+        serde_json::from_str(&neural_oc_ok(&[
+            "eval",
+            "--checkpoint",
+            path_str(run),
+            "--certify",
+            "--json",
+        ]))
+        .unwrap()
+    };
+    let before = check(&run);
+    assert_eq!(before["certified"], false, "{before}");
+    assert_eq!(before["violated"]["pairs"], true, "{before}");
+    // x₀ on eval's default grid: eval's own certificate.
+    let eval: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
+        "eval",
+        "--checkpoint",
+        path_str(&run),
+        "--json",
+    ]))
+    .unwrap();
+    assert_eq!(
+        before["check"]["x0_eval_nt"]["min_pair_distance_over_2r"],
+        eval["min_pair_distance_over_2r"]
+    );
+    assert_eq!(before["check"]["n_starts"].as_u64(), Some(32));
+    let line = neural_oc_ok(&["eval", "--checkpoint", path_str(&run), "--certify"]);
+    assert!(line.starts_with("not certified (bound"), "{line}");
+    // With the phase off in its config, the finished run has nothing to resume.
+    let err = common::neural_oc_err(&["train", "--resume", path_str(&run), "--quiet"]);
+    assert!(err.contains("no more"), "{err}");
+    // Turned on (as a run from before the phase reads), resume runs it.
+    let text = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    let text = text.replace("certify = false\n", "");
+    assert!(!text.contains("certify"), "{text}");
+    std::fs::write(
+        run.join("config.toml"),
+        text.replace(
+            "[train]\n",
+            "[train]\ncertify = { factor = 10.0, iters = 30 }\n",
+        ),
+    )
+    .unwrap();
+    let out = common::neural_oc(&["train", "--resume", path_str(&run)]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("the certify phase, which this run has not had"),
+        "{stderr}"
+    );
+    let rows = certify_rows(&run);
+    assert_eq!(rows[0]["iteration"], 30, "{:?}", rows[0]);
+    assert_eq!(
+        rows[0]["check"], before["check"],
+        "the phase's first check is eval's"
+    );
+    let last = rows.last().unwrap();
+    assert_eq!(last["finished"], true);
+    let after = check(&run);
+    assert_eq!(after["certified"], last["certified"]);
+    if last["certified"] == true {
+        assert_eq!(after["check"], last["check"]);
+    } else {
+        // Not certified: the run keeps the schedule's parameters, whose check is the first.
+        assert_eq!(last["kept_schedule"].as_u64(), Some(30));
+        assert_eq!(after["check"], rows[0]["check"]);
+    }
+    // A scenario with nothing to certify is refused, naming what is missing.
+    let corridor = neural_oc_err_eval_certify();
+    assert!(corridor.contains("nothing to certify"), "{corridor}");
+}
+
+/// `eval --certify` of a run of a problem without hard obstacles or interaction term.
+fn neural_oc_err_eval_certify() -> String {
+    let dir = temp_dir("certify-nothing");
+    let config = dir.join("single.toml");
+    let text = ring_disc("starts = [[-2.0, 0.0]]\ntargets = [[2.0, 0.0]]", "false");
+    // One agent, the disc made soft: nothing to certify.
+    let text = text
+        .replace(
+            "kind = \"truncated_gaussians\"",
+            "kind = \"gaussian_hills\"",
+        )
+        .replace("radius = 0.6\ntrain_margin = 1.0\n", "");
+    std::fs::write(&config, text).unwrap();
+    let run = dir.join("single");
+    neural_oc_ok(&[
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+        "--iters",
+        "2",
+    ]);
+    common::neural_oc_err(&["eval", "--checkpoint", path_str(&run), "--certify"])
+}
+
+/// A phase whose rounds do not certify ends with the schedule's parameters: `eval` of the run
+/// gives the numbers of the same schedule trained with the phase off, and the last line says
+/// so; a run stopped in such a round and resumed ends the same.
+#[test]
+fn a_phase_that_does_not_certify_keeps_the_schedules_parameters() {
+    let ring = |certify: &str| {
+        ring_disc(RING, certify).replace(
+            "alpha = [100.0, 10000.0, 300.0]",
+            "alpha = [100.0, 10.0, 1.0]",
+        )
+    };
+    let dir = temp_dir("certify-keeps-schedule");
+    let mut evals = Vec::new();
+    for (name, certify) in [
+        ("off", "false"),
+        // One round of two iterations at factor 1.5 cannot fix the weak multipliers.
+        ("on", "{ rounds = 1, iters = 2, factor = 1.5 }"),
+    ] {
+        let config = dir.join(format!("{name}.toml"));
+        std::fs::write(&config, ring(certify)).unwrap();
+        let run = dir.join(name);
+        let stdout = neural_oc_ok(&[
+            "train",
+            "--config",
+            path_str(&config),
+            "--out",
+            path_str(&run),
+            "--quiet",
+        ]);
+        if name == "on" {
+            let last = stdout.lines().last().unwrap_or_default();
+            assert!(
+                last.starts_with("not certified after 1 rounds")
+                    && last.contains("the run keeps the schedule's best parameters"),
+                "{stdout}"
+            );
+            let rows = certify_rows(&run);
+            assert_eq!(rows.last().unwrap()["kept_schedule"].as_u64(), Some(30));
+            let state = RunDir::open(&run).unwrap().state;
+            assert_eq!(state.iteration, 32);
+            assert_eq!(state.best_iteration, 30, "the schedule's best iteration");
+            // No copy of the schedule's parameters is left once the phase has ended.
+            assert!(
+                !run.join(&state.checkpoint)
+                    .join("schedule-best.bpk")
+                    .exists()
+            );
+        }
+        evals.push(neural_oc_ok(&[
+            "eval",
+            "--checkpoint",
+            path_str(&run),
+            "--json",
+        ]));
+    }
+    assert_eq!(evals[0], evals[1], "the kept parameters are the schedule's");
 }

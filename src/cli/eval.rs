@@ -15,13 +15,16 @@ use crate::rollout::{CostColumns, RolloutOptions, rollout};
 use crate::safety::{FilterOptions, SafetyFilter};
 use crate::stdout;
 use crate::tensor_io::{matrix, row, values};
-use crate::train::RunDir;
-use crate::train::budget;
+use crate::train::certify::{Check, Terms};
+use crate::train::{RunDir, budget, validation_set};
 use crate::value_fn::ValueFn;
 
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.safety_filter {
         return run_filtered(&args);
+    }
+    if args.certify {
+        return run_certify(&args);
     }
     let report = report(&args)?;
     if args.json {
@@ -315,4 +318,82 @@ fn check_finite(report: &EvalReport, args: &EvalArgs) -> Result<()> {
             ),
         }),
     }
+}
+
+/// `eval --certify`: the certify phase's check of the best parameters ([`CertifyCheck`]).
+fn run_certify(args: &EvalArgs) -> Result<()> {
+    let device = device_by_name(&args.device)?;
+    let run = RunDir::open(&args.checkpoint)?;
+    let report = certify_check(&run, &device)?;
+    if args.json {
+        stdout::line(&serde_json::to_string(&report).expect("report serialises"))
+    } else {
+        stdout::line(&report.line())
+    }
+}
+
+/// What `eval --certify` prints: the certify phase's check of `run`'s best parameters.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct CertifyCheck {
+    pub terms: Terms,
+    /// 1 + margin: the least min pair distance / 2r that counts as certified.
+    pub pair_bound: f64,
+    pub check: Check,
+    pub violated: Terms,
+    pub certified: bool,
+}
+
+impl CertifyCheck {
+    /// The verdict as one line.
+    pub fn line(&self) -> String {
+        if self.certified {
+            format!(
+                "certified (bound min pair distance / 2r ≥ {}): {}",
+                self.pair_bound,
+                self.check.summary()
+            )
+        } else {
+            format!(
+                "not certified (bound min pair distance / 2r ≥ {}): {}; violated: {}",
+                self.pair_bound,
+                self.check.summary(),
+                self.violated.names()
+            )
+        }
+    }
+}
+
+/// The certify phase's check of `run`'s best parameters, with its config's settings (the
+/// defaults where the config turns the phase off).
+pub fn certify_check(run: &RunDir, device: &Device) -> Result<CertifyCheck> {
+    let problem = run.problem()?;
+    let model = run.best_model(device)?;
+    let t = &run.config.train;
+    let settings = t.certify.settings().cloned().unwrap_or_default();
+    let multipliers = run.config.multipliers_at(t.iters);
+    let terms = Terms::of(problem.as_ref(), &multipliers, device).ok_or_else(|| {
+        Error::Invalid(format!(
+            "eval --certify: problem `{}` has neither hard obstacles (with α₂ > 0) nor an \
+             interaction term (with α₃ > 0): there is nothing to certify",
+            problem.name()
+        ))
+    })?;
+    let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, device);
+    let check = Check::run(
+        &model,
+        problem.as_ref(),
+        &val_set,
+        settings.starts_of(t.n_train),
+        t.nt_val,
+        settings.margin,
+    )
+    .ok_or_else(|| Error::Invalid("eval --certify: the problem has no agents".into()))?;
+    let violated = check.violated(terms, settings.margin);
+    Ok(CertifyCheck {
+        terms,
+        pair_bound: 1.0 + settings.margin,
+        check,
+        certified: !(violated.pairs || violated.obstacles),
+        violated,
+    })
 }

@@ -13,6 +13,7 @@ mod train;
 pub use baseline::{BaselineArgs, Solved as BaselineSolved, solve as baseline_solve};
 pub use compare::{CompareArgs, Results as CompareResults, results as compare_results};
 pub use eval::report as eval_report;
+pub use eval::{CertifyCheck, certify_check};
 pub use eval::{StateColumns, state_columns as eval_state_columns};
 pub use interop::{export, import};
 pub use plot::{PlotArgs, Written as PlotWritten, figures as plot_figures};
@@ -156,6 +157,12 @@ pub struct EvalArgs {
     /// that keeps agents 2r apart and out of hard obstacles), and report how often it acted.
     #[arg(long, conflicts_with = "shock")]
     pub safety_filter: bool,
+    /// Certify the run as training's certify phase does (`[train] certify`): from x₀ (on the
+    /// validation grid and with 50 steps) and over the first validation starts (100, or the
+    /// config's `starts`) that do not collide at t = 0 already; prints the verdict, or with
+    /// --json the check's object
+    #[arg(long, conflicts_with_all = ["shock", "safety_filter", "x0", "states", "nt"])]
+    pub certify: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     pub json: bool,

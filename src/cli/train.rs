@@ -11,6 +11,7 @@ use super::TrainArgs;
 use crate::config::{DEFAULT_CONFIG_NAME, RunConfig};
 use crate::device::device_by_name;
 use crate::error::{Error, Result};
+use crate::train::certify::Terms;
 use crate::train::checkpoint::{create_dir, has_checkpoint, no_checkpoint_advice, save_config};
 use crate::train::{
     Checkpointer, ConsoleLog, Interrupt, LOCK_FILE, MetricsFile, Observer, RunDir, RunLock, Trainer,
@@ -210,12 +211,23 @@ fn resume(
     let run = RunDir::open(dir)?;
     let at = run.state.iteration;
     let total = args.iters.unwrap_or(run.config.train.iters);
-    // A run stopped in its certify phase goes on with it (without a new --iters).
-    let certifying = run
-        .state
-        .certify
-        .as_ref()
-        .is_some_and(|c| c.pending() && c.schedule_iters == total);
+    // A run stopped in its certify phase goes on with it (without a new --iters), and a run
+    // at the end of its schedule that never had the phase (trained with `certify = false`, or
+    // before the phase existed) runs it where its config has it on and there is something to
+    // certify.
+    let certifying = match &run.state.certify {
+        Some(c) => c.pending() && c.schedule_iters == total,
+        None => {
+            at == total
+                && run.config.train.certify.settings().is_some()
+                && Terms::of(
+                    run.problem()?.as_ref(),
+                    &run.config.multipliers_at(total),
+                    device,
+                )
+                .is_some()
+        }
+    };
     if total <= at && !certifying {
         let asked = match args.iters {
             Some(n) => format!("--iters {n} asks for"),
@@ -240,6 +252,10 @@ fn resume(
         ),
         Some(_) => format!(
             "{} (the certificate after the schedule)",
+            trainer.config().train.iters
+        ),
+        None if certifying => format!(
+            "{} (the certify phase, which this run has not had)",
             trainer.config().train.iters
         ),
         None => trainer.config().train.iters.to_string(),

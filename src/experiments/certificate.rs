@@ -178,41 +178,65 @@ fn min_pair_distance(lay: AgentLayout, z: &[f64], start: f64, grid: &mut CellGri
     }
 }
 
-/// The certificate of a grid path, sampled with `points_per_step` points per RK4 step.
+/// The certificate of a grid path, sampled with `points_per_step` points per RK4 step: the
+/// worst of [`certify_path_rows`].
 pub fn certify_path(geometry: &Geometry, path: &GridPath, points_per_step: usize) -> Certificate {
-    let points = points_per_step.max(1);
-    let mut min_dist = f64::INFINITY;
-    let mut max_depth = 0.0f64;
-    let mut z = vec![0.0f64; path.d];
-    let mut grid = CellGrid::new();
-    let mut visit = |z: &[f64]| {
-        let (dist, depth) = check_state(geometry, z, &mut grid);
-        min_dist = min_dist.min(dist);
-        max_depth = max_depth.max(depth);
-    };
-    let steps = path.times.len().saturating_sub(1);
-    for row in 0..path.n {
-        for k in 0..steps {
-            for j in 0..points {
-                path.interpolate(k, j as f64 / points as f64, row, &mut z);
-                visit(&z);
-            }
-        }
-        if let Some(last) = path.states.last() {
-            let end: Vec<f64> = last[row * path.d..(row + 1) * path.d]
-                .iter()
-                .map(|&v| v as f64)
-                .collect();
-            visit(&end);
-        }
-    }
+    let rows = certify_path_rows(geometry, path, points_per_step);
     Certificate {
-        min_pair_distance_over_2r: min_dist
-            .is_finite()
-            .then(|| min_dist / (2.0 * geometry.radius as f64)),
-        max_obstacle_penetration: max_depth,
+        min_pair_distance_over_2r: rows
+            .iter()
+            .filter_map(|c| c.min_pair_distance_over_2r)
+            .reduce(f64::min),
+        max_obstacle_penetration: rows
+            .iter()
+            .map(|c| c.max_obstacle_penetration)
+            .fold(0.0, f64::max),
         max_target_distance_over_2r: None,
     }
+}
+
+/// The certificate of each sample (row) of a grid path, sampled with `points_per_step` points
+/// per RK4 step: `[n]`.
+pub fn certify_path_rows(
+    geometry: &Geometry,
+    path: &GridPath,
+    points_per_step: usize,
+) -> Vec<Certificate> {
+    let points = points_per_step.max(1);
+    let mut z = vec![0.0f64; path.d];
+    let mut grid = CellGrid::new();
+    let steps = path.times.len().saturating_sub(1);
+    (0..path.n)
+        .map(|row| {
+            let mut min_dist = f64::INFINITY;
+            let mut max_depth = 0.0f64;
+            let mut visit = |z: &[f64], grid: &mut CellGrid| {
+                let (dist, depth) = check_state(geometry, z, grid);
+                min_dist = min_dist.min(dist);
+                max_depth = max_depth.max(depth);
+            };
+            for k in 0..steps {
+                for j in 0..points {
+                    path.interpolate(k, j as f64 / points as f64, row, &mut z);
+                    visit(&z, &mut grid);
+                }
+            }
+            if let Some(last) = path.states.last() {
+                let end: Vec<f64> = last[row * path.d..(row + 1) * path.d]
+                    .iter()
+                    .map(|&v| v as f64)
+                    .collect();
+                visit(&end, &mut grid);
+            }
+            Certificate {
+                min_pair_distance_over_2r: min_dist
+                    .is_finite()
+                    .then(|| min_dist / (2.0 * geometry.radius as f64)),
+                max_obstacle_penetration: max_depth,
+                max_target_distance_over_2r: None,
+            }
+        })
+        .collect()
 }
 
 /// [`certify_path`] at [`POINTS_PER_STEP`] with the path's end measured against the joint
@@ -265,6 +289,23 @@ pub fn certify(
     let trajectory = rollout(value_fn, problem, states, opts).trajectory?;
     let path = GridPath::from_trajectory(problem, &trajectory);
     Some(certify_path_to(&geometry, &path, problem.target()))
+}
+
+/// [`certify`] of each of `states` on its own, without the distance to target: `[n]`.
+///
+/// # Shapes
+/// - `states`: `[n, d]`
+pub fn certify_each(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    states: Tensor<2>,
+    nt: usize,
+) -> Option<Vec<Certificate>> {
+    let geometry = problem.geometry()?;
+    let opts = RolloutOptions::new(nt, Mode::Eval).recording();
+    let trajectory = rollout(value_fn, problem, states, opts).trajectory?;
+    let path = GridPath::from_trajectory(problem, &trajectory);
+    Some(certify_path_rows(&geometry, &path, POINTS_PER_STEP))
 }
 
 #[cfg(test)]

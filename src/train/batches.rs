@@ -15,6 +15,10 @@ use crate::tensor_io::matrix;
 /// The RNG stream of the validation set.
 const VALIDATION_STREAM: u64 = u64::MAX;
 
+/// The RNG stream of the certify phase's first pool of candidate starts; round k's is this
+/// minus k − 1 (far from the training batches' streams 0, 1, 2, …).
+const POOL_STREAM: u64 = u64::MAX - 1;
+
 /// Which batch iteration `iteration` (1-based) trains on.
 pub fn batch_index(iteration: usize, sample_freq: usize) -> u64 {
     ((iteration.max(1) - 1) / sample_freq) as u64
@@ -42,6 +46,20 @@ pub fn training_batch(
 /// The validation set, `[n, d]`.
 pub fn validation_set(problem: &dyn Problem, n: usize, seed: u64, device: &Device) -> Tensor<2> {
     let mut rng = rng(seed, VALIDATION_STREAM);
+    let values = problem.sample_initial_states(n, &mut rng, false);
+    matrix(values, n, problem.state_dim(), device)
+}
+
+/// The pool of candidate starts from which certify round `round` (1-based) picks its hard
+/// starts, `[n, d]`: draws from ρ₀ like a training batch, from a stream of their own.
+pub fn certify_pool(
+    problem: &dyn Problem,
+    n: usize,
+    seed: u64,
+    round: usize,
+    device: &Device,
+) -> Tensor<2> {
+    let mut rng = rng(seed, POOL_STREAM - (round.max(1) - 1) as u64);
     let values = problem.sample_initial_states(n, &mut rng, false);
     matrix(values, n, problem.state_dim(), device)
 }

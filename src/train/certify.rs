@@ -18,13 +18,14 @@
 
 use std::time::Instant;
 
+use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use serde::{Deserialize, Serialize};
 
-use super::{Interrupt, Observer, Trainer, schedule};
+use super::{Interrupt, Observer, Trainer, certify_pool, schedule};
 use crate::config::{CertifySection, TrainSection};
 use crate::error::{Error, Result};
-use crate::experiments::certificate::{Certificate, GridPath, certify, certify_path};
+use crate::experiments::certificate::{Certificate, GridPath, certify, certify_each, certify_path};
 use crate::problem::{Geometry, Mode, Multipliers, Problem};
 use crate::tensor_io::{matrix, values};
 use crate::value_fn::ValueFn;
@@ -53,6 +54,24 @@ pub struct CertifyState {
     /// Once the phase has ended: whether the last certificate passed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub certified: Option<bool>,
+    /// The schedule's best parameters' validation loss, iteration and whether they passed
+    /// from x₀, kept with them (`schedule-best.bpk`) for a phase that ends not certified.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub schedule_best: Option<ScheduleBest>,
+    /// The current round's hard starts, row-major `[m, d]`: the first m rows of each of its
+    /// training batches ([`hardest_starts`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hard_starts: Vec<f32>,
+}
+
+/// What the certify phase keeps of the schedule's best parameters besides them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ScheduleBest {
+    pub val: f64,
+    pub iteration: usize,
+    /// Whether their certificate from x₀ (both grids) passed.
+    pub x0_certified: bool,
 }
 
 impl CertifyState {
@@ -87,6 +106,18 @@ impl Terms {
     }
 }
 
+impl Terms {
+    /// The terms as words, with their multipliers.
+    pub fn names(self) -> &'static str {
+        match (self.pairs, self.obstacles) {
+            (true, true) => "pairs (α₃) and obstacles (α₂)",
+            (true, false) => "pairs (α₃)",
+            (false, true) => "obstacles (α₂)",
+            (false, false) => "none",
+        }
+    }
+}
+
 /// `multipliers` with α₂ (obstacles) and α₃ (pairs) multiplied by `factor` where `violated`
 /// says so; α₁ and β unchanged.
 pub fn raised(multipliers: Multipliers, violated: Terms, factor: f64) -> Multipliers {
@@ -112,15 +143,15 @@ pub struct Check {
     pub starts: Option<Certificate>,
     /// Validation starts checked.
     pub n_starts: usize,
-    /// Validation starts left out because they collide at t = 0 already (no law can certify
-    /// them).
+    /// Validation starts passed over because they collide at t = 0 already (no law can
+    /// certify them), before the `starts` that were checked had been found.
     pub excluded_starts: usize,
 }
 
 impl Check {
     /// Certifies `value_fn` from x₀ (with `nt_val` and [`EVAL_NT`] steps) and from the first
     /// `starts` rows of `val_set` (`[n, d]`) that are collision-free themselves (`nt_val`
-    /// steps); `None` without agent geometry.
+    /// steps), fewer where the set has fewer; `None` without agent geometry.
     pub fn run(
         value_fn: &ValueFn,
         problem: &dyn Problem,
@@ -138,7 +169,10 @@ impl Check {
         let rows = values(val_set.clone());
         let mut kept = Vec::new();
         let mut excluded = 0;
-        for z in rows.chunks(d).take(starts.min(n)) {
+        for z in rows.chunks(d).take(n) {
+            if kept.len() / d >= starts {
+                break;
+            }
             if collision_free(&geometry, z, margin) {
                 kept.extend_from_slice(z);
             } else {
@@ -166,6 +200,50 @@ impl Check {
         })
     }
 
+    /// The check's certificates as words: from x₀ (both grids) and the worst start.
+    pub fn summary(&self) -> String {
+        let cert = |c: &Certificate| {
+            let pair = c
+                .min_pair_distance_over_2r
+                .map_or("-".to_string(), |p| format!("{p:.4}"));
+            format!(
+                "min pair distance / 2r {pair}, penetration {:.4}",
+                c.max_obstacle_penetration
+            )
+        };
+        let starts = match &self.starts {
+            Some(c) => format!(
+                "worst of {} validation starts {}{}",
+                self.n_starts,
+                cert(c),
+                if self.excluded_starts > 0 {
+                    format!(
+                        " ({} passed over: they collide at t = 0)",
+                        self.excluded_starts
+                    )
+                } else {
+                    String::new()
+                }
+            ),
+            None => "no validation start checked".into(),
+        };
+        format!(
+            "from x₀ {} (n_t = {EVAL_NT}: {}); {starts}",
+            cert(&self.x0),
+            cert(&self.x0_eval_nt)
+        )
+    }
+
+    /// Whether a certificate from x₀ (either grid) violates a term of `terms`.
+    pub fn x0_violated(&self, terms: Terms, margin: f64) -> bool {
+        let x0 = Check {
+            starts: None,
+            ..*self
+        };
+        let v = x0.violated(terms, margin);
+        v.pairs || v.obstacles
+    }
+
     /// The terms of `terms` that some certificate of the check violates.
     pub fn violated(&self, terms: Terms, margin: f64) -> Terms {
         let all = [Some(self.x0), Some(self.x0_eval_nt), self.starts];
@@ -179,6 +257,56 @@ impl Check {
             obstacles: terms.obstacles && certs.clone().any(|c| c.max_obstacle_penetration > 0.0),
         }
     }
+}
+
+/// The `m` starts of `pool` (`[p, d]`) whose certificates under `value_fn` (`nt` RK4 steps,
+/// the fine grid) are worst, worst first, row-major `[m', d]` with m' ≤ m: the starts that
+/// collide at t = 0 already (closer than 2r(1 + margin), or in an obstacle) are left out, as in
+/// [`Check::run`], and the rest ordered by min pair distance / 2r less the deepest penetration
+/// / 2r (ties by their place in the pool). These are where a round's training is needed: a
+/// plain batch from ρ₀ holds few of the rare starts that break the certificate, and its mean
+/// penalty hardly sees them.
+pub fn hardest_starts(
+    value_fn: &ValueFn,
+    problem: &dyn Problem,
+    pool: &Tensor<2>,
+    m: usize,
+    nt: usize,
+    margin: f64,
+) -> Vec<f32> {
+    let Some(geometry) = problem.geometry() else {
+        return Vec::new();
+    };
+    let device = pool.device();
+    let [_, d] = pool.dims();
+    let rows = values(pool.clone());
+    let kept: Vec<&[f32]> = rows
+        .chunks(d)
+        .filter(|z| collision_free(&geometry, z, margin))
+        .collect();
+    if kept.is_empty() || m == 0 {
+        return Vec::new();
+    }
+    let flat: Vec<f32> = kept.iter().flat_map(|z| z.iter().copied()).collect();
+    let Some(certs) = certify_each(value_fn, problem, matrix(flat, kept.len(), d, &device), nt)
+    else {
+        return Vec::new();
+    };
+    let two_r = 2.0 * geometry.radius as f64;
+    let score = |c: &Certificate| {
+        c.min_pair_distance_over_2r.unwrap_or(f64::INFINITY) - c.max_obstacle_penetration / two_r
+    };
+    let mut order: Vec<usize> = (0..kept.len()).collect();
+    order.sort_by(|&a, &b| {
+        score(&certs[a])
+            .total_cmp(&score(&certs[b]))
+            .then(a.cmp(&b))
+    });
+    order
+        .iter()
+        .take(m)
+        .flat_map(|&i| kept[i].iter().copied())
+        .collect()
 }
 
 /// Whether the state `z` (length d) itself keeps every pair at 2r(1 + margin) or more and every
@@ -225,6 +353,17 @@ pub struct CertifyReport {
     /// The terms the check violates.
     pub violated: Terms,
     pub certified: bool,
+    /// Whether the round ended early, at a validation point where the parameters of the
+    /// moment were certified (they are then the best parameters).
+    pub early: bool,
+    /// Where the phase ends not certified after rounds: the iteration of the schedule's best
+    /// parameters, which the run keeps instead of the rounds'.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kept_schedule: Option<usize>,
+    /// Where the phase ends not certified after rounds whose parameters pass from x₀ and the
+    /// schedule's did not: the run keeps the rounds' parameters.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub kept_rounds: bool,
     /// α₁ α₂ α₃ the certified parameters were trained with last.
     pub alpha: [f32; 3],
     /// The round that follows, if one does.
@@ -240,36 +379,7 @@ pub struct CertifyReport {
 impl CertifyReport {
     /// The console line of this certificate.
     pub fn line(&self) -> String {
-        let cert = |c: &Certificate| {
-            let pair = c
-                .min_pair_distance_over_2r
-                .map_or("-".to_string(), |p| format!("{p:.4}"));
-            format!(
-                "min pair distance / 2r {pair}, penetration {:.4}",
-                c.max_obstacle_penetration
-            )
-        };
-        let starts = match &self.check.starts {
-            Some(c) => format!(
-                "worst of {} validation starts {}{}",
-                self.check.n_starts,
-                cert(c),
-                if self.check.excluded_starts > 0 {
-                    format!(
-                        " ({} more left out: they collide at t = 0)",
-                        self.check.excluded_starts
-                    )
-                } else {
-                    String::new()
-                }
-            ),
-            None => "no validation start checked".into(),
-        };
-        let summary = format!(
-            "from x₀ {} (n_t = {EVAL_NT}: {}); {starts}",
-            cert(&self.check.x0),
-            cert(&self.check.x0_eval_nt)
-        );
+        let summary = self.check.summary();
         let tried = self
             .tried
             .iter()
@@ -278,11 +388,16 @@ impl CertifyReport {
             .join(" → ");
         match (&self.next, self.certified) {
             (_, true) => format!(
-                "certified after {} round{} (iteration {}, bound min pair distance / 2r ≥ {}): \
+                "certified after {} round{} (iteration {}{}, bound min pair distance / 2r ≥ {}): \
                  {summary}",
                 self.round,
                 if self.round == 1 { "" } else { "s" },
                 self.iteration,
+                if self.early {
+                    ", a validation point that ended the round"
+                } else {
+                    ""
+                },
                 self.pair_bound
             ),
             (Some(next), false) => format!(
@@ -291,7 +406,7 @@ impl CertifyReport {
                 self.round,
                 self.rounds,
                 self.iteration,
-                violated_names(self.violated),
+                self.violated.names(),
                 self.round + 1,
                 next.iters,
                 next.lr,
@@ -300,26 +415,32 @@ impl CertifyReport {
             ),
             (None, false) => format!(
                 "not certified after {} rounds (iteration {}): {summary}; violated: {}; tried \
-                 {tried}",
+                 {tried}{}",
                 self.round,
                 self.iteration,
-                violated_names(self.violated)
+                self.violated.names(),
+                match (self.kept_schedule, self.kept_rounds) {
+                    (Some(i), _) => format!(
+                        "; the run keeps the schedule's best parameters (iteration {i}, the \
+                         first certificate's)"
+                    ),
+                    (None, true) => "; the run keeps the rounds' parameters: they pass from \
+                                     x₀, the schedule's did not"
+                        .to_string(),
+                    (None, false) => String::new(),
+                }
             ),
         }
     }
 }
 
-fn violated_names(t: Terms) -> &'static str {
-    match (t.pairs, t.obstacles) {
-        (true, true) => "pairs (α₃) and obstacles (α₂)",
-        (true, false) => "pairs (α₃)",
-        (false, true) => "obstacles (α₂)",
-        (false, false) => "none",
-    }
-}
-
-/// The learning rate of the rounds: the config's, else the rate of the schedule's last
-/// iteration (`[train.refine]`'s where that phase holds it).
+/// The learning rate of the rounds: the config's, else the rate one decay above the schedule's
+/// last (the last divided by `lr_decay`, at most the first rate), or `[train.refine]`'s fixed
+/// rate where that phase holds the end. A round changes the objective (its α are raised) and
+/// has a few hundred iterations to follow it: at the schedule's last, finest rate three rounds
+/// brought gap8's worst validation start from 0.57 · 2r to 0.70 instead of 0.91, the ring
+/// around a disc's from 0.37 to 0.75 instead of 0.87 (docs/performance.md, "Over the
+/// validation starts").
 pub fn round_lr(t: &TrainSection, settings: &CertifySection) -> Result<f64> {
     if let Some(lr) = settings.lr {
         return Ok(lr);
@@ -335,6 +456,9 @@ pub fn round_lr(t: &TrainSection, settings: &CertifySection) -> Result<f64> {
     let mut lr = t.lr;
     for _ in 0..last {
         lr = s.step().base();
+    }
+    if t.lr_decay > 0.0 && t.lr_decay < 1.0 {
+        lr = (lr / t.lr_decay).min(t.lr);
     }
     Ok(lr)
 }
@@ -366,6 +490,55 @@ impl Trainer {
             .map(|c| c.lr)
     }
 
+    /// The RK4 steps of iteration `iteration`'s training rollout if it is in a certify round.
+    pub(super) fn certify_nt(&self, iteration: usize) -> Option<usize> {
+        self.certify_lr(iteration)?;
+        self.config.train.certify.settings()?.nt
+    }
+
+    /// The hard starts of round `round` ([`hardest_starts`] of its pool, under the best
+    /// parameters), `[m, d]` row-major with m = ⌊hard · n_train⌋ at most.
+    fn round_hard_starts(&self, settings: &CertifySection, round: usize) -> Vec<f32> {
+        let t = &self.config.train;
+        let n = t.batch_size_at(t.iters);
+        let m = (settings.hard * n as f64).floor() as usize;
+        if m == 0 {
+            return Vec::new();
+        }
+        let device = self.val_set.device();
+        let pool = certify_pool(self.problem.as_ref(), 4 * n, t.seed, round, &device);
+        hardest_starts(
+            &self.best,
+            self.problem.as_ref(),
+            &pool,
+            m,
+            t.nt_val,
+            settings.margin,
+        )
+    }
+
+    /// The training batch of iteration `iteration` given its plain batch `x` (`[n, d]`): in a
+    /// certify round with hard starts `[m, d]`, those followed by the first n − m rows of `x`.
+    pub(super) fn with_hard_starts(&self, iteration: usize, x: Tensor<2>) -> Tensor<2> {
+        let Some(state) = self
+            .certify
+            .as_ref()
+            .filter(|_| iteration > self.config.train.iters)
+        else {
+            return x;
+        };
+        let [n, d] = x.dims();
+        let m = (state.hard_starts.len() / d.max(1)).min(n);
+        if m == 0 {
+            return x;
+        }
+        let hard = matrix(state.hard_starts[..m * d].to_vec(), m, d, &x.device());
+        if m == n {
+            return hard;
+        }
+        Tensor::cat(vec![hard, x.narrow(0, 0, n - m)], 0)
+    }
+
     /// Whether the certify phase still has work (`train --resume` continues it).
     pub fn certify_pending(&self) -> bool {
         self.certify.as_ref().is_some_and(CertifyState::pending)
@@ -375,6 +548,61 @@ impl Trainer {
     /// does not apply).
     pub fn certify_state(&self) -> Option<&CertifyState> {
         self.certify.as_ref()
+    }
+
+    /// The phase's check of `model`: x₀ and the first collision-free validation starts.
+    fn check_of(&self, model: &ValueFn, settings: &CertifySection) -> Result<Check> {
+        let n_val = self.val_set.dims()[0];
+        Check::run(
+            model,
+            self.problem.as_ref(),
+            &self.val_set,
+            settings.starts_of(n_val),
+            self.config.train.nt_val,
+            settings.margin,
+        )
+        .ok_or_else(|| Error::Invalid("the certificate needs agent geometry".into()))
+    }
+
+    /// Trains the current round (if one is under way) to its end or to the first validation
+    /// point within it whose parameters, those of the moment, pass the certificate: they then
+    /// become the best parameters and the round ends there (`round_end` moves to it). Returns
+    /// whether it ended early. The check at a validation point is a function of the parameters
+    /// alone, so a resumed run makes the same decisions.
+    fn train_round(
+        &mut self,
+        state: &CertifyState,
+        settings: &CertifySection,
+        terms: Terms,
+        observers: &mut [Box<dyn Observer>],
+        interrupt: &Interrupt,
+    ) -> Result<bool> {
+        let t = self.config.train.clone();
+        while self.iteration < state.round_end {
+            // At a validation point inside the round (a resumed run may start at one): the
+            // parameters of the moment, certified?
+            if state.round > 0
+                && self.iteration > state.schedule_iters
+                && self.iteration.is_multiple_of(t.val_freq)
+                && self.last_val.is_some_and(|(i, _)| i == self.iteration)
+            {
+                let current = self.model.valid();
+                let check = self.check_of(&current, settings)?;
+                let violated = check.violated(terms, settings.margin);
+                if !(violated.pairs || violated.obstacles) {
+                    self.best = current;
+                    self.best_iteration = self.iteration;
+                    self.best_val = self.last_val.map_or(f64::INFINITY, |(_, v)| v);
+                    let mut ended = state.clone();
+                    ended.round_end = self.iteration;
+                    self.certify = Some(ended);
+                    return Ok(true);
+                }
+            }
+            let next = (self.iteration / t.val_freq + 1) * t.val_freq;
+            self.train_to(next.min(state.round_end), observers, interrupt)?;
+        }
+        Ok(false)
     }
 
     /// The certify phase, after the schedule: certificates, and rounds while they fail.
@@ -401,42 +629,61 @@ impl Trainer {
                 lr: round_lr(&t, &settings)?,
                 tried: vec![base.alpha],
                 certified: None,
+                schedule_best: None,
+                hard_starts: Vec::new(),
             });
         }
-        let n_val = self.val_set.dims()[0];
         loop {
             let state = self.certify.clone().expect("the phase's state");
             if !state.pending() {
                 return Ok(());
             }
-            if self.iteration < state.round_end {
-                self.train_to(state.round_end, observers, interrupt)?;
-            }
+            let early = self.train_round(&state, &settings, terms, observers, interrupt)?;
+            let state = self.certify.clone().expect("the phase's state");
             let clock = Instant::now();
-            let check = Check::run(
-                &self.best,
-                self.problem.as_ref(),
-                &self.val_set,
-                settings.starts_of(n_val),
-                t.nt_val,
-                settings.margin,
-            )
-            .ok_or_else(|| Error::Invalid("the certificate needs agent geometry".into()))?;
+            let check = self.check_of(&self.best, &settings)?;
             let certificate_s = clock.elapsed().as_secs_f64();
             let violated = check.violated(terms, settings.margin);
             let certified = !(violated.pairs || violated.obstacles);
             let mut next_state = state.clone();
             let mut next = None;
+            let mut kept_schedule = None;
+            let mut kept_rounds = false;
             if certified {
                 next_state.certified = Some(true);
+                self.schedule_best = None;
             } else if state.round >= settings.rounds {
                 next_state.certified = Some(false);
+                // The rounds did not certify: the run ends with the schedule's parameters, as
+                // if the phase had not trained (they are what `eval` then reads), unless only
+                // the rounds' pass from x₀. Rounds that fail over the starts can cost ℓ + G
+                // many times over for no gain (swap12, docs/performance.md).
+                let kept = self.schedule_best.take();
+                kept_rounds = kept.is_some();
+                if let (Some(kept), Some(b)) = (kept, state.schedule_best)
+                    && (b.x0_certified || check.x0_violated(terms, settings.margin))
+                {
+                    self.best = kept;
+                    self.best_val = b.val;
+                    self.best_iteration = b.iteration;
+                    kept_schedule = Some(b.iteration);
+                    kept_rounds = false;
+                }
             } else {
+                if state.round == 0 {
+                    self.schedule_best = Some(self.best.clone());
+                    next_state.schedule_best = Some(ScheduleBest {
+                        val: self.best_val,
+                        iteration: self.best_iteration,
+                        x0_certified: !check.x0_violated(terms, settings.margin),
+                    });
+                }
                 let iters = settings.round_iters(t.iters);
                 next_state.round += 1;
                 next_state.round_end = self.iteration + iters;
                 next_state.multipliers = raised(state.multipliers, violated, settings.factor);
                 next_state.tried.push(next_state.multipliers.alpha);
+                next_state.hard_starts = self.round_hard_starts(&settings, next_state.round);
                 next = Some(NextRound {
                     alpha: next_state.multipliers.alpha,
                     iters,
@@ -455,6 +702,9 @@ impl Trainer {
                 check,
                 violated,
                 certified,
+                early,
+                kept_schedule,
+                kept_rounds,
                 alpha: state.multipliers.alpha,
                 next,
                 finished: !next_state.pending(),
@@ -484,6 +734,69 @@ impl Trainer {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The hard starts are the pool's collision-free starts with the worst certificates, worst
+    /// first, and none of the starts left out is worse than the best of them.
+    #[test]
+    fn the_hard_starts_are_the_worst_certified_starts_of_the_pool() {
+        #[allow(deprecated)]
+        let device = Device::ndarray();
+        let problem = crate::problem::tests::named("swarm50");
+        let d = problem.state_dim();
+        let phi = crate::value_fn::ValueFnConfig { d, m: 16, n_th: 2 }.init(5, &device);
+        let pool = certify_pool(&problem, 24, 3, 1, &device);
+        assert_eq!(pool.dims(), [24, d]);
+        // Another round draws another pool; the same round the same one.
+        assert_ne!(
+            values(pool.clone()),
+            values(certify_pool(&problem, 24, 3, 2, &device))
+        );
+        assert_eq!(
+            values(pool.clone()),
+            values(certify_pool(&problem, 24, 3, 1, &device))
+        );
+        let geometry = problem.geometry().unwrap();
+        let rows = values(pool.clone());
+        let kept: Vec<&[f32]> = rows
+            .chunks(d)
+            .filter(|z| collision_free(&geometry, z, 0.01))
+            .collect();
+        assert!(kept.len() >= 8, "{} collision-free starts", kept.len());
+        let hard = hardest_starts(&phi, &problem, &pool, 6, 4, 0.01);
+        assert_eq!(hard.len(), 6 * d);
+        let flat: Vec<f32> = kept.iter().flat_map(|z| z.iter().copied()).collect();
+        let certs = certify_each(&phi, &problem, matrix(flat, kept.len(), d, &device), 4).unwrap();
+        let two_r = 2.0 * geometry.radius as f64;
+        let score = |c: &Certificate| {
+            c.min_pair_distance_over_2r.unwrap() - c.max_obstacle_penetration / two_r
+        };
+        let chosen: Vec<usize> = hard
+            .chunks(d)
+            .map(|h| {
+                kept.iter()
+                    .position(|z| *z == h)
+                    .expect("a start of the pool")
+            })
+            .collect();
+        for w in chosen.windows(2) {
+            assert!(score(&certs[w[0]]) <= score(&certs[w[1]]), "worst first");
+        }
+        let best_chosen = score(&certs[*chosen.last().unwrap()]);
+        for (k, c) in certs.iter().enumerate() {
+            if !chosen.contains(&k) {
+                assert!(
+                    score(c) >= best_chosen,
+                    "start {k} is worse than a chosen one"
+                );
+            }
+        }
+        // Fewer collision-free starts than asked for: all of them; none asked: none.
+        assert_eq!(
+            hardest_starts(&phi, &problem, &pool, 1000, 4, 0.01).len(),
+            kept.len() * d
+        );
+        assert!(hardest_starts(&phi, &problem, &pool, 0, 4, 0.01).is_empty());
+    }
 
     fn m(a2: f32, a3: f32) -> Multipliers {
         Multipliers {

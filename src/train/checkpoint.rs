@@ -5,7 +5,9 @@
 //! - `state.json`, the commit point: the iteration, the best validation loss and the name of the
 //!   checkpoint folder that holds the matching files;
 //! - `ckpt-NNNNNN/` with `model.bpk` (the last parameters), `best.bpk` (the best validated ones),
-//!   `optimizer.bpk` and `scheduler.bpk`, all through burn's record system (burnpack);
+//!   `optimizer.bpk` and `scheduler.bpk`, all through burn's record system (burnpack), and
+//!   while the certify phase trains rounds `schedule-best.bpk` (the schedule's best, which a
+//!   phase that does not certify restores);
 //! - `metrics.jsonl`, the training log for plots.
 //!
 //! Every file is written to a temporary name and renamed; `state.json` is renamed last and only
@@ -209,6 +211,10 @@ pub fn refuse_links(dir: &Path) -> Result<()> {
 }
 
 /// Saves a module's parameters as burnpack bytes at `path`, atomically.
+/// The file of a checkpoint that holds the schedule's best parameters while the certify phase
+/// trains rounds: the run ends with them where the rounds do not certify.
+pub const SCHEDULE_BEST: &str = "schedule-best.bpk";
+
 pub fn save_model(model: &ValueFn, path: &Path) -> Result<()> {
     let bytes = model
         .clone()
@@ -410,6 +416,16 @@ impl RunDir {
     /// The best validated Φ (the one evaluation uses), on `device`.
     pub fn best_model(&self, device: &Device) -> Result<ValueFn> {
         load_model(self.blank_model(device)?, &self.file("best.bpk"))
+    }
+
+    /// The schedule's best validated Φ kept through a certify phase that has begun a round
+    /// (`schedule-best.bpk`), on `device`; `None` when the checkpoint has none.
+    pub fn schedule_best_model(&self, device: &Device) -> Result<Option<ValueFn>> {
+        let path = self.file(SCHEDULE_BEST);
+        if !path.exists() {
+            return Ok(None);
+        }
+        load_model(self.blank_model(device)?, &path).map(Some)
     }
 
     /// The last trained Φ, on `device`.

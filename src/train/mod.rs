@@ -16,7 +16,7 @@ mod lock;
 mod observer;
 mod optimizer_check;
 
-pub use batches::{batch_index, training_batch, validation_set};
+pub use batches::{batch_index, certify_pool, training_batch, validation_set};
 pub use certify::{CertifyReport, CertifyState};
 pub use checkpoint::{RunDir, RunState};
 pub use collective::Collective;
@@ -92,6 +92,9 @@ pub struct Trainer {
     last_times: StepTimes,
     /// The certify phase, from the end of the schedule on.
     certify: Option<CertifyState>,
+    /// The schedule's best parameters, kept while the certify phase trains rounds: a phase
+    /// that ends not certified restores them.
+    schedule_best: Option<ValueFn>,
 }
 
 impl Trainer {
@@ -164,6 +167,7 @@ impl Trainer {
             ranks: None,
             last_times: StepTimes::default(),
             certify: None,
+            schedule_best: None,
             config,
         })
     }
@@ -200,6 +204,9 @@ impl Trainer {
         let schedule_iters = trainer.config.train.iters;
         trainer.certify =
             (run.state.certify.clone()).filter(|c| c.schedule_iters == schedule_iters);
+        if trainer.certify.as_ref().is_some_and(CertifyState::pending) {
+            trainer.schedule_best = run.schedule_best_model(&plain)?;
+        }
         if let Some(threads) = run.state.layout_threads {
             trainer.shard_threads = data_parallel::ShardThreads::laid_out_for(threads);
             trainer.job_layout = Some(threads);
@@ -416,6 +423,7 @@ impl Trainer {
             self.batch = Some((index, x));
         }
         let x = self.batch.as_ref().expect("batch drawn").1.clone();
+        let x = self.with_hard_starts(itr, x);
 
         // The schedule steps in the refinement phase too, so that its state stays that of
         // the iteration (checkpoints, resume); the phase's fixed rate replaces its value, and
@@ -438,7 +446,7 @@ impl Trainer {
             &self.model,
             self.problem.as_ref(),
             x,
-            RolloutOptions::new(t.nt, Mode::Train),
+            RolloutOptions::new(self.certify_nt(itr).unwrap_or(t.nt), Mode::Train),
             &multipliers,
             &mut self.shard_threads,
             self.ranks.as_deref(),
@@ -592,6 +600,9 @@ impl Trainer {
         checkpoint::create_run_folder(&folder)?;
         save_model(&self.model.valid(), &folder.join("model.bpk"))?;
         save_model(&self.best, &folder.join("best.bpk"))?;
+        if let Some(kept) = &self.schedule_best {
+            save_model(kept, &folder.join(checkpoint::SCHEDULE_BEST))?;
+        }
         pause_for_tests(dir, self.iteration);
         let path = folder.join("optimizer.bpk");
         let bytes = self
@@ -625,7 +636,17 @@ impl Trainer {
                     self.shard_threads.layout() * self.ranks.as_ref().map_or(1, |r| r.size()),
                 ),
             },
-        )
+        )?;
+        // A checkpoint of the same iteration written while the schedule's parameters were
+        // kept (the round's end, before its certificate) left their copy in this folder; the
+        // committed state no longer reads it.
+        if self.schedule_best.is_none() {
+            let stale = folder.join(checkpoint::SCHEDULE_BEST);
+            if stale.exists() {
+                std::fs::remove_file(&stale).map_err(|e| Error::io(&stale, e))?;
+            }
+        }
+        Ok(())
     }
 }
 

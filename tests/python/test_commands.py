@@ -1,4 +1,4 @@
-"""Run.eval_states, .baseline, .compare and .plot: the CLI's commands as calls, on the shipped
+"""Run.eval_states, .baseline, .certify, .compare and .plot: the CLI's commands as calls, on the shipped
 corridor run; shapes, dtypes, errors, and the CLI's own numbers (its --json) as the truth."""
 
 import json
@@ -75,6 +75,17 @@ def test_baseline_is_the_cli_json(corridor, tmp_path):
         corridor.baseline(t0=0.2, shock="0.5:0.1,0,0,-0.1")
     with pytest.raises(neural_oc.DimensionError):
         corridor.baseline([1.0, 2.0])
+
+
+def test_certify_is_the_cli_json(corridor):
+    ours = corridor.certify()
+    theirs = json.loads(cli("eval", "--checkpoint", str(CORRIDOR), "--certify", "--json").stdout)
+    assert ours == theirs
+    # the shipped corridor passes: from x₀ and over its first 100 validation starts
+    assert ours["certified"] is True and ours["check"]["n_starts"] == 100
+    assert ours["check"]["starts"]["min_pair_distance_over_2r"] >= ours["pair_bound"]
+    # x₀ with eval's default 50 steps is eval's own certificate
+    assert ours["check"]["x0_eval_nt"]["min_pair_distance_over_2r"] == corridor.eval()["min_pair_distance_over_2r"]
 
 
 def test_compare_is_the_cli_json_and_feeds_plot(corridor, tmp_path):

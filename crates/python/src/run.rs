@@ -249,6 +249,7 @@ impl Run {
             last,
             shock: shock_text(shock)?,
             safety_filter: false,
+            certify: false,
             json: true,
             device: self.device.clone(),
         })
@@ -330,6 +331,25 @@ impl Run {
         let args = self.eval_args(nt, x0.map(|v| join(&v)), shock, last)?;
         let report = py
             .detach(|| neural_oc::cli::eval_report(&args))
+            .map_err(to_py)?;
+        from_json(
+            py,
+            &serde_json::to_string(&report).expect("report serialises"),
+        )
+    }
+
+    /// Certifies the best validated Φ as training's certify phase does, as ``neural-oc eval
+    /// --certify --json``: from x₀ and over the first validation starts that do not collide
+    /// at t = 0. Returns the dict (``certified``, ``check`` with the certificates ``x0``,
+    /// ``x0_eval_nt`` and ``starts``, ``violated``, ``terms``, ``pair_bound``). The GIL is
+    /// released.
+    fn certify<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+        let (dir, device) = (self.dir.clone(), self.device.clone());
+        let report = py
+            .detach(|| -> neural_oc::Result<_> {
+                let device = device_by_name(&device)?;
+                neural_oc::cli::certify_check(&RunDir::open(&dir)?, &device)
+            })
             .map_err(to_py)?;
         from_json(
             py,

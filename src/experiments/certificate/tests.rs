@@ -256,3 +256,40 @@ fn the_farthest_agent_sets_the_distance_to_target() {
     );
     assert_eq!(certify_path(&g, &path, 1).max_target_distance_over_2r, None);
 }
+
+/// Each row's certificate from one rollout of all of them is that row's own rollout's, and the
+/// worst of the rows is the batch's certificate.
+#[test]
+fn certify_each_is_the_certificate_of_each_state_alone() {
+    let device = device();
+    let problem = crate::problem::tests::named("swarm50");
+    let d = problem.state_dim();
+    let phi = ValueFnConfig { d, m: 16, n_th: 2 }.init(3, &device);
+    let x0 = problem.initial_state();
+    let rows: Vec<f32> = (0..5)
+        .flat_map(|k| {
+            x0.iter()
+                .enumerate()
+                .map(move |(q, &v)| v + 0.3 * ((q * 7 + k * 13) as f32).sin())
+        })
+        .collect();
+    let each = certify_each(&phi, &problem, matrix(rows.clone(), 5, d, &device), 6).unwrap();
+    assert_eq!(each.len(), 5);
+    for (k, got) in each.iter().enumerate() {
+        let one = matrix(rows[k * d..(k + 1) * d].to_vec(), 1, d, &device);
+        let alone = certify(&phi, &problem, one, 6, 0.0).unwrap();
+        let (a, b) = (
+            got.min_pair_distance_over_2r.unwrap(),
+            alone.min_pair_distance_over_2r.unwrap(),
+        );
+        assert!((a - b).abs() < 1e-5 * b, "row {k}: {a} vs {b}");
+        assert!((got.max_obstacle_penetration - alone.max_obstacle_penetration).abs() < 1e-5);
+        assert_eq!(got.max_target_distance_over_2r, None);
+    }
+    let all = certify(&phi, &problem, matrix(rows, 5, d, &device), 6, 0.0).unwrap();
+    let worst = each
+        .iter()
+        .filter_map(|c| c.min_pair_distance_over_2r)
+        .fold(f64::INFINITY, f64::min);
+    assert_eq!(all.min_pair_distance_over_2r, Some(worst));
+}
