@@ -87,10 +87,10 @@ fn the_shipped_quad4_model_crosses_without_collisions() {
     let (report, cert) = shipped("quad4", "quad4", 50);
     // On the quadcopters' positions, around the column.
     assert_collision_free(&report, cert);
-    // README, "The quadcopter": the shipped model gives 8986.6; a broken one lands far above,
-    // and far below only if it skipped part of the cost.
+    // README, "The quadcopter": the shipped model gives 9047.5 (8986.6 before its certify
+    // phase); a broken one lands far above, and far below only if it skipped part of the cost.
     assert!(
-        (8940.0..=9030.0).contains(&report.l_plus_g),
+        (9000.0..=9095.0).contains(&report.l_plus_g),
         "l+G = {}",
         report.l_plus_g
     );
