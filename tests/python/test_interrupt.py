@@ -12,8 +12,12 @@ import neural_oc
 from conftest import SMALL
 
 CHILD = r"""
-import json, sys
+import json, signal, sys
 import neural_oc
+# SIGINT as an interactive Python has it, whatever this process inherited: a shell that starts
+# a job in the background without job control ignores SIGINT in it, and Python then installs no
+# handler (the test's SIGINT would be lost and the training run on).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 config = json.loads(sys.argv[1])
 def started(row):
     if row["iteration"] == 2:
