@@ -257,6 +257,18 @@ control_bounds = [[-30.0, 30.0], [-30.0, 30.0]]
     assert!(dist >= 1.0, "filtered: min distance / 2r {dist}");
 }
 
+/// The hard ball of radius 1.5 at (−1, −1(, −1)) as a `[[problem.obstacles]]` table, when `ball`.
+fn ball_toml(dim: usize, ball: bool) -> String {
+    if !ball {
+        return String::new();
+    }
+    format!(
+        "[[problem.obstacles]]\nkind = \"truncated_gaussians\"\ncentres = [[{}]]\nvariance = [{}]\nradius = 1.5\n",
+        vec!["-1.0"; dim].join(", "),
+        vec!["1.0"; dim].join(", ")
+    )
+}
+
 /// `count` point agents (radius 0.5) in the plane or in space, with a hard ball at
 /// (−1, −1(, −1)) when `ball`.
 fn cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
@@ -266,15 +278,7 @@ fn cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
             format!("[{}]", c.join(", "))
         })
         .collect();
-    let obstacle = if ball {
-        format!(
-            "[[problem.obstacles]]\nkind = \"truncated_gaussians\"\ncentres = [[{}]]\nvariance = [{}]\nradius = 1.5\n",
-            vec!["-1.0"; dim].join(", "),
-            vec!["1.0"; dim].join(", ")
-        )
-    } else {
-        String::new()
-    };
+    let obstacle = ball_toml(dim, ball);
     problem_from(&format!(
         r#"
 [problem]
@@ -770,15 +774,7 @@ fn double_integrator_cloud(count: usize, dim: usize, ball: bool) -> Box<dyn Prob
             format!("[{}]", row.join(", "))
         })
         .collect();
-    let obstacle = if ball {
-        format!(
-            "[[problem.obstacles]]\nkind = \"truncated_gaussians\"\ncentres = [[{}]]\nvariance = [{}]\nradius = 1.5\n",
-            vec!["-1.0"; dim].join(", "),
-            vec!["1.0"; dim].join(", ")
-        )
-    } else {
-        String::new()
-    };
+    let obstacle = ball_toml(dim, ball);
     problem_from(&format!(
         r#"
 [problem]
