@@ -172,6 +172,39 @@ fn certify_rows(dir: &std::path::Path) -> Vec<serde_json::Value> {
         .collect()
 }
 
+/// `text` (a [`ring_disc`] config) with α₂ = 10, α₃ = 1: too weak to keep the agents apart
+/// and out of the disc in a few dozen iterations.
+fn weak(text: String) -> String {
+    text.replace(
+        "alpha = [100.0, 10000.0, 300.0]",
+        "alpha = [100.0, 10.0, 1.0]",
+    )
+}
+
+/// Writes `text` to `dir/NAME.toml` and trains it into `dir/NAME` (`--quiet`, then `extra`);
+/// the run directory and stdout.
+fn train_quiet(
+    dir: &std::path::Path,
+    name: &str,
+    text: &str,
+    extra: &[&str],
+) -> (std::path::PathBuf, String) {
+    let config = dir.join(format!("{name}.toml"));
+    std::fs::write(&config, text).unwrap();
+    let run = dir.join(name);
+    let mut args = vec![
+        "train",
+        "--config",
+        path_str(&config),
+        "--out",
+        path_str(&run),
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    let stdout = neural_oc_ok(&args);
+    (run, stdout)
+}
+
 /// Two agents crossing a wall through a gap of width 0.8 between two hard boxes, each to the
 /// mirror image of the other's start (the issue's second user scenario, shrunk).
 const GAP: &str = r#"starts = [[-0.6, -1.5], [0.6, -1.5]]
@@ -190,10 +223,7 @@ fn weak_multipliers_collide_after_the_schedule_and_rounds_end_certified_as_eval_
     // The ring around the disc and the gap, with α₂, α₃ too weak for their 100 iterations:
     // the agents collide (and the ring's enter the disc) after the schedule; rounds of 30
     // iterations with the violated α × 10 end certified, and eval of the saved model agrees.
-    let ring = ring_disc(RING, "").replace(
-        "alpha = [100.0, 10000.0, 300.0]",
-        "alpha = [100.0, 10.0, 1.0]",
-    );
+    let ring = weak(ring_disc(RING, ""));
     let gap = ring_disc(GAP, "")
         .replace("radius = 0.3", "radius = 0.15")
         .replace(
@@ -218,17 +248,7 @@ fn weak_multipliers_collide_after_the_schedule_and_rounds_end_certified_as_eval_
                 "certify = ",
                 "certify = { rounds = 3, iters = 30, factor = 10.0 }",
             );
-        let config = dir.join(format!("{name}.toml"));
-        std::fs::write(&config, text).unwrap();
-        let run = dir.join(name);
-        let stdout = neural_oc_ok(&[
-            "train",
-            "--config",
-            path_str(&config),
-            "--out",
-            path_str(&run),
-            "--quiet",
-        ]);
+        let (run, stdout) = train_quiet(&dir, name, &text, &[]);
         let rows = certify_rows(&run);
         let (first, last) = (&rows[0], rows.last().unwrap());
         assert_eq!(first["iteration"], 100, "{name}: {first}");
@@ -429,22 +449,8 @@ fn a_run_resumed_inside_a_certify_round_ends_bit_identical_to_the_uninterrupted_
 /// the check of the model it ends with is the phase's last, number for number.
 #[test]
 fn eval_certify_checks_a_run_and_resume_runs_the_phase_a_run_never_had() {
-    let ring = ring_disc(RING, "false").replace(
-        "alpha = [100.0, 10000.0, 300.0]",
-        "alpha = [100.0, 10.0, 1.0]",
-    );
     let dir = temp_dir("certify-resume-never");
-    let config = dir.join("ring.toml");
-    std::fs::write(&config, &ring).unwrap();
-    let run = dir.join("ring");
-    neural_oc_ok(&[
-        "train",
-        "--config",
-        path_str(&config),
-        "--out",
-        path_str(&run),
-        "--quiet",
-    ]);
+    let (run, _) = train_quiet(&dir, "ring", &weak(ring_disc(RING, "false")), &[]);
     assert!(certify_rows(&run).is_empty(), "certify = false: no phase");
     let check = |run: &std::path::Path| -> serde_json::Value {
         serde_json::from_str(&neural_oc_ok(&[
@@ -525,7 +531,6 @@ fn eval_certify_checks_a_run_and_resume_runs_the_phase_a_run_never_had() {
 /// `eval --certify` of a run of a problem without hard obstacles or interaction term.
 fn neural_oc_err_eval_certify() -> String {
     let dir = temp_dir("certify-nothing");
-    let config = dir.join("single.toml");
     let text = ring_disc("starts = [[-2.0, 0.0]]\ntargets = [[2.0, 0.0]]", "false");
     // One agent, the disc made soft: nothing to certify.
     let text = text
@@ -534,32 +539,15 @@ fn neural_oc_err_eval_certify() -> String {
             "kind = \"gaussian_hills\"",
         )
         .replace("radius = 0.6\ntrain_margin = 1.0\n", "");
-    std::fs::write(&config, text).unwrap();
-    let run = dir.join("single");
-    neural_oc_ok(&[
-        "train",
-        "--config",
-        path_str(&config),
-        "--out",
-        path_str(&run),
-        "--quiet",
-        "--iters",
-        "2",
-    ]);
+    let (run, _) = train_quiet(&dir, "single", &text, &["--iters", "2"]);
     common::neural_oc_err(&["eval", "--checkpoint", path_str(&run), "--certify"])
 }
 
 /// A phase whose rounds do not certify ends with the schedule's parameters: `eval` of the run
 /// gives the numbers of the same schedule trained with the phase off, and the last line says
-/// so; a run stopped in such a round and resumed ends the same.
+/// so.
 #[test]
 fn a_phase_that_does_not_certify_keeps_the_schedules_parameters() {
-    let ring = |certify: &str| {
-        ring_disc(RING, certify).replace(
-            "alpha = [100.0, 10000.0, 300.0]",
-            "alpha = [100.0, 10.0, 1.0]",
-        )
-    };
     let dir = temp_dir("certify-keeps-schedule");
     let mut evals = Vec::new();
     for (name, certify) in [
@@ -567,17 +555,7 @@ fn a_phase_that_does_not_certify_keeps_the_schedules_parameters() {
         // One round of two iterations at factor 1.5 cannot fix the weak multipliers.
         ("on", "{ rounds = 1, iters = 2, factor = 1.5 }"),
     ] {
-        let config = dir.join(format!("{name}.toml"));
-        std::fs::write(&config, ring(certify)).unwrap();
-        let run = dir.join(name);
-        let stdout = neural_oc_ok(&[
-            "train",
-            "--config",
-            path_str(&config),
-            "--out",
-            path_str(&run),
-            "--quiet",
-        ]);
+        let (run, stdout) = train_quiet(&dir, name, &weak(ring_disc(RING, certify)), &[]);
         if name == "on" {
             let last = stdout.lines().last().unwrap_or_default();
             assert!(

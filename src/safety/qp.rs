@@ -162,9 +162,14 @@ pub struct Workspace {
     rhs: Vec<f64>,
 }
 
-/// The outcome without a solve, where there is none to do: `u0` or a row not finite, or `u0`
-/// satisfying every row.
-fn settled(u0: &[f64], hs: &HalfSpaces) -> Option<Outcome> {
+/// Starts a projection: `u0` into `u` (both `[c]`), and the outcome without a solve where
+/// there is none to do (`u0` or a row not finite, or `u0` satisfying every row).
+fn settled(u0: &[f64], hs: &HalfSpaces, u: &mut [f64]) -> Option<Outcome> {
+    assert!(
+        u0.len() == hs.c && u.len() == hs.c,
+        "u0 and u have c entries"
+    );
+    u.copy_from_slice(u0);
     if !hs.finite_with(u0) {
         return Some(Outcome {
             status: Status::NonFinite,
@@ -197,12 +202,10 @@ fn judged(hs: &HalfSpaces, u: &[f64], steps: usize) -> Outcome {
 
 /// The control nearest `u0` with every constraint of `hs` satisfied, into `u` (both `[c]`).
 pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64]) -> Outcome {
-    let (c, k) = (hs.c, hs.len());
-    assert!(u0.len() == c && u.len() == c, "u0 and u have c entries");
-    u.copy_from_slice(u0);
-    if let Some(done) = settled(u0, hs) {
+    if let Some(done) = settled(u0, hs, u) {
         return done;
     }
+    let k = hs.len();
     // The dual's matrix AAᵀ + εI and vector r = b − A u₀.
     let w = work;
     w.gram.clear();
@@ -274,12 +277,10 @@ pub fn project_split(
     work: &mut SplitWorkspace,
     u: &mut [f64],
 ) -> Outcome {
-    let (c, k) = (hs.c, hs.len());
-    assert!(u0.len() == c && u.len() == c, "u0 and u have c entries");
-    u.copy_from_slice(u0);
-    if let Some(done) = settled(u0, hs) {
+    if let Some(done) = settled(u0, hs, u) {
         return done;
     }
+    let (c, k) = (hs.c, hs.len());
     let w = work;
     w.parent.clear();
     w.parent.extend(0..c);

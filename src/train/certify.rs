@@ -166,19 +166,13 @@ impl Check {
         let x0 = || matrix(problem.initial_state().to_vec(), 1, d, &device);
         let x0_cert = certify(value_fn, problem, x0(), nt_val, 0.0)?;
         let x0_eval_nt = certify(value_fn, problem, x0(), EVAL_NT, 0.0)?;
-        let rows = values(val_set.clone());
-        let mut kept = Vec::new();
-        let mut excluded = 0;
-        for z in rows.chunks(d).take(n) {
-            if kept.len() / d >= starts {
-                break;
-            }
-            if collision_free(&geometry, z, margin) {
-                kept.extend_from_slice(z);
-            } else {
-                excluded += 1;
-            }
-        }
+        let (kept, excluded) = collision_free_rows(
+            &geometry,
+            &values(val_set.clone()),
+            d,
+            margin,
+            starts.min(n),
+        );
         let n_starts = kept.len() / d;
         let starts = (n_starts > 0)
             .then(|| {
@@ -279,17 +273,13 @@ pub fn hardest_starts(
     };
     let device = pool.device();
     let [_, d] = pool.dims();
-    let rows = values(pool.clone());
-    let kept: Vec<&[f32]> = rows
-        .chunks(d)
-        .filter(|z| collision_free(&geometry, z, margin))
-        .collect();
+    let (flat, _) = collision_free_rows(&geometry, &values(pool.clone()), d, margin, usize::MAX);
+    let kept: Vec<&[f32]> = flat.chunks(d).collect();
     if kept.is_empty() || m == 0 {
         return Vec::new();
     }
-    let flat: Vec<f32> = kept.iter().flat_map(|z| z.iter().copied()).collect();
-    let Some(certs) = certify_each(value_fn, problem, matrix(flat, kept.len(), d, &device), nt)
-    else {
+    let rows = matrix(flat.clone(), kept.len(), d, &device);
+    let Some(certs) = certify_each(value_fn, problem, rows, nt) else {
         return Vec::new();
     };
     let two_r = 2.0 * geometry.radius as f64;
@@ -307,6 +297,29 @@ pub fn hardest_starts(
         .take(m)
         .flat_map(|&i| kept[i].iter().copied())
         .collect()
+}
+
+/// The first `limit` rows of `rows` (`[n, d]` row-major) that do not collide at t = 0
+/// ([`collision_free`]), row-major, and how many rows were passed over before they were found.
+fn collision_free_rows(
+    geometry: &Geometry,
+    rows: &[f32],
+    d: usize,
+    margin: f64,
+    limit: usize,
+) -> (Vec<f32>, usize) {
+    let (mut kept, mut passed_over) = (Vec::new(), 0);
+    for z in rows.chunks(d) {
+        if kept.len() / d >= limit {
+            break;
+        }
+        if collision_free(geometry, z, margin) {
+            kept.extend_from_slice(z);
+        } else {
+            passed_over += 1;
+        }
+    }
+    (kept, passed_over)
 }
 
 /// Whether the state `z` (length d) itself keeps every pair at 2r(1 + margin) or more and every
