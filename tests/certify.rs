@@ -565,6 +565,51 @@ fn a_phase_that_does_not_certify_keeps_the_schedules_parameters() {
             );
             let rows = certify_rows(&run);
             assert_eq!(rows.last().unwrap()["kept_schedule"].as_u64(), Some(30));
+            // The kept parameters' closed loop with the safety filter, checked at the end, is
+            // `eval --certify --safety-filter`'s check, and the last line gives its verdict.
+            // (On this coarse grid, 8 validation steps, the filter does not certify the ring:
+            // the filter's own tests show it at work.)
+            let filtered: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
+                "eval",
+                "--checkpoint",
+                path_str(&run),
+                "--certify",
+                "--safety-filter",
+                "--json",
+            ]))
+            .unwrap();
+            let logged = &rows.last().unwrap()["safety_filter"];
+            assert_eq!(logged["check"], filtered["check"]);
+            assert_eq!(logged["interventions"], filtered["interventions"]);
+            assert_eq!(logged["certified"], filtered["certified"]);
+            assert_eq!(filtered["safety_filter"].as_bool(), Some(true));
+            assert!(filtered["interventions"]["corrected"].as_u64().unwrap() > 0);
+            let verdict = if filtered["certified"].as_bool().unwrap() {
+                "certified"
+            } else {
+                "not certified"
+            };
+            assert!(
+                last.contains(&format!(
+                    "; with the safety filter (eval --certify --safety-filter) it is {verdict}: \
+                     worst of 32 validation starts"
+                )),
+                "{last}"
+            );
+            let plain: serde_json::Value = serde_json::from_str(&neural_oc_ok(&[
+                "eval",
+                "--checkpoint",
+                path_str(&run),
+                "--certify",
+                "--json",
+            ]))
+            .unwrap();
+            assert_eq!(plain["safety_filter"].as_bool(), Some(false));
+            assert_eq!(plain["certified"].as_bool(), Some(false));
+            assert_ne!(
+                plain["check"], filtered["check"],
+                "the filter changed the paths"
+            );
             let state = RunDir::open(&run).unwrap().state;
             assert_eq!(state.iteration, 32);
             assert_eq!(state.best_iteration, 30, "the schedule's best iteration");

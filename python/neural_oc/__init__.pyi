@@ -73,8 +73,8 @@ class Run:
         last: bool = False,
     ) -> Dict[str, np.ndarray]:
         """eval's columns for each state of x (n, d): float64 arrays of shape (n,)."""
-    def certify(self) -> Dict[str, Any]:
-        """The certify phase's check of the best parameters (eval --certify --json)."""
+    def certify(self, safety_filter: bool = False) -> Dict[str, Any]:
+        """The certify phase's check of the best parameters (eval --certify [--safety-filter] --json)."""
     def rollout(
         self, x0: Optional[Sequence[float]] = None, nt: int = 50
     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]: ...

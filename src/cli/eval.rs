@@ -12,7 +12,7 @@ use crate::experiments::filtered::{evaluate_filtered, evaluate_filtered_shocked}
 use crate::experiments::shock::{Shock, shocked_rollout};
 use crate::problem::{Mode, Problem};
 use crate::rollout::{CostColumns, RolloutOptions, rollout};
-use crate::safety::{FilterOptions, SafetyFilter};
+use crate::safety::{FilterOptions, FilterStats, SafetyFilter};
 use crate::stdout;
 use crate::tensor_io::{matrix, row, values};
 use crate::train::certify::{Check, Terms};
@@ -20,11 +20,11 @@ use crate::train::{RunDir, budget, validation_set};
 use crate::value_fn::ValueFn;
 
 pub fn run(args: EvalArgs) -> Result<()> {
-    if args.safety_filter {
-        return run_filtered(&args);
-    }
     if args.certify {
         return run_certify(&args);
+    }
+    if args.safety_filter {
+        return run_filtered(&args);
     }
     let report = report(&args)?;
     if args.json {
@@ -320,11 +320,12 @@ fn check_finite(report: &EvalReport, args: &EvalArgs) -> Result<()> {
     }
 }
 
-/// `eval --certify`: the certify phase's check of the best parameters ([`CertifyCheck`]).
+/// `eval --certify`: the certify phase's check of the best parameters ([`CertifyCheck`]);
+/// with `--safety-filter`, of their filtered closed loop.
 fn run_certify(args: &EvalArgs) -> Result<()> {
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    let report = certify_check(&run, &device)?;
+    let report = certify_check(&run, &device, args.safety_filter)?;
     if args.json {
         stdout::line(&serde_json::to_string(&report).expect("report serialises"))
     } else {
@@ -335,6 +336,11 @@ fn run_certify(args: &EvalArgs) -> Result<()> {
 /// What `eval --certify` prints: the certify phase's check of `run`'s best parameters.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct CertifyCheck {
+    /// Whether the check is of the closed loop with the safety filter (`--safety-filter`).
+    pub safety_filter: bool,
+    /// The filter's interventions over the check's rollouts, with `--safety-filter`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub interventions: Option<FilterStats>,
     pub terms: Terms,
     /// 1 + margin: the least min pair distance / 2r that counts as certified.
     pub pair_bound: f64,
@@ -346,26 +352,35 @@ pub struct CertifyCheck {
 impl CertifyCheck {
     /// The verdict as one line.
     pub fn line(&self) -> String {
-        if self.certified {
+        let with = if self.safety_filter {
+            " with the safety filter"
+        } else {
+            ""
+        };
+        let verdict = if self.certified {
             format!(
-                "certified (bound min pair distance / 2r ≥ {}): {}",
+                "certified{with} (bound min pair distance / 2r ≥ {}): {}",
                 self.pair_bound,
                 self.check.summary()
             )
         } else {
             format!(
-                "not certified (bound min pair distance / 2r ≥ {}): {}; violated: {}",
+                "not certified{with} (bound min pair distance / 2r ≥ {}): {}; violated: {}",
                 self.pair_bound,
                 self.check.summary(),
                 self.violated.names()
             )
+        };
+        match &self.interventions {
+            Some(s) => format!("{verdict}; safety filter: {}", s.summary()),
+            None => verdict,
         }
     }
 }
 
 /// The certify phase's check of `run`'s best parameters, with its config's settings (the
 /// defaults where the config turns the phase off).
-pub fn certify_check(run: &RunDir, device: &Device) -> Result<CertifyCheck> {
+pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Result<CertifyCheck> {
     let problem = run.problem()?;
     let model = run.best_model(device)?;
     let t = &run.config.train;
@@ -379,17 +394,25 @@ pub fn certify_check(run: &RunDir, device: &Device) -> Result<CertifyCheck> {
         ))
     })?;
     let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, device);
-    let check = Check::run(
-        &model,
-        problem.as_ref(),
-        &val_set,
-        settings.starts_of(t.n_train),
-        t.nt_val,
-        settings.margin,
-    )
-    .ok_or_else(|| Error::Invalid("eval --certify: the problem has no agents".into()))?;
+    let (starts, nt_val, margin) = (settings.starts_of(t.n_train), t.nt_val, settings.margin);
+    let no_agents = || Error::Invalid("eval --certify: the problem has no agents".into());
+    let (check, interventions) = if safety_filter {
+        let problem = problem.as_ref();
+        let mut controller = Controller::new(&model, problem)?;
+        controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
+        let (check, stats) =
+            Check::run_controller(&mut controller, problem, &val_set, starts, nt_val, margin)
+                .ok_or_else(no_agents)?;
+        (check, stats)
+    } else {
+        let check = Check::run(&model, problem.as_ref(), &val_set, starts, nt_val, margin)
+            .ok_or_else(no_agents)?;
+        (check, None)
+    };
     let violated = check.violated(terms, settings.margin);
     Ok(CertifyCheck {
+        safety_filter,
+        interventions,
         terms,
         pair_bound: 1.0 + settings.margin,
         check,

@@ -160,8 +160,8 @@ pub struct EvalArgs {
     /// Certify the run as training's certify phase does (`[train] certify`): from x₀ (on the
     /// validation grid and with 50 steps) and over the first validation starts (100, or the
     /// config's `starts`) that do not collide at t = 0 already; prints the verdict, or with
-    /// --json the check's object
-    #[arg(long, conflicts_with_all = ["shock", "safety_filter", "x0", "states", "nt"])]
+    /// --json the check's object. With --safety-filter, the closed loop with the filter
+    #[arg(long, conflicts_with_all = ["shock", "x0", "states", "nt", "last"])]
     pub certify: bool,
     /// Print one JSON object instead of a table.
     #[arg(long)]

@@ -40,11 +40,9 @@ pub struct FilteredReport {
 impl FilteredReport {
     /// A table of the columns and a line of the filter's interventions.
     pub fn table(&self) -> String {
-        let s = &self.safety_filter;
         format!(
             "{:>10} {:>10} {:>10} {:>10} {:>10}\n{:>10.4} {:>10.4} {:>10.4} {:>10.4} {:>10.4}\n\
-             safety filter: changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where \
-             changed), {} infeasible",
+             safety filter: {}",
             "l+G",
             "l",
             "G",
@@ -55,11 +53,7 @@ impl FilteredReport {
             self.g,
             self.q,
             self.w,
-            s.corrected,
-            s.calls,
-            s.max_correction,
-            s.mean_correction,
-            s.infeasible
+            self.safety_filter.summary()
         )
     }
 }

@@ -143,6 +143,30 @@ impl FilterStats {
         }
         self.max_correction = self.max_correction.max(i.correction);
     }
+
+    /// The counts as words: "changed C of N controls (max |u − u*| …, mean … where changed),
+    /// I infeasible".
+    pub fn summary(&self) -> String {
+        format!(
+            "changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where changed), {} \
+             infeasible",
+            self.corrected, self.calls, self.max_correction, self.mean_correction, self.infeasible
+        )
+    }
+
+    /// Adds the counts of `other`, as if its calls had been recorded here.
+    pub fn merge(&mut self, other: &FilterStats) {
+        let corrected = self.corrected + other.corrected;
+        if corrected > 0 {
+            self.mean_correction = (self.mean_correction * self.corrected as f64
+                + other.mean_correction * other.corrected as f64)
+                / corrected as f64;
+        }
+        self.calls += other.calls;
+        self.corrected = corrected;
+        self.infeasible += other.infeasible;
+        self.max_correction = self.max_correction.max(other.max_correction);
+    }
 }
 
 /// One barrier near the state: h, and its gradient in the positions (a unit normal n at

@@ -858,3 +858,41 @@ fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_give
         }
     }
 }
+
+#[test]
+fn merged_counts_are_those_of_recording_every_call_in_one() {
+    let call = |correction: f64, status| Intervention {
+        status,
+        correction,
+        barriers: 1,
+    };
+    let calls = [
+        call(0.0, qp::Status::Solved),
+        call(0.5, qp::Status::Solved),
+        call(2.0, qp::Status::Infeasible),
+        call(0.0, qp::Status::Solved),
+        call(1.25, qp::Status::Solved),
+        call(0.75, qp::Status::Solved),
+    ];
+    let mut all = FilterStats::default();
+    for c in &calls {
+        all.record(c, 1.0);
+    }
+    for split in 0..=calls.len() {
+        let (mut a, mut b) = (FilterStats::default(), FilterStats::default());
+        calls[..split].iter().for_each(|c| a.record(c, 1.0));
+        calls[split..].iter().for_each(|c| b.record(c, 1.0));
+        a.merge(&b);
+        assert_eq!(
+            (a.calls, a.corrected, a.infeasible, a.max_correction),
+            (all.calls, all.corrected, all.infeasible, all.max_correction),
+            "split at {split}"
+        );
+        assert!(
+            (a.mean_correction - all.mean_correction).abs() < 1e-12,
+            "split at {split}: {} against {}",
+            a.mean_correction,
+            all.mean_correction
+        );
+    }
+}

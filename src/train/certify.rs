@@ -24,9 +24,12 @@ use serde::{Deserialize, Serialize};
 
 use super::{Interrupt, Observer, Trainer, certify_pool, schedule};
 use crate::config::{CertifySection, TrainSection};
+use crate::controller::Controller;
 use crate::error::{Error, Result};
 use crate::experiments::certificate::{Certificate, GridPath, certify, certify_each, certify_path};
+use crate::experiments::filtered::evaluate_filtered;
 use crate::problem::{Geometry, Mode, Multipliers, Problem};
+use crate::safety::{FilterOptions, FilterStats, SafetyFilter};
 use crate::tensor_io::{matrix, values};
 use crate::value_fn::ValueFn;
 
@@ -160,12 +163,58 @@ impl Check {
         nt_val: usize,
         margin: f64,
     ) -> Option<Check> {
-        let geometry = problem.geometry()?;
         let device = val_set.device();
+        let d = problem.state_dim();
+        Check::run_with(problem, val_set, starts, nt_val, margin, |rows, nt| {
+            let n = rows.len() / d;
+            certify(
+                value_fn,
+                problem,
+                matrix(rows.to_vec(), n, d, &device),
+                nt,
+                0.0,
+            )
+        })
+    }
+
+    /// [`Check::run`] of the closed loop of `controller`, with its safety filter if it has
+    /// one, rolled out on the host ([`evaluate_filtered`]): the check `eval --certify
+    /// --safety-filter` makes. Also returns the filter's counts over the check's rollouts.
+    pub fn run_controller(
+        controller: &mut Controller,
+        problem: &dyn Problem,
+        val_set: &Tensor<2>,
+        starts: usize,
+        nt_val: usize,
+        margin: f64,
+    ) -> Option<(Check, Option<FilterStats>)> {
+        let device = val_set.device();
+        let mut total: Option<FilterStats> = None;
+        let check = Check::run_with(problem, val_set, starts, nt_val, margin, |rows, nt| {
+            let report = evaluate_filtered(controller, problem, rows, nt, 0.0, &device).0;
+            if let Some(leg) = controller.safety_stats() {
+                total.get_or_insert_default().merge(&leg);
+            }
+            report.certificate
+        })?;
+        Some((check, total))
+    }
+
+    /// The check with `cert(rows, nt)` the certificate (worst over the row-major states
+    /// `rows`) of the closed loop over [0, 1] with `nt` RK4 steps.
+    fn run_with(
+        problem: &dyn Problem,
+        val_set: &Tensor<2>,
+        starts: usize,
+        nt_val: usize,
+        margin: f64,
+        mut cert: impl FnMut(&[f32], usize) -> Option<Certificate>,
+    ) -> Option<Check> {
+        let geometry = problem.geometry()?;
         let [n, d] = val_set.dims();
-        let x0 = || matrix(problem.initial_state().to_vec(), 1, d, &device);
-        let x0_cert = certify(value_fn, problem, x0(), nt_val, 0.0)?;
-        let x0_eval_nt = certify(value_fn, problem, x0(), EVAL_NT, 0.0)?;
+        let x0 = problem.initial_state();
+        let x0_cert = cert(x0, nt_val)?;
+        let x0_eval_nt = cert(x0, EVAL_NT)?;
         let (kept, excluded) = collision_free_rows(
             &geometry,
             &values(val_set.clone()),
@@ -174,17 +223,7 @@ impl Check {
             starts.min(n),
         );
         let n_starts = kept.len() / d;
-        let starts = (n_starts > 0)
-            .then(|| {
-                certify(
-                    value_fn,
-                    problem,
-                    matrix(kept, n_starts, d, &device),
-                    nt_val,
-                    0.0,
-                )
-            })
-            .flatten();
+        let starts = (n_starts > 0).then(|| cert(&kept, nt_val)).flatten();
         Some(Check {
             x0: x0_cert,
             x0_eval_nt,
@@ -347,6 +386,66 @@ pub struct NextRound {
     pub lr: f64,
 }
 
+/// The check of the kept parameters' closed loop with the safety filter (`eval --certify
+/// --safety-filter`), made where the phase ends not certified: whether the filter makes up for
+/// what the penalties did not.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FilteredCheck {
+    pub certified: bool,
+    pub check: Check,
+    pub interventions: Option<FilterStats>,
+}
+
+impl FilteredCheck {
+    /// The check of `model`'s closed loop with the default safety filter; `None` where the
+    /// filter does not take the problem (its dynamics) or the problem has no agents.
+    pub fn run(
+        model: &ValueFn,
+        problem: &dyn Problem,
+        val_set: &Tensor<2>,
+        settings: &CertifySection,
+        nt_val: usize,
+        terms: Terms,
+    ) -> Option<FilteredCheck> {
+        let mut controller = Controller::new(model, problem).ok()?;
+        let filter = SafetyFilter::new(problem, FilterOptions::default()).ok()?;
+        controller.set_safety_filter(Some(filter));
+        let starts = settings.starts_of(val_set.dims()[0]);
+        let (check, interventions) = Check::run_controller(
+            &mut controller,
+            problem,
+            val_set,
+            starts,
+            nt_val,
+            settings.margin,
+        )?;
+        let violated = check.violated(terms, settings.margin);
+        Some(FilteredCheck {
+            certified: !(violated.pairs || violated.obstacles),
+            check,
+            interventions,
+        })
+    }
+
+    /// The verdict as words for the phase's last line.
+    fn words(&self) -> String {
+        let worst = match &self.check.starts {
+            Some(c) => format!(
+                "worst of {} validation starts min pair distance / 2r {}, penetration {:.4}",
+                self.check.n_starts,
+                c.min_pair_distance_over_2r
+                    .map_or("-".to_string(), |p| format!("{p:.4}")),
+                c.max_obstacle_penetration
+            ),
+            None => "no validation start checked".into(),
+        };
+        format!(
+            "with the safety filter (eval --certify --safety-filter) it is {}certified: {worst}",
+            if self.certified { "" } else { "not " }
+        )
+    }
+}
+
 /// One certificate of the phase: a `metrics.jsonl` row of kind `certify` and a console line.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CertifyReport {
@@ -377,6 +476,10 @@ pub struct CertifyReport {
     /// schedule's did not: the run keeps the rounds' parameters.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub kept_rounds: bool,
+    /// Where the phase ends not certified: the check of the kept parameters with the
+    /// safety filter.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub safety_filter: Option<FilteredCheck>,
     /// α₁ α₂ α₃ the certified parameters were trained with last.
     pub alpha: [f32; 3],
     /// The round that follows, if one does.
@@ -428,7 +531,7 @@ impl CertifyReport {
             ),
             (None, false) => format!(
                 "not certified after {} rounds (iteration {}): {summary}; violated: {}; tried \
-                 {tried}{}",
+                 {tried}{}{}",
                 self.round,
                 self.iteration,
                 self.violated.names(),
@@ -441,9 +544,31 @@ impl CertifyReport {
                                      x₀, the schedule's did not"
                         .to_string(),
                     (None, false) => String::new(),
-                }
+                },
+                self.safety_filter
+                    .as_ref()
+                    .map_or(String::new(), |f| format!("; {}", f.words()))
             ),
         }
+    }
+}
+
+/// Which parameters a phase that ends not certified after its rounds keeps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kept {
+    /// The schedule's best parameters, as if the phase had not trained.
+    Schedule,
+    /// The rounds' best parameters.
+    Rounds,
+}
+
+/// The rule for a phase that ends not certified: the schedule's parameters, unless only the
+/// rounds' pass from x₀ (`rounds_pass_x0` and the schedule's did not).
+fn kept_at_the_end(schedule: ScheduleBest, rounds_pass_x0: bool) -> Kept {
+    if schedule.x0_certified || !rounds_pass_x0 {
+        Kept::Schedule
+    } else {
+        Kept::Rounds
     }
 }
 
@@ -662,6 +787,7 @@ impl Trainer {
             let mut next = None;
             let mut kept_schedule = None;
             let mut kept_rounds = false;
+            let mut safety_filter = None;
             if certified {
                 next_state.certified = Some(true);
                 self.schedule_best = None;
@@ -672,16 +798,27 @@ impl Trainer {
                 // the rounds' pass from x₀. Rounds that fail over the starts can cost ℓ + G
                 // many times over for no gain (swap12, docs/performance.md).
                 let kept = self.schedule_best.take();
-                kept_rounds = kept.is_some();
-                if let (Some(kept), Some(b)) = (kept, state.schedule_best)
-                    && (b.x0_certified || check.x0_violated(terms, settings.margin))
-                {
-                    self.best = kept;
-                    self.best_val = b.val;
-                    self.best_iteration = b.iteration;
-                    kept_schedule = Some(b.iteration);
-                    kept_rounds = false;
+                let rounds_pass_x0 = !check.x0_violated(terms, settings.margin);
+                // Without a round (`rounds = 0`) the best parameters are the schedule's.
+                if let (Some(kept), Some(b)) = (kept, state.schedule_best) {
+                    match kept_at_the_end(b, rounds_pass_x0) {
+                        Kept::Schedule => {
+                            self.best = kept;
+                            self.best_val = b.val;
+                            self.best_iteration = b.iteration;
+                            kept_schedule = Some(b.iteration);
+                        }
+                        Kept::Rounds => kept_rounds = true,
+                    }
                 }
+                safety_filter = FilteredCheck::run(
+                    &self.best,
+                    self.problem.as_ref(),
+                    &self.val_set,
+                    &settings,
+                    t.nt_val,
+                    terms,
+                );
             } else {
                 if state.round == 0 {
                     self.schedule_best = Some(self.best.clone());
@@ -718,6 +855,7 @@ impl Trainer {
                 early,
                 kept_schedule,
                 kept_rounds,
+                safety_filter,
                 alpha: state.multipliers.alpha,
                 next,
                 finished: !next_state.pending(),
@@ -809,6 +947,19 @@ mod tests {
             kept.len() * d
         );
         assert!(hardest_starts(&phi, &problem, &pool, 0, 4, 0.01).is_empty());
+    }
+
+    #[test]
+    fn a_phase_that_does_not_certify_keeps_the_schedule_unless_only_the_rounds_pass_from_x0() {
+        let schedule = |x0_certified| ScheduleBest {
+            val: 1.0,
+            iteration: 10,
+            x0_certified,
+        };
+        assert_eq!(kept_at_the_end(schedule(true), true), Kept::Schedule);
+        assert_eq!(kept_at_the_end(schedule(true), false), Kept::Schedule);
+        assert_eq!(kept_at_the_end(schedule(false), false), Kept::Schedule);
+        assert_eq!(kept_at_the_end(schedule(false), true), Kept::Rounds);
     }
 
     fn m(a2: f32, a3: f32) -> Multipliers {

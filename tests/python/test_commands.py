@@ -86,6 +86,19 @@ def test_certify_is_the_cli_json(corridor):
     assert ours["check"]["starts"]["min_pair_distance_over_2r"] >= ours["pair_bound"]
     # x₀ with eval's default 50 steps is eval's own certificate
     assert ours["check"]["x0_eval_nt"]["min_pair_distance_over_2r"] == corridor.eval()["min_pair_distance_over_2r"]
+    assert ours["safety_filter"] is False and "interventions" not in ours
+
+
+def test_certify_with_the_safety_filter_is_the_cli_json(corridor):
+    ours = corridor.certify(safety_filter=True)
+    theirs = json.loads(
+        cli("eval", "--checkpoint", str(CORRIDOR), "--certify", "--safety-filter", "--json").stdout
+    )
+    assert ours == theirs
+    assert ours["certified"] is True and ours["safety_filter"] is True
+    # one filtered control per RK4 stage and state: x₀ on both grids, then the 100 starts
+    nt_val = 32  # the shipped corridor's validation grid (its config.toml)
+    assert ours["interventions"]["calls"] == 4 * (nt_val + 50 + 100 * nt_val)
 
 
 def test_compare_is_the_cli_json_and_feeds_plot(corridor, tmp_path):

@@ -340,15 +340,18 @@ impl Run {
 
     /// Certifies the best validated Φ as training's certify phase does, as ``neural-oc eval
     /// --certify --json``: from x₀ and over the first validation starts that do not collide
-    /// at t = 0. Returns the dict (``certified``, ``check`` with the certificates ``x0``,
+    /// at t = 0. With ``safety_filter=True`` (``--safety-filter``), of the closed loop with
+    /// the safety filter, and the dict has the filter's ``interventions``. Returns the dict
+    /// (``certified``, ``safety_filter``, ``check`` with the certificates ``x0``,
     /// ``x0_eval_nt`` and ``starts``, ``violated``, ``terms``, ``pair_bound``). The GIL is
     /// released.
-    fn certify<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
+    #[pyo3(signature = (safety_filter = false))]
+    fn certify<'py>(&self, py: Python<'py>, safety_filter: bool) -> PyResult<Bound<'py, PyAny>> {
         let (dir, device) = (self.dir.clone(), self.device.clone());
         let report = py
             .detach(|| -> neural_oc::Result<_> {
                 let device = device_by_name(&device)?;
-                neural_oc::cli::certify_check(&RunDir::open(&dir)?, &device)
+                neural_oc::cli::certify_check(&RunDir::open(&dir)?, &device, safety_filter)
             })
             .map_err(to_py)?;
         from_json(
