@@ -248,6 +248,11 @@ pub struct CertifySection {
     /// parameters being certified are worst. 0 trains the rounds on plain batches.
     #[serde(default = "defaults::certify_hard")]
     pub hard: f64,
+    /// The phase gives up, not certified, after this many rounds in a row that did not bring
+    /// the certificate closer to passing ([`crate::train::certify::Progress`]); 0: it trains
+    /// all `rounds`.
+    #[serde(default = "defaults::certify_patience")]
+    pub patience: usize,
 }
 
 impl Default for CertifySection {
@@ -261,6 +266,7 @@ impl Default for CertifySection {
             lr: None,
             nt: None,
             hard: defaults::certify_hard(),
+            patience: defaults::certify_patience(),
         }
     }
 }
@@ -285,6 +291,9 @@ mod defaults {
     }
     pub fn certify_hard() -> f64 {
         0.25
+    }
+    pub fn certify_patience() -> usize {
+        2
     }
     pub fn certify_factor() -> f64 {
         3.0

@@ -65,6 +65,65 @@ pub struct CertifyState {
     /// training batches ([`hardest_starts`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub hard_starts: Vec<f32>,
+    /// The closest the certificates came to passing so far, and how many rounds in a row
+    /// did not come closer (`certify.patience` of them end the phase).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub progress: Option<Progress>,
+}
+
+/// How far the checks of the phase are from passing: the largest shortfall of the pairs'
+/// distance (bound − min pair distance / 2r, where positive) and the deepest penetration of
+/// an obstacle, over x₀ (both grids) and the starts; the least of each so far, and the rounds
+/// in a row that lowered neither by more than [`Progress::STEP`].
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Progress {
+    pub pair_shortfall: f64,
+    pub penetration: f64,
+    pub stalled: usize,
+}
+
+impl Progress {
+    /// The least decrease (in units of 2r for the pairs, of length for the obstacles) that
+    /// counts as coming closer: rounds that move the certificate by less are noise.
+    pub const STEP: f64 = 1e-3;
+
+    /// The shortfalls of `check` for the judged `terms`.
+    pub fn of(check: &Check, terms: Terms, margin: f64) -> Progress {
+        let certs = [
+            Some(&check.x0),
+            Some(&check.x0_eval_nt),
+            check.starts.as_ref(),
+        ];
+        let (mut pair_shortfall, mut penetration) = (0.0f64, 0.0f64);
+        for c in certs.into_iter().flatten() {
+            if terms.pairs
+                && let Some(p) = c.min_pair_distance_over_2r
+            {
+                pair_shortfall = pair_shortfall.max(1.0 + margin - p);
+            }
+            if terms.obstacles {
+                penetration = penetration.max(c.max_obstacle_penetration);
+            }
+        }
+        Progress {
+            pair_shortfall,
+            penetration,
+            stalled: 0,
+        }
+    }
+
+    /// The progress after a round whose check gives `now`: the least shortfalls, and the
+    /// stalled count reset where either came down by more than [`Progress::STEP`].
+    pub fn after(self, now: Progress) -> Progress {
+        let closer = now.pair_shortfall < self.pair_shortfall - Self::STEP
+            || now.penetration < self.penetration - Self::STEP;
+        Progress {
+            pair_shortfall: self.pair_shortfall.min(now.pair_shortfall),
+            penetration: self.penetration.min(now.penetration),
+            stalled: if closer { 0 } else { self.stalled + 1 },
+        }
+    }
 }
 
 /// What the certify phase keeps of the schedule's best parameters besides them.
@@ -476,6 +535,10 @@ pub struct CertifyReport {
     /// schedule's did not: the run keeps the rounds' parameters.
     #[serde(skip_serializing_if = "std::ops::Not::not")]
     pub kept_rounds: bool,
+    /// Where the phase ends not certified before its last round: the rounds in a row that
+    /// did not bring the certificate closer (`certify.patience`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub gave_up_after: Option<usize>,
     /// Where the phase ends not certified: the check of the kept parameters with the
     /// safety filter.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -530,9 +593,13 @@ impl CertifyReport {
                 next.alpha[2]
             ),
             (None, false) => format!(
-                "not certified after {} rounds (iteration {}): {summary}; violated: {}; tried \
-                 {tried}{}{}",
+                "not certified after {} rounds{} (iteration {}): {summary}; violated: {}; \
+                 tried {tried}{}{}",
                 self.round,
+                self.gave_up_after.map_or(String::new(), |k| format!(
+                    " of {}: the last {k} did not bring the certificate closer",
+                    self.rounds
+                )),
                 self.iteration,
                 self.violated.names(),
                 match (self.kept_schedule, self.kept_rounds) {
@@ -769,6 +836,7 @@ impl Trainer {
                 certified: None,
                 schedule_best: None,
                 hard_starts: Vec::new(),
+                progress: None,
             });
         }
         loop {
@@ -783,7 +851,11 @@ impl Trainer {
             let certificate_s = clock.elapsed().as_secs_f64();
             let violated = check.violated(terms, settings.margin);
             let certified = !(violated.pairs || violated.obstacles);
+            let now = Progress::of(&check, terms, settings.margin);
+            let progress = state.progress.map_or(now, |p| p.after(now));
+            let stalled = settings.patience > 0 && progress.stalled >= settings.patience;
             let mut next_state = state.clone();
+            next_state.progress = Some(progress);
             let mut next = None;
             let mut kept_schedule = None;
             let mut kept_rounds = false;
@@ -791,7 +863,7 @@ impl Trainer {
             if certified {
                 next_state.certified = Some(true);
                 self.schedule_best = None;
-            } else if state.round >= settings.rounds {
+            } else if state.round >= settings.rounds || stalled {
                 next_state.certified = Some(false);
                 // The rounds did not certify: the run ends with the schedule's parameters, as
                 // if the phase had not trained (they are what `eval` then reads), unless only
@@ -855,6 +927,8 @@ impl Trainer {
                 early,
                 kept_schedule,
                 kept_rounds,
+                gave_up_after: (!certified && stalled && state.round < settings.rounds)
+                    .then_some(progress.stalled),
                 safety_filter,
                 alpha: state.multipliers.alpha,
                 next,
@@ -999,6 +1073,55 @@ mod tests {
             max_obstacle_penetration: depth,
             max_target_distance_over_2r: None,
         }
+    }
+
+    #[test]
+    fn progress_is_the_worst_shortfall_and_counts_the_rounds_that_did_not_lower_it() {
+        let check = |x0: Certificate, starts: Option<Certificate>| Check {
+            x0,
+            x0_eval_nt: x0,
+            starts,
+            n_starts: usize::from(starts.is_some()),
+            excluded_starts: 0,
+        };
+        let both = Terms {
+            pairs: true,
+            obstacles: true,
+        };
+        // The worst of x₀ and the starts, per quantity; passing ones count 0.
+        let p = Progress::of(
+            &check(cert(Some(1.2), 0.0), Some(cert(Some(0.61), 0.3))),
+            both,
+            0.01,
+        );
+        assert!((p.pair_shortfall - 0.4).abs() < 1e-12 && p.penetration == 0.3);
+        let p = Progress::of(&check(cert(Some(1.2), 0.0), None), both, 0.01);
+        assert_eq!((p.pair_shortfall, p.penetration), (0.0, 0.0));
+        // Terms not judged do not count.
+        let pairs = Terms {
+            pairs: true,
+            obstacles: false,
+        };
+        let p = Progress::of(&check(cert(Some(0.5), 0.3), None), pairs, 0.01);
+        assert!((p.pair_shortfall - 0.51).abs() < 1e-12 && p.penetration == 0.0);
+
+        let at = |pair: f64, pen: f64| Progress {
+            pair_shortfall: pair,
+            penetration: pen,
+            stalled: 0,
+        };
+        let start = at(0.4, 0.3);
+        // Either quantity coming down by more than STEP is progress; the bests are kept.
+        let a = start.after(at(0.35, 0.5));
+        assert_eq!((a.pair_shortfall, a.penetration, a.stalled), (0.35, 0.3, 0));
+        let b = start.after(at(0.5, 0.2));
+        assert_eq!((b.pair_shortfall, b.penetration, b.stalled), (0.4, 0.2, 0));
+        // Worse, equal, or better by less than STEP: stalled, counted in a row.
+        let c = start.after(at(0.5, 0.4));
+        assert_eq!(c.stalled, 1);
+        let d = c.after(at(0.4 - Progress::STEP / 2.0, 0.3));
+        assert_eq!(d.stalled, 2);
+        assert_eq!(d.after(at(0.1, 0.3)).stalled, 0);
     }
 
     #[test]
