@@ -96,9 +96,11 @@ def test_certify_with_the_safety_filter_is_the_cli_json(corridor):
     )
     assert ours == theirs
     assert ours["certified"] is True and ours["safety_filter"] is True
-    # one filtered control per RK4 stage and state: x₀ on both grids, then the 100 starts
+    # one filtered control per RK4 stage and one at t = 1 (the path's last velocity), for x₀
+    # on both grids and for each of the 100 starts
     nt_val = 32  # the shipped corridor's validation grid (its config.toml)
-    assert ours["interventions"]["calls"] == 4 * (nt_val + 50 + 100 * nt_val)
+    per_path = lambda nt: 4 * nt + 1
+    assert ours["interventions"]["calls"] == per_path(nt_val) + per_path(50) + 100 * per_path(nt_val)
 
 
 def test_compare_is_the_cli_json_and_feeds_plot(corridor, tmp_path):
