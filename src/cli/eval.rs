@@ -400,10 +400,8 @@ pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Resu
         let problem = problem.as_ref();
         let mut controller = Controller::new(&model, problem)?;
         controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
-        let (check, stats) =
-            Check::run_controller(&mut controller, problem, &val_set, starts, nt_val, margin)
-                .ok_or_else(no_agents)?;
-        (check, stats)
+        Check::run_controller(&mut controller, problem, &val_set, starts, nt_val, margin)
+            .ok_or_else(no_agents)?
     } else {
         let check = Check::run(&model, problem.as_ref(), &val_set, starts, nt_val, margin)
             .ok_or_else(no_agents)?;
