@@ -637,37 +637,41 @@ fn a_phase_that_does_not_certify_keeps_the_schedules_parameters() {
 fn rounds_that_bring_the_certificate_no_closer_end_the_phase_after_patience_of_them() {
     let dir = temp_dir("certify-patience");
     let still = "rounds = 5, iters = 1, factor = 1.5, lr = 1e-12";
-    let (run, stdout) = train_quiet(
-        &dir,
-        "patient",
-        &weak(ring_disc(RING, &format!("{{ {still} }}"))),
-        &[],
-    );
-    let last = stdout.lines().last().unwrap_or_default();
-    assert!(
-        last.starts_with(
-            "not certified after 2 rounds of 5: the last 2 did not bring the certificate closer"
+    for (name, certify, line, checks, gave_up, iterations) in [
+        (
+            "patient",
+            format!("{{ {still} }}"),
+            "not certified after 2 rounds of 5: the last 2 did not bring the certificate closer",
+            3, // the schedule's check and two rounds'
+            Some(2),
+            32,
         ),
-        "{stdout}"
-    );
-    let rows = certify_rows(&run);
-    assert_eq!(rows.len(), 3, "the schedule's check and two rounds'");
-    assert_eq!(rows.last().unwrap()["gave_up_after"].as_u64(), Some(2));
-    assert_eq!(RunDir::open(&run).unwrap().state.iteration, 32);
-
-    let (run, stdout) = train_quiet(
-        &dir,
-        "all",
-        &weak(ring_disc(RING, &format!("{{ {still}, patience = 0 }}"))),
-        &[],
-    );
-    let last = stdout.lines().last().unwrap_or_default();
-    assert!(
-        last.starts_with("not certified after 5 rounds ("),
-        "{stdout}"
-    );
-    let rows = certify_rows(&run);
-    assert_eq!(rows.len(), 6);
-    assert!(rows.last().unwrap().get("gave_up_after").is_none());
-    assert_eq!(RunDir::open(&run).unwrap().state.iteration, 35);
+        (
+            "all",
+            format!("{{ {still}, patience = 0 }}"),
+            "not certified after 5 rounds (",
+            6,
+            None,
+            35,
+        ),
+    ] {
+        let (run, stdout) = train_quiet(&dir, name, &weak(ring_disc(RING, &certify)), &[]);
+        let last = stdout.lines().last().unwrap_or_default();
+        assert!(last.starts_with(line), "{name}: {stdout}");
+        let rows = certify_rows(&run);
+        assert_eq!(rows.len(), checks, "{name}");
+        assert_eq!(
+            rows.last()
+                .unwrap()
+                .get("gave_up_after")
+                .and_then(|v| v.as_u64()),
+            gave_up,
+            "{name}"
+        );
+        assert_eq!(
+            RunDir::open(&run).unwrap().state.iteration,
+            iterations,
+            "{name}"
+        );
+    }
 }

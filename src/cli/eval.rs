@@ -15,7 +15,7 @@ use crate::rollout::{CostColumns, RolloutOptions, rollout};
 use crate::safety::{FilterOptions, FilterStats, SafetyFilter};
 use crate::stdout;
 use crate::tensor_io::{matrix, row, values};
-use crate::train::certify::{Check, Terms};
+use crate::train::certify::{Check, FilteredCheck, Terms};
 use crate::train::{RunDir, budget, validation_set};
 use crate::value_fn::ValueFn;
 
@@ -394,17 +394,29 @@ pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Resu
         ))
     })?;
     let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, device);
-    let (starts, nt_val, margin) = (settings.starts_of(t.n_train), t.nt_val, settings.margin);
     let no_agents = || Error::Invalid("eval --certify: the problem has no agents".into());
     let (check, interventions) = if safety_filter {
-        let problem = problem.as_ref();
-        let mut controller = Controller::new(&model, problem)?;
-        controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
-        Check::run_controller(&mut controller, problem, &val_set, starts, nt_val, margin)
-            .ok_or_else(no_agents)?
+        let filtered = FilteredCheck::run(
+            &model,
+            problem.as_ref(),
+            &val_set,
+            &settings,
+            t.nt_val,
+            terms,
+        )?
+        .ok_or_else(no_agents)?;
+        (filtered.check, filtered.interventions)
     } else {
-        let check = Check::run(&model, problem.as_ref(), &val_set, starts, nt_val, margin)
-            .ok_or_else(no_agents)?;
+        let starts = settings.starts_of(t.n_train);
+        let check = Check::run(
+            &model,
+            problem.as_ref(),
+            &val_set,
+            starts,
+            t.nt_val,
+            settings.margin,
+        )
+        .ok_or_else(no_agents)?;
         (check, None)
     };
     let violated = check.violated(terms, settings.margin);

@@ -456,8 +456,11 @@ pub struct FilteredCheck {
 }
 
 impl FilteredCheck {
-    /// The check of `model`'s closed loop with the default safety filter; `None` where the
-    /// filter does not take the problem (its dynamics) or the problem has no agents.
+    /// The check of `model`'s closed loop with the default safety filter (`val_set` is the
+    /// validation set `[n, d]`); `Ok(None)` where the problem has no agents.
+    ///
+    /// # Errors
+    /// Where the filter does not take the problem (its dynamics), [`SafetyFilter::new`]'s.
     pub fn run(
         model: &ValueFn,
         problem: &dyn Problem,
@@ -465,25 +468,26 @@ impl FilteredCheck {
         settings: &CertifySection,
         nt_val: usize,
         terms: Terms,
-    ) -> Option<FilteredCheck> {
-        let mut controller = Controller::new(model, problem).ok()?;
-        let filter = SafetyFilter::new(problem, FilterOptions::default()).ok()?;
-        controller.set_safety_filter(Some(filter));
+    ) -> Result<Option<FilteredCheck>> {
+        let mut controller = Controller::new(model, problem)?;
+        controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
         let starts = settings.starts_of(val_set.dims()[0]);
-        let (check, interventions) = Check::run_controller(
+        let Some((check, interventions)) = Check::run_controller(
             &mut controller,
             problem,
             val_set,
             starts,
             nt_val,
             settings.margin,
-        )?;
+        ) else {
+            return Ok(None);
+        };
         let violated = check.violated(terms, settings.margin);
-        Some(FilteredCheck {
+        Ok(Some(FilteredCheck {
             certified: !(violated.pairs || violated.obstacles),
             check,
             interventions,
-        })
+        }))
     }
 
     /// The verdict as words for the phase's last line.
@@ -883,6 +887,7 @@ impl Trainer {
                         Kept::Rounds => kept_rounds = true,
                     }
                 }
+                // A problem the filter does not take gets no filtered check.
                 safety_filter = FilteredCheck::run(
                     &self.best,
                     self.problem.as_ref(),
@@ -890,7 +895,9 @@ impl Trainer {
                     &settings,
                     t.nt_val,
                     terms,
-                );
+                )
+                .ok()
+                .flatten();
             } else {
                 if state.round == 0 {
                     self.schedule_best = Some(self.best.clone());
