@@ -8,6 +8,7 @@ use common::{neural_oc_ok, path_str, temp_dir};
 use neural_oc::controller::Controller;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
+use neural_oc::experiments::certificate::certify;
 use neural_oc::experiments::filtered::{evaluate_filtered, evaluate_filtered_shocked};
 use neural_oc::experiments::shock::Shock;
 use neural_oc::safety::{FilterOptions, SafetyFilter};
@@ -101,6 +102,7 @@ fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
         gamma: 1e12,
         margin: -100.0,
         reach: -1e9,
+        ..FilterOptions::default()
     };
     let mut controller = Controller::new(&model, problem.as_ref()).unwrap();
     controller.set_safety_filter(Some(SafetyFilter::new(problem.as_ref(), off).unwrap()));
@@ -124,6 +126,34 @@ fn with_no_barrier_near_the_filtered_rollout_is_the_plain_one() {
             "{name}: filtered loop {a}, rollout {b}"
         );
     }
+    // The filtered loop's certificate looks between the grid states at RK4's dense output of
+    // its stages, eval's at the Hermite interpolant of the grid: two interpolants of the same
+    // smooth path, which agree to their O(h³) error.
+    let fine = certify(
+        &model,
+        problem.as_ref(),
+        matrix(x0.clone(), 1, x0.len(), &device),
+        50,
+        0.0,
+    )
+    .expect("the corridor has agents");
+    let filtered = report.certificate.expect("the corridor has agents");
+    let (a, b) = (
+        filtered.min_pair_distance_over_2r.unwrap(),
+        fine.min_pair_distance_over_2r.unwrap(),
+    );
+    assert!(
+        (a - b).abs() <= 1e-3 * b,
+        "min pair distance / 2r: dense output {a}, Hermite {b}"
+    );
+    let (a, b) = (
+        filtered.max_target_distance_over_2r.unwrap(),
+        fine.max_target_distance_over_2r.unwrap(),
+    );
+    assert!(
+        (a - b).abs() <= 1e-4 * (1.0 + b),
+        "distance to target / 2r: {a} against {b}"
+    );
     // With a shock (the corridor's major one at t = 0.1, on the n_t = 50 grid, and one at
     // t = 0.55, off it, applied at 0.54), the filtered loop's two legs are the tensor
     // protocol's: the filtered loop and `eval --shock` agree on the leg [t_s, 1].

@@ -181,9 +181,9 @@ fn the_shipped_unicycles_keep_their_bounds_everywhere_on_the_path() {
     let mut x = x0.clone();
     let (mut stages, mut on_bound) = (0, [0usize; 2]);
     for k in 0..1000 {
-        controller.step_with(k as f32 * 1e-3, &mut x, 1e-3, |_, _, u| {
+        controller.step_recorded(k as f32 * 1e-3, &mut x, 1e-3, |stage| {
             stages += 1;
-            for (j, v) in u.iter().enumerate() {
+            for (j, v) in stage.u.iter().enumerate() {
                 let [lo, hi] = UNICYCLE_BOUNDS[j % 2];
                 assert!(
                     *v >= lo && *v <= hi,

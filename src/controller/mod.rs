@@ -75,6 +75,27 @@ struct Workspace {
     stage: Vec<f32>,
     /// The control at a stage, `[control_dim]`.
     u: Vec<f32>,
+    /// The four stage states `[4, d]` and controls `[4, control_dim]` of the last step, and the
+    /// state before a step that may be done again, `[d]`.
+    stage_z: Vec<f32>,
+    stage_u: Vec<f32>,
+    before: Vec<f32>,
+    /// A point of a step's dense output, `[d]`.
+    dense: Vec<f32>,
+}
+
+/// One RK4 stage of a closed-loop step ([`Controller::step_recorded`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Stage<'a> {
+    pub t: f32,
+    /// The stage state, `[d]`.
+    pub z: &'a [f32],
+    /// Its control (filtered, where the controller has a filter), `[control_dim]`.
+    pub u: &'a [f32],
+    /// The velocity f(t, z, u), `[d]`.
+    pub velocity: &'a [f32],
+    /// Its weight in RK4's quadrature of a running cost: dt/6 · (1, 2, 2, 1).
+    pub weight: f64,
 }
 
 impl Workspace {
@@ -90,6 +111,10 @@ impl Workspace {
             k: std::array::from_fn(|_| vec![0.0; d]),
             stage: vec![0.0; d],
             u: vec![0.0; control_dim],
+            stage_z: vec![0.0; 4 * d],
+            stage_u: vec![0.0; 4 * control_dim],
+            before: vec![0.0; d],
+            dense: vec![0.0; d],
         }
     }
 }
@@ -236,43 +261,125 @@ impl Controller {
     }
 
     /// One classical RK4 step of the closed loop ż = f(t, z, u*(t, z, ∇ₓΦ(z, t))) from (t, x)
-    /// to t + dt, in place.
+    /// to t + dt, in place. With a safety filter, a step that breaks a barrier
+    /// ([`SafetyFilter::keeps_barriers`]) is done again as two half steps, each of them so too,
+    /// up to [`crate::safety::FilterOptions::max_splits`] halvings (the filtered control has
+    /// kinks where a barrier becomes active, and one coarse step of filtered stages can step
+    /// over a boundary that the continuous path keeps).
     ///
     /// # Panics
     /// If `x.len()` is not d.
     pub fn step(&mut self, t: f32, x: &mut [f32], dt: f32) {
-        self.step_with(t, x, dt, |_, _, _| {});
+        self.step_recorded(t, x, dt, |_| {});
     }
 
-    /// [`Controller::step`] with the control of each RK4 stage passed through `law` before the
-    /// stage's velocity is taken: `law(t, z, u)` may change u (a safety filter) or record
-    /// (t, z, u) (a recorder); `z` `[d]`, `u` `[control_dim]`.
+    /// [`Controller::step`], passing each RK4 stage of the steps it keeps (four per step, and
+    /// those of both halves where a step was split) to `record`, in time order.
     ///
     /// # Panics
     /// If `x.len()` is not d.
-    pub fn step_with(
+    pub fn step_recorded(
         &mut self,
         t: f32,
         x: &mut [f32],
         dt: f32,
-        mut law: impl FnMut(f32, &[f32], &mut [f32]),
+        mut record: impl FnMut(Stage<'_>),
     ) {
         assert_eq!(x.len(), self.layout.d, "step: x must have d entries");
+        let max_splits = match &self.safety {
+            Some((filter, _)) => filter.max_splits(),
+            None => {
+                self.rk4_attempt(t, x, dt);
+                self.replay_stages(t, dt, &mut record);
+                return;
+            }
+        };
+        let mut before = std::mem::take(&mut self.work.before);
+        // The parts of [t, t + dt] still to do, the next one last: (start, length, halvings).
+        let mut parts = vec![(t, dt, 0u32)];
+        while let Some((ts, h, splits)) = parts.pop() {
+            before.clear();
+            before.extend_from_slice(x);
+            self.rk4_attempt(ts, x, h);
+            if splits < max_splits && !self.attempt_keeps_barriers(&before, h) {
+                if let Some((_, stats)) = &mut self.safety {
+                    stats.split_steps += 1;
+                }
+                x.copy_from_slice(&before);
+                parts.push((ts + 0.5 * h, 0.5 * h, splits + 1));
+                parts.push((ts, 0.5 * h, splits + 1));
+                continue;
+            }
+            self.replay_stages(ts, h, &mut record);
+        }
+        self.work.before = before;
+    }
+
+    /// Whether the last [`Controller::rk4_attempt`], from `before` over a step of length `dt`,
+    /// keeps the safety filter's barriers ([`SafetyFilter::keeps_barriers`]) at the
+    /// [`DENSE_POINTS`] points of its dense output ([`rk4_dense_output`]), its end included.
+    fn attempt_keeps_barriers(&mut self, before: &[f32], dt: f32) -> bool {
+        let Some((filter, _)) = &mut self.safety else {
+            return true;
+        };
+        let mut z = std::mem::take(&mut self.work.dense);
+        z.resize(before.len(), 0.0);
+        let k = &self.work.k;
+        let keeps = (1..=DENSE_POINTS).all(|j| {
+            let theta = j as f32 / DENSE_POINTS as f32;
+            rk4_dense_output(before, [&k[0], &k[1], &k[2], &k[3]], dt, theta, &mut z);
+            filter.keeps_barriers(before, &z)
+        });
+        self.work.dense = z;
+        keeps
+    }
+
+    /// One RK4 step from (t, x) to t + dt, in place, keeping each stage's state and control in
+    /// the workspace.
+    fn rk4_attempt(&mut self, t: f32, x: &mut [f32], dt: f32) {
+        let (d, c) = (self.layout.d, self.control_dim());
         let mut k = std::mem::take(&mut self.work.k);
         let mut stage = std::mem::take(&mut self.work.stage);
         let mut u = std::mem::take(&mut self.work.u);
+        let mut stage_z = std::mem::take(&mut self.work.stage_z);
+        let mut stage_u = std::mem::take(&mut self.work.stage_u);
+        stage_z.resize(4 * d, 0.0);
+        stage_u.resize(4 * c, 0.0);
+        let mut j = 0;
         rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
             self.control(ts, z, &mut u);
-            law(ts, z, &mut u);
             HostClosedLoop::velocity(self.system.as_ref(), ts, z, &u, kz);
+            stage_z[j * d..(j + 1) * d].copy_from_slice(z);
+            stage_u[j * c..(j + 1) * c].copy_from_slice(&u);
+            j += 1;
         });
         self.work.k = k;
         self.work.stage = stage;
         self.work.u = u;
+        self.work.stage_z = stage_z;
+        self.work.stage_u = stage_u;
+    }
+
+    /// Passes the stages of the last [`Controller::rk4_attempt`] (from t, of length dt) to
+    /// `record`.
+    fn replay_stages(&self, t: f32, dt: f32, record: &mut impl FnMut(Stage<'_>)) {
+        let (d, c) = (self.layout.d, self.control_dim());
+        let half = 0.5 * dt;
+        let times = [t, t + half, t + half, t + dt];
+        for (j, (&ts, w)) in times.iter().zip([1.0, 2.0, 2.0, 1.0]).enumerate() {
+            record(Stage {
+                t: ts,
+                z: &self.work.stage_z[j * d..(j + 1) * d],
+                u: &self.work.stage_u[j * c..(j + 1) * c],
+                velocity: &self.work.k[j],
+                weight: w * dt as f64 / 6.0,
+            });
+        }
     }
 
     /// [`Controller::step`] of `n` states at once, in place: each RK4 stage's controls from
-    /// [`Controller::control_batch`].
+    /// [`Controller::control_batch`]; with a safety filter, [`Controller::step`] row by row
+    /// (each row's step is split where it breaks a barrier).
     ///
     /// # Shapes
     /// - `x`: `[n, d]`, row-major
@@ -282,6 +389,13 @@ impl Controller {
     pub fn step_batch(&mut self, t: f32, x: &mut [f32], dt: f32) {
         let (d, c) = (self.layout.d, self.control_dim());
         assert_eq!(x.len() % d, 0, "step_batch: x must be [n, d]");
+        if self.safety.is_some() {
+            // Each row's step may be split where it breaks a barrier (Controller::step).
+            for row in x.chunks_exact_mut(d) {
+                self.step(t, row, dt);
+            }
+            return;
+        }
         let (mut k, mut stage) = (std::array::from_fn(|_| Vec::new()), Vec::new());
         rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
             let u = self.control_batch(ts, z);
@@ -391,6 +505,28 @@ impl Controller {
 /// One classical RK4 step of ż = v(t, z) from (t, x) to t + dt, in place, for one state or a
 /// block of rows: `velocity(t, z, k)` writes v at the stage states z into k (both shaped as
 /// x). `k` and `stage` are buffers, resized to x.
+/// The points per step at which a filtered step's dense output is checked
+/// ([`Controller::step`]): the certificate's fine grid has as many
+/// ([`crate::experiments::certificate::POINTS_PER_STEP`]).
+pub const DENSE_POINTS: usize = 10;
+
+/// The dense output of a classical RK4 step (its continuous extension, third order): the state
+/// at t + θ dt from the start `z0` and the stage velocities k₁ … k₄,
+/// z0 + dt (b₁(θ) k₁ + b₂(θ) (k₂ + k₃) + b₄(θ) k₄) with b₁ = θ − 3θ²/2 + 2θ³/3,
+/// b₂ = θ² − 2θ³/3, b₄ = −θ²/2 + 2θ³/3 (θ = 1 gives the step's end).
+///
+/// # Shapes
+/// - `z0`, each `k[i]`, `out`: `[d]`
+pub fn rk4_dense_output(z0: &[f32], k: [&[f32]; 4], dt: f32, theta: f32, out: &mut [f32]) {
+    let (t2, t3) = (theta * theta, theta * theta * theta);
+    let b1 = theta - 1.5 * t2 + 2.0 / 3.0 * t3;
+    let b2 = t2 - 2.0 / 3.0 * t3;
+    let b4 = -0.5 * t2 + 2.0 / 3.0 * t3;
+    for (q, o) in out.iter_mut().enumerate() {
+        *o = z0[q] + dt * (b1 * k[0][q] + b2 * (k[1][q] + k[2][q]) + b4 * k[3][q]);
+    }
+}
+
 fn rk4_step(
     x: &mut [f32],
     t: f32,

@@ -421,3 +421,112 @@ fn batched_gradient_is_the_finite_difference_of_the_value() {
         }
     }
 }
+
+/// Φ = bᵀs (w = 0, A = 0): u* = −b for ż = u, the same at every state.
+fn constant_law(d: usize, b: &[f32]) -> ValueFn {
+    let device = device();
+    let mut f = ValueFnConfig { d, m: 4, n_th: 2 }
+        .init(3, &device)
+        .with_linear_term(b);
+    f.w = burn::module::Param::from_tensor(matrix(vec![0.0; 4], 1, 4, &device));
+    let r = f.rank();
+    f.a = burn::module::Param::from_tensor(matrix(vec![0.0; (d + 1) * r], d + 1, r, &device));
+    f
+}
+
+/// The smallest pair distance / 2r over the dense output of every step that `step_recorded`
+/// took from `x`, its steps split or not.
+fn filtered_step(
+    problem: &dyn Problem,
+    x: &mut [f32],
+    dt: f32,
+    max_splits: u32,
+) -> (f64, crate::safety::FilterStats) {
+    use crate::safety::{FilterOptions, SafetyFilter};
+    // Agent 1 at 20 to the right, agent 2 at 20 to the left: head-on.
+    let law = constant_law(4, &[-20.0, 0.0, 20.0, 0.0, 0.0]);
+    let mut ctl = Controller::new(&law, problem).expect("controller");
+    let opts = FilterOptions {
+        max_splits,
+        ..FilterOptions::default()
+    };
+    ctl.set_safety_filter(Some(SafetyFilter::new(problem, opts).expect("filter")));
+    let two_r = 2.0 * problem.geometry().expect("agents").radius as f64;
+    let mut stages: Vec<(Vec<f32>, Vec<f32>, f64)> = Vec::new();
+    ctl.step_recorded(0.0, x, dt, |s| {
+        stages.push((s.z.to_vec(), s.velocity.to_vec(), s.weight))
+    });
+    let mut worst = f64::INFINITY;
+    let mut z = vec![0.0f32; 4];
+    for part in stages.chunks(4) {
+        let k = [&part[0].1[..], &part[1].1, &part[2].1, &part[3].1];
+        for j in 1..=20 {
+            rk4_dense_output(
+                &part[0].0,
+                k,
+                (6.0 * part[0].2) as f32,
+                j as f32 / 20.0,
+                &mut z,
+            );
+            let dist = ((z[0] - z[2]).powi(2) + (z[1] - z[3]).powi(2)).sqrt() as f64;
+            worst = worst.min(dist / two_r);
+        }
+    }
+    (worst, ctl.safety_stats().expect("a filter"))
+}
+
+#[test]
+fn a_coarse_filtered_step_that_would_cross_a_barrier_is_split() {
+    // swap2's two agents (r = 1) 1.5 · 2r apart and driven head-on at 40 relative: the filter's
+    // barrier is at 2r (1 + 0.05), and one RK4 step of 0.25 of filtered stages steps over it.
+    let p = crate::problem::named_problem("swap2").expect("swap2");
+    let start = [-1.5f32, 0.1, 1.5, -0.1];
+    let barrier = 1.0 + crate::safety::FilterOptions::default().margin;
+    let mut x = start;
+    let (worst, stats) = filtered_step(p.as_ref(), &mut x, 0.25, 0);
+    assert!(
+        worst < barrier - 0.02,
+        "unsplit, the step must break the barrier: min distance / 2r {worst}"
+    );
+    assert_eq!(stats.split_steps, 0);
+    let mut x = start;
+    let (worst, stats) = filtered_step(p.as_ref(), &mut x, 0.25, 4);
+    assert!(
+        worst >= barrier - 1e-4,
+        "split, the path keeps the barrier: min distance / 2r {worst} ({stats:?})"
+    );
+    assert!(stats.split_steps > 0, "{stats:?}");
+    // Far apart the same law is not split, and the step is that of the unfiltered controller.
+    let far = [-10.0f32, 0.1, 10.0, -0.1];
+    let (mut x, mut plain) = (far, far);
+    let (_, stats) = filtered_step(p.as_ref(), &mut x, 0.1, 4);
+    let law = constant_law(4, &[-20.0, 0.0, 20.0, 0.0, 0.0]);
+    Controller::new(&law, p.as_ref())
+        .expect("controller")
+        .step(0.0, &mut plain, 0.1);
+    assert_eq!((stats.split_steps, stats.corrected), (0, 0));
+    assert_eq!(x, plain);
+}
+
+#[test]
+fn rk4_dense_output_is_exact_for_cubic_paths() {
+    // ż = f(t) with f of degree ≤ 2: the stages are f(0), f(h/2), f(h/2), f(h), and the third
+    // order continuous extension gives z(θh) = ∫₀^{θh} f exactly (here z = t, t², t³).
+    let h = 0.3f32;
+    let f = |t: f32| [1.0, 2.0 * t, 3.0 * t * t];
+    let (k1, k2, k4) = (f(0.0), f(0.5 * h), f(h));
+    let mut z = [0.0f32; 3];
+    for j in 0..=10 {
+        let theta = j as f32 / 10.0;
+        rk4_dense_output(&[0.0; 3], [&k1, &k2, &k2, &k4], h, theta, &mut z);
+        let t = theta * h;
+        let want = [t, t * t, t * t * t];
+        for (q, (&a, &b)) in z.iter().zip(&want).enumerate() {
+            assert!(
+                (a - b).abs() <= 1e-6,
+                "θ {theta}, t^{}: {a} against {b}",
+                q + 1
+            );
+        }
+    }
+}

@@ -181,7 +181,11 @@ fn min_pair_distance(lay: AgentLayout, z: &[f64], start: f64, grid: &mut CellGri
 /// The certificate of a grid path, sampled with `points_per_step` points per RK4 step: the
 /// worst of [`certify_path_rows`].
 pub fn certify_path(geometry: &Geometry, path: &GridPath, points_per_step: usize) -> Certificate {
-    let rows = certify_path_rows(geometry, path, points_per_step);
+    worst_of(&certify_path_rows(geometry, path, points_per_step))
+}
+
+/// The worst of per-sample certificates (without the target distance).
+fn worst_of(rows: &[Certificate]) -> Certificate {
     Certificate {
         min_pair_distance_over_2r: rows
             .iter()
@@ -247,6 +251,42 @@ pub fn certify_path_to(geometry: &Geometry, path: &GridPath, target: &[f32]) -> 
         .states
         .last()
         .map(|end| max_target_distance_over_2r(geometry, end, target));
+    cert
+}
+
+/// The certificate of one sample's path given point by point, for paths whose points come
+/// from elsewhere than a grid's Hermite interpolant (the safety filter's closed loop,
+/// [`crate::experiments::filtered`]): `points` calls its argument with each point (`[d]`).
+pub fn certify_points(
+    geometry: &Geometry,
+    grid: &mut CellGrid,
+    points: impl FnOnce(&mut dyn FnMut(&[f64])),
+) -> Certificate {
+    let (mut min_dist, mut max_depth) = (f64::INFINITY, 0.0f64);
+    points(&mut |z: &[f64]| {
+        let (dist, depth) = check_state(geometry, z, grid);
+        min_dist = min_dist.min(dist);
+        max_depth = max_depth.max(depth);
+    });
+    Certificate {
+        min_pair_distance_over_2r: min_dist
+            .is_finite()
+            .then(|| min_dist / (2.0 * geometry.radius as f64)),
+        max_obstacle_penetration: max_depth,
+        max_target_distance_over_2r: None,
+    }
+}
+
+/// The worst of per-sample certificates, with the ends (`end`, `[n, d]` row-major) measured
+/// against the joint target `y` (`[d]`).
+pub fn worst_to(
+    geometry: &Geometry,
+    rows: &[Certificate],
+    end: &[f32],
+    target: &[f32],
+) -> Certificate {
+    let mut cert = worst_of(rows);
+    cert.max_target_distance_over_2r = Some(max_target_distance_over_2r(geometry, end, target));
     cert
 }
 

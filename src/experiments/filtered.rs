@@ -6,12 +6,20 @@
 //! ℓ = ∫L(t, z, u) dt with RK4's stage weights h/6 · (1, 2, 2, 1), G = (α₁/2)|z(1) − y|², ∫Q
 //! and ∫W in evaluation mode. The HJ columns measure Φ against its own feedback law, which the
 //! filter overrides, so they are not reported.
+//!
+//! A step the controller split where it broke a barrier ([`Controller::step`]) enters the
+//! integrals with the stages of its half steps. The certificate looks between the steps' starts
+//! at RK4's own dense output ([`rk4_dense_output`]) from the stages each step took, at
+//! [`POINTS_PER_STEP`] points a step: the filtered velocity at a grid state can differ from the
+//! stages' by a kink, so the Hermite interpolant of the grid (which Φ's rollouts are certified
+//! on) would not follow the path the integrator took.
 
 use burn::tensor::Device;
+use neural_oc_kernels::pairs::CellGrid;
 use serde::Serialize;
 
-use crate::controller::Controller;
-use crate::experiments::certificate::{Certificate, GridPath, certify_path_to};
+use crate::controller::{Controller, Stage, rk4_dense_output};
+use crate::experiments::certificate::{Certificate, POINTS_PER_STEP, certify_points, worst_to};
 use crate::experiments::shock::Shock;
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{Mode, Problem};
@@ -129,60 +137,54 @@ fn leg(
     let n = states.len() / d;
     let h = (t1 - t0) / nt as f32;
     let times: Vec<f32> = (0..=nt).map(|k| t0 + k as f32 * h).collect();
-    // Stage states and controls, [nt · 4] of row-major [n, d] and [n, c].
-    let mut stage_z = vec![vec![0.0f32; n * d]; 4 * nt];
-    let mut stage_u = vec![vec![0.0f32; n * c]; 4 * nt];
+    // The RK4 stages of the steps taken, row after row in time order (more than 4 · nt for a
+    // row whose steps were split).
+    let mut stages = Stages::default();
     let mut grid = vec![vec![0.0f32; n * d]; nt + 1];
-    let mut grid_v = vec![vec![0.0f32; n * d]; nt + 1];
-    let mut final_u = vec![0.0f32; n * c];
-    let mut stage_t = vec![0.0f32; 4 * nt];
-    let system = problem.system();
+    let mut node_u = vec![vec![0.0f32; n * c]; nt + 1];
     for row in 0..n {
         let mut x = states[row * d..(row + 1) * d].to_vec();
         for k in 0..nt {
             grid[k][row * d..(row + 1) * d].copy_from_slice(&x);
-            let mut stage = 0;
-            controller.step_with(times[k], &mut x, h, |ts, z, u| {
-                let s = 4 * k + stage;
-                stage_t[s] = ts;
-                stage_z[s][row * d..(row + 1) * d].copy_from_slice(z);
-                stage_u[s][row * c..(row + 1) * c].copy_from_slice(u);
-                stage += 1;
-            });
-            let (z, u) = (
-                &stage_z[4 * k][row * d..(row + 1) * d],
-                &stage_u[4 * k][row * c..(row + 1) * c],
-            );
-            HostClosedLoop::velocity(
-                system,
-                times[k],
-                z,
-                u,
-                &mut grid_v[k][row * d..(row + 1) * d],
-            );
+            let first = stages.len();
+            controller.step_recorded(times[k], &mut x, h, |stage| stages.push(row, &stage));
+            // The first stage is the state at t_k and its control.
+            node_u[k][row * c..(row + 1) * c].copy_from_slice(stages.u(first, c));
         }
         grid[nt][row * d..(row + 1) * d].copy_from_slice(&x);
-        let u = &mut final_u[row * c..(row + 1) * c];
-        controller.control(t1, &x, u);
-        HostClosedLoop::velocity(system, t1, &x, u, &mut grid_v[nt][row * d..(row + 1) * d]);
+        controller.control(t1, &x, &mut node_u[nt][row * c..(row + 1) * c]);
     }
-    // ∫L, ∫Q, ∫W per state with RK4's stage weights.
-    let mut sums = vec![[0.0f64; 3]; n];
-    let weights = [1.0, 2.0, 2.0, 1.0];
-    for k in 0..nt {
-        for s in 0..4 {
-            let ts = stage_t[4 * k + s];
-            let z = matrix(stage_z[4 * k + s].clone(), n, d, device);
-            let u = matrix(stage_u[4 * k + s].clone(), n, c, device);
-            let (cost, q, w) = problem.running_cost(ts, z, u, Mode::Eval);
-            let columns = [Some(cost), q, w].map(|v| v.map(values));
-            let factor = weights[s] * h as f64 / 6.0;
-            for (col, values) in columns.iter().enumerate() {
-                if let Some(values) = values {
-                    for (sum, &v) in sums.iter_mut().zip(values) {
-                        sum[col] += factor * v as f64;
-                    }
+    // ∫L, ∫Q, ∫W per state with RK4's stage weights: the stages at one time in one batch, then
+    // each row's sum in time order.
+    let mut at_time: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
+    for (s, t) in stages.t.iter().enumerate() {
+        at_time.entry(t.to_bits()).or_default().push(s);
+    }
+    let mut columns = vec![[None::<f32>; 3]; stages.len()];
+    for (bits, members) in at_time {
+        let pick = |width: usize, from: &[f32]| -> Vec<f32> {
+            members
+                .iter()
+                .flat_map(|&s| from[s * width..(s + 1) * width].iter().copied())
+                .collect()
+        };
+        let z = matrix(pick(d, &stages.z), members.len(), d, device);
+        let u = matrix(pick(c, &stages.u), members.len(), c, device);
+        let (cost, q, w) = problem.running_cost(f32::from_bits(bits), z, u, Mode::Eval);
+        for (col, v) in [Some(cost), q, w].into_iter().enumerate() {
+            if let Some(v) = v.map(values) {
+                for (&s, v) in members.iter().zip(v) {
+                    columns[s][col] = Some(v);
                 }
+            }
+        }
+    }
+    let mut sums = vec![[0.0f64; 3]; n];
+    for (s, stage_columns) in columns.iter().enumerate() {
+        let sum = &mut sums[stages.row[s]];
+        for (col, v) in stage_columns.iter().enumerate() {
+            if let Some(v) = v {
+                sum[col] += stages.weight[s] * *v as f64;
             }
         }
     }
@@ -196,22 +198,52 @@ fn leg(
             .iter()
             .map(|z| matrix(z.clone(), n, d, device))
             .collect(),
-        controls: (0..nt)
-            .map(|k| &stage_u[4 * k])
-            .chain([&final_u])
+        controls: node_u
+            .iter()
             .map(|u| matrix(u.clone(), n, c, device))
             .collect(),
     };
-    let path = GridPath {
-        n,
-        d,
-        times,
-        states: grid,
-        velocities: grid_v,
-    };
-    let certificate = problem
-        .geometry()
-        .map(|geometry| certify_path_to(&geometry, &path, problem.target()));
+    // Each row's path between the steps' starts is RK4's own dense output from the stages it
+    // took (the half steps' too), at POINTS_PER_STEP points a step, then its end.
+    let certificate = problem.geometry().map(|geometry| {
+        let system = problem.system();
+        let mut cells = CellGrid::new();
+        let (mut k, mut dense, mut point) =
+            (vec![vec![0.0f32; d]; 4], vec![0.0f32; d], vec![0.0f64; d]);
+        let rows: Vec<Certificate> = (0..n)
+            .map(|row| {
+                certify_points(&geometry, &mut cells, |visit| {
+                    for s in stages.starts_of(row) {
+                        for (j, kj) in k.iter_mut().enumerate() {
+                            let (t, z, u) =
+                                (stages.t[s + j], stages.z(s + j, d), stages.u(s + j, c));
+                            HostClosedLoop::velocity(system, t, z, u, kj);
+                        }
+                        let dt = (6.0 * stages.weight[s]) as f32;
+                        for j in 0..POINTS_PER_STEP {
+                            let theta = j as f32 / POINTS_PER_STEP as f32;
+                            rk4_dense_output(
+                                stages.z(s, d),
+                                [&k[0], &k[1], &k[2], &k[3]],
+                                dt,
+                                theta,
+                                &mut dense,
+                            );
+                            point
+                                .iter_mut()
+                                .zip(&dense)
+                                .for_each(|(p, &v)| *p = v as f64);
+                            visit(&point);
+                        }
+                    }
+                    let end = &grid[nt][row * d..(row + 1) * d];
+                    point.iter_mut().zip(end).for_each(|(p, &v)| *p = v as f64);
+                    visit(&point);
+                })
+            })
+            .collect();
+        worst_to(&geometry, &rows, &grid[nt], problem.target())
+    });
     let report = FilteredReport {
         l_plus_g: l + g,
         l,
@@ -222,4 +254,47 @@ fn leg(
         safety_filter: controller.safety_stats().unwrap_or_default(),
     };
     (report, trajectory)
+}
+
+/// The RK4 stages of a filtered closed loop, in the order they were taken.
+#[derive(Default)]
+struct Stages {
+    t: Vec<f32>,
+    weight: Vec<f64>,
+    row: Vec<usize>,
+    /// States `[len, d]` and controls `[len, c]`, row-major.
+    z: Vec<f32>,
+    u: Vec<f32>,
+}
+
+impl Stages {
+    fn len(&self) -> usize {
+        self.t.len()
+    }
+
+    fn push(&mut self, row: usize, stage: &Stage<'_>) {
+        self.t.push(stage.t);
+        self.weight.push(stage.weight);
+        self.row.push(row);
+        self.z.extend_from_slice(stage.z);
+        self.u.extend_from_slice(stage.u);
+    }
+
+    /// The control of stage `s`, `[c]`.
+    fn u(&self, s: usize, c: usize) -> &[f32] {
+        &self.u[s * c..(s + 1) * c]
+    }
+
+    /// The state of stage `s`, `[d]`.
+    fn z(&self, s: usize, d: usize) -> &[f32] {
+        &self.z[s * d..(s + 1) * d]
+    }
+
+    /// The first stage of each step that `row` took, in time order (a step's four stages are
+    /// pushed together).
+    fn starts_of(&self, row: usize) -> impl Iterator<Item = usize> + '_ {
+        (0..self.len())
+            .step_by(4)
+            .filter(move |&s| self.row[s] == row)
+    }
 }

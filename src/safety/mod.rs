@@ -47,6 +47,15 @@
 //! with control bounds has them as rows of every program that has a barrier (u* itself is
 //! within them).
 //!
+//! The condition bounds how fast each h may fall, in continuous time. One RK4 step of filtered
+//! stage controls can still step over a boundary that the continuous path keeps: the filtered
+//! control has kinks where a barrier becomes active, and RK4's later stages see states the
+//! earlier ones overshot to. So the controller checks each filtered step's dense output
+//! against the barriers ([`SafetyFilter::keeps_barriers`]: no barrier that held at the step's
+//! start is broken, none broken there is deeper) and does a step that fails again as two half
+//! steps, up to [`FilterOptions::max_splits`] halvings ([`FilterStats::split_steps`] counts
+//! them). Where no barrier is near, no step is split.
+//!
 //! [`crate::controller::Controller::set_safety_filter`] puts a filter on the real-time
 //! controller; [`crate::experiments::filtered`] evaluates the filtered closed loop.
 
@@ -75,6 +84,9 @@ pub struct FilterOptions {
     /// Barriers within this distance (in position units) of their boundary always enter the
     /// program.
     pub reach: f64,
+    /// How many times a closed-loop RK4 step may be halved where it broke a barrier
+    /// ([`SafetyFilter::keeps_barriers`]; up to 2^`max_splits` steps in its place).
+    pub max_splits: u32,
 }
 
 impl Default for FilterOptions {
@@ -83,6 +95,7 @@ impl Default for FilterOptions {
             gamma: 20.0,
             margin: 0.05,
             reach: 0.0,
+            max_splits: 4,
         }
     }
 }
@@ -117,12 +130,16 @@ pub struct Intervention {
 /// Counts over many calls, for `eval`'s report.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
 pub struct FilterStats {
-    /// Filtered controls (one per RK4 stage and state).
+    /// Filtered controls (one per RK4 stage tried, the stages of steps done again as two
+    /// half steps included).
     pub calls: u64,
     /// Calls that changed u* (by more than 1e-6 relative).
     pub corrected: u64,
     /// Calls whose barriers contradicted each other (the least-violating control was used).
     pub infeasible: u64,
+    /// Closed-loop RK4 steps that broke a barrier and were done again as two half steps
+    /// ([`SafetyFilter::keeps_barriers`]).
+    pub split_steps: u64,
     /// The largest |u − u*|.
     pub max_correction: f64,
     /// The mean |u − u*| over the calls that changed it.
@@ -145,12 +162,17 @@ impl FilterStats {
     }
 
     /// The counts as words: "changed C of N controls (max |u − u*| …, mean … where changed),
-    /// I infeasible".
+    /// I infeasible, S steps split".
     pub fn summary(&self) -> String {
         format!(
             "changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where changed), {} \
-             infeasible",
-            self.corrected, self.calls, self.max_correction, self.mean_correction, self.infeasible
+             infeasible, {} steps split",
+            self.corrected,
+            self.calls,
+            self.max_correction,
+            self.mean_correction,
+            self.infeasible,
+            self.split_steps
         )
     }
 
@@ -165,6 +187,7 @@ impl FilterStats {
         self.calls += other.calls;
         self.corrected = corrected;
         self.infeasible += other.infeasible;
+        self.split_steps += other.split_steps;
         self.max_correction = self.max_correction.max(other.max_correction);
     }
 }
@@ -336,6 +359,61 @@ impl SafetyFilter {
     /// The problem's geometry (agents, radius, hard regions).
     pub fn geometry(&self) -> &Geometry {
         &self.geometry
+    }
+
+    /// How many times a closed-loop step may be halved ([`FilterOptions::max_splits`]).
+    pub fn max_splits(&self) -> u32 {
+        self.options.max_splits
+    }
+
+    /// Whether a step of the closed loop from `before` to `after` (states `[d]`) keeps the
+    /// barriers as the condition ḣ + γh ≥ 0 does in continuous time: every barrier that holds
+    /// at `before` (h ≥ 0) holds at `after`, and none that is broken at `before` (a start
+    /// inside the margin) is deeper at `after` (to f32 rounding of the positions). Per barrier
+    /// the condition only bounds how fast h may fall, so a discrete RK4 step of filtered stage
+    /// controls can step over a boundary that the continuous path keeps; where this is false
+    /// the step is to be done again as two half steps ([`crate::controller::Controller::step`]).
+    pub fn keeps_barriers(&mut self, before: &[f32], after: &[f32]) -> bool {
+        let lay = self.geometry.layout;
+        let dim = lay.dim;
+        for i in 0..lay.count {
+            for (k, &v) in lay.position(after, i).iter().enumerate() {
+                self.positions[i * dim + k] = v as f64;
+            }
+        }
+        // The barriers broken at `after` (h < 0), each against its h at `before`.
+        self.collect_barriers(0.0);
+        let two_r = 2.0 * self.geometry.radius as f64;
+        let margin = self.options.margin * two_r;
+        let p = |z: &[f32], i: usize| -> [f64; 3] {
+            let mut q = [0.0f64; 3];
+            for (qk, &v) in q.iter_mut().zip(lay.position(z, i)) {
+                *qk = v as f64;
+            }
+            q
+        };
+        self.barriers.iter().all(|bar| {
+            let pi = p(before, bar.i);
+            let h_before = match bar.j {
+                Some(j) => {
+                    let pj = p(before, j);
+                    let dist2: f64 = (0..dim).map(|k| (pi[k] - pj[k]).powi(2)).sum();
+                    dist2.sqrt() - two_r - margin
+                }
+                None => {
+                    let region = &self.geometry.hard[(bar.key & 0xffff_ffff) as usize];
+                    match signed_distance(region, &pi[..dim]) {
+                        Some((sd, _)) => sd - margin,
+                        None => f64::INFINITY,
+                    }
+                }
+            };
+            // f32 positions: rounding of a coordinate of size |p| is about 6e-8 |p|.
+            let scale = (0..dim)
+                .map(|k| self.positions[bar.i * dim + k].abs())
+                .fold(two_r, f64::max);
+            bar.h >= h_before.min(0.0) - 1e-6 * scale
+        })
     }
 
     /// Replaces the nominal control `u` (`[c]`) at (t, x) (`x` `[d]`) by the filtered one.

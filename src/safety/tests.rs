@@ -896,3 +896,51 @@ fn merged_counts_are_those_of_recording_every_call_in_one() {
         );
     }
 }
+
+#[test]
+fn a_step_keeps_the_barriers_unless_it_crosses_one_or_goes_deeper() {
+    // swap2: r = 1, so the pair barrier is at 2r (1 + margin) = 2.1; the disc problem's agent
+    // (r = 0.5) against its hard disc of radius 2 at the origin, barrier at 2 + 0.05.
+    let p = named_problem("swap2").expect("swap2");
+    let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+    let pair = |dist: f32| [-dist / 2.0, 0.0, dist / 2.0, 0.0];
+    let cases = [
+        (3.0, 2.2, true, "stays outside"),
+        (3.0, 2.09, false, "crosses the barrier"),
+        (2.05, 2.08, true, "starts inside the margin and leaves it"),
+        (
+            2.05,
+            2.04,
+            false,
+            "starts inside the margin and goes deeper",
+        ),
+        (2.05, 2.05, true, "stays where it started inside"),
+    ];
+    for (before, after, keeps, what) in cases {
+        assert_eq!(
+            f.keeps_barriers(&pair(before), &pair(after)),
+            keeps,
+            "pair {what}"
+        );
+    }
+    let disc = disc_problem();
+    let mut f = SafetyFilter::new(disc.as_ref(), FilterOptions::default()).expect("filter");
+    let cases = [
+        (-3.0, -2.1, true, "stays outside"),
+        (-3.0, -2.0, false, "crosses the barrier"),
+        (-2.03, -2.04, true, "starts inside the margin and leaves it"),
+        (
+            -2.03,
+            -2.02,
+            false,
+            "starts inside the margin and goes deeper",
+        ),
+    ];
+    for (before, after, keeps, what) in cases {
+        assert_eq!(
+            f.keeps_barriers(&[before, 0.0], &[after, 0.0]),
+            keeps,
+            "disc {what}"
+        );
+    }
+}

@@ -97,7 +97,8 @@ def test_certify_with_the_safety_filter_is_the_cli_json(corridor):
     assert ours == theirs
     assert ours["certified"] is True and ours["safety_filter"] is True
     # one filtered control per RK4 stage and one at t = 1 (the path's last velocity), for x₀
-    # on both grids and for each of the 100 starts
+    # on both grids and for each of the 100 starts; no step is split on the corridor
+    assert ours["interventions"]["split_steps"] == 0
     nt_val = 32  # the shipped corridor's validation grid (its config.toml)
     per_path = lambda nt: 4 * nt + 1
     assert ours["interventions"]["calls"] == per_path(nt_val) + per_path(50) + 100 * per_path(nt_val)
