@@ -47,7 +47,9 @@ class Controller:
     def gradient(self, t: float, x: _Array) -> np.ndarray:
         """∇ₛΦ = (∇ₓΦ, ∂ₜΦ): shape (d+1,) or (n, d+1)."""
     def step(self, t: float, x: _Array, dt: float) -> np.ndarray:
-        """One RK4 step of the closed loop: the new state, shaped as x."""
+        """One RK4 step of the closed loop: the new state, shaped as x. With the safety filter
+        (``Run.controller(safety_filter=True)``) a step that would step over a barrier is done
+        as half steps instead, each state of a batch on its own."""
 
 class Run:
     """A run directory (from train or import_weights)."""

@@ -265,7 +265,8 @@ impl Controller {
     /// ([`SafetyFilter::keeps_barriers`]) is done again as two half steps, each of them so too,
     /// up to [`crate::safety::FilterOptions::max_splits`] halvings (the filtered control has
     /// kinks where a barrier becomes active, and one coarse step of filtered stages can step
-    /// over a boundary that the continuous path keeps).
+    /// over a boundary that the continuous path keeps); a part that still breaks one after
+    /// them is kept, and counted ([`crate::safety::FilterStats::broken_steps`]).
     ///
     /// # Panics
     /// If `x.len()` is not d.
@@ -301,14 +302,17 @@ impl Controller {
             before.clear();
             before.extend_from_slice(x);
             self.rk4_attempt(ts, x, h);
-            if splits < max_splits && !self.attempt_keeps_barriers(&before, h) {
-                if let Some((_, stats)) = &mut self.safety {
+            if !self.attempt_keeps_barriers(&before, h)
+                && let Some((_, stats)) = &mut self.safety
+            {
+                if splits < max_splits {
                     stats.split_steps += 1;
+                    x.copy_from_slice(&before);
+                    parts.push((ts + 0.5 * h, 0.5 * h, splits + 1));
+                    parts.push((ts, 0.5 * h, splits + 1));
+                    continue;
                 }
-                x.copy_from_slice(&before);
-                parts.push((ts + 0.5 * h, 0.5 * h, splits + 1));
-                parts.push((ts, 0.5 * h, splits + 1));
-                continue;
+                stats.broken_steps += 1;
             }
             self.replay_stages(ts, h, &mut record);
         }

@@ -495,7 +495,17 @@ fn a_coarse_filtered_step_that_would_cross_a_barrier_is_split() {
         worst >= barrier - 1e-4,
         "split, the path keeps the barrier: min distance / 2r {worst} ({stats:?})"
     );
-    assert!(stats.split_steps > 0, "{stats:?}");
+    assert!(
+        stats.split_steps > 0 && stats.broken_steps == 0,
+        "{stats:?}"
+    );
+    // With one halving the same step is split once and its parts still break the barrier:
+    // they are kept, and counted.
+    let mut x = start;
+    let (worst, stats) = filtered_step(p.as_ref(), &mut x, 0.25, 1);
+    assert!(worst < barrier - 1e-4, "one halving: {worst}");
+    assert_eq!(stats.split_steps, 1, "{stats:?}");
+    assert!(stats.broken_steps > 0, "{stats:?}");
     // Far apart the same law is not split, and the step is that of the unfiltered controller.
     let far = [-10.0f32, 0.1, 10.0, -0.1];
     let (mut x, mut plain) = (far, far);

@@ -140,6 +140,9 @@ pub struct FilterStats {
     /// Closed-loop RK4 steps that broke a barrier and were done again as two half steps
     /// ([`SafetyFilter::keeps_barriers`]).
     pub split_steps: u64,
+    /// Steps kept although they broke a barrier: the parts of a step still breaking one after
+    /// [`FilterOptions::max_splits`] halvings.
+    pub broken_steps: u64,
     /// The largest |u − u*|.
     pub max_correction: f64,
     /// The mean |u − u*| over the calls that changed it.
@@ -162,11 +165,19 @@ impl FilterStats {
     }
 
     /// The counts as words: "changed C of N controls (max |u − u*| …, mean … where changed),
-    /// I infeasible, S steps split".
+    /// I infeasible, S steps split", and ", B steps kept breaking a barrier" where B > 0.
     pub fn summary(&self) -> String {
+        let broken = if self.broken_steps > 0 {
+            format!(
+                ", {} steps kept breaking a barrier after the halvings",
+                self.broken_steps
+            )
+        } else {
+            String::new()
+        };
         format!(
             "changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where changed), {} \
-             infeasible, {} steps split",
+             infeasible, {} steps split{broken}",
             self.corrected,
             self.calls,
             self.max_correction,
@@ -188,6 +199,7 @@ impl FilterStats {
         self.corrected = corrected;
         self.infeasible += other.infeasible;
         self.split_steps += other.split_steps;
+        self.broken_steps += other.broken_steps;
         self.max_correction = self.max_correction.max(other.max_correction);
     }
 }

@@ -111,7 +111,8 @@ impl Controller {
     }
 
     /// One classical RK4 step of the closed loop from (t, x) to t + dt: the new state, of the
-    /// shape of `x` (which is left as it is).
+    /// shape of `x` (which is left as it is). With the safety filter, a step that would step
+    /// over a barrier is done as half steps (`Controller::step`), each row of a batch on its own.
     fn step<'py>(
         &self,
         py: Python<'py>,
