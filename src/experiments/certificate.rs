@@ -212,33 +212,21 @@ pub fn certify_path_rows(
     let steps = path.times.len().saturating_sub(1);
     (0..path.n)
         .map(|row| {
-            let mut min_dist = f64::INFINITY;
-            let mut max_depth = 0.0f64;
-            let mut visit = |z: &[f64], grid: &mut CellGrid| {
-                let (dist, depth) = check_state(geometry, z, grid);
-                min_dist = min_dist.min(dist);
-                max_depth = max_depth.max(depth);
-            };
-            for k in 0..steps {
-                for j in 0..points {
-                    path.interpolate(k, j as f64 / points as f64, row, &mut z);
-                    visit(&z, &mut grid);
+            certify_points(geometry, &mut grid, |visit| {
+                for k in 0..steps {
+                    for j in 0..points {
+                        path.interpolate(k, j as f64 / points as f64, row, &mut z);
+                        visit(&z);
+                    }
                 }
-            }
-            if let Some(last) = path.states.last() {
-                let end: Vec<f64> = last[row * path.d..(row + 1) * path.d]
-                    .iter()
-                    .map(|&v| v as f64)
-                    .collect();
-                visit(&end, &mut grid);
-            }
-            Certificate {
-                min_pair_distance_over_2r: min_dist
-                    .is_finite()
-                    .then(|| min_dist / (2.0 * geometry.radius as f64)),
-                max_obstacle_penetration: max_depth,
-                max_target_distance_over_2r: None,
-            }
+                if let Some(last) = path.states.last() {
+                    let end: Vec<f64> = last[row * path.d..(row + 1) * path.d]
+                        .iter()
+                        .map(|&v| v as f64)
+                        .collect();
+                    visit(&end);
+                }
+            })
         })
         .collect()
 }
@@ -254,9 +242,9 @@ pub fn certify_path_to(geometry: &Geometry, path: &GridPath, target: &[f32]) -> 
     cert
 }
 
-/// The certificate of one sample's path given point by point, for paths whose points come
-/// from elsewhere than a grid's Hermite interpolant (the safety filter's closed loop,
-/// [`crate::experiments::filtered`]): `points` calls its argument with each point (`[d]`).
+/// The certificate of one sample's path given point by point: `points` calls its argument
+/// with each point (`[d]`). The grid's Hermite interpolant ([`certify_path_rows`]) gives them,
+/// or the safety filter's closed loop its dense output ([`crate::experiments::filtered`]).
 pub fn certify_points(
     geometry: &Geometry,
     grid: &mut CellGrid,
