@@ -396,7 +396,7 @@ impl SafetyFilter {
         // The barriers broken at `after` (h < 0), each against its h at `before`.
         self.collect_barriers(0.0);
         let two_r = 2.0 * self.geometry.radius as f64;
-        let margin = self.options.margin * two_r;
+        let clearance = self.options.margin * two_r;
         let p = |z: &[f32], i: usize| -> [f64; 3] {
             let mut q = [0.0f64; 3];
             for (qk, &v) in q.iter_mut().zip(lay.position(z, i)) {
@@ -410,12 +410,12 @@ impl SafetyFilter {
                 Some(j) => {
                     let pj = p(before, j);
                     let dist2: f64 = (0..dim).map(|k| (pi[k] - pj[k]).powi(2)).sum();
-                    dist2.sqrt() - two_r - margin
+                    pair_h(dist2.sqrt(), two_r, clearance)
                 }
                 None => {
                     let region = &self.geometry.hard[(bar.key & 0xffff_ffff) as usize];
                     match signed_distance(region, &pi[..dim]) {
-                        Some((sd, _)) => sd - margin,
+                        Some((sd, _)) => region_h(sd, clearance),
                         None => f64::INFINITY,
                     }
                 }
@@ -796,7 +796,7 @@ impl SafetyFilter {
             unit(&mut normal, dist);
             Barrier {
                 key: ((i as u64) << 32) | j as u64,
-                h: dist - two_r - margin,
+                h: pair_h(dist, two_r, margin),
                 i,
                 j: Some(j),
                 normal,
@@ -832,7 +832,7 @@ impl SafetyFilter {
         for i in 0..lay.count {
             for (r, region) in self.geometry.hard.iter().enumerate() {
                 if let Some((sd, normal)) = signed_distance(region, p(i)) {
-                    let h = sd - margin;
+                    let h = region_h(sd, margin);
                     if h < limit {
                         self.barriers.push(Barrier {
                             key: (((lay.count + i) as u64) << 32) | r as u64,
@@ -871,6 +871,17 @@ impl SafetyFilter {
             "the wider search keeps every barrier"
         );
     }
+}
+
+/// A pair's barrier at distance `dist`: h = dist − 2r − `clearance` (module docs; the
+/// clearance is the margin times 2r).
+fn pair_h(dist: f64, two_r: f64, clearance: f64) -> f64 {
+    dist - two_r - clearance
+}
+
+/// An agent's barrier at signed distance `sd` from a hard region: h = sd − `clearance`.
+fn region_h(sd: f64, clearance: f64) -> f64 {
+    sd - clearance
 }
 
 /// Scales `v` (length ≤ 3) to unit length given its length `len`; the first axis when `len` is 0
