@@ -294,36 +294,33 @@ impl Check {
 
     /// The check's certificates as words: from x₀ (both grids) and the worst start.
     pub fn summary(&self) -> String {
-        let cert = |c: &Certificate| {
-            let pair = c
-                .min_pair_distance_over_2r
-                .map_or("-".to_string(), |p| format!("{p:.4}"));
+        let passed_over = if self.starts.is_some() && self.excluded_starts > 0 {
             format!(
-                "min pair distance / 2r {pair}, penetration {:.4}",
-                c.max_obstacle_penetration
+                " ({} passed over: they collide at t = 0)",
+                self.excluded_starts
             )
-        };
-        let starts = match &self.starts {
-            Some(c) => format!(
-                "worst of {} validation starts {}{}",
-                self.n_starts,
-                cert(c),
-                if self.excluded_starts > 0 {
-                    format!(
-                        " ({} passed over: they collide at t = 0)",
-                        self.excluded_starts
-                    )
-                } else {
-                    String::new()
-                }
-            ),
-            None => "no validation start checked".into(),
+        } else {
+            String::new()
         };
         format!(
-            "from x₀ {} (n_t = {EVAL_NT}: {}); {starts}",
-            cert(&self.x0),
-            cert(&self.x0_eval_nt)
+            "from x₀ {} (n_t = {EVAL_NT}: {}); {}{passed_over}",
+            certificate_words(&self.x0),
+            certificate_words(&self.x0_eval_nt),
+            self.worst_start_words()
         )
+    }
+
+    /// "worst of N validation starts min pair distance / 2r …, penetration …", or that none
+    /// was checked.
+    pub fn worst_start_words(&self) -> String {
+        match &self.starts {
+            Some(c) => format!(
+                "worst of {} validation starts {}",
+                self.n_starts,
+                certificate_words(c)
+            ),
+            None => "no validation start checked".into(),
+        }
     }
 
     /// Whether a certificate from x₀ (either grid) violates a term of `terms`.
@@ -436,6 +433,17 @@ fn collision_free(geometry: &Geometry, z: &[f32], margin: f64) -> bool {
         && c.max_obstacle_penetration <= 0.0
 }
 
+/// "min pair distance / 2r …, penetration …" of one certificate.
+fn certificate_words(c: &Certificate) -> String {
+    let pair = c
+        .min_pair_distance_over_2r
+        .map_or("-".to_string(), |p| format!("{p:.4}"));
+    format!(
+        "min pair distance / 2r {pair}, penetration {:.4}",
+        c.max_obstacle_penetration
+    )
+}
+
 /// What comes after a certificate.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct NextRound {
@@ -492,19 +500,10 @@ impl FilteredCheck {
 
     /// The verdict as words for the phase's last line.
     fn words(&self) -> String {
-        let worst = match &self.check.starts {
-            Some(c) => format!(
-                "worst of {} validation starts min pair distance / 2r {}, penetration {:.4}",
-                self.check.n_starts,
-                c.min_pair_distance_over_2r
-                    .map_or("-".to_string(), |p| format!("{p:.4}")),
-                c.max_obstacle_penetration
-            ),
-            None => "no validation start checked".into(),
-        };
         format!(
-            "with the safety filter (eval --certify --safety-filter) it is {}certified: {worst}",
-            if self.certified { "" } else { "not " }
+            "with the safety filter (eval --certify --safety-filter) it is {}certified: {}",
+            if self.certified { "" } else { "not " },
+            self.check.worst_start_words()
         )
     }
 }
