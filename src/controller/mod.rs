@@ -75,8 +75,9 @@ struct Workspace {
     stage: Vec<f32>,
     /// The control at a stage, `[control_dim]`.
     u: Vec<f32>,
-    /// The four stage states `[4, d]` and controls `[4, control_dim]` of the last step, and the
-    /// state before a step that may be done again, `[d]`.
+    /// The four stage times, states `[4, d]` and controls `[4, control_dim]` of the last step,
+    /// and the state before a step that may be done again, `[d]`.
+    stage_t: [f32; 4],
     stage_z: Vec<f32>,
     stage_u: Vec<f32>,
     before: Vec<f32>,
@@ -88,14 +89,23 @@ struct Workspace {
 #[derive(Debug, Clone, Copy)]
 pub struct Stage<'a> {
     pub t: f32,
+    /// Its place in the step: 0 … 3.
+    pub index: usize,
+    /// The length of the step (a half step's where a step was split).
+    pub dt: f32,
     /// The stage state, `[d]`.
     pub z: &'a [f32],
     /// Its control (filtered, where the controller has a filter), `[control_dim]`.
     pub u: &'a [f32],
     /// The velocity f(t, z, u), `[d]`.
     pub velocity: &'a [f32],
-    /// Its weight in RK4's quadrature of a running cost: dt/6 · (1, 2, 2, 1).
-    pub weight: f64,
+}
+
+impl Stage<'_> {
+    /// The stage's weight in RK4's quadrature of a running cost: dt/6 · (1, 2, 2, 1).
+    pub fn weight(&self) -> f64 {
+        [1.0, 2.0, 2.0, 1.0][self.index] * self.dt as f64 / 6.0
+    }
 }
 
 impl Workspace {
@@ -111,6 +121,7 @@ impl Workspace {
             k: std::array::from_fn(|_| vec![0.0; d]),
             stage: vec![0.0; d],
             u: vec![0.0; control_dim],
+            stage_t: [0.0; 4],
             stage_z: vec![0.0; 4 * d],
             stage_u: vec![0.0; 4 * control_dim],
             before: vec![0.0; d],
@@ -291,7 +302,7 @@ impl Controller {
             Some((filter, _)) => filter.max_splits(),
             None => {
                 self.rk4_attempt(t, x, dt);
-                self.replay_stages(t, dt, &mut record);
+                self.replay_stages(dt, &mut record);
                 return;
             }
         };
@@ -314,7 +325,7 @@ impl Controller {
                 }
                 stats.broken_steps += 1;
             }
-            self.replay_stages(ts, h, &mut record);
+            self.replay_stages(h, &mut record);
         }
         self.work.before = before;
     }
@@ -353,6 +364,7 @@ impl Controller {
         rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
             self.control(ts, z, &mut u);
             HostClosedLoop::velocity(self.system.as_ref(), ts, z, &u, kz);
+            self.work.stage_t[j] = ts;
             stage_z[j * d..(j + 1) * d].copy_from_slice(z);
             stage_u[j * c..(j + 1) * c].copy_from_slice(&u);
             j += 1;
@@ -364,19 +376,17 @@ impl Controller {
         self.work.stage_u = stage_u;
     }
 
-    /// Passes the stages of the last [`Controller::rk4_attempt`] (from t, of length dt) to
-    /// `record`.
-    fn replay_stages(&self, t: f32, dt: f32, record: &mut impl FnMut(Stage<'_>)) {
+    /// Passes the stages of the last [`Controller::rk4_attempt`] (of length dt) to `record`.
+    fn replay_stages(&self, dt: f32, record: &mut impl FnMut(Stage<'_>)) {
         let (d, c) = (self.layout.d, self.control_dim());
-        let half = 0.5 * dt;
-        let times = [t, t + half, t + half, t + dt];
-        for (j, (&ts, w)) in times.iter().zip([1.0, 2.0, 2.0, 1.0]).enumerate() {
+        for (j, &t) in self.work.stage_t.iter().enumerate() {
             record(Stage {
-                t: ts,
+                t,
+                index: j,
+                dt,
                 z: &self.work.stage_z[j * d..(j + 1) * d],
                 u: &self.work.stage_u[j * c..(j + 1) * c],
                 velocity: &self.work.k[j],
-                weight: w * dt as f64 / 6.0,
             });
         }
     }

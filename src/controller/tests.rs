@@ -452,22 +452,16 @@ fn filtered_step(
     };
     ctl.set_safety_filter(Some(SafetyFilter::new(problem, opts).expect("filter")));
     let two_r = 2.0 * problem.geometry().expect("agents").radius as f64;
-    let mut stages: Vec<(Vec<f32>, Vec<f32>, f64)> = Vec::new();
+    let mut stages: Vec<(Vec<f32>, Vec<f32>, f32)> = Vec::new();
     ctl.step_recorded(0.0, x, dt, |s| {
-        stages.push((s.z.to_vec(), s.velocity.to_vec(), s.weight))
+        stages.push((s.z.to_vec(), s.velocity.to_vec(), s.dt))
     });
     let mut worst = f64::INFINITY;
     let mut z = vec![0.0f32; 4];
     for part in stages.chunks(4) {
         let k = [&part[0].1[..], &part[1].1, &part[2].1, &part[3].1];
         for j in 1..=20 {
-            rk4_dense_output(
-                &part[0].0,
-                k,
-                (6.0 * part[0].2) as f32,
-                j as f32 / 20.0,
-                &mut z,
-            );
+            rk4_dense_output(&part[0].0, k, part[0].2, j as f32 / 20.0, &mut z);
             let dist = ((z[0] - z[2]).powi(2) + (z[1] - z[3]).powi(2)).sqrt() as f64;
             worst = worst.min(dist / two_r);
         }

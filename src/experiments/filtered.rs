@@ -143,17 +143,19 @@ fn leg(
     let mut grid = vec![vec![0.0f32; n * d]; nt + 1];
     let mut node_u = vec![vec![0.0f32; n * c]; nt + 1];
     for row in 0..n {
+        stages.start_row();
         let mut x = states[row * d..(row + 1) * d].to_vec();
         for k in 0..nt {
             grid[k][row * d..(row + 1) * d].copy_from_slice(&x);
             let first = stages.len();
-            controller.step_recorded(times[k], &mut x, h, |stage| stages.push(row, &stage));
+            controller.step_recorded(times[k], &mut x, h, |stage| stages.push(&stage));
             // The first stage is the state at t_k and its control.
             node_u[k][row * c..(row + 1) * c].copy_from_slice(stages.u(first, c));
         }
         grid[nt][row * d..(row + 1) * d].copy_from_slice(&x);
         controller.control(t1, &x, &mut node_u[nt][row * c..(row + 1) * c]);
     }
+    stages.start_row();
     // ∫L, ∫Q, ∫W per state with RK4's stage weights: the stages at one time in one batch, then
     // each row's sum in time order.
     let mut at_time: std::collections::BTreeMap<u32, Vec<usize>> = Default::default();
@@ -180,11 +182,17 @@ fn leg(
         }
     }
     let mut sums = vec![[0.0f64; 3]; n];
-    for (s, stage_columns) in columns.iter().enumerate() {
-        let sum = &mut sums[stages.row[s]];
-        for (col, v) in stage_columns.iter().enumerate() {
-            if let Some(v) = v {
-                sum[col] += stages.weight[s] * *v as f64;
+    for (row, sum) in sums.iter_mut().enumerate() {
+        for &(first, _) in stages.steps_of(row) {
+            let step = columns[first..first + 4]
+                .iter()
+                .zip(&stages.weight[first..]);
+            for (stage_columns, &weight) in step {
+                for (col, v) in stage_columns.iter().enumerate() {
+                    if let Some(v) = v {
+                        sum[col] += weight * *v as f64;
+                    }
+                }
             }
         }
     }
@@ -213,13 +221,12 @@ fn leg(
         let rows: Vec<Certificate> = (0..n)
             .map(|row| {
                 certify_points(&geometry, &mut cells, |visit| {
-                    for s in stages.starts_of(row) {
+                    for &(s, dt) in stages.steps_of(row) {
                         for (j, kj) in k.iter_mut().enumerate() {
                             let (t, z, u) =
                                 (stages.t[s + j], stages.z(s + j, d), stages.u(s + j, c));
                             HostClosedLoop::velocity(system, t, z, u, kj);
                         }
-                        let dt = (6.0 * stages.weight[s]) as f32;
                         for j in 0..POINTS_PER_STEP {
                             let theta = j as f32 / POINTS_PER_STEP as f32;
                             rk4_dense_output(
@@ -256,15 +263,19 @@ fn leg(
     (report, trajectory)
 }
 
-/// The RK4 stages of a filtered closed loop, in the order they were taken.
+/// The RK4 stages of a filtered closed loop, in the order they were taken: row after row,
+/// each row's steps in time order, a step's four stages together.
 #[derive(Default)]
 struct Stages {
     t: Vec<f32>,
     weight: Vec<f64>,
-    row: Vec<usize>,
     /// States `[len, d]` and controls `[len, c]`, row-major.
     z: Vec<f32>,
     u: Vec<f32>,
+    /// Each step taken (a half step where one was split): its first stage and its length.
+    steps: Vec<(usize, f32)>,
+    /// Where each row's steps begin in `steps`, then their end: `[n + 1]` once complete.
+    row_starts: Vec<usize>,
 }
 
 impl Stages {
@@ -272,10 +283,17 @@ impl Stages {
         self.t.len()
     }
 
-    fn push(&mut self, row: usize, stage: &Stage<'_>) {
+    /// Begins the next row (and, after the last, ends it).
+    fn start_row(&mut self) {
+        self.row_starts.push(self.steps.len());
+    }
+
+    fn push(&mut self, stage: &Stage<'_>) {
+        if stage.index == 0 {
+            self.steps.push((self.len(), stage.dt));
+        }
         self.t.push(stage.t);
-        self.weight.push(stage.weight);
-        self.row.push(row);
+        self.weight.push(stage.weight());
         self.z.extend_from_slice(stage.z);
         self.u.extend_from_slice(stage.u);
     }
@@ -290,11 +308,8 @@ impl Stages {
         &self.z[s * d..(s + 1) * d]
     }
 
-    /// The first stage of each step that `row` took, in time order (a step's four stages are
-    /// pushed together).
-    fn starts_of(&self, row: usize) -> impl Iterator<Item = usize> + '_ {
-        (0..self.len())
-            .step_by(4)
-            .filter(move |&s| self.row[s] == row)
+    /// The steps `row` took, in time order: (first stage, length).
+    fn steps_of(&self, row: usize) -> &[(usize, f32)] {
+        &self.steps[self.row_starts[row]..self.row_starts[row + 1]]
     }
 }
