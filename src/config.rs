@@ -1,4 +1,5 @@
-//! Run configurations: the TOML files in `configs/` (`[problem]`, `[model]`, `[train]`).
+//! Run configurations: the TOML files in `configs/` (`[problem]`, `[model]`, `[train]`,
+//! `[safety_filter]`).
 //! `[problem]` is described in [`crate::problem::scenario`].
 //!
 //! User-written TOML is read with `deny_unknown_fields`, so a misspelt key is an error that names
@@ -12,6 +13,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{Error, Result};
 pub use crate::problem::ProblemSection;
 use crate::problem::{Multipliers, ProblemSpec};
+use crate::safety::FilterOptions;
 use crate::value_fn::ValueFnConfig;
 
 /// The shipped corridor config, embedded so that `neural-oc train` works from any directory.
@@ -26,6 +28,11 @@ pub struct RunConfig {
     pub problem: ProblemSection,
     pub model: ModelSection,
     pub train: TrainSection,
+    /// `[safety_filter]`: the settings of the safety filter that `eval`, `plot`, `compare`,
+    /// the certify phase's filtered check and the Python controller put on this run's
+    /// feedback law ([`FilterOptions`]; every key optional).
+    #[serde(default, skip_serializing_if = "FilterOptions::is_default")]
+    pub safety_filter: FilterOptions,
 }
 
 /// `[model]`: the shape of Φ.
@@ -360,6 +367,9 @@ impl RunConfig {
             .resolve()
             .map_err(|(key, message)| key_error(&format!("problem.{key}"), message))?;
 
+        self.safety_filter
+            .check()
+            .map_err(|(key, message)| key_error(&format!("safety_filter.{key}"), message))?;
         let t = &self.train;
         let positive = [
             ("model.width", self.model.width),

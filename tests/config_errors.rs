@@ -201,3 +201,34 @@ fn multipliers_are_exactly_three_numbers() {
     let ok = format!("{DEFAULT_CONFIG}{switch}");
     RunConfig::from_toml(&ok, "configs/test.toml").expect("three numbers each are fine");
 }
+
+#[test]
+fn the_safety_filter_section_is_checked_and_kept() {
+    for (section, key, words) in [
+        ("gamma = -2.0", "safety_filter.gamma", "> 0"),
+        ("margin = 1.5", "safety_filter.margin", "[0, 1)"),
+        ("reach = -0.1", "safety_filter.reach", "≥ 0"),
+        ("max_splits = 40", "safety_filter.max_splits", "0..=12"),
+    ] {
+        let err = error_of(&format!("{DEFAULT_CONFIG}\n[safety_filter]\n{section}\n"));
+        assert!(
+            err.contains("configs/test.toml") && err.contains(key) && err.contains(words),
+            "{section}: {err}"
+        );
+    }
+    let err = error_of(&format!("{DEFAULT_CONFIG}\n[safety_filter]\ngama = 5.0\n"));
+    assert!(err.contains("gama") && err.contains("max_splits"), "{err}");
+
+    // The defaults are left out of the resolved config; other values are kept through it.
+    let plain = RunConfig::from_toml(DEFAULT_CONFIG, "configs/test.toml").unwrap();
+    assert!(!plain.to_toml().contains("safety_filter"));
+    let text = format!("{DEFAULT_CONFIG}\n[safety_filter]\ngamma = 5\nmax_splits = 6\n");
+    let set = RunConfig::from_toml(&text, "configs/test.toml").unwrap();
+    assert_eq!(
+        (set.safety_filter.gamma, set.safety_filter.max_splits),
+        (5.0, 6)
+    );
+    assert_eq!(set.safety_filter.margin, plain.safety_filter.margin);
+    let again = RunConfig::from_toml(&set.to_toml(), "resolved").unwrap();
+    assert_eq!(again, set);
+}

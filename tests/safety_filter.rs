@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{neural_oc_ok, path_str, temp_dir};
+use common::{neural_oc_err, neural_oc_ok, path_str, temp_dir};
 use neural_oc::controller::Controller;
 use neural_oc::device::device_by_name;
 use neural_oc::eval::evaluate;
@@ -307,4 +307,116 @@ fn the_unicycles_are_filtered_and_stay_collision_free() {
         pair >= 1.0 && depth == 0.0,
         "unicycles filtered: {pair}, {depth}"
     );
+}
+
+/// A copy of the shipped corridor run in `dir` with `extra` appended to its config.toml.
+fn corridor_with(dir: &std::path::Path, extra: &str) -> std::path::PathBuf {
+    let from = std::path::Path::new("checkpoints/corridor");
+    let to = dir.join("corridor");
+    for entry in walk(from) {
+        let rel = entry.strip_prefix(from).unwrap();
+        let target = to.join(rel);
+        std::fs::create_dir_all(target.parent().unwrap()).unwrap();
+        std::fs::copy(&entry, &target).unwrap();
+    }
+    let config = to.join("config.toml");
+    let text = std::fs::read_to_string(&config).unwrap();
+    std::fs::write(&config, format!("{text}\n{extra}")).unwrap();
+    to
+}
+
+/// Every file under `dir`.
+fn walk(dir: &std::path::Path) -> Vec<std::path::PathBuf> {
+    let mut files = Vec::new();
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.is_dir() {
+            files.extend(walk(&path));
+        } else {
+            files.push(path);
+        }
+    }
+    files
+}
+
+#[test]
+fn the_run_configs_filter_settings_reach_eval_and_filter_replaces_them() {
+    let dir = temp_dir("safety-filter-settings");
+    let slow = corridor_with(&dir, "[safety_filter]\ngamma = 5.0\n");
+    let eval = |run: &str, extra: &[&str]| -> Value {
+        let args = [
+            &["eval", "--checkpoint", run, "--json", "--safety-filter"][..],
+            extra,
+        ]
+        .concat();
+        serde_json::from_str(neural_oc_ok(&args).trim()).unwrap()
+    };
+    let shipped = eval("checkpoints/corridor", &[]);
+    let from_config = eval(path_str(&slow), &[]);
+    let from_flag = eval("checkpoints/corridor", &["--filter", "gamma=5"]);
+    let back = eval(path_str(&slow), &["--filter", "gamma=20"]);
+    assert_eq!(
+        from_config, from_flag,
+        "[safety_filter] gamma = 5 is --filter gamma=5"
+    );
+    assert_eq!(back, shipped, "--filter replaces the config's key");
+    // A slower approach (γ 5 instead of 20) changes more of the corridor's controls.
+    let corrected = |v: &Value| v["safety_filter"]["corrected"].as_u64().unwrap();
+    assert!(
+        corrected(&from_config) > corrected(&shipped),
+        "γ = 5: {from_config}; γ = 20: {shipped}"
+    );
+
+    // Bad values name the file or flag and the key.
+    let bad = corridor_with(&dir.join("bad"), "[safety_filter]\ngamma = 0.0\n");
+    let err = neural_oc_err(&["eval", "--checkpoint", path_str(&bad), "--safety-filter"]);
+    assert!(
+        err.contains("config.toml") && err.contains("safety_filter.gamma") && err.contains("> 0"),
+        "{err}"
+    );
+    for (flag, words) in [
+        ("gama=5", "unknown field `gama`"),
+        (
+            "max_splits=99",
+            "key `max_splits`: must be a whole number in 0..=12",
+        ),
+        ("margin", "not KEY=VALUE"),
+    ] {
+        let err = neural_oc_err(&[
+            "eval",
+            "--checkpoint",
+            "checkpoints/corridor",
+            "--safety-filter",
+            "--filter",
+            flag,
+        ]);
+        assert!(
+            err.contains("--filter") && err.contains(words),
+            "{flag}: {err}"
+        );
+    }
+}
+
+#[test]
+fn eval_filters_the_leg_after_a_shock() {
+    // `eval --safety-filter --shock`: the filtered leg [t_s, 1] from the shocked state, on the
+    // corridor where the filter acts; its columns are finite and its certificate holds.
+    let shock = ["--shock", "0.5:0.3,0,0,0"];
+    let base = ["eval", "--checkpoint", "checkpoints/corridor", "--json"];
+    let plain: Value =
+        serde_json::from_str(neural_oc_ok(&[&base[..], &shock[..]].concat()).trim()).unwrap();
+    let filtered: Value = serde_json::from_str(
+        neural_oc_ok(&[&base[..], &shock[..], &["--safety-filter"][..]].concat()).trim(),
+    )
+    .unwrap();
+    let (a, b) = (
+        plain["l_plus_G"].as_f64().unwrap(),
+        filtered["l_plus_G"].as_f64().unwrap(),
+    );
+    assert!(
+        b.is_finite() && (a - b).abs() <= 0.01 * a,
+        "plain {a}, filtered {b}"
+    );
+    assert!(filtered["safety_filter"]["calls"].as_u64().unwrap() > 0);
+    assert!(filtered["min_pair_distance_over_2r"].as_f64().unwrap() >= 1.05 - 1e-3);
 }

@@ -11,6 +11,9 @@ _Path = Union[str, "os.PathLike[str]"]
 _Array = npt.ArrayLike
 _Shock = Union[str, Tuple[float, Sequence[float]]]
 _Size = Union[str, Tuple[int, int]]
+# safety_filter=: off, the run's [safety_filter] (True), or a dict of its keys (gamma, margin,
+# reach, max_splits) that replace the run's.
+_Filter = Union[bool, Dict[str, float], None]
 
 class Error(Exception):
     """Every error of neural_oc (the CLI's message)."""
@@ -75,7 +78,7 @@ class Run:
         last: bool = False,
     ) -> Dict[str, np.ndarray]:
         """eval's columns for each state of x (n, d): float64 arrays of shape (n,)."""
-    def certify(self, safety_filter: bool = False) -> Dict[str, Any]:
+    def certify(self, safety_filter: _Filter = False) -> Dict[str, Any]:
         """The certify phase's check of the best parameters (eval --certify [--safety-filter] --json)."""
     def rollout(
         self, x0: Optional[Sequence[float]] = None, nt: int = 50
@@ -97,7 +100,7 @@ class Run:
         *,
         nt: int = 50,
         warm_start: bool = False,
-        safety_filter: bool = False,
+        safety_filter: _Filter = False,
         last: bool = False,
         out: Optional[_Path] = None,
     ) -> Dict[str, Any]:
@@ -110,7 +113,7 @@ class Run:
         x0: Optional[Sequence[float]] = None,
         nt: int = 50,
         shock: Optional[_Shock] = None,
-        safety_filter: bool = False,
+        safety_filter: _Filter = False,
         baseline: Optional[_Path] = None,
         size: Optional[_Size] = None,
         last: bool = False,
@@ -126,7 +129,7 @@ class Run:
         from_compare: _Path,
     ) -> List[Path]:
         """Fig. 2 from a compare(out=...) folder into the folder path; returns the files."""
-    def controller(self, *, safety_filter: bool = False) -> Controller: ...
+    def controller(self, *, safety_filter: _Filter = False) -> Controller: ...
     def resume(
         self,
         iters: Optional[int] = None,

@@ -29,6 +29,11 @@ pub struct CompareArgs {
     /// row per scenario, `NN + safety filter`.
     #[arg(long)]
     pub safety_filter: bool,
+    /// The safety filter's settings for this call, KEY=VALUE pairs separated by commas
+    /// (gamma, margin, reach, max_splits; e.g. gamma=10,max_splits=6): they replace the run
+    /// config's `[safety_filter]` keys.
+    #[arg(long, value_name = "KEY=VALUE,…", requires = "safety_filter")]
+    pub filter: Option<String>,
     /// Use the last parameters instead of the best validated ones.
     #[arg(long)]
     pub last: bool,
@@ -97,7 +102,10 @@ pub fn results(args: &CompareArgs) -> Result<Results> {
         nt: args.nt,
         baseline: Baseline::new(),
         warm_start: args.warm_start,
-        safety_filter: args.safety_filter,
+        safety_filter: args
+            .safety_filter
+            .then(|| super::filter_options(&run, args.filter.as_deref()))
+            .transpose()?,
     };
     let scenarios = table_scenarios(problem.as_ref());
     for shock in scenarios.iter().filter_map(|s| s.shock.as_ref()) {

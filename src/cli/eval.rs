@@ -60,6 +60,8 @@ struct Setup {
     model: ValueFn,
     states: Tensor<2>,
     device: Device,
+    /// The safety filter's options (the run's `[safety_filter]` with `--filter`).
+    filter: FilterOptions,
 }
 
 /// Opens the run and reads the initial states of `args` (or takes `given`, `[n, d]` row-major),
@@ -91,11 +93,13 @@ fn setup(args: &EvalArgs, given: Option<&[f32]>) -> Result<Setup> {
     };
     let n = states.dims()[0];
     budget::check_eval(&run.config, d, n, args.nt, "eval")?;
+    let filter = super::filter_options(&run, args.filter.as_deref())?;
     Ok(Setup {
         problem,
         model,
         states,
         device,
+        filter,
     })
 }
 
@@ -198,6 +202,7 @@ fn evaluated(args: &EvalArgs, given: Option<&[f32]>) -> Result<Evaluated> {
         model,
         states,
         device,
+        ..
     } = setup(args, given)?;
     let d = problem.state_dim();
     // With a shock, the columns and the certificate are those of the leg [t_s, 1] from
@@ -243,10 +248,11 @@ fn run_filtered(args: &EvalArgs) -> Result<()> {
         model,
         states,
         device,
+        filter,
     } = setup(args, None)?;
     let problem = problem.as_ref();
     let mut controller = Controller::new(&model, problem)?;
-    controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
+    controller.set_safety_filter(Some(SafetyFilter::new(problem, filter)?));
     let states = values(states);
     let report = match &args.shock {
         None => evaluate_filtered(&mut controller, problem, &states, args.nt, 0.0, &device).0,
@@ -325,7 +331,11 @@ fn check_finite(report: &EvalReport, args: &EvalArgs) -> Result<()> {
 fn run_certify(args: &EvalArgs) -> Result<()> {
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    let report = certify_check(&run, &device, args.safety_filter)?;
+    let filter = args
+        .safety_filter
+        .then(|| super::filter_options(&run, args.filter.as_deref()))
+        .transpose()?;
+    let report = certify_check(&run, &device, filter)?;
     if args.json {
         stdout::line(&serde_json::to_string(&report).expect("report serialises"))
     } else {
@@ -379,8 +389,13 @@ impl CertifyCheck {
 }
 
 /// The certify phase's check of `run`'s best parameters, with its config's settings (the
-/// defaults where the config turns the phase off).
-pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Result<CertifyCheck> {
+/// defaults where the config turns the phase off); with `filter`, of the closed loop with the
+/// safety filter of these options.
+pub fn certify_check(
+    run: &RunDir,
+    device: &Device,
+    filter: Option<FilterOptions>,
+) -> Result<CertifyCheck> {
     let problem = run.problem()?;
     let model = run.best_model(device)?;
     let t = &run.config.train;
@@ -395,12 +410,13 @@ pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Resu
     })?;
     let val_set = validation_set(problem.as_ref(), t.n_train, t.seed, device);
     let no_agents = || Error::Invalid("eval --certify: the problem has no agents".into());
-    let (check, interventions) = if safety_filter {
+    let (check, interventions) = if let Some(options) = filter {
         let filtered = FilteredCheck::run(
             &model,
             problem.as_ref(),
             &val_set,
             &settings,
+            options,
             t.nt_val,
             terms,
         )?
@@ -421,7 +437,7 @@ pub fn certify_check(run: &RunDir, device: &Device, safety_filter: bool) -> Resu
     };
     let violated = check.violated(terms, settings.margin);
     Ok(CertifyCheck {
-        safety_filter,
+        safety_filter: filter.is_some(),
         interventions,
         terms,
         pair_bound: 1.0 + settings.margin,

@@ -155,8 +155,13 @@ pub struct EvalArgs {
     pub shock: Option<String>,
     /// Roll out on the host with the safety filter on the feedback law (the least change of u*
     /// that keeps agents 2r apart and out of hard obstacles), and report how often it acted.
-    #[arg(long, conflicts_with = "shock")]
+    #[arg(long)]
     pub safety_filter: bool,
+    /// The safety filter's settings for this call, KEY=VALUE pairs separated by commas
+    /// (gamma, margin, reach, max_splits; e.g. gamma=10,max_splits=6): they replace the run
+    /// config's `[safety_filter]` keys.
+    #[arg(long, value_name = "KEY=VALUE,…", requires = "safety_filter")]
+    pub filter: Option<String>,
     /// Certify the run as training's certify phase does (`[train] certify`): from x₀ (on the
     /// validation grid and with 50 steps) and over the first validation starts (100, or the
     /// config's `starts`) that do not collide at t = 0 already; prints the verdict, or with
@@ -243,6 +248,22 @@ pub fn shock_on_grid(shock: &crate::experiments::shock::Shock, nt: usize) -> Res
 }
 
 /// Refuses a step count `--nt` of 0 or above [`MAX_NT`].
+/// The safety filter's options for `run`: its config's `[safety_filter]`, with the keys of
+/// `overrides` (`--filter`) replaced.
+///
+/// # Errors
+/// [`crate::safety::FilterOptions::with_overrides`]'s, naming `--filter`.
+pub fn filter_options(
+    run: &crate::train::RunDir,
+    overrides: Option<&str>,
+) -> Result<crate::safety::FilterOptions> {
+    let options = run.config.safety_filter;
+    match overrides {
+        None => Ok(options),
+        Some(text) => options.with_overrides(text, "--filter"),
+    }
+}
+
 pub fn check_nt(nt: usize) -> Result<()> {
     if nt == 0 || nt > MAX_NT {
         return Err(Error::Invalid(format!(

@@ -14,7 +14,7 @@ use crate::plot::{
     Scene, Size, TrajectoryRecord, add_record, filtered_scene, read_trajectories, rollout_scene,
     table_one_figures_sized,
 };
-use crate::safety::{FilterOptions, SafetyFilter};
+use crate::safety::SafetyFilter;
 use crate::train::RunDir;
 
 #[derive(Debug, Args)]
@@ -38,6 +38,11 @@ pub struct PlotArgs {
     /// --safety-filter`).
     #[arg(long, conflicts_with = "shock")]
     pub safety_filter: bool,
+    /// The safety filter's settings for this call, KEY=VALUE pairs separated by commas
+    /// (gamma, margin, reach, max_splits; e.g. gamma=10,max_splits=6): they replace the run
+    /// config's `[safety_filter]` keys.
+    #[arg(long, value_name = "KEY=VALUE,…", requires = "safety_filter")]
+    pub filter: Option<String>,
     /// RK4 steps on [0, 1] (the dots on the paths; the frames of a GIF).
     #[arg(long, default_value_t = 50)]
     pub nt: usize,
@@ -128,7 +133,8 @@ pub fn figures(args: &PlotArgs) -> Result<Vec<Written>> {
             ));
         }
         let mut controller = Controller::new(&model, problem.as_ref())?;
-        let filter = SafetyFilter::new(problem.as_ref(), FilterOptions::default())?;
+        let options = super::filter_options(&run, args.filter.as_deref())?;
+        let filter = SafetyFilter::new(problem.as_ref(), options)?;
         controller.set_safety_filter(Some(filter));
         filtered_scene(&mut controller, problem.as_ref(), &x0, args.nt, &device)?
     } else {

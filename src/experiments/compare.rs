@@ -150,7 +150,8 @@ pub struct CompareOptions {
     /// ([`crate::safety`]): the host closed loop of [`evaluate_filtered`] (with a shock,
     /// [`evaluate_filtered_shocked`]), its seconds those of the whole filtered loop. Its path
     /// is not written to `trajectories.json` (Fig. 2 stays the network against the baseline).
-    pub safety_filter: bool,
+    /// `None`: no such rows.
+    pub safety_filter: Option<FilterOptions>,
 }
 
 impl Default for CompareOptions {
@@ -159,7 +160,7 @@ impl Default for CompareOptions {
             nt: 50,
             baseline: Baseline::new(),
             warm_start: false,
-            safety_filter: false,
+            safety_filter: None,
         }
     }
 }
@@ -272,13 +273,13 @@ pub fn compare(
     );
 
     let mut filtered = match options.safety_filter {
-        true => {
+        Some(filter_options) => {
             let mut controller = Controller::new(value_fn, problem)?;
-            let filter = SafetyFilter::new(problem, FilterOptions::default())?;
+            let filter = SafetyFilter::new(problem, filter_options)?;
             controller.set_safety_filter(Some(filter));
             Some(controller)
         }
-        false => None,
+        None => None,
     };
 
     let mut rows = Vec::new();

@@ -138,6 +138,7 @@ pub fn imported_config_for(
             init: Default::default(),
         },
         train,
+        safety_filter: Default::default(),
     };
     config.resolve(origin)?;
     let problem = build_problem(&config.problem_spec())?;

@@ -65,16 +65,18 @@ mod second_order;
 use std::sync::Arc;
 
 use neural_oc_kernels::pairs::CellGrid;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::error::{Error, Result};
 use crate::problem::dynamics::HostClosedLoop;
 use crate::problem::{ControlAffine, Geometry, HardRegion, Problem};
 use second_order::SecondOrder;
 
-/// The filter's settings. A system of relative degree two (see the module docs) uses
-/// γ₁ = γ₂ = `gamma` unless [`SafetyFilter::with_second_order_gammas`] sets them.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// The filter's settings: the run config's `[safety_filter]` table (every key optional) and
+/// `--filter` on `eval`, `plot` and `compare`. A system of relative degree two (see the module
+/// docs) uses γ₁ = γ₂ = `gamma` unless [`SafetyFilter::with_second_order_gammas`] sets them.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct FilterOptions {
     /// γ of ḣ + γh ≥ 0 (1/time): how fast a barrier may be approached, γh.
     pub gamma: f64,
@@ -97,6 +99,90 @@ impl Default for FilterOptions {
             reach: 0.0,
             max_splits: 4,
         }
+    }
+}
+
+/// The keys of [`FilterOptions`], for error messages.
+pub const FILTER_KEYS: &str = "gamma, margin, reach, max_splits";
+
+/// The most halvings of one step that [`FilterOptions::max_splits`] allows (2^12 steps in its
+/// place).
+pub const MAX_SPLITS: u32 = 12;
+
+impl FilterOptions {
+    /// Whether these are the defaults (the run config then leaves `[safety_filter]` out).
+    pub fn is_default(&self) -> bool {
+        *self == FilterOptions::default()
+    }
+
+    /// Checks every value's range: `Err((key, message))`.
+    pub fn check(&self) -> std::result::Result<(), (&'static str, String)> {
+        if !(self.gamma.is_finite() && self.gamma > 0.0) {
+            return Err(("gamma", format!("must be a number > 0, got {}", self.gamma)));
+        }
+        if !(self.margin.is_finite() && (0.0..1.0).contains(&self.margin)) {
+            return Err(("margin", format!("must be in [0, 1), got {}", self.margin)));
+        }
+        if !(self.reach.is_finite() && self.reach >= 0.0) {
+            return Err(("reach", format!("must be a number ≥ 0, got {}", self.reach)));
+        }
+        if self.max_splits > MAX_SPLITS {
+            return Err((
+                "max_splits",
+                format!(
+                    "must be a whole number in 0..={MAX_SPLITS}, got {}",
+                    self.max_splits
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// These options with the keys of `text` replaced: `KEY=VALUE` pairs separated by commas
+    /// (`gamma=10,max_splits=6`), as `--filter` takes them; `origin` names the text in errors.
+    ///
+    /// # Errors
+    /// [`Error::ConfigKey`] naming an unknown key (with the allowed ones) or a value out of
+    /// range; [`Error::Config`] where a pair is not `KEY=VALUE`.
+    pub fn with_overrides(&self, text: &str, origin: &str) -> Result<FilterOptions> {
+        let mut table = toml::Table::try_from(self).expect("the options serialise");
+        for pair in text.split(',').map(str::trim).filter(|p| !p.is_empty()) {
+            let Some((key, value)) = pair.split_once('=') else {
+                return Err(Error::Config {
+                    path: origin.to_string(),
+                    message: format!(
+                        "`{pair}` is not KEY=VALUE (keys: {FILTER_KEYS}; e.g. gamma=10,max_splits=6)"
+                    ),
+                });
+            };
+            let key = key.trim();
+            let value = value
+                .trim()
+                .parse::<toml::Value>()
+                .map_err(|_| Error::ConfigKey {
+                    path: origin.to_string(),
+                    key: key.to_string(),
+                    message: format!("`{}` is not a number", value.trim()),
+                });
+            table.insert(key.to_string(), value?);
+        }
+        let options: FilterOptions = table.try_into().map_err(|e: toml::de::Error| {
+            let message = e.message().trim_end();
+            Error::Config {
+                path: origin.to_string(),
+                message: if message.contains("expected one of") {
+                    message.to_string()
+                } else {
+                    format!("{message} (keys: {FILTER_KEYS})")
+                },
+            }
+        })?;
+        options.check().map_err(|(key, message)| Error::ConfigKey {
+            path: origin.to_string(),
+            key: key.to_string(),
+            message,
+        })?;
+        Ok(options)
     }
 }
 

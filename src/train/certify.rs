@@ -464,8 +464,8 @@ pub struct FilteredCheck {
 }
 
 impl FilteredCheck {
-    /// The check of `model`'s closed loop with the default safety filter (`val_set` is the
-    /// validation set `[n, d]`); `Ok(None)` where the problem has no agents.
+    /// The check of `model`'s closed loop with the safety filter of `options` (`val_set` is
+    /// the validation set `[n, d]`); `Ok(None)` where the problem has no agents.
     ///
     /// # Errors
     /// Where the filter does not take the problem (its dynamics), [`SafetyFilter::new`]'s.
@@ -474,11 +474,12 @@ impl FilteredCheck {
         problem: &dyn Problem,
         val_set: &Tensor<2>,
         settings: &CertifySection,
+        options: FilterOptions,
         nt_val: usize,
         terms: Terms,
     ) -> Result<Option<FilteredCheck>> {
         let mut controller = Controller::new(model, problem)?;
-        controller.set_safety_filter(Some(SafetyFilter::new(problem, FilterOptions::default())?));
+        controller.set_safety_filter(Some(SafetyFilter::new(problem, options)?));
         let starts = settings.starts_of(val_set.dims()[0]);
         let Some((check, interventions)) = Check::run_controller(
             &mut controller,
@@ -892,6 +893,7 @@ impl Trainer {
                     self.problem.as_ref(),
                     &self.val_set,
                     &settings,
+                    self.config.safety_filter,
                     t.nt_val,
                     terms,
                 )

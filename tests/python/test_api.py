@@ -269,3 +269,30 @@ def test_the_safety_filter_changes_only_what_it_must(corridor):
     assert not np.allclose(u, plain.control(0.5, close))
     # batches filter each state
     np.testing.assert_allclose(safe.control(0.5, np.stack([close, x]))[0], u, rtol=1e-6)
+
+
+def test_the_safety_filter_takes_its_settings_as_a_dict(corridor):
+    # gamma: how fast a barrier may be approached (ḣ ≥ −γh). Two agents 1.2 apart, driven
+    # into each other: a smaller γ leaves less of the approach.
+    close = np.array([-0.6, 0.0, 0.6, 0.0])
+    default = corridor.controller(safety_filter=True).control(0.5, close)
+    same = corridor.controller(safety_filter={"gamma": 20.0}).control(0.5, close)
+    slow = corridor.controller(safety_filter={"gamma": 2, "max_splits": 0}).control(0.5, close)
+    np.testing.assert_array_equal(same, default)
+    assert (slow[2] - slow[0]) > (default[2] - default[0]), (slow, default)
+    with pytest.raises(neural_oc.ConfigError) as bad:
+        corridor.controller(safety_filter={"gama": 2})
+    assert "gama" in str(bad.value) and bad.value.file == "safety_filter"
+    with pytest.raises(neural_oc.ConfigError) as bad:
+        corridor.controller(safety_filter={"gamma": -1})
+    assert bad.value.key == "gamma"
+    with pytest.raises(neural_oc.ConfigError):
+        corridor.controller(safety_filter={"gamma": "fast"})
+    with pytest.raises(neural_oc.InvalidInputError):
+        corridor.controller(safety_filter="yes")
+    # the same dict reaches certify and compare
+    report = corridor.certify(safety_filter={"gamma": 5})
+    assert report["safety_filter"] is True
+    assert report["interventions"]["corrected"] > corridor.certify(safety_filter=True)[
+        "interventions"
+    ]["corrected"]

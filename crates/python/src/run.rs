@@ -214,6 +214,55 @@ fn shock_text(shock: Option<&Bound<'_, PyAny>>) -> PyResult<Option<String>> {
     }
 }
 
+/// `safety_filter=`: off (`None`, `False`), the run's `[safety_filter]` (`True`), or a dict of
+/// its keys that replace the run's (``{"gamma": 10, "max_splits": 6}``), as `--filter`'s text.
+/// The dict's keys and values are checked here, so that an error names `safety_filter`.
+fn filter_arg(arg: Option<&Bound<'_, PyAny>>) -> PyResult<(bool, Option<String>)> {
+    let Some(arg) = arg else {
+        return Ok((false, None));
+    };
+    if let Ok(on) = arg.extract::<bool>() {
+        return Ok((on, None));
+    }
+    let dict = arg.cast::<PyDict>().map_err(|_| {
+        invalid(format!(
+            "safety_filter must be True, False or a dict of the filter's settings ({}), got {}",
+            neural_oc::safety::FILTER_KEYS,
+            arg.get_type()
+                .name()
+                .map_or_else(|_| "?".to_string(), |n| n.to_string())
+        ))
+    })?;
+    let mut pairs = Vec::new();
+    for (key, value) in dict.iter() {
+        let key: String = key.extract().map_err(|_| {
+            invalid(format!(
+                "safety_filter: the keys must be strings ({})",
+                neural_oc::safety::FILTER_KEYS
+            ))
+        })?;
+        let value = match value.extract::<i64>() {
+            Ok(i) if !value.is_instance_of::<pyo3::types::PyBool>() => i.to_string(),
+            _ => match value.extract::<f64>() {
+                Ok(x) if !value.is_instance_of::<pyo3::types::PyBool>() => format!("{x:?}"),
+                _ => {
+                    return Err(to_py(neural_oc::Error::ConfigKey {
+                        path: "safety_filter".into(),
+                        key,
+                        message: "must be a number".into(),
+                    }));
+                }
+            },
+        };
+        pairs.push(format!("{key}={value}"));
+    }
+    let text = pairs.join(",");
+    neural_oc::safety::FilterOptions::default()
+        .with_overrides(&text, "safety_filter")
+        .map_err(to_py)?;
+    Ok((true, Some(text)))
+}
+
 /// An error of the arguments, as the library's (an [`crate::errors::InvalidInputError`]).
 fn invalid(message: String) -> PyErr {
     to_py(neural_oc::Error::Invalid(message))
@@ -249,6 +298,7 @@ impl Run {
             last,
             shock: shock_text(shock)?,
             safety_filter: false,
+            filter: None,
             certify: false,
             json: true,
             device: self.device.clone(),
@@ -259,14 +309,17 @@ impl Run {
         RunDir::open(&self.dir).map_err(to_py)
     }
 
-    fn controller_parts(&self, safety_filter: bool) -> neural_oc::Result<Controller> {
+    fn controller_parts(
+        &self,
+        (safety_filter, filter): (bool, Option<String>),
+    ) -> neural_oc::Result<Controller> {
         let device = device_by_name(&self.device)?;
         let run = RunDir::open(&self.dir)?;
         let problem = run.problem()?;
         let value_fn = run.best_model(&device)?;
         let mut inner = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
         if safety_filter {
-            let options = neural_oc::safety::FilterOptions::default();
+            let options = neural_oc::cli::filter_options(&run, filter.as_deref())?;
             let filter = neural_oc::safety::SafetyFilter::new(problem.as_ref(), options)?;
             inner.set_safety_filter(Some(filter));
         }
@@ -341,17 +394,27 @@ impl Run {
     /// Certifies the best validated Φ as training's certify phase does, as ``neural-oc eval
     /// --certify --json``: from x₀ and over the first validation starts that do not collide
     /// at t = 0. With ``safety_filter=True`` (``--safety-filter``), of the closed loop with
-    /// the safety filter, and the dict has the filter's ``interventions``. Returns the dict
+    /// the safety filter (a dict of its settings replaces the run's ``[safety_filter]`` keys,
+    /// as ``--filter``), and the dict has the filter's ``interventions``. Returns the dict
     /// (``certified``, ``safety_filter``, ``check`` with the certificates ``x0``,
     /// ``x0_eval_nt`` and ``starts``, ``violated``, ``terms``, ``pair_bound``). The GIL is
     /// released.
-    #[pyo3(signature = (safety_filter = false))]
-    fn certify<'py>(&self, py: Python<'py>, safety_filter: bool) -> PyResult<Bound<'py, PyAny>> {
+    #[pyo3(signature = (safety_filter = None))]
+    fn certify<'py>(
+        &self,
+        py: Python<'py>,
+        safety_filter: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let (on, filter) = filter_arg(safety_filter)?;
         let (dir, device) = (self.dir.clone(), self.device.clone());
         let report = py
             .detach(|| -> neural_oc::Result<_> {
                 let device = device_by_name(&device)?;
-                neural_oc::cli::certify_check(&RunDir::open(&dir)?, &device, safety_filter)
+                let run = RunDir::open(&dir)?;
+                let options = on
+                    .then(|| neural_oc::cli::filter_options(&run, filter.as_deref()))
+                    .transpose()?;
+                neural_oc::cli::certify_check(&run, &device, options)
             })
             .map_err(to_py)?;
         from_json(
@@ -449,26 +512,29 @@ impl Run {
     /// the baseline from x₀ and after each of the problem's shocks, `nt` RK4 steps of the
     /// network (and Euler steps of the baseline). `warm_start` starts the baseline from the
     /// network's controls; `safety_filter` adds a row ``"NN + safety filter"`` per scenario
-    /// (the network through the run-time safety filter); `last` takes the last parameters;
+    /// (the network through the run-time safety filter; a dict of its settings replaces the
+    /// run's ``[safety_filter]`` keys); `last` takes the last parameters;
     /// `out` is a folder for
     /// ``table.md``, ``results.json`` and ``trajectories.json`` (for ``plot(...,
     /// from_compare=out)``). Returns ``{"problem", "nt", "rows": [...]}``. The GIL is
     /// released.
-    #[pyo3(signature = (*, nt=50, warm_start=false, safety_filter=false, last=false, out=None))]
+    #[pyo3(signature = (*, nt=50, warm_start=false, safety_filter=None, last=false, out=None))]
     fn compare<'py>(
         &self,
         py: Python<'py>,
         nt: usize,
         warm_start: bool,
-        safety_filter: bool,
+        safety_filter: Option<&Bound<'py, PyAny>>,
         last: bool,
         out: Option<PathBuf>,
     ) -> PyResult<Bound<'py, PyAny>> {
+        let (safety_filter, filter) = filter_arg(safety_filter)?;
         let args = CompareArgs {
             checkpoint: self.dir.clone(),
             nt,
             warm_start,
             safety_filter,
+            filter,
             last,
             json: true,
             out,
@@ -486,14 +552,14 @@ impl Run {
     /// Draws one closed-loop rollout to `path` (``.svg``, ``.png``, or ``.gif`` an animation),
     /// as ``neural-oc plot``: from `x0` (default: the problem's x₀) with `nt` RK4 steps, a
     /// `shock` (``"T:ξ"`` or ``(T, ξ)``) drawn as arrows, or the closed loop with the
-    /// `safety_filter`; `baseline` a JSON file of a baseline trajectory to draw in grey
+    /// `safety_filter` (``True`` or a dict of its settings); `baseline` a JSON file of a baseline trajectory to draw in grey
     /// (``baseline(out=...)``'s file, or a ``compare`` folder's ``trajectories.json``);
     /// `size` ``(width, height)`` or ``"WxH"`` in pixels. Returns `path`.
     ///
     /// With ``from_compare=DIR`` (a ``compare(out=DIR)`` folder) it draws the paper's Fig. 2
     /// instead, one ``fig2-<scenario>.svg`` and ``.png`` per scenario, into the folder `path`,
     /// and returns the list of files. The GIL is released.
-    #[pyo3(signature = (path, *, x0=None, nt=50, shock=None, safety_filter=false, baseline=None, size=None, last=false, from_compare=None))]
+    #[pyo3(signature = (path, *, x0=None, nt=50, shock=None, safety_filter=None, baseline=None, size=None, last=false, from_compare=None))]
     #[allow(clippy::too_many_arguments)]
     fn plot<'py>(
         &self,
@@ -502,7 +568,7 @@ impl Run {
         x0: Option<Vec<f64>>,
         nt: usize,
         shock: Option<&Bound<'py, PyAny>>,
-        safety_filter: bool,
+        safety_filter: Option<&Bound<'py, PyAny>>,
         baseline: Option<PathBuf>,
         size: Option<&Bound<'py, PyAny>>,
         last: bool,
@@ -517,6 +583,7 @@ impl Run {
             }
         };
         let shock = shock_text(shock)?;
+        let (safety_filter, filter) = filter_arg(safety_filter)?;
         if from_compare.is_some() && (x0.is_some() || shock.is_some() || baseline.is_some() || last)
         {
             // The CLI's parser refuses --from-compare with these.
@@ -533,6 +600,7 @@ impl Run {
             x0: x0.map(|v| join(&v)),
             shock,
             safety_filter,
+            filter,
             nt,
             baseline,
             out: path,
@@ -580,11 +648,17 @@ impl Run {
     /// The run's feedback law (best validated Φ) as a :class:`Controller`. With
     /// ``safety_filter=True`` its ``control`` and ``step`` return the safety filter's least
     /// change of u* that keeps agents 2r apart and out of hard obstacles (``eval
-    /// --safety-filter``); ``value`` and ``gradient`` are Φ's.
-    #[pyo3(signature = (*, safety_filter=false))]
-    fn controller(&self, py: Python<'_>, safety_filter: bool) -> PyResult<Controller> {
-        py.detach(|| self.controller_parts(safety_filter))
-            .map_err(to_py)
+    /// --safety-filter``), with the run's ``[safety_filter]`` settings; a dict of them
+    /// (``{"gamma": 10, "max_splits": 6}``) replaces those keys. ``value`` and ``gradient``
+    /// are Φ's.
+    #[pyo3(signature = (*, safety_filter=None))]
+    fn controller(
+        &self,
+        py: Python<'_>,
+        safety_filter: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<Controller> {
+        let filter = filter_arg(safety_filter)?;
+        py.detach(|| self.controller_parts(filter)).map_err(to_py)
     }
 
     /// Continues the training from its last checkpoint, to `iters` in all (default: the

@@ -36,7 +36,7 @@ fn compare_runs_on_a_problem_without_shocks() {
         nt: 6,
         baseline: Baseline::new().with_max_iterations(20),
         warm_start: false,
-        safety_filter: false,
+        safety_filter: None,
     };
     let c = compare(&network(2), &problem, &table_scenarios(&problem), &options).expect("ok");
     assert_eq!(c.rows.len(), 2);
@@ -51,7 +51,7 @@ fn compare_fills_the_table_and_the_trajectories() {
         nt,
         baseline: Baseline::new().with_max_iterations(30),
         warm_start: false,
-        safety_filter: false,
+        safety_filter: None,
     };
     let scenarios = table_scenarios(&problem);
     let out = compare(&network(4), &problem, &scenarios, &options).expect("runs");
