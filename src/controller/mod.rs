@@ -83,6 +83,8 @@ struct Workspace {
     before: Vec<f32>,
     /// A point of a step's dense output, `[d]`.
     dense: Vec<f32>,
+    /// [`SafetyFilter::least_h`] at the last step's start (its first stage's filter call).
+    least_h: f64,
 }
 
 /// One RK4 stage of a closed-loop step ([`Controller::step_recorded`]).
@@ -126,6 +128,7 @@ impl Workspace {
             stage_u: vec![0.0; 4 * control_dim],
             before: vec![0.0; d],
             dense: vec![0.0; d],
+            least_h: f64::INFINITY,
         }
     }
 }
@@ -333,17 +336,19 @@ impl Controller {
     /// Whether the last [`Controller::rk4_attempt`], from `before` over a step of length `dt`,
     /// keeps the safety filter's barriers ([`SafetyFilter::keeps_barriers`]) at the
     /// [`DENSE_POINTS`] points of its dense output ([`rk4_dense_output`]), its end included.
+    /// A point to which no agent moved far enough to break a barrier
+    /// ([`SafetyFilter::cannot_break`], from h at the step's start) is not searched.
     fn attempt_keeps_barriers(&mut self, before: &[f32], dt: f32) -> bool {
         let Some((filter, _)) = &mut self.safety else {
             return true;
         };
         let mut z = std::mem::take(&mut self.work.dense);
         z.resize(before.len(), 0.0);
-        let k = &self.work.k;
+        let (k, least_h) = (&self.work.k, self.work.least_h);
         let keeps = (1..=DENSE_POINTS).all(|j| {
             let theta = j as f32 / DENSE_POINTS as f32;
             rk4_dense_output(before, [&k[0], &k[1], &k[2], &k[3]], dt, theta, &mut z);
-            filter.keeps_barriers(before, &z)
+            filter.cannot_break(before, &z, least_h) || filter.keeps_barriers(before, &z)
         });
         self.work.dense = z;
         keeps
@@ -363,6 +368,11 @@ impl Controller {
         let mut j = 0;
         rk4_step(x, t, dt, &mut k, &mut stage, |ts, z, kz| {
             self.control(ts, z, &mut u);
+            if j == 0
+                && let Some((filter, _)) = &self.safety
+            {
+                self.work.least_h = filter.least_h();
+            }
             HostClosedLoop::velocity(self.system.as_ref(), ts, z, &u, kz);
             self.work.stage_t[j] = ts;
             stage_z[j * d..(j + 1) * d].copy_from_slice(z);

@@ -514,6 +514,35 @@ impl SafetyFilter {
         })
     }
 
+    /// A lower bound on h of every barrier at the state of the last [`SafetyFilter::filter`]
+    /// call: the least h of the barriers it collected, or its search limit where it collected
+    /// none (those it did not collect have h ≥ that limit). +∞ before the first call.
+    pub fn least_h(&self) -> f64 {
+        self.barriers.iter().map(|b| b.h).fold(self.limit, f64::min)
+    }
+
+    /// Whether no barrier can be broken at `after` (`[d]`) for the agents' displacement from
+    /// `before` (`[d]`), where every barrier had h ≥ `least_h` at `before`
+    /// ([`SafetyFilter::least_h`] of the filter's call there): a pair's h falls by at most the
+    /// two agents' displacements, an agent–region barrier's by at most the agent's (a signed
+    /// distance is 1-Lipschitz), so 2 · the largest displacement < `least_h` keeps every h
+    /// positive. Then [`SafetyFilter::keeps_barriers`] holds and need not look at the pairs.
+    pub fn cannot_break(&self, before: &[f32], after: &[f32], least_h: f64) -> bool {
+        let lay = self.geometry.layout;
+        let mut largest2 = 0.0f64;
+        for i in 0..lay.count {
+            let d2: f64 = lay
+                .position(before, i)
+                .iter()
+                .zip(lay.position(after, i))
+                .map(|(&a, &b)| (b as f64 - a as f64).powi(2))
+                .sum();
+            largest2 = largest2.max(d2);
+        }
+        // NaN compares false: a non-finite displacement is checked barrier by barrier.
+        2.0 * largest2.sqrt() * (1.0 + 1e-9) < least_h
+    }
+
     /// Replaces the nominal control `u` (`[c]`) at (t, x) (`x` `[d]`) by the filtered one.
     pub fn filter(&mut self, t: f32, x: &[f32], u: &mut [f32]) -> Intervention {
         let lay = self.geometry.layout;

@@ -944,3 +944,46 @@ fn a_step_keeps_the_barriers_unless_it_crosses_one_or_goes_deeper() {
         );
     }
 }
+
+#[test]
+fn least_h_bounds_every_barrier_and_cannot_break_is_never_wrong() {
+    let (mut spared, mut broken) = (0, 0);
+    for (count, dim) in [(20, 2), (70, 2), (64, 3)] {
+        let p = cloud_problem(count, dim, true);
+        let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+        let mut brute = f.clone().with_pair_search(PairSearch::AllPairs);
+        // The filter's states of the search test (a dense overlapping cloud is left out there
+        // too: its program ties every agent into one group of thousands of rows).
+        let mut states = lattices(count, dim, 11 + count as u64);
+        states.extend(
+            clouds(count, dim, 5 + count as u64)
+                .into_iter()
+                .filter(|(name, _, _)| name == "sparse" || name == "fast"),
+        );
+        for (name, x, u) in states {
+            let mut filtered = u.clone();
+            f.filter(0.0, &x, &mut filtered);
+            let least_h = f.least_h();
+            // Every barrier, however far: its least h is at least the bound.
+            load_positions(&mut brute, &x);
+            brute.collect_barriers(f64::INFINITY);
+            let truth = brute.barriers.iter().map(|b| b.h).fold(f64::INFINITY, f64::min);
+            assert!(least_h <= truth, "{name}: bound {least_h}, least h {truth}");
+            let mut rng = Lcg(7 + count as u64);
+            for scale in [1e-4f32, 1e-2, 0.1, 0.5, 3.0] {
+                let after: Vec<f32> = x
+                    .iter()
+                    .map(|&v| v + scale * (2.0 * rng.next() - 1.0))
+                    .collect();
+                let keeps = f.keeps_barriers(&x, &after);
+                if f.cannot_break(&x, &after, least_h) {
+                    assert!(keeps, "{name}, displacement {scale}: spared but broken");
+                    spared += 1;
+                }
+                broken += usize::from(!keeps);
+            }
+        }
+    }
+    // Both branches were met: searches spared, and steps that do break a barrier.
+    assert!(spared > 0 && broken > 0, "spared {spared}, broken {broken}");
+}
