@@ -68,7 +68,7 @@ pub struct BenchArgs {
     /// singlequad-cpu.toml and configs/quadcopter-expr.toml), quad-expr-control, swarm-filter
     /// (swarm-control with the safety filter, at a state where agents crowd: many barriers in
     /// every program), filter-scale (the safety filter alone, u* given, on the 50-agent swarm crowded
-    /// the same way, the 1000-agent swarm at x₀ and crowded; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
+    /// the same way and overlapping, the 1000-agent swarm at x₀ and crowded; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
     /// each N of `--agents`, and the fitted exponent of the time in N).
     #[arg(long)]
     pub workload: Option<String>,
@@ -592,12 +592,12 @@ fn crowded_swarm(args: &BenchArgs) -> Result<Vec<f32>> {
             &RunConfig::from_toml(SWARM_CONFIG, "<embedded configs/swarm50.toml>")?.problem_spec(),
         )?,
     };
-    crowded(problem.as_ref())
+    crowded(problem.as_ref(), 1.1)
 }
 
 /// `problem`'s x₀ drawn together about its centre until the nearest two agents are 1.1 · 2r
 /// apart.
-fn crowded(problem: &dyn Problem) -> Result<Vec<f32>> {
+fn crowded(problem: &dyn Problem, spacing: f32) -> Result<Vec<f32>> {
     let geometry = problem
         .geometry()
         .ok_or_else(|| Error::Invalid("bench swarm-filter: the problem has no agents".into()))?;
@@ -620,7 +620,7 @@ fn crowded(problem: &dyn Problem) -> Result<Vec<f32>> {
             nearest = nearest.min(d2.sqrt());
         }
     }
-    let scale = 1.1 * 2.0 * geometry.radius / nearest;
+    let scale = spacing * 2.0 * geometry.radius / nearest;
     let mut x = x0.to_vec();
     for i in 0..lay.count {
         for (k, c) in centre.iter().enumerate() {
@@ -633,22 +633,24 @@ fn crowded(problem: &dyn Problem) -> Result<Vec<f32>> {
 
 /// Times [`SafetyFilter::filter`] alone (u* computed once, by a fresh Φ with m = 128):
 /// `filter-swarm50` at the crowded x₀ of `swarm-filter`, `filter-swarm1000` at the x₀ of the
-/// scenario swarm1000 (a block 0.5 apart, 2r = 0.2: the pair search is the work; crowded as
-/// the swarm, its one program of thousands of coupled rows would take minutes).
+/// scenario swarm1000 (a block 0.5 apart, 2r = 0.2: the pair search is the work), and both
+/// drawn together until the nearest agents are 1.1 · 2r apart (`-crowded`: many small groups
+/// of rows) or 0.05 · 2r (`-overlapping`: every agent overlaps dozens of others, one group of
+/// a thousand coupled rows and more).
 fn filter_scale_rows(args: &BenchArgs) -> Result<Vec<BenchRow>> {
     #[allow(deprecated)]
     let device = Device::ndarray();
     let mut rows = Vec::new();
-    for (name, scenario, crowd) in [
-        ("filter-swarm50", "swarm50", true),
-        ("filter-swarm1000", "swarm1000", false),
-        ("filter-swarm1000-crowded", "swarm1000", true),
+    for (name, scenario, spacing) in [
+        ("filter-swarm50", "swarm50", Some(1.1)),
+        ("filter-swarm50-overlapping", "swarm50", Some(0.05)),
+        ("filter-swarm1000", "swarm1000", None),
+        ("filter-swarm1000-crowded", "swarm1000", Some(1.1)),
     ] {
         let problem = named_problem(scenario)?;
-        let x = if crowd {
-            crowded(problem.as_ref())?
-        } else {
-            problem.initial_state().to_vec()
+        let x = match spacing {
+            Some(spacing) => crowded(problem.as_ref(), spacing)?,
+            None => problem.initial_state().to_vec(),
         };
         let value_fn: ValueFn = ValueFnConfig {
             d: problem.state_dim(),

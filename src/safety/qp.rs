@@ -7,14 +7,19 @@
 //! solved through its dual, a QP over λ ≥ 0 only: u = u₀ + Aᵀλ with λ minimising
 //! ½ λᵀ(AAᵀ + εI)λ − λᵀ(b − A u₀). The dual is solved exactly by an active-set method (the
 //! Lawson–Hanson scheme for non-negative least squares, with the QP's matrix in place of the
-//! normal equations): each step solves the equations of the free multipliers by Cholesky, and
-//! the method ends after finitely many steps. K is the number of barriers near an agent, a few
-//! dozen at most, so a dense K × K matrix is the fast choice.
+//! normal equations): each step solves the equations of the free multipliers F by a Cholesky
+//! factor of H_FF that gains a row as a multiplier is freed and loses one by a rank-one update
+//! as one returns to 0, and the method ends after finitely many steps. H is never formed: the
+//! gradient r − Hλ of the multipliers at 0 comes from Aᵀλ and the rows' nonzeros, and H_FF's
+//! rows from the free rows' nonzeros, so a step costs O(|F|² + the nonzeros), and an
+//! overlapping swarm's group of a thousand coupled rows is solved in milliseconds.
 //!
 //! The small ε makes the program that of soft constraints, ½|u − u₀|² + |s|²/(2ε) with
 //! a_kᵀu + s_k ≥ b_k: always solvable. Where the hard program is feasible its solution moves by
 //! about ε|λ| (1e-12 relative here); where it is not, the result is the control of least squared
-//! violation nearest u₀, which [`Status::Infeasible`] reports with the violation left. No input
+//! violation nearest u₀, which [`Status::Infeasible`] reports with the violation left (computed
+//! from the primal side on the free rows, where the dual's multipliers of size violation/ε
+//! would leave their rounding in u₀ + Aᵀλ). No input
 //! gives a NaN: a non-finite row, bound or u₀ returns u₀ with [`Status::NonFinite`].
 //!
 //! The objective is a sum over the control's entries, so the program falls apart into
@@ -153,13 +158,22 @@ pub const TOLERANCE: f64 = 1e-7;
 /// Reusable buffers of [`project`].
 #[derive(Debug, Clone, Default)]
 pub struct Workspace {
-    gram: Vec<f64>,
+    /// r = b − A u₀, `[K]`.
     residual: Vec<f64>,
+    /// The dual's multipliers λ, `[K]`.
     lambda: Vec<f64>,
-    trial: Vec<f64>,
+    /// Aᵀλ over the free multipliers, `[c]`: u − u₀ at λ.
+    shift: Vec<f64>,
+    /// The free multipliers' rows, in the order of `chol`'s rows, and a mask of them `[K]`.
     free: Vec<usize>,
+    is_free: Vec<bool>,
+    /// The Cholesky factor L of H_FF, lower-triangular rows packed: L_ab at a(a+1)/2 + b.
     chol: Vec<f64>,
-    rhs: Vec<f64>,
+    /// The equations' solution z (H_FF z = r_F, in the order of `free`), and a scratch column.
+    trial: Vec<f64>,
+    column: Vec<f64>,
+    /// The primal matrix εI + A_FᵀA_F of [`polish`], `[c, c]`, then its Cholesky factor.
+    normal: Vec<f64>,
 }
 
 /// Starts a projection: `u0` into `u` (both `[c]`), and the outcome without a solve where
@@ -200,44 +214,111 @@ fn judged(hs: &HalfSpaces, u: &[f64], steps: usize) -> Outcome {
     }
 }
 
+/// The place of L_ab (b ≤ a) in a packed lower-triangular factor.
+fn tri(a: usize, b: usize) -> usize {
+    a * (a + 1) / 2 + b
+}
+
 /// The control nearest `u0` with every constraint of `hs` satisfied, into `u` (both `[c]`).
 pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64]) -> Outcome {
     if let Some(done) = settled(u0, hs, u) {
         return done;
     }
     let k = hs.len();
-    // The dual's matrix AAᵀ + εI and vector r = b − A u₀.
     let w = work;
-    w.gram.clear();
-    w.gram.resize(k * k, 0.0);
-    let mut scale = 0.0f64;
-    for i in 0..k {
-        for j in 0..=i {
-            let g = dot(hs.row(i), hs.row(j));
-            w.gram[i * k + j] = g;
-            w.gram[j * k + i] = g;
-        }
-        scale = scale.max(w.gram[i * k + i]);
-    }
+    // The dual's matrix AAᵀ + εI, of which only the free rows' block is ever formed (row by
+    // row as multipliers are freed, from the rows' nonzeros), and its vector r = b − A u₀.
+    let scale = (0..k)
+        .map(|i| hs.row_dot(i, hs.row(i)))
+        .fold(0.0f64, f64::max);
     let eps = SOFTNESS * scale.max(1e-300);
-    for i in 0..k {
-        w.gram[i * k + i] += eps;
-    }
     w.residual.clear();
     w.residual
         .extend((0..k).map(|i| hs.bounds[i] - hs.row_dot(i, u0)));
     w.lambda.clear();
     w.lambda.resize(k, 0.0);
+    w.is_free.clear();
+    w.is_free.resize(k, false);
     w.free.clear();
-    let steps = active_set(k, w);
-    for (i, &l) in w.lambda.iter().enumerate() {
-        if l != 0.0 {
-            for (uj, aj) in u.iter_mut().zip(hs.row(i)) {
-                *uj += l * aj;
+    w.chol.clear();
+    w.shift.clear();
+    w.shift.resize(hs.c, 0.0);
+    let steps = active_set(hs, eps, w);
+    shift_from(hs, w);
+    for (uj, s) in u.iter_mut().zip(&w.shift) {
+        *uj += s;
+    }
+    let out = judged(hs, u, steps);
+    if out.status == Status::Infeasible && polish(u0, hs, eps, w) {
+        // The primal solution replaces the dual's where it is better (it is unless the dual
+        // ended at the wrong rows).
+        if soft_objective(u0, hs, eps, &w.trial) < soft_objective(u0, hs, eps, u) {
+            u.copy_from_slice(&w.trial);
+            return judged(hs, u, steps);
+        }
+    }
+    out
+}
+
+/// ½|u − u₀|² + Σ_k max(0, b_k − a_kᵀu)²/(2ε): what the soft program minimises.
+fn soft_objective(u0: &[f64], hs: &HalfSpaces, eps: f64, u: &[f64]) -> f64 {
+    let near: f64 = u.iter().zip(u0).map(|(a, b)| (a - b).powi(2)).sum();
+    let violated: f64 = (0..hs.len())
+        .map(|k| (hs.bounds[k] - hs.row_dot(k, u)).max(0.0).powi(2))
+        .sum();
+    0.5 * near + 0.5 * violated / eps
+}
+
+/// Where the rows contradict, the dual's multipliers are of size violation/ε and cancel in
+/// u = u₀ + Aᵀλ, which then carries their rounding (~1e-4 of the violation). The soft
+/// program's solution on the free rows F from the primal side instead,
+/// (εI + A_FᵀA_F) u = ε u₀ + A_Fᵀ b_F (a `[c, c]` Cholesky, c the entries, built from the rows'
+/// nonzeros), into `work.trial`; false where that matrix is not numerically positive definite.
+fn polish(u0: &[f64], hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> bool {
+    let c = hs.c;
+    w.normal.clear();
+    w.normal.resize(c * c, 0.0);
+    w.trial.clear();
+    w.trial.extend(u0.iter().map(|v| eps * v));
+    for d in 0..c {
+        w.normal[d * c + d] = eps;
+    }
+    for &i in &w.free {
+        let (row, b) = (hs.row(i), hs.bounds[i]);
+        for &e in hs.support(i) {
+            w.trial[e] += row[e] * b;
+            for &f in hs.support(i) {
+                w.normal[e * c + f] += row[e] * row[f];
             }
         }
     }
-    judged(hs, u, steps)
+    // Cholesky in place (lower triangle), then the two triangular solves.
+    let n = &mut w.normal;
+    for a in 0..c {
+        for b in 0..=a {
+            let s = n[a * c + b] - dot(&n[a * c..a * c + b], &n[b * c..b * c + b]);
+            if a == b {
+                if s <= 0.0 || !s.is_finite() {
+                    return false;
+                }
+                n[a * c + a] = s.sqrt();
+            } else {
+                n[a * c + b] = s / n[b * c + b];
+            }
+        }
+    }
+    let z = &mut w.trial;
+    for a in 0..c {
+        z[a] = (z[a] - dot(&n[a * c..a * c + a], &z[..a])) / n[a * c + a];
+    }
+    for a in (0..c).rev() {
+        let mut s = z[a];
+        for q in a + 1..c {
+            s -= n[q * c + a] * z[q];
+        }
+        z[a] = s / n[a * c + a];
+    }
+    true
 }
 
 /// Reusable buffers of [`project_split`].
@@ -361,35 +442,57 @@ pub fn project_split(
     judged(hs, u, steps)
 }
 
-/// Lawson–Hanson on min ½λᵀHλ − rᵀλ, λ ≥ 0, H = `work.gram` (positive definite), r =
+/// The dual's matrix entry H_ij = a_iᵀa_j + ε δ_ij, over a_i's nonzeros.
+fn gram(hs: &HalfSpaces, eps: f64, i: usize, j: usize) -> f64 {
+    hs.row_dot(i, hs.row(j)) + if i == j { eps } else { 0.0 }
+}
+
+/// `work.shift` = Aᵀλ, over the free multipliers (the others are 0).
+fn shift_from(hs: &HalfSpaces, w: &mut Workspace) {
+    w.shift.iter_mut().for_each(|s| *s = 0.0);
+    for &i in &w.free {
+        let (row, l) = (hs.row(i), w.lambda[i]);
+        for &e in hs.support(i) {
+            w.shift[e] += l * row[e];
+        }
+    }
+}
+
+/// Lawson–Hanson on min ½λᵀHλ − rᵀλ, λ ≥ 0, H = AAᵀ + εI (positive definite), r =
 /// `work.residual`; the solution into `work.lambda`. Returns the steps taken.
-fn active_set(k: usize, w: &mut Workspace) -> usize {
+///
+/// The gradient r − Hλ of a multiplier held at 0 is r_j − a_jᵀ(Aᵀλ), so a pass over the rows
+/// costs their nonzeros; the factor of H_FF gains a row when a multiplier is freed and loses
+/// one by a rank-one update when one returns to 0, so a step costs O(|F|²), not O(|F|³) — a
+/// group of thousands of rows (a crowded swarm) is solved in milliseconds, not minutes.
+fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
+    let k = hs.len();
     let mut steps = 0;
     let limit = 10 * k + 10;
     while steps < limit {
-        // The most negative gradient entry among the multipliers held at 0.
+        // The most positive gradient entry r_j − (Hλ)_j among the multipliers held at 0.
+        shift_from(hs, w);
         let mut best = None;
         let mut best_value = 0.0;
         for j in 0..k {
-            if w.free.contains(&j) {
+            if w.is_free[j] {
                 continue;
             }
-            let g = w.residual[j] - dot(&w.gram[j * k..(j + 1) * k], &w.lambda);
+            let g = w.residual[j] - hs.row_dot(j, &w.shift);
             if g > best_value * (1.0 + 1e-12) && g > 1e-14 * (1.0 + w.residual[j].abs()) {
                 best = Some(j);
                 best_value = g;
             }
         }
         let Some(j) = best else { break };
-        w.free.push(j);
+        if !free_one(hs, eps, j, w) {
+            // H_FF would lose positive definiteness to rounding: keep the last iterate.
+            return steps;
+        }
         loop {
             steps += 1;
-            if !solve_free(k, w) {
-                // H_FF lost positive definiteness to rounding: keep the last iterate.
-                w.free.pop();
-                return steps;
-            }
-            if w.free.iter().zip(&w.trial).all(|(_, &z)| z > 0.0) {
+            solve_free(w);
+            if w.trial.iter().all(|&z| z > 0.0) {
                 for (&i, &z) in w.free.iter().zip(&w.trial) {
                     w.lambda[i] = z;
                 }
@@ -406,15 +509,16 @@ fn active_set(k: usize, w: &mut Workspace) -> usize {
             for (&i, &z) in w.free.iter().zip(&w.trial) {
                 w.lambda[i] += alpha * (z - w.lambda[i]);
             }
-            let lambda = &mut w.lambda;
-            w.free.retain(|&i| {
-                if lambda[i] <= 1e-300 {
-                    lambda[i] = 0.0;
-                    false
-                } else {
-                    true
+            // Those at 0 leave the free set, the last first (their places stay valid).
+            for p in (0..w.free.len()).rev() {
+                let i = w.free[p];
+                if w.lambda[i] <= 1e-300 {
+                    w.lambda[i] = 0.0;
+                    w.is_free[i] = false;
+                    w.free.remove(p);
+                    drop_row(p, w);
                 }
-            });
+            }
             if steps >= limit {
                 return steps;
             }
@@ -423,47 +527,77 @@ fn active_set(k: usize, w: &mut Workspace) -> usize {
     steps
 }
 
-/// Solves H_FF z = r_F by Cholesky into `work.trial` (in the order of `work.free`); false when
-/// H_FF is not numerically positive definite.
-fn solve_free(k: usize, w: &mut Workspace) -> bool {
+/// Frees multiplier `j`: appends it to `work.free` and its row to the factor L of H_FF
+/// (L l = H_Fj, then √(H_jj − |l|²)); false, changing nothing, where that root is not of a
+/// positive number (H_FF not numerically positive definite).
+fn free_one(hs: &HalfSpaces, eps: f64, j: usize, w: &mut Workspace) -> bool {
     let f = w.free.len();
-    w.chol.clear();
-    w.chol.resize(f * f, 0.0);
+    w.column.clear();
+    w.column.extend(w.free.iter().map(|&i| gram(hs, eps, i, j)));
     for a in 0..f {
+        let row = &w.chol[tri(a, 0)..tri(a, a)];
+        let s = w.column[a] - dot(row, &w.column[..a]);
+        w.column[a] = s / w.chol[tri(a, a)];
+    }
+    let s = gram(hs, eps, j, j) - dot(&w.column, &w.column);
+    if s <= 0.0 || !s.is_finite() {
+        return false;
+    }
+    w.chol.extend_from_slice(&w.column);
+    w.chol.push(s.sqrt());
+    w.free.push(j);
+    w.is_free[j] = true;
+    true
+}
+
+/// Removes row and column `p` from the packed n × n factor L of H_FF (n before the removal):
+/// the rows below lose their entry p, and the block below and right of p, which then factors
+/// H less that entry's outer product, takes it back by a rank-one update.
+fn drop_row(p: usize, w: &mut Workspace) {
+    let n = w.free.len() + 1;
+    w.column.clear();
+    w.column.extend((p + 1..n).map(|a| w.chol[tri(a, p)]));
+    // Compact in place: every entry moves to a place at or before its own.
+    let mut to = tri(p, 0);
+    for a in p..n {
         for b in 0..=a {
-            let mut s = w.gram[w.free[a] * k + w.free[b]];
-            for q in 0..b {
-                s -= w.chol[a * f + q] * w.chol[b * f + q];
-            }
-            if a == b {
-                if s <= 0.0 || !s.is_finite() {
-                    return false;
-                }
-                w.chol[a * f + a] = s.sqrt();
-            } else {
-                w.chol[a * f + b] = s / w.chol[b * f + b];
+            if a != p && b != p {
+                w.chol[to] = w.chol[tri(a, b)];
+                to += 1;
             }
         }
     }
-    w.rhs.clear();
-    w.rhs.extend(w.free.iter().map(|&i| w.residual[i]));
-    for a in 0..f {
-        let mut s = w.rhs[a];
-        for q in 0..a {
-            s -= w.chol[a * f + q] * w.rhs[q];
+    w.chol.truncate(to);
+    let x = &mut w.column;
+    for q in p..n - 1 {
+        let lqq = w.chol[tri(q, q)];
+        let r = lqq.hypot(x[q - p]);
+        let (c, s) = (r / lqq, x[q - p] / lqq);
+        w.chol[tri(q, q)] = r;
+        for a in q + 1..n - 1 {
+            let l = (w.chol[tri(a, q)] + s * x[a - p]) / c;
+            x[a - p] = c * x[a - p] - s * l;
+            w.chol[tri(a, q)] = l;
         }
-        w.rhs[a] = s / w.chol[a * f + a];
+    }
+}
+
+/// Solves H_FF z = r_F with the factor L into `work.trial` (in the order of `work.free`).
+fn solve_free(w: &mut Workspace) {
+    let f = w.free.len();
+    w.trial.clear();
+    w.trial.extend(w.free.iter().map(|&i| w.residual[i]));
+    for a in 0..f {
+        let s = w.trial[a] - dot(&w.chol[tri(a, 0)..tri(a, a)], &w.trial[..a]);
+        w.trial[a] = s / w.chol[tri(a, a)];
     }
     for a in (0..f).rev() {
-        let mut s = w.rhs[a];
+        let mut s = w.trial[a];
         for q in a + 1..f {
-            s -= w.chol[q * f + a] * w.rhs[q];
+            s -= w.chol[tri(q, a)] * w.trial[q];
         }
-        w.rhs[a] = s / w.chol[a * f + a];
+        w.trial[a] = s / w.chol[tri(a, a)];
     }
-    w.trial.clear();
-    w.trial.extend_from_slice(&w.rhs);
-    true
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

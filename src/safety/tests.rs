@@ -452,11 +452,7 @@ fn the_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
         let mut everything = base.clone().with_pair_search(PairSearch::AllPairs);
         everything.unpruned = true;
         let mut states = lattices(count, dim, 11 + count as u64);
-        states.extend(
-            clouds(count, dim, 5 + count as u64)
-                .into_iter()
-                .filter(|(name, _, _)| name == "sparse" || name == "fast"),
-        );
+        states.extend(clouds(count, dim, 5 + count as u64));
         for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
             let mut f = base.clone().with_pair_search(search);
             for (name, x, u) in &states {
@@ -819,11 +815,8 @@ fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_give
         everything.unpruned = true;
         let mut rng = Lcg(17 + count as u64);
         let mut fewer = 0;
-        // The dense and coincident clouds of more agents make programs of hundreds of rows,
-        // the same for both filters and slow to solve: 2 and 20 agents show those cases.
-        let states = clouds(count, dim, 3 + count as u64)
-            .into_iter()
-            .filter(|(name, _, _)| count <= 20 || name == "sparse" || name == "fast");
+        // The dense and coincident clouds of more agents make programs of hundreds of rows.
+        let states = clouds(count, dim, 3 + count as u64);
         for (name, x, u) in states {
             for speed in [0.0f32, 1.0, 30.0] {
                 // The state: the cloud's positions and velocities of about `speed`.
@@ -952,14 +945,10 @@ fn least_h_bounds_every_barrier_and_cannot_break_is_never_wrong() {
         let p = cloud_problem(count, dim, true);
         let mut f = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
         let mut brute = f.clone().with_pair_search(PairSearch::AllPairs);
-        // The filter's states of the search test (a dense overlapping cloud is left out there
-        // too: its program ties every agent into one group of thousands of rows).
+        // The filter's states of the search test, and crowded clouds whose programs tie every
+        // agent into one group of thousands of rows.
         let mut states = lattices(count, dim, 11 + count as u64);
-        states.extend(
-            clouds(count, dim, 5 + count as u64)
-                .into_iter()
-                .filter(|(name, _, _)| name == "sparse" || name == "fast"),
-        );
+        states.extend(clouds(count, dim, 5 + count as u64));
         for (name, x, u) in states {
             let mut filtered = u.clone();
             f.filter(0.0, &x, &mut filtered);
@@ -967,7 +956,11 @@ fn least_h_bounds_every_barrier_and_cannot_break_is_never_wrong() {
             // Every barrier, however far: its least h is at least the bound.
             load_positions(&mut brute, &x);
             brute.collect_barriers(f64::INFINITY);
-            let truth = brute.barriers.iter().map(|b| b.h).fold(f64::INFINITY, f64::min);
+            let truth = brute
+                .barriers
+                .iter()
+                .map(|b| b.h)
+                .fold(f64::INFINITY, f64::min);
             assert!(least_h <= truth, "{name}: bound {least_h}, least h {truth}");
             let mut rng = Lcg(7 + count as u64);
             for scale in [1e-4f32, 1e-2, 0.1, 0.5, 3.0] {

@@ -272,11 +272,19 @@ fn the_split_program_reports_infeasible_groups_with_the_least_violating_control(
         let (split, out) = solve_split(&u0, &hs);
         assert!(split.iter().all(|v| v.is_finite()));
         assert_eq!(out.status, whole_out.status, "{out:?} vs {whole_out:?}");
-        // The soft program has one solution: the least-violating control, split or whole.
+        // The soft program has one solution: the least-violating control, split or whole (where
+        // the rows contradict, from the primal side: the dual's u₀ + Aᵀλ carries the rounding
+        // of multipliers of size violation/ε), and its least violation.
         for (a, b) in split.iter().zip(&whole) {
             assert!(
                 (a - b).abs() < 1e-6 * (1.0 + b.abs()),
                 "{split:?} vs {whole:?}"
+            );
+        }
+        if out.status == Status::Infeasible {
+            assert!(
+                (out.violation - whole_out.violation).abs() < 1e-9 * (1.0 + whole_out.violation),
+                "{out:?} vs {whole_out:?}"
             );
         }
         assert!((out.violation - hs.violation(&split)).abs() < 1e-15);
@@ -307,4 +315,68 @@ fn the_split_program_reports_infeasible_groups_with_the_least_violating_control(
     hs.push(&[f64::NAN, 1.0], 1.0);
     let (u, out) = solve_split(&[0.1, 0.2], &hs);
     assert_eq!((out.status, u), (Status::NonFinite, vec![0.1, 0.2]));
+}
+
+/// The projection by Hildreth's method, an independent algorithm: cyclic coordinate descent
+/// on the dual, λ_k ← max(0, λ_k + (b_k − a_kᵀu)/|a_k|²) with u = u₀ + Aᵀλ kept, until a sweep
+/// changes u by less than 1e-14 (it converges to the projection where the program is feasible).
+fn hildreth(u0: &[f64], hs: &HalfSpaces) -> Vec<f64> {
+    let k = hs.len();
+    let mut lambda = vec![0.0; k];
+    let mut u = u0.to_vec();
+    let norms: Vec<f64> = (0..k).map(|i| dot(hs.row(i), hs.row(i))).collect();
+    for _ in 0..200_000 {
+        let mut moved = 0.0f64;
+        for i in 0..k {
+            if norms[i] == 0.0 {
+                continue;
+            }
+            let step = (hs.bounds[i] - dot(hs.row(i), &u)) / norms[i];
+            let next = (lambda[i] + step).max(0.0);
+            let delta = next - lambda[i];
+            if delta != 0.0 {
+                lambda[i] = next;
+                for (uj, aj) in u.iter_mut().zip(hs.row(i)) {
+                    *uj += delta * aj;
+                }
+                moved = moved.max(delta.abs() * norms[i].sqrt());
+            }
+        }
+        if moved < 1e-14 {
+            return u;
+        }
+    }
+    panic!("Hildreth's method did not converge");
+}
+
+#[test]
+fn a_group_of_hundreds_of_rows_is_the_projection_hildreths_method_finds() {
+    // Crowded programs: up to 400 rows on a few agents, one or two groups of hundreds of rows,
+    // where multipliers enter and leave the free set many times (the factor's rank-one
+    // updates) and the whole program is far past what brute force can check.
+    let mut rng = ChaCha8Rng::seed_from_u64(23);
+    let mut largest = 0;
+    for case in 0..40 {
+        let agents = rng.random_range(3..=30);
+        let rows = rng.random_range(20..=400);
+        let (u0, hs) = agent_program(&mut rng, agents, rows, true);
+        let (whole, out) = solve(&u0, &hs);
+        assert_eq!(out.status, Status::Solved, "case {case}: {out:?}");
+        let (split, split_out) = solve_split(&u0, &hs);
+        assert_eq!(
+            split_out.status,
+            Status::Solved,
+            "case {case}: {split_out:?}"
+        );
+        let truth = hildreth(&u0, &hs);
+        for ((a, s), b) in whole.iter().zip(&split).zip(&truth) {
+            assert!(
+                (a - b).abs() < 1e-6 * (1.0 + b.abs()) && (s - b).abs() < 1e-6 * (1.0 + b.abs()),
+                "case {case} ({agents} agents, {rows} rows): {a} and split {s} vs Hildreth {b}"
+            );
+        }
+        largest = largest.max(out.steps);
+    }
+    // Some programs took dozens of active-set steps.
+    assert!(largest > 50, "at most {largest} steps");
 }
