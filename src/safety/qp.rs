@@ -172,7 +172,10 @@ pub struct Workspace {
     /// The equations' solution z (H_FF z = r_F, in the order of `free`), and a scratch column.
     trial: Vec<f64>,
     column: Vec<f64>,
-    /// The primal matrix εI + A_FᵀA_F of [`polish`], `[c, c]`, then its Cholesky factor.
+    /// [`polish`]'s entries (those of the free rows), each entry's place among them
+    /// (`usize::MAX`: in no free row), and its matrix εI + A_FᵀA_F, then its Cholesky factor.
+    entries: Vec<usize>,
+    local: Vec<usize>,
     normal: Vec<f64>,
 }
 
@@ -269,54 +272,79 @@ fn soft_objective(u0: &[f64], hs: &HalfSpaces, eps: f64, u: &[f64]) -> f64 {
     0.5 * near + 0.5 * violated / eps
 }
 
+/// The most control entries [`polish`] takes on (its matrix is `[n, n]`, its factor n³/6).
+const POLISH_ENTRIES: usize = 512;
+
 /// Where the rows contradict, the dual's multipliers are of size violation/ε and cancel in
 /// u = u₀ + Aᵀλ, which then carries their rounding (~1e-4 of the violation). The soft
 /// program's solution on the free rows F from the primal side instead,
-/// (εI + A_FᵀA_F) u = ε u₀ + A_Fᵀ b_F (a `[c, c]` Cholesky, c the entries, built from the rows'
-/// nonzeros), into `work.trial`; false where that matrix is not numerically positive definite.
+/// (εI + A_FᵀA_F) u = ε u₀ + A_Fᵀ b_F, into `work.trial` (`[c]`): a Cholesky solve over the n
+/// entries the free rows have (the others stay at u₀), its matrix built from the rows'
+/// nonzeros. False, where n > [`POLISH_ENTRIES`] or the matrix is not numerically positive
+/// definite: then the dual's u stands.
 fn polish(u0: &[f64], hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> bool {
-    let c = hs.c;
+    w.local.clear();
+    w.local.resize(hs.c, usize::MAX);
+    w.entries.clear();
+    for &i in &w.free {
+        for &e in hs.support(i) {
+            if w.local[e] == usize::MAX {
+                w.local[e] = w.entries.len();
+                w.entries.push(e);
+            }
+        }
+    }
+    let n = w.entries.len();
+    if n > POLISH_ENTRIES {
+        return false;
+    }
     w.normal.clear();
-    w.normal.resize(c * c, 0.0);
-    w.trial.clear();
-    w.trial.extend(u0.iter().map(|v| eps * v));
-    for d in 0..c {
-        w.normal[d * c + d] = eps;
+    w.normal.resize(n * n, 0.0);
+    w.column.clear();
+    w.column.extend(w.entries.iter().map(|&e| eps * u0[e]));
+    for d in 0..n {
+        w.normal[d * n + d] = eps;
     }
     for &i in &w.free {
         let (row, b) = (hs.row(i), hs.bounds[i]);
         for &e in hs.support(i) {
-            w.trial[e] += row[e] * b;
+            let le = w.local[e];
+            w.column[le] += row[e] * b;
             for &f in hs.support(i) {
-                w.normal[e * c + f] += row[e] * row[f];
+                w.normal[le * n + w.local[f]] += row[e] * row[f];
             }
         }
     }
     // Cholesky in place (lower triangle), then the two triangular solves.
-    let n = &mut w.normal;
-    for a in 0..c {
+    let m = &mut w.normal;
+    for a in 0..n {
         for b in 0..=a {
-            let s = n[a * c + b] - dot(&n[a * c..a * c + b], &n[b * c..b * c + b]);
+            let s = m[a * n + b] - dot(&m[a * n..a * n + b], &m[b * n..b * n + b]);
             if a == b {
                 if s <= 0.0 || !s.is_finite() {
                     return false;
                 }
-                n[a * c + a] = s.sqrt();
+                m[a * n + a] = s.sqrt();
             } else {
-                n[a * c + b] = s / n[b * c + b];
+                m[a * n + b] = s / m[b * n + b];
             }
         }
     }
-    let z = &mut w.trial;
-    for a in 0..c {
-        z[a] = (z[a] - dot(&n[a * c..a * c + a], &z[..a])) / n[a * c + a];
+    let z = &mut w.column;
+    for a in 0..n {
+        z[a] = (z[a] - dot(&m[a * n..a * n + a], &z[..a])) / m[a * n + a];
     }
-    for a in (0..c).rev() {
+    for a in (0..n).rev() {
         let mut s = z[a];
-        for q in a + 1..c {
-            s -= n[q * c + a] * z[q];
+        for q in a + 1..n {
+            s -= m[q * n + a] * z[q];
         }
-        z[a] = s / n[a * c + a];
+        z[a] = s / m[a * n + a];
+    }
+    w.trial.clear();
+    w.trial.extend_from_slice(u0);
+    for (&e, &v) in w.entries.iter().zip(z.iter()) {
+        w.trial[e] = v;
     }
     true
 }

@@ -380,3 +380,33 @@ fn a_group_of_hundreds_of_rows_is_the_projection_hildreths_method_finds() {
     // Some programs took dozens of active-set steps.
     assert!(largest > 50, "at most {largest} steps");
 }
+
+#[test]
+fn a_contradictory_group_too_large_for_the_primal_solve_keeps_the_duals_control() {
+    // 300 agents chained by pair rows into one group of 600 entries (more than the primal
+    // solve takes), agent 0 asked for u ≥ 1 and u ≤ −1: the dual's least-violating control,
+    // finite, its violation 1 to the rounding of multipliers of size 1/ε.
+    let agents = 300;
+    let c = 2 * agents;
+    let mut hs = HalfSpaces::new(c);
+    for i in 0..agents - 1 {
+        let mut a = vec![0.0; c];
+        a[2 * i] = -1.0;
+        a[2 * i + 2] = 1.0;
+        hs.push(&a, 0.5);
+    }
+    let mut a = vec![0.0; c];
+    a[0] = 1.0;
+    hs.push(&a, 1.0);
+    a[0] = -1.0;
+    hs.push(&a, 1.0);
+    let u0 = vec![0.0; c];
+    let (u, out) = solve_split(&u0, &hs);
+    assert_eq!(out.status, Status::Infeasible, "{out:?}");
+    assert!(u.iter().all(|v| v.is_finite()));
+    assert!((out.violation - 1.0).abs() < 1e-3, "{out:?}");
+    // The chain's rows hold: each agent 0.5 ahead of the one before.
+    for i in 0..agents - 1 {
+        assert!(u[2 * i + 2] - u[2 * i] >= 0.5 - 1e-3, "agent {i}: {u:?}");
+    }
+}
