@@ -491,8 +491,8 @@ fn shift_from(hs: &HalfSpaces, w: &mut Workspace) {
 ///
 /// The gradient r − Hλ of a multiplier held at 0 is r_j − a_jᵀ(Aᵀλ), so a pass over the rows
 /// costs their nonzeros; the factor of H_FF gains a row when a multiplier is freed and loses
-/// one by a rank-one update when one returns to 0, so a step costs O(|F|²), not O(|F|³) — a
-/// group of thousands of rows (a crowded swarm) is solved in milliseconds, not minutes.
+/// one by a rank-one update when one returns to 0, so a step costs O(|F|²), not O(|F|³): an
+/// overlapping swarm's group of 1225 rows takes milliseconds, not a third of a second.
 fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
     let k = hs.len();
     let mut steps = 0;
