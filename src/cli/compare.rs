@@ -102,10 +102,7 @@ pub fn results(args: &CompareArgs) -> Result<Results> {
         nt: args.nt,
         baseline: Baseline::new(),
         warm_start: args.warm_start,
-        safety_filter: args
-            .safety_filter
-            .then(|| super::filter_options(&run, args.filter.as_deref()))
-            .transpose()?,
+        safety_filter: super::filter_options_if(&run, args.safety_filter, args.filter.as_deref())?,
     };
     let scenarios = table_scenarios(problem.as_ref());
     for shock in scenarios.iter().filter_map(|s| s.shock.as_ref()) {

@@ -331,10 +331,7 @@ fn check_finite(report: &EvalReport, args: &EvalArgs) -> Result<()> {
 fn run_certify(args: &EvalArgs) -> Result<()> {
     let device = device_by_name(&args.device)?;
     let run = RunDir::open(&args.checkpoint)?;
-    let filter = args
-        .safety_filter
-        .then(|| super::filter_options(&run, args.filter.as_deref()))
-        .transpose()?;
+    let filter = super::filter_options_if(&run, args.safety_filter, args.filter.as_deref())?;
     let report = certify_check(&run, &device, filter)?;
     if args.json {
         stdout::line(&serde_json::to_string(&report).expect("report serialises"))

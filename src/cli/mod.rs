@@ -247,7 +247,6 @@ pub fn shock_on_grid(shock: &crate::experiments::shock::Shock, nt: usize) -> Res
     Ok(ts)
 }
 
-/// Refuses a step count `--nt` of 0 or above [`MAX_NT`].
 /// The safety filter's options for `run`: its config's `[safety_filter]`, with the keys of
 /// `overrides` (`--filter`) replaced.
 ///
@@ -264,6 +263,19 @@ pub fn filter_options(
     }
 }
 
+/// [`filter_options`] where the filter is `on` (`--safety-filter`), else `None`.
+///
+/// # Errors
+/// [`filter_options`]'s.
+pub fn filter_options_if(
+    run: &crate::train::RunDir,
+    on: bool,
+    overrides: Option<&str>,
+) -> Result<Option<crate::safety::FilterOptions>> {
+    on.then(|| filter_options(run, overrides)).transpose()
+}
+
+/// Refuses a step count `--nt` of 0 or above [`MAX_NT`].
 pub fn check_nt(nt: usize) -> Result<()> {
     if nt == 0 || nt > MAX_NT {
         return Err(Error::Invalid(format!(

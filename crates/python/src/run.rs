@@ -318,8 +318,9 @@ impl Run {
         let problem = run.problem()?;
         let value_fn = run.best_model(&device)?;
         let mut inner = neural_oc::controller::Controller::new(&value_fn, problem.as_ref())?;
-        if safety_filter {
-            let options = neural_oc::cli::filter_options(&run, filter.as_deref())?;
+        if let Some(options) =
+            neural_oc::cli::filter_options_if(&run, safety_filter, filter.as_deref())?
+        {
             let filter = neural_oc::safety::SafetyFilter::new(problem.as_ref(), options)?;
             inner.set_safety_filter(Some(filter));
         }
@@ -411,9 +412,7 @@ impl Run {
             .detach(|| -> neural_oc::Result<_> {
                 let device = device_by_name(&device)?;
                 let run = RunDir::open(&dir)?;
-                let options = on
-                    .then(|| neural_oc::cli::filter_options(&run, filter.as_deref()))
-                    .transpose()?;
+                let options = neural_oc::cli::filter_options_if(&run, on, filter.as_deref())?;
                 neural_oc::cli::certify_check(&run, &device, options)
             })
             .map_err(to_py)?;
