@@ -12,7 +12,10 @@
 //! as one returns to 0, and the method ends after finitely many steps. H is never formed: the
 //! gradient r − Hλ of the multipliers at 0 comes from Aᵀλ and the rows' nonzeros, and H_FF's
 //! rows from the free rows' nonzeros, so a step costs O(|F|² + the nonzeros), and an
-//! overlapping swarm's group of a thousand coupled rows is solved in milliseconds.
+//! overlapping swarm's group of a thousand coupled rows is solved in milliseconds. Rows that
+//! are numerically dependent (agents on top of each other share a normal by the hundred) do
+//! not make it cycle: a multiplier is freed only where its gradient exceeds the rounding of its
+//! sum, and one whose trial value comes out ≤ 0 all the same is set aside until λ changes.
 //!
 //! The small ε makes the program that of soft constraints, ½|u − u₀|² + |s|²/(2ε) with
 //! a_kᵀu + s_k ≥ b_k: always solvable. Where the hard program is feasible its solution moves by
@@ -152,6 +155,10 @@ pub struct Outcome {
 /// The relative size of the soft constraints' weight 1/ε against the rows' scale.
 const SOFTNESS: f64 = 1e-12;
 
+/// A multiplier held at 0 is freed only where its gradient b_j − a_jᵀu exceeds this times
+/// 1 + |b_j − a_jᵀu₀| + Σ_e |a_je (u − u₀)_e|: what the sums' rounding cannot make up.
+const GRADIENT_ROUNDING: f64 = 1e-14;
+
 /// A constraint holds when b − aᵀu ≤ TOLERANCE · (1 + |b|).
 pub const TOLERANCE: f64 = 1e-7;
 
@@ -167,6 +174,10 @@ pub struct Workspace {
     /// The free multipliers' rows, in the order of `chol`'s rows, and a mask of them `[K]`.
     free: Vec<usize>,
     is_free: Vec<bool>,
+    /// The multipliers held at 0 whose freeing came out non-positive (rounding), not tried
+    /// again until λ changes; a mask `[K]` and their list.
+    aside: Vec<bool>,
+    set_aside: Vec<usize>,
     /// The Cholesky factor L of H_FF, lower-triangular rows packed: L_ab at a(a+1)/2 + b.
     chol: Vec<f64>,
     /// The equations' solution z (H_FF z = r_F, in the order of `free`), and a scratch column.
@@ -242,6 +253,9 @@ pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64])
     w.lambda.resize(k, 0.0);
     w.is_free.clear();
     w.is_free.resize(k, false);
+    w.aside.clear();
+    w.aside.resize(k, false);
+    w.set_aside.clear();
     w.free.clear();
     w.chol.clear();
     w.shift.clear();
@@ -498,16 +512,21 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
     let mut steps = 0;
     let limit = 10 * k + 10;
     while steps < limit {
-        // The most positive gradient entry r_j − (Hλ)_j among the multipliers held at 0.
+        // The most positive gradient entry r_j − (Hλ)_j among the multipliers held at 0 (and
+        // not set aside): row j's violation b_j − a_jᵀu at the current u, counted only where
+        // it exceeds the rounding of its sum.
         shift_from(hs, w);
         let mut best = None;
         let mut best_value = 0.0;
         for j in 0..k {
-            if w.is_free[j] {
+            if w.is_free[j] || w.aside[j] {
                 continue;
             }
-            let g = w.residual[j] - hs.row_dot(j, &w.shift);
-            if g > best_value * (1.0 + 1e-12) && g > 1e-14 * (1.0 + w.residual[j].abs()) {
+            let (ashift, size) = row_dot_size(hs, j, &w.shift);
+            let g = w.residual[j] - ashift;
+            if g > best_value * (1.0 + 1e-12)
+                && g > GRADIENT_ROUNDING * (1.0 + w.residual[j].abs() + size)
+            {
                 best = Some(j);
                 best_value = g;
             }
@@ -517,9 +536,29 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
             // H_FF would lose positive definiteness to rounding: keep the last iterate.
             return steps;
         }
+        let mut first = true;
         loop {
             steps += 1;
             solve_free(w);
+            if first && w.trial.last().is_some_and(|&z| z <= 0.0) {
+                // In exact arithmetic the multiplier just freed comes out positive (its
+                // gradient was); where it does not, its row is numerically in the span of the
+                // free ones and its gradient rounding: it goes back to 0, set aside until λ
+                // next changes, rather than freed and dropped again step after step (the
+                // method cycled to its step limit on agents on top of each other).
+                let p = w.free.len() - 1;
+                w.free.pop();
+                w.is_free[j] = false;
+                drop_row(p, w);
+                w.aside[j] = true;
+                w.set_aside.push(j);
+                break;
+            }
+            first = false;
+            for &i in &w.set_aside {
+                w.aside[i] = false;
+            }
+            w.set_aside.clear();
             if w.trial.iter().all(|&z| z > 0.0) {
                 for (&i, &z) in w.free.iter().zip(&w.trial) {
                     w.lambda[i] = z;
@@ -626,6 +665,15 @@ fn solve_free(w: &mut Workspace) {
         }
         w.trial[a] = s / w.chol[tri(a, a)];
     }
+}
+
+/// a_kᵀu over a_k's nonzero entries, and Σ_e |a_ke u_e|, the size of the terms summed.
+fn row_dot_size(hs: &HalfSpaces, k: usize, u: &[f64]) -> (f64, f64) {
+    let row = hs.row(k);
+    hs.support(k).iter().fold((0.0, 0.0), |(s, m), &e| {
+        let term = row[e] * u[e];
+        (s + term, m + term.abs())
+    })
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

@@ -410,3 +410,71 @@ fn a_contradictory_group_too_large_for_the_primal_solve_keeps_the_duals_control(
         assert!(u[2 * i + 2] - u[2 * i] >= 0.5 - 1e-3, "agent {i}: {u:?}");
     }
 }
+
+/// The filter's program of `agents` single integrators in space on top of each other, a third
+/// of them on each of three points: a pair on one point has the first axis as its normal (a
+/// coincident pair has no direction) and asks (u_i − u_j)ᵀn ≥ γ(2r + margin), a pair across
+/// points (u_i − u_j)ᵀn ≥ −γh along the points' direction n. Rows of a few directions over
+/// many agents: numerically dependent by the hundred.
+fn stacked_program(rng: &mut ChaCha8Rng, agents: usize) -> (Vec<f64>, HalfSpaces) {
+    let c = 3 * agents;
+    let points: Vec<[f64; 3]> = (0..3)
+        .map(|_| std::array::from_fn(|_| rng.random_range(-1.0..1.0)))
+        .collect();
+    let u0: Vec<f64> = (0..c).map(|_| rng.random_range(-2.0..2.0)).collect();
+    let (two_r, margin, gamma) = (1.0, 0.05, 1.0);
+    let mut hs = HalfSpaces::new(c);
+    for i in 0..agents {
+        for j in i + 1..agents {
+            let (p, q) = (points[i % 3], points[j % 3]);
+            let d: Vec<f64> = (0..3).map(|k| p[k] - q[k]).collect();
+            let dist = dot(&d, &d).sqrt();
+            let n: Vec<f64> = if dist > 0.0 {
+                d.iter().map(|v| v / dist).collect()
+            } else {
+                vec![1.0, 0.0, 0.0]
+            };
+            let h = dist - two_r - margin;
+            if h >= 2.0 {
+                continue;
+            }
+            let mut a = vec![0.0; c];
+            for k in 0..3 {
+                a[3 * i + k] = n[k];
+                a[3 * j + k] = -n[k];
+            }
+            hs.push(&a, -gamma * h);
+        }
+    }
+    (u0, hs)
+}
+
+#[test]
+fn agents_on_top_of_each_other_are_projected_without_cycling() {
+    // Freeing a multiplier whose row is numerically in the span of the free ones gives it a
+    // trial value ≤ 0 by rounding; the method freed and dropped such rows again and again
+    // until its step limit of 10 K + 10 (90 agents here: 40060 steps for 4005 rows, 12 s).
+    // Now: the projection Hildreth's method finds, in fewer steps than rows.
+    let mut rng = ChaCha8Rng::seed_from_u64(31);
+    for agents in [24, 60, 90] {
+        let (u0, hs) = stacked_program(&mut rng, agents);
+        let (u, out) = solve_split(&u0, &hs);
+        assert_eq!(out.status, Status::Solved, "{agents} agents: {out:?}");
+        assert!(
+            out.steps < hs.len(),
+            "{agents} agents: {} steps for {} rows",
+            out.steps,
+            hs.len()
+        );
+        if agents != 60 {
+            // (Hildreth's sweeps on 4005 dependent rows: most of the test's 9 s.)
+            let truth = hildreth(&u0, &hs);
+            for (a, b) in u.iter().zip(&truth) {
+                assert!(
+                    (a - b).abs() < 1e-6 * (1.0 + b.abs()),
+                    "{agents} agents: {a} vs Hildreth {b}"
+                );
+            }
+        }
+    }
+}
