@@ -68,7 +68,7 @@ pub struct BenchArgs {
     /// singlequad-cpu.toml and configs/quadcopter-expr.toml), quad-expr-control, swarm-filter
     /// (swarm-control with the safety filter, at a state where agents crowd: many barriers in
     /// every program), filter-scale (the safety filter alone, u* given, on the 50-agent swarm crowded
-    /// the same way and overlapping, the 1000-agent swarm at x₀ and crowded; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
+    /// the same way and overlapping, the 1000-agent swarm at x₀, crowded, and with 60 agents stacked on three points; u* from a fresh Φ), scale (one training iteration of N point agents in space on a grid, for
     /// each N of `--agents`, and the fitted exponent of the time in N).
     #[arg(long)]
     pub workload: Option<String>,
@@ -631,27 +631,55 @@ fn crowded(problem: &dyn Problem, spacing: f32) -> Result<Vec<f32>> {
     Ok(x)
 }
 
+/// Puts agents 0 … `count` − 1 of the state `x` on three points (agent i on point i mod 3):
+/// agent 0's place and two more 0.9 · 2r from it in directions neither of the axes nor
+/// opposite.
+fn stack_on_three(problem: &dyn Problem, count: usize, x: &mut [f32]) -> Result<()> {
+    if count == 0 {
+        return Ok(());
+    }
+    let geometry = problem
+        .geometry()
+        .ok_or_else(|| Error::Invalid("bench filter-scale: the problem has no agents".into()))?;
+    let (lay, two_r) = (geometry.layout, 2.0 * geometry.radius);
+    let base = lay.position(x, 0).to_vec();
+    let offsets = [[0.0f32; 3], [0.6, 0.7, 0.2], [-0.5, 0.4, 0.75]];
+    for i in 0..count.min(lay.count) {
+        let o = offsets[i % 3];
+        let norm = o.iter().map(|v| v * v).sum::<f32>().sqrt();
+        let scale = if norm > 0.0 { 0.9 * two_r / norm } else { 0.0 };
+        for k in 0..lay.dim {
+            x[lay.offset(i) + k] = base[k] + scale * o[k];
+        }
+    }
+    Ok(())
+}
+
 /// Times [`SafetyFilter::filter`] alone (u* computed once, by a fresh Φ with m = 128):
 /// `filter-swarm50` at the crowded x₀ of `swarm-filter`, `filter-swarm1000` at the x₀ of the
 /// scenario swarm1000 (a block 0.5 apart, 2r = 0.2: the pair search is the work), and both
 /// drawn together until the nearest agents are 1.1 · 2r apart (`-crowded`: many small groups
 /// of rows) or 0.05 · 2r (`-overlapping`: every agent overlaps dozens of others, one group of
-/// a thousand coupled rows and more).
+/// a thousand coupled rows and more), and the first 60 of the 1000 at x₀ on top of each
+/// other (`-stacked`: on three points 0.9 · 2r apart, the rows of each point's pairs sharing
+/// one normal, numerically dependent by the hundred).
 fn filter_scale_rows(args: &BenchArgs) -> Result<Vec<BenchRow>> {
     #[allow(deprecated)]
     let device = Device::ndarray();
     let mut rows = Vec::new();
-    for (name, scenario, spacing) in [
-        ("filter-swarm50", "swarm50", Some(1.1)),
-        ("filter-swarm50-overlapping", "swarm50", Some(0.05)),
-        ("filter-swarm1000", "swarm1000", None),
-        ("filter-swarm1000-crowded", "swarm1000", Some(1.1)),
+    for (name, scenario, spacing, stacked) in [
+        ("filter-swarm50", "swarm50", Some(1.1), 0),
+        ("filter-swarm50-overlapping", "swarm50", Some(0.05), 0),
+        ("filter-swarm1000", "swarm1000", None, 0),
+        ("filter-swarm1000-crowded", "swarm1000", Some(1.1), 0),
+        ("filter-swarm1000-stacked", "swarm1000", None, 60),
     ] {
         let problem = named_problem(scenario)?;
-        let x = match spacing {
+        let mut x = match spacing {
             Some(spacing) => crowded(problem.as_ref(), spacing)?,
             None => problem.initial_state().to_vec(),
         };
+        stack_on_three(problem.as_ref(), stacked, &mut x)?;
         let value_fn: ValueFn = ValueFnConfig {
             d: problem.state_dim(),
             m: 128,
