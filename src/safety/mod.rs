@@ -223,6 +223,9 @@ pub struct FilterStats {
     pub corrected: u64,
     /// Calls whose barriers contradicted each other (the least-violating control was used).
     pub infeasible: u64,
+    /// Calls whose program reached the work bound [`qp::WORK_LIMIT`] (the method's last
+    /// iterate was used: hundreds of agents on top of each other).
+    pub unfinished: u64,
     /// Closed-loop RK4 steps that broke a barrier and were done again as two half steps
     /// ([`SafetyFilter::keeps_barriers`]).
     pub split_steps: u64,
@@ -244,15 +247,26 @@ impl FilterStats {
                 / (self.corrected + 1) as f64;
             self.corrected += 1;
         }
-        if i.status == qp::Status::Infeasible {
-            self.infeasible += 1;
+        match i.status {
+            qp::Status::Infeasible => self.infeasible += 1,
+            qp::Status::Unfinished => self.unfinished += 1,
+            qp::Status::Solved | qp::Status::NonFinite => {}
         }
         self.max_correction = self.max_correction.max(i.correction);
     }
 
     /// The counts as words: "changed C of N controls (max |u − u*| …, mean … where changed),
-    /// I infeasible, S steps split", and ", B steps kept breaking a barrier" where B > 0.
+    /// I infeasible, S steps split", ", U unfinished …" where U > 0 and ", B steps kept
+    /// breaking a barrier" where B > 0.
     pub fn summary(&self) -> String {
+        let unfinished = if self.unfinished > 0 {
+            format!(
+                ", {} unfinished (the program's work bound: the last iterate used)",
+                self.unfinished
+            )
+        } else {
+            String::new()
+        };
         let broken = if self.broken_steps > 0 {
             format!(
                 ", {} steps kept breaking a barrier after the halvings",
@@ -263,7 +277,7 @@ impl FilterStats {
         };
         format!(
             "changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where changed), {} \
-             infeasible, {} steps split{broken}",
+             infeasible{unfinished}, {} steps split{broken}",
             self.corrected,
             self.calls,
             self.max_correction,
@@ -284,6 +298,7 @@ impl FilterStats {
         self.calls += other.calls;
         self.corrected = corrected;
         self.infeasible += other.infeasible;
+        self.unfinished += other.unfinished;
         self.split_steps += other.split_steps;
         self.broken_steps += other.broken_steps;
         self.max_correction = self.max_correction.max(other.max_correction);

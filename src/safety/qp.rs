@@ -23,7 +23,9 @@
 //! violation nearest u₀, which [`Status::Infeasible`] reports with the violation left (computed
 //! from the primal side on the free rows, where the dual's multipliers of size violation/ε
 //! would leave their rounding in u₀ + Aᵀλ). No input
-//! gives a NaN: a non-finite row, bound or u₀ returns u₀ with [`Status::NonFinite`].
+//! gives a NaN: a non-finite row, bound or u₀ returns u₀ with [`Status::NonFinite`]. No input
+//! takes minutes either: a program whose steps reach [`WORK_LIMIT`] ends there with its last
+//! iterate, [`Status::Unfinished`].
 //!
 //! The objective is a sum over the control's entries, so the program falls apart into
 //! independent ones over the groups of entries that the rows tie together (two entries are in
@@ -140,6 +142,10 @@ pub enum Status {
     Infeasible,
     /// A constraint or u₀ was not finite: the result is u₀, unchanged.
     NonFinite,
+    /// The method reached its bound on the work of one program ([`WORK_LIMIT`]) before the
+    /// end: the result is its last iterate u₀ + Aᵀλ (λ ≥ 0, the dual objective lowered at
+    /// every step), with the violation it leaves; a projection may be nearer u₀.
+    Unfinished,
 }
 
 /// What [`project`] found.
@@ -158,6 +164,13 @@ const SOFTNESS: f64 = 1e-12;
 /// A multiplier held at 0 is freed only where its gradient b_j − a_jᵀu exceeds this times
 /// 1 + |b_j − a_jᵀu₀| + Σ_e |a_je (u − u₀)_e|: what the sums' rounding cannot make up.
 const GRADIENT_ROUNDING: f64 = 1e-14;
+
+/// The bound on one program's work, in the multiply-adds of the active-set steps as counted
+/// (each the gradient's pass over the rows' nonzeros, and the O(|F|²) solves and updates of
+/// the factor): twice what the largest programs that end take, 200 agents on top of each
+/// other or 300 in a dense cloud; 300 stacked in space reach it (timings in
+/// docs/performance.md).
+pub const WORK_LIMIT: u64 = 2_000_000_000;
 
 /// A constraint holds when b − aᵀu ≤ TOLERANCE · (1 + |b|).
 pub const TOLERANCE: f64 = 1e-7;
@@ -188,6 +201,8 @@ pub struct Workspace {
     entries: Vec<usize>,
     local: Vec<usize>,
     normal: Vec<f64>,
+    /// A bound in place of [`WORK_LIMIT`] (the tests' smaller one; `None`: that one).
+    work_limit: Option<u64>,
 }
 
 /// Starts a projection: `u0` into `u` (both `[c]`), and the outcome without a solve where
@@ -260,12 +275,16 @@ pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64])
     w.chol.clear();
     w.shift.clear();
     w.shift.resize(hs.c, 0.0);
-    let steps = active_set(hs, eps, w);
+    let (steps, finished) = active_set(hs, eps, w);
     shift_from(hs, w);
     for (uj, s) in u.iter_mut().zip(&w.shift) {
         *uj += s;
     }
-    let out = judged(hs, u, steps);
+    let mut out = judged(hs, u, steps);
+    if !finished {
+        out.status = Status::Unfinished;
+        return out;
+    }
     if out.status == Status::Infeasible && polish(u0, hs, eps, w) {
         // The primal solution replaces the dual's where it is better (it is unless the dual
         // ended at the wrong rows).
@@ -393,7 +412,8 @@ fn find(parent: &mut [usize], mut a: usize) -> usize {
 /// [`project`], solved group by group (see the module docs): the same projection, one
 /// program per group of control entries that the rows tie together, each group that `u0`
 /// satisfies left at `u0`. The outcome is that of the whole program: its status by the
-/// violation of every row at the result, its steps summed over the groups.
+/// violation of every row at the result ([`Status::Unfinished`] where a group's was), its
+/// steps summed over the groups.
 pub fn project_split(
     u0: &[f64],
     hs: &HalfSpaces,
@@ -438,6 +458,7 @@ pub fn project_split(
     w.local.clear();
     w.local.resize(c, 0);
     let mut steps = 0;
+    let mut unfinished = false;
     let (mut ri, mut ei) = (0, 0);
     while ri < w.rows.len() {
         let root = w.rows[ri].0;
@@ -473,7 +494,9 @@ pub fn project_split(
             }
             w.u.clear();
             w.u.resize(cg, 0.0);
-            steps += project(&w.u0, &w.group, &mut w.inner, &mut w.u).steps;
+            let out = project(&w.u0, &w.group, &mut w.inner, &mut w.u);
+            steps += out.steps;
+            unfinished |= out.status == Status::Unfinished;
             for (l, &(_, e)) in group_entries.iter().enumerate() {
                 u[e] = w.u[l];
             }
@@ -481,7 +504,11 @@ pub fn project_split(
         ri = r_end;
         ei = e_end;
     }
-    judged(hs, u, steps)
+    let mut out = judged(hs, u, steps);
+    if unfinished {
+        out.status = Status::Unfinished;
+    }
+    out
 }
 
 /// The dual's matrix entry H_ij = a_iᵀa_j + ε δ_ij, over a_i's nonzeros.
@@ -501,17 +528,27 @@ fn shift_from(hs: &HalfSpaces, w: &mut Workspace) {
 }
 
 /// Lawson–Hanson on min ½λᵀHλ − rᵀλ, λ ≥ 0, H = AAᵀ + εI (positive definite), r =
-/// `work.residual`; the solution into `work.lambda`. Returns the steps taken.
+/// `work.residual`; the solution into `work.lambda`. Returns the steps taken, and false where
+/// the method stopped at [`WORK_LIMIT`] or its step limit before the end (λ then its last
+/// iterate).
 ///
 /// The gradient r − Hλ of a multiplier held at 0 is r_j − a_jᵀ(Aᵀλ), so a pass over the rows
 /// costs their nonzeros; the factor of H_FF gains a row when a multiplier is freed and loses
 /// one by a rank-one update when one returns to 0, so a step costs O(|F|²), not O(|F|³): an
 /// overlapping swarm's group of 1225 rows takes milliseconds, not a third of a second.
-fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
+fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
     let k = hs.len();
     let mut steps = 0;
     let limit = 10 * k + 10;
-    while steps < limit {
+    // Multiply-adds, roughly: a gradient pass costs the rows' nonzeros, a step the solve's
+    // |F|² and as much again for the factor's row added or removed.
+    let mut work = 0u64;
+    let work_limit = w.work_limit.unwrap_or(WORK_LIMIT);
+    loop {
+        if steps >= limit || work >= work_limit {
+            return (steps, false);
+        }
+        work += (hs.nonzeros.len() + hs.c) as u64;
         // The most positive gradient entry r_j − (Hλ)_j among the multipliers held at 0 (and
         // not set aside): row j's violation b_j − a_jᵀu at the current u, counted only where
         // it exceeds the rounding of its sum.
@@ -531,14 +568,15 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
                 best_value = g;
             }
         }
-        let Some(j) = best else { break };
+        let Some(j) = best else { return (steps, true) };
         if !free_one(hs, eps, j, w) {
             // H_FF would lose positive definiteness to rounding: keep the last iterate.
-            return steps;
+            return (steps, true);
         }
         let mut first = true;
         loop {
             steps += 1;
+            work += 2 * (w.free.len() * w.free.len()) as u64;
             solve_free(w);
             if first && w.trial.last().is_some_and(|&z| z <= 0.0) {
                 // In exact arithmetic the multiplier just freed comes out positive (its
@@ -586,12 +624,11 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> usize {
                     drop_row(p, w);
                 }
             }
-            if steps >= limit {
-                return steps;
+            if steps >= limit || work >= work_limit {
+                return (steps, false);
             }
         }
     }
-    steps
 }
 
 /// Frees multiplier `j`: appends it to `work.free` and its row to the factor L of H_FF

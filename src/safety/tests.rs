@@ -866,19 +866,35 @@ fn merged_counts_are_those_of_recording_every_call_in_one() {
         call(0.0, qp::Status::Solved),
         call(1.25, qp::Status::Solved),
         call(0.75, qp::Status::Solved),
+        call(3.0, qp::Status::Unfinished),
     ];
     let mut all = FilterStats::default();
     for c in &calls {
         all.record(c, 1.0);
     }
+    assert_eq!((all.infeasible, all.unfinished), (1, 1));
+    assert!(all.summary().contains("1 unfinished"), "{}", all.summary());
+    assert!(!FilterStats::default().summary().contains("unfinished"));
     for split in 0..=calls.len() {
         let (mut a, mut b) = (FilterStats::default(), FilterStats::default());
         calls[..split].iter().for_each(|c| a.record(c, 1.0));
         calls[split..].iter().for_each(|c| b.record(c, 1.0));
         a.merge(&b);
         assert_eq!(
-            (a.calls, a.corrected, a.infeasible, a.max_correction),
-            (all.calls, all.corrected, all.infeasible, all.max_correction),
+            (
+                a.calls,
+                a.corrected,
+                a.infeasible,
+                a.unfinished,
+                a.max_correction
+            ),
+            (
+                all.calls,
+                all.corrected,
+                all.infeasible,
+                all.unfinished,
+                all.max_correction
+            ),
             "split at {split}"
         );
         assert!(

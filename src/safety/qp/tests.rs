@@ -478,3 +478,30 @@ fn agents_on_top_of_each_other_are_projected_without_cycling() {
         }
     }
 }
+
+#[test]
+fn a_program_past_the_work_bound_reports_unfinished_with_its_last_iterate() {
+    // The stacked program of 60 agents under a bound it cannot finish within: status
+    // Unfinished (through the split and whole), a finite control with the violation it leaves;
+    // under the default bound the same program is solved.
+    let mut rng = ChaCha8Rng::seed_from_u64(37);
+    let (u0, hs) = stacked_program(&mut rng, 60);
+    let (_, out) = solve_split(&u0, &hs);
+    assert_eq!(out.status, Status::Solved, "{out:?}");
+    let mut work = SplitWorkspace::default();
+    work.inner.work_limit = Some(200_000);
+    let mut u = vec![0.0; u0.len()];
+    let cut = project_split(&u0, &hs, &mut work, &mut u);
+    assert_eq!(cut.status, Status::Unfinished, "{cut:?}");
+    assert!(cut.steps < out.steps, "{cut:?} against {out:?}");
+    assert!(u.iter().all(|v| v.is_finite()) && cut.violation.is_finite());
+    assert!((cut.violation - hs.violation(&u)).abs() <= 1e-12 * (1.0 + cut.violation));
+    assert!(cut.violation > TOLERANCE, "{cut:?}");
+    // The same through `project` on the whole program.
+    let mut whole = Workspace {
+        work_limit: Some(200_000),
+        ..Workspace::default()
+    };
+    let cut = project(&u0, &hs, &mut whole, &mut u);
+    assert_eq!(cut.status, Status::Unfinished, "{cut:?}");
+}
