@@ -34,17 +34,17 @@
 //! the cost when the rows are sparse (a pair barrier has the controls of its two agents) and
 //! many (a crowded swarm's).
 
-/// The constraints a_kᵀ u ≥ b_k on a control of `c` entries, row-major `[K, c]`, with each
-/// row's nonzero entries listed (a barrier's row has the controls of one or two agents, so the
-/// products with u and the split into groups cost the nonzeros, not K · c).
+/// The constraints a_kᵀ u ≥ b_k on a control of `c` entries, `[K, c]`, stored by their
+/// nonzero entries only (a barrier's row has the controls of one or two agents, so the storage,
+/// the products with u and the split into groups cost the nonzeros, not K · c).
 #[derive(Debug, Clone, Default)]
 pub struct HalfSpaces {
     c: usize,
-    rows: Vec<f64>,
     bounds: Vec<f64>,
-    /// The nonzero entries' indices of every row, in order; row k's are
-    /// `nonzeros[starts[k]..starts[k + 1]]`.
+    /// The nonzero entries of every row, their indices ascending, and their values; row k's
+    /// are `nonzeros[starts[k]..starts[k + 1]]` and `values[…]` of the same range.
     nonzeros: Vec<usize>,
+    values: Vec<f64>,
     starts: Vec<usize>,
 }
 
@@ -53,33 +53,33 @@ impl HalfSpaces {
     pub fn new(c: usize) -> Self {
         HalfSpaces {
             c,
-            rows: Vec::new(),
             bounds: Vec::new(),
             nonzeros: Vec::new(),
+            values: Vec::new(),
             starts: vec![0],
         }
     }
 
     /// Removes every constraint (keeping the allocations).
     pub fn clear(&mut self) {
-        self.rows.clear();
         self.bounds.clear();
         self.nonzeros.clear();
+        self.values.clear();
         self.starts.clear();
         self.starts.push(0);
     }
 
-    /// Adds aᵀ u ≥ b; `a` has `c` entries.
+    /// Adds aᵀ u ≥ b; `a` has `c` entries, of which the nonzero ones are kept (NaN counts as
+    /// nonzero).
     pub fn push(&mut self, a: &[f64], b: f64) {
         assert_eq!(a.len(), self.c, "a constraint row has c entries");
-        self.rows.extend_from_slice(a);
         self.bounds.push(b);
-        self.nonzeros.extend(
-            a.iter()
-                .enumerate()
-                .filter(|(_, v)| **v != 0.0)
-                .map(|(e, _)| e),
-        );
+        for (e, &v) in a.iter().enumerate() {
+            if v != 0.0 {
+                self.nonzeros.push(e);
+                self.values.push(v);
+            }
+        }
         self.starts.push(self.nonzeros.len());
     }
 
@@ -93,20 +93,52 @@ impl HalfSpaces {
         self.bounds.is_empty()
     }
 
-    /// a_k.
-    pub(crate) fn row(&self, k: usize) -> &[f64] {
-        &self.rows[k * self.c..(k + 1) * self.c]
+    /// a_k, all its c entries.
+    #[cfg(test)]
+    pub(crate) fn dense_row(&self, k: usize) -> Vec<f64> {
+        let mut row = vec![0.0; self.c];
+        for (&e, &v) in self.support(k).iter().zip(self.entries(k)) {
+            row[e] = v;
+        }
+        row
     }
 
-    /// The indices of a_k's nonzero entries (NaN counts as nonzero).
+    /// The indices of a_k's nonzero entries, ascending.
     fn support(&self, k: usize) -> &[usize] {
         &self.nonzeros[self.starts[k]..self.starts[k + 1]]
     }
 
+    /// The values of a_k's nonzero entries, in the order of [`HalfSpaces::support`].
+    fn entries(&self, k: usize) -> &[f64] {
+        &self.values[self.starts[k]..self.starts[k + 1]]
+    }
+
     /// a_kᵀ u over a_k's nonzero entries.
     fn row_dot(&self, k: usize, u: &[f64]) -> f64 {
-        let row = self.row(k);
-        self.support(k).iter().map(|&e| row[e] * u[e]).sum()
+        self.support(k)
+            .iter()
+            .zip(self.entries(k))
+            .map(|(&e, &v)| v * u[e])
+            .sum()
+    }
+
+    /// a_iᵀa_j, over the nonzeros both rows have (the supports are ascending).
+    fn rows_dot(&self, i: usize, j: usize) -> f64 {
+        let (si, vi) = (self.support(i), self.entries(i));
+        let (sj, vj) = (self.support(j), self.entries(j));
+        let (mut p, mut q, mut sum) = (0, 0, 0.0);
+        while p < si.len() && q < sj.len() {
+            match si[p].cmp(&sj[q]) {
+                std::cmp::Ordering::Less => p += 1,
+                std::cmp::Ordering::Greater => q += 1,
+                std::cmp::Ordering::Equal => {
+                    sum += vi[p] * vj[q];
+                    p += 1;
+                    q += 1;
+                }
+            }
+        }
+        sum
     }
 
     /// b_k.
@@ -125,11 +157,10 @@ impl HalfSpaces {
     /// Whether every row, bound and entry of `u` is finite (only the rows' nonzero entries
     /// need looking at).
     fn finite_with(&self, u: &[f64]) -> bool {
-        u.iter().chain(&self.bounds).all(|v| v.is_finite())
-            && (0..self.len()).all(|k| {
-                let row = self.row(k);
-                self.support(k).iter().all(|&e| row[e].is_finite())
-            })
+        u.iter()
+            .chain(&self.bounds)
+            .chain(&self.values)
+            .all(|v| v.is_finite())
     }
 }
 
@@ -257,9 +288,7 @@ pub fn project(u0: &[f64], hs: &HalfSpaces, work: &mut Workspace, u: &mut [f64])
     let w = work;
     // The dual's matrix AAᵀ + εI, of which only the free rows' block is ever formed (row by
     // row as multipliers are freed, from the rows' nonzeros), and its vector r = b − A u₀.
-    let scale = (0..k)
-        .map(|i| hs.row_dot(i, hs.row(i)))
-        .fold(0.0f64, f64::max);
+    let scale = (0..k).map(|i| hs.rows_dot(i, i)).fold(0.0f64, f64::max);
     let eps = SOFTNESS * scale.max(1e-300);
     w.residual.clear();
     w.residual
@@ -339,12 +368,12 @@ fn polish(u0: &[f64], hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> bool {
         w.normal[d * n + d] = eps;
     }
     for &i in &w.free {
-        let (row, b) = (hs.row(i), hs.bounds[i]);
-        for &e in hs.support(i) {
+        let (support, values, b) = (hs.support(i), hs.entries(i), hs.bounds[i]);
+        for (&e, &ve) in support.iter().zip(values) {
             let le = w.local[e];
-            w.column[le] += row[e] * b;
-            for &f in hs.support(i) {
-                w.normal[le * n + w.local[f]] += row[e] * row[f];
+            w.column[le] += ve * b;
+            for (&f, &vf) in support.iter().zip(values) {
+                w.normal[le * n + w.local[f]] += ve * vf;
             }
         }
     }
@@ -482,12 +511,11 @@ pub fn project_split(
             w.u0.clear();
             w.u0.extend(group_entries.iter().map(|&(_, e)| u0[e]));
             for &(_, r) in group_rows {
-                let start = w.group.rows.len();
-                w.group.rows.resize(start + cg, 0.0);
-                let row = hs.row(r);
-                for &e in hs.support(r) {
-                    w.group.rows[start + w.local[e]] = row[e];
+                // A group's entries are in ascending order, so the local indices of a row's
+                // ascending entries ascend too.
+                for (&e, &v) in hs.support(r).iter().zip(hs.entries(r)) {
                     w.group.nonzeros.push(w.local[e]);
+                    w.group.values.push(v);
                 }
                 w.group.bounds.push(hs.bounds[r]);
                 w.group.starts.push(w.group.nonzeros.len());
@@ -513,16 +541,16 @@ pub fn project_split(
 
 /// The dual's matrix entry H_ij = a_iᵀa_j + ε δ_ij, over a_i's nonzeros.
 fn gram(hs: &HalfSpaces, eps: f64, i: usize, j: usize) -> f64 {
-    hs.row_dot(i, hs.row(j)) + if i == j { eps } else { 0.0 }
+    hs.rows_dot(i, j) + if i == j { eps } else { 0.0 }
 }
 
 /// `work.shift` = Aᵀλ, over the free multipliers (the others are 0).
 fn shift_from(hs: &HalfSpaces, w: &mut Workspace) {
     w.shift.iter_mut().for_each(|s| *s = 0.0);
     for &i in &w.free {
-        let (row, l) = (hs.row(i), w.lambda[i]);
-        for &e in hs.support(i) {
-            w.shift[e] += l * row[e];
+        let l = w.lambda[i];
+        for (&e, &v) in hs.support(i).iter().zip(hs.entries(i)) {
+            w.shift[e] += l * v;
         }
     }
 }
@@ -706,11 +734,13 @@ fn solve_free(w: &mut Workspace) {
 
 /// a_kᵀu over a_k's nonzero entries, and Σ_e |a_ke u_e|, the size of the terms summed.
 fn row_dot_size(hs: &HalfSpaces, k: usize, u: &[f64]) -> (f64, f64) {
-    let row = hs.row(k);
-    hs.support(k).iter().fold((0.0, 0.0), |(s, m), &e| {
-        let term = row[e] * u[e];
-        (s + term, m + term.abs())
-    })
+    hs.support(k)
+        .iter()
+        .zip(hs.entries(k))
+        .fold((0.0, 0.0), |(s, m), (&e, &v)| {
+            let term = v * u[e];
+            (s + term, m + term.abs())
+        })
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {

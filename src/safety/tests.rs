@@ -512,7 +512,7 @@ fn second_order_terms(f: &mut SafetyFilter, t: f32, x: &[f32]) -> Vec<(u64, f64,
         f.program.clear();
         f.add_second_order_row(t, x, b);
         let psi = f.second.as_ref().unwrap().psi[b];
-        let row = f.program.row(0).to_vec();
+        let row = f.program.dense_row(0);
         out.push((
             f.barriers[b].key,
             psi,

@@ -8,6 +8,7 @@ use super::*;
 /// satisfies every constraint; the nearest such point over all subsets.
 fn brute_force(u0: &[f64], hs: &HalfSpaces) -> Option<Vec<f64>> {
     let k = hs.len();
+    let rows: Vec<Vec<f64>> = (0..k).map(|i| hs.dense_row(i)).collect();
     let mut best: Option<(f64, Vec<f64>)> = None;
     for mask in 0u32..(1 << k) {
         let set: Vec<usize> = (0..k).filter(|i| mask & (1 << i) != 0).collect();
@@ -15,14 +16,14 @@ fn brute_force(u0: &[f64], hs: &HalfSpaces) -> Option<Vec<f64>> {
         let mut m = vec![0.0; s * (s + 1)];
         for (a, &i) in set.iter().enumerate() {
             for (b, &j) in set.iter().enumerate() {
-                m[a * (s + 1) + b] = dot(hs.row(i), hs.row(j));
+                m[a * (s + 1) + b] = dot(&rows[i], &rows[j]);
             }
-            m[a * (s + 1) + s] = hs.bounds[i] - dot(hs.row(i), u0);
+            m[a * (s + 1) + s] = hs.bounds[i] - dot(&rows[i], u0);
         }
         let Some(mu) = gauss(&mut m, s) else { continue };
         let mut u = u0.to_vec();
         for (a, &i) in set.iter().enumerate() {
-            for (uj, aj) in u.iter_mut().zip(hs.row(i)) {
+            for (uj, aj) in u.iter_mut().zip(&rows[i]) {
                 *uj += mu[a] * aj;
             }
         }
@@ -234,7 +235,7 @@ fn the_split_program_is_the_whole_one_and_the_brute_force_projection() {
         }
         // Entries that no row has, and groups u₀ satisfies, are u₀ exactly.
         for e in 0..u0.len() {
-            if (0..hs.len()).all(|r| hs.row(r)[e] == 0.0) {
+            if (0..hs.len()).all(|r| hs.dense_row(r)[e] == 0.0) {
                 assert_eq!(split[e], u0[e]);
             }
         }
@@ -324,19 +325,20 @@ fn hildreth(u0: &[f64], hs: &HalfSpaces) -> Vec<f64> {
     let k = hs.len();
     let mut lambda = vec![0.0; k];
     let mut u = u0.to_vec();
-    let norms: Vec<f64> = (0..k).map(|i| dot(hs.row(i), hs.row(i))).collect();
+    let rows: Vec<Vec<f64>> = (0..k).map(|i| hs.dense_row(i)).collect();
+    let norms: Vec<f64> = rows.iter().map(|r| dot(r, r)).collect();
     for _ in 0..200_000 {
         let mut moved = 0.0f64;
         for i in 0..k {
             if norms[i] == 0.0 {
                 continue;
             }
-            let step = (hs.bounds[i] - dot(hs.row(i), &u)) / norms[i];
+            let step = (hs.bounds[i] - dot(&rows[i], &u)) / norms[i];
             let next = (lambda[i] + step).max(0.0);
             let delta = next - lambda[i];
             if delta != 0.0 {
                 lambda[i] = next;
-                for (uj, aj) in u.iter_mut().zip(hs.row(i)) {
+                for (uj, aj) in u.iter_mut().zip(&rows[i]) {
                     *uj += delta * aj;
                 }
                 moved = moved.max(delta.abs() * norms[i].sqrt());
