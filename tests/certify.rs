@@ -351,6 +351,7 @@ fn rows_without_time(dir: &std::path::Path) -> Vec<serde_json::Value> {
             let o = v.as_object_mut().unwrap();
             o.remove("elapsed_s");
             o.remove("certificate_s");
+            o.remove("hard_starts_s");
             v
         })
         .collect()

@@ -557,6 +557,10 @@ pub struct CertifyReport {
     pub tried: Vec<[f32; 3]>,
     /// Seconds the certificate took.
     pub certificate_s: f64,
+    /// Seconds the next round's hard starts took to choose (the certificate of each start of
+    /// its pool), where a round follows with `hard` > 0.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub hard_starts_s: Option<f64>,
 }
 
 impl CertifyReport {
@@ -864,6 +868,7 @@ impl Trainer {
             let mut kept_schedule = None;
             let mut kept_rounds = false;
             let mut safety_filter = None;
+            let mut hard_starts_s = None;
             if certified {
                 next_state.certified = Some(true);
                 self.schedule_best = None;
@@ -913,7 +918,9 @@ impl Trainer {
                 next_state.round_end = self.iteration + iters;
                 next_state.multipliers = raised(state.multipliers, violated, settings.factor);
                 next_state.tried.push(next_state.multipliers.alpha);
+                let clock = Instant::now();
                 next_state.hard_starts = self.round_hard_starts(&settings, next_state.round);
+                hard_starts_s = (settings.hard > 0.0).then(|| clock.elapsed().as_secs_f64());
                 next = Some(NextRound {
                     alpha: next_state.multipliers.alpha,
                     iters,
@@ -943,6 +950,7 @@ impl Trainer {
                 finished: !next_state.pending(),
                 tried: state.tried.clone(),
                 certificate_s,
+                hard_starts_s,
             };
             self.certify = Some(next_state);
             for obs in observers.iter_mut() {
