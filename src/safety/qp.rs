@@ -573,9 +573,6 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
     let mut work = 0u64;
     let work_limit = w.work_limit.unwrap_or(WORK_LIMIT);
     loop {
-        if steps >= limit || work >= work_limit {
-            return (steps, false);
-        }
         work += (hs.nonzeros.len() + hs.c) as u64;
         // The most positive gradient entry r_j − (Hλ)_j among the multipliers held at 0 (and
         // not set aside): row j's violation b_j − a_jᵀu at the current u, counted only where
@@ -597,6 +594,10 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
             }
         }
         let Some(j) = best else { return (steps, true) };
+        // More to do, and no more allowed.
+        if steps >= limit || work >= work_limit {
+            return (steps, false);
+        }
         if !free_one(hs, eps, j, w) {
             // H_FF would lose positive definiteness to rounding: keep the last iterate.
             return (steps, true);
