@@ -661,8 +661,8 @@ fn stack_on_three(problem: &dyn Problem, count: usize, x: &mut [f32]) -> Result<
 /// drawn together until the nearest agents are 1.1 · 2r apart (`-crowded`: many small groups
 /// of rows) or 0.05 · 2r (`-overlapping`: every agent overlaps dozens of others, one group of
 /// a thousand coupled rows and more), and the first 60 of the 1000 at x₀ on top of each
-/// other (`-stacked`: on three points, two of them 0.9 · 2r from the first; the rows of each point's pairs sharing
-/// one normal, numerically dependent by the hundred).
+/// other (`-stacked`: on three points, two of them 0.9 · 2r from the first; the rows of each
+/// point's pairs share one normal, numerically dependent by the hundred).
 fn filter_scale_rows(args: &BenchArgs) -> Result<Vec<BenchRow>> {
     #[allow(deprecated)]
     let device = Device::ndarray();
