@@ -122,6 +122,17 @@ impl HalfSpaces {
             .sum()
     }
 
+    /// a_kᵀu, as [`HalfSpaces::row_dot`], and Σ_e |a_ke u_e|, the size of the terms summed.
+    fn row_dot_size(&self, k: usize, u: &[f64]) -> (f64, f64) {
+        self.support(k)
+            .iter()
+            .zip(self.entries(k))
+            .fold((0.0, 0.0), |(s, m), (&e, &v)| {
+                let term = v * u[e];
+                (s + term, m + term.abs())
+            })
+    }
+
     /// a_iᵀa_j, over the nonzeros both rows have (the supports are ascending).
     fn rows_dot(&self, i: usize, j: usize) -> f64 {
         let (si, vi) = (self.support(i), self.entries(i));
@@ -584,7 +595,7 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
             if w.is_free[j] || w.aside[j] {
                 continue;
             }
-            let (ashift, size) = row_dot_size(hs, j, &w.shift);
+            let (ashift, size) = hs.row_dot_size(j, &w.shift);
             let g = w.residual[j] - ashift;
             if g > best_value * (1.0 + 1e-12)
                 && g > GRADIENT_ROUNDING * (1.0 + w.residual[j].abs() + size)
@@ -607,25 +618,26 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
             steps += 1;
             work += 2 * (w.free.len() * w.free.len()) as u64;
             solve_free(w);
-            if first && w.trial.last().is_some_and(|&z| z <= 0.0) {
-                // In exact arithmetic the multiplier just freed comes out positive (its
-                // gradient was); where it does not, its row is numerically in the span of the
-                // free ones and its gradient rounding: it goes back to 0, set aside until λ
-                // next changes, rather than freed and dropped again step after step (the
-                // method cycled to its step limit on agents on top of each other).
-                let p = w.free.len() - 1;
-                w.free.pop();
-                w.is_free[j] = false;
-                drop_row(p, w);
-                w.aside[j] = true;
-                w.set_aside.push(j);
-                break;
+            if first {
+                first = false;
+                if w.trial.last().is_some_and(|&z| z <= 0.0) {
+                    // In exact arithmetic the multiplier just freed comes out positive (its
+                    // gradient was); where it does not, its row is numerically in the span of
+                    // the free ones and its gradient rounding: it goes back to 0, set aside
+                    // until λ next changes, rather than freed and dropped again step after
+                    // step (the method cycled to its step limit on agents on top of each
+                    // other).
+                    unfree(w.free.len() - 1, w);
+                    w.aside[j] = true;
+                    w.set_aside.push(j);
+                    break;
+                }
+                // λ changes now: what was set aside may be freed again.
+                for &i in &w.set_aside {
+                    w.aside[i] = false;
+                }
+                w.set_aside.clear();
             }
-            first = false;
-            for &i in &w.set_aside {
-                w.aside[i] = false;
-            }
-            w.set_aside.clear();
             if w.trial.iter().all(|&z| z > 0.0) {
                 for (&i, &z) in w.free.iter().zip(&w.trial) {
                     w.lambda[i] = z;
@@ -648,9 +660,7 @@ fn active_set(hs: &HalfSpaces, eps: f64, w: &mut Workspace) -> (usize, bool) {
                 let i = w.free[p];
                 if w.lambda[i] <= 1e-300 {
                     w.lambda[i] = 0.0;
-                    w.is_free[i] = false;
-                    w.free.remove(p);
-                    drop_row(p, w);
+                    unfree(p, w);
                 }
             }
             if steps >= limit || work >= work_limit {
@@ -681,6 +691,14 @@ fn free_one(hs: &HalfSpaces, eps: f64, j: usize, w: &mut Workspace) -> bool {
     w.free.push(j);
     w.is_free[j] = true;
     true
+}
+
+/// Holds the multiplier at place `p` of `work.free` at 0 again: out of the free set, and its
+/// row and column out of the factor.
+fn unfree(p: usize, w: &mut Workspace) {
+    let i = w.free.remove(p);
+    w.is_free[i] = false;
+    drop_row(p, w);
 }
 
 /// Removes row and column `p` from the packed n × n factor L of H_FF (n before the removal):
@@ -731,17 +749,6 @@ fn solve_free(w: &mut Workspace) {
         }
         w.trial[a] = s / w.chol[tri(a, a)];
     }
-}
-
-/// a_kᵀu over a_k's nonzero entries, and Σ_e |a_ke u_e|, the size of the terms summed.
-fn row_dot_size(hs: &HalfSpaces, k: usize, u: &[f64]) -> (f64, f64) {
-    hs.support(k)
-        .iter()
-        .zip(hs.entries(k))
-        .fold((0.0, 0.0), |(s, m), (&e, &v)| {
-            let term = v * u[e];
-            (s + term, m + term.abs())
-        })
 }
 
 fn dot(a: &[f64], b: &[f64]) -> f64 {
