@@ -325,13 +325,15 @@ pub struct SafetyFilter {
     geometry: Geometry,
     system: Arc<dyn ControlAffine>,
     options: FilterOptions,
-    // Buffers: a(t, x), f(t, x, u), the positions, a gradient in x, Bᵀ∇ₓh, the program.
+    // Buffers: a(t, x), f(t, x, u), the positions, a gradient in x and its support, Bᵀ∇ₓh
+    // and the entries written, the program.
     drift: Vec<f32>,
     velocity: Vec<f32>,
     positions: Vec<f64>,
     grad: Vec<f32>,
     row_f32: Vec<f32>,
-    row: Vec<f64>,
+    support: Vec<usize>,
+    written: Vec<usize>,
     barriers: Vec<Barrier>,
     taken: Vec<bool>,
     in_program: Vec<bool>,
@@ -426,7 +428,8 @@ impl SafetyFilter {
             positions: vec![0.0; lay.count * lay.dim],
             grad: vec![0.0; d],
             row_f32: vec![0.0; c],
-            row: vec![0.0; c],
+            support: Vec::new(),
+            written: Vec::new(),
             barriers: Vec::new(),
             taken: Vec::new(),
             in_program: Vec::new(),
@@ -587,16 +590,12 @@ impl SafetyFilter {
         self.program.clear();
         // The control bounds, when the system has them, hold in every program.
         if let Some(bounds) = self.system.control_bounds() {
-            let c = bounds.len();
             for (k, &[lo, hi]) in bounds.iter().enumerate() {
-                self.row.iter_mut().for_each(|r| *r = 0.0);
                 if lo.is_finite() {
-                    self.row[k] = 1.0;
-                    self.program.push(&self.row[..c], lo as f64);
+                    self.program.push_entries([(k, 1.0)], lo as f64);
                 }
                 if hi.is_finite() {
-                    self.row[k] = -1.0;
-                    self.program.push(&self.row[..c], -hi as f64);
+                    self.program.push_entries([(k, -1.0)], -hi as f64);
                 }
             }
         }
@@ -784,27 +783,54 @@ impl SafetyFilter {
                 self.add_second_order_row(t, x, b);
                 continue;
             }
-            // ∇ₓh, then Bᵀ∇ₓh and ∇ₓh · a.
-            let mut lf = 0.0f64;
-            for (k, &n) in bar.normal[..lay.dim].iter().enumerate() {
-                let oi = lay.offset(bar.i) + k;
-                self.grad[oi] += n as f32;
-                if let Some(j) = bar.j {
-                    self.grad[lay.offset(j) + k] -= n as f32;
+            // ∇ₓh (+n on agent i's position, −n on agent j's: its support, ascending), then
+            // ∇ₓh · a and Bᵀ∇ₓh.
+            let mut agents = [Some((bar.i, 1.0f32)), bar.j.map(|j| (j, -1.0))];
+            if let [Some((i, _)), Some((j, _))] = agents
+                && lay.offset(j) < lay.offset(i)
+            {
+                agents.swap(0, 1);
+            }
+            self.support.clear();
+            for (a, sign) in agents.into_iter().flatten() {
+                for (k, &n) in bar.normal[..lay.dim].iter().enumerate() {
+                    self.grad[lay.offset(a) + k] = sign * n as f32;
+                    self.support.push(lay.offset(a) + k);
                 }
             }
-            for (g, a) in self.grad.iter().zip(&self.drift) {
-                lf += *g as f64 * *a as f64;
-            }
-            self.system
-                .input_transpose_host(t, x, &self.grad, &mut self.row_f32);
-            for (r, &v) in self.row.iter_mut().zip(&self.row_f32) {
-                *r = v as f64;
-            }
-            self.grad.iter_mut().for_each(|g| *g = 0.0);
-            self.program
-                .push(&self.row, -self.options.gamma * bar.h - lf);
+            let lf: f64 = self.support.iter().fold(0.0, |lf, &o| {
+                lf + self.grad[o] as f64 * self.drift[o] as f64
+            });
+            // A row of zeros too: the program is then infeasible where its bound is > 0.
+            self.transpose_gradient(t, x);
+            self.push_row(-self.options.gamma * bar.h - lf);
         }
+    }
+
+    /// Bᵀg for the gradient g in `self.grad` (zero outside `self.support`) into
+    /// `self.row_f32` at the entries `self.written`, and `self.grad` zeroed again; returns
+    /// whether Bᵀg has a nonzero entry.
+    fn transpose_gradient(&mut self, t: f32, x: &[f32]) -> bool {
+        self.system.input_transpose_host_sparse(
+            t,
+            x,
+            &self.grad,
+            &self.support,
+            &mut self.row_f32,
+            &mut self.written,
+        );
+        for &o in &self.support {
+            self.grad[o] = 0.0;
+        }
+        let row = &self.row_f32;
+        self.written.iter().any(|&e| row[e] != 0.0)
+    }
+
+    /// Adds the row of [`Self::transpose_gradient`] with its bound to the program.
+    fn push_row(&mut self, bound: f64) {
+        let row = &self.row_f32;
+        self.program
+            .push_entries(self.written.iter().map(|&e| (e, row[e] as f64)), bound);
     }
 
     /// The row Bᵀ∇ₓψ₁ ≥ −γ₂ψ₁ − ∇ₓψ₁ · a − ∂ₜψ₁ of barrier `b` at relative degree two; a row
@@ -831,20 +857,21 @@ impl SafetyFilter {
             }
         }
         let bound = -s.gamma2 * s.psi[b] - lf;
-        self.system
-            .input_transpose_host(t, x, &self.grad, &mut self.row_f32);
-        for (r, &v) in self.row.iter_mut().zip(&self.row_f32) {
-            *r = v as f64;
+        let mut blocks = [Some(lay.offset(bar.i)), bar.j.map(|j| lay.offset(j))];
+        if let [Some(oi), Some(oj)] = blocks
+            && oj < oi
+        {
+            blocks.swap(0, 1);
         }
-        for a in [Some(bar.i), bar.j].into_iter().flatten() {
-            let o = lay.offset(a);
-            self.grad[o..o + stride].iter_mut().for_each(|v| *v = 0.0);
+        self.support.clear();
+        for o in blocks.into_iter().flatten() {
+            self.support.extend(o..o + stride);
         }
-        if self.row.iter().all(|&r| r == 0.0) {
+        if self.transpose_gradient(t, x) {
+            self.push_row(bound);
+        } else {
             self.stuck |= bound > qp::TOLERANCE * (1.0 + bound.abs());
-            return;
         }
-        self.program.push(&self.row, bound);
     }
 
     /// The h from which no barrier can be taken at the velocities in `self.velocity`:

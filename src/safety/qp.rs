@@ -73,8 +73,20 @@ impl HalfSpaces {
     /// nonzero).
     pub fn push(&mut self, a: &[f64], b: f64) {
         assert_eq!(a.len(), self.c, "a constraint row has c entries");
+        self.push_entries(a.iter().copied().enumerate(), b);
+    }
+
+    /// Adds the constraint a · u ≥ b given a's entries (index, value), the indices ascending
+    /// and below c; the entries not given are 0, and so are those given as 0 (not stored).
+    pub fn push_entries(&mut self, a: impl IntoIterator<Item = (usize, f64)>, b: f64) {
         self.bounds.push(b);
-        for (e, &v) in a.iter().enumerate() {
+        let mut next = 0;
+        for (e, v) in a {
+            assert!(
+                e >= next && e < self.c,
+                "a constraint row's indices ascend below c"
+            );
+            next = e + 1;
             if v != 0.0 {
                 self.nonzeros.push(e);
                 self.values.push(v);

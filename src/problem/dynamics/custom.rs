@@ -301,6 +301,16 @@ impl Custom {
         self.control_names.len()
     }
 
+    /// One agent's B(t, x)ᵀ p: `xi`, `pi` `[s]` → `oi` `[c]`.
+    fn agent_input_transpose(&self, t: f32, xi: &[f32], pi: &[f32], oi: &mut [f32]) {
+        oi.fill(0.0);
+        self.input.eval_host(t, xi, |r| {
+            for e in &self.entries {
+                oi[e.col] += r[self.input.outputs()[e.output]] * pi[e.row];
+            }
+        });
+    }
+
     /// The rows of a batch as one row per agent.
     ///
     /// # Shapes
@@ -466,13 +476,24 @@ impl ControlAffine for Custom {
             .zip(p.chunks_exact(s))
             .zip(out.chunks_exact_mut(c))
         {
-            oi.fill(0.0);
-            self.input.eval_host(t, xi, |r| {
-                for e in &self.entries {
-                    oi[e.col] += r[self.input.outputs()[e.output]] * pi[e.row];
-                }
-            });
+            self.agent_input_transpose(t, xi, pi, oi);
         }
+    }
+
+    fn input_transpose_host_sparse(
+        &self,
+        t: f32,
+        x: &[f32],
+        p: &[f32],
+        support: &[usize],
+        out: &mut [f32],
+        written: &mut Vec<usize>,
+    ) {
+        let (s, c) = (self.s(), self.c());
+        super::for_touched_blocks(support, (s, c), written, |a| {
+            let (xi, pi) = (&x[a * s..(a + 1) * s], &p[a * s..(a + 1) * s]);
+            self.agent_input_transpose(t, xi, pi, &mut out[a * c..(a + 1) * c]);
+        });
     }
 
     /// Bᵀp as the host form computes it, each register of B's program one node of `[n, count]`

@@ -50,6 +50,21 @@ impl ControlAffine for Integrator {
     fn input_transpose_host(&self, _t: f32, _x: &[f32], p: &[f32], out: &mut [f32]) {
         out.copy_from_slice(p);
     }
+    fn input_transpose_host_sparse(
+        &self,
+        _t: f32,
+        _x: &[f32],
+        p: &[f32],
+        support: &[usize],
+        out: &mut [f32],
+        written: &mut Vec<usize>,
+    ) {
+        written.clear();
+        for &k in support {
+            out[k] = p[k];
+            written.push(k);
+        }
+    }
     fn lower_input_transpose(
         &self,
         _g: &mut dyn GraphOps,

@@ -88,6 +88,28 @@ pub trait ControlAffine: Send + Sync + std::fmt::Debug {
     /// B(t, x)ᵀ p for one state: `x`, `p` `[d]` → `out` `[c]`.
     fn input_transpose_host(&self, t: f32, x: &[f32], p: &[f32], out: &mut [f32]);
 
+    /// B(t, x)ᵀ p for one state whose p is zero outside `support` (indices into `[d]`,
+    /// ascending): writes the entries of `out` (`[c]`) that can be nonzero, lists them
+    /// ascending in `written` (cleared first), and leaves the other entries of `out` as they
+    /// were. The safety filter's rows are such products: a barrier's gradient touches one or
+    /// two agents of N. The default computes all of Bᵀp and lists every entry; a system whose
+    /// B is block-diagonal by agent computes only the blocks `support` touches, the same
+    /// numbers as [`Self::input_transpose_host`] there.
+    fn input_transpose_host_sparse(
+        &self,
+        t: f32,
+        x: &[f32],
+        p: &[f32],
+        support: &[usize],
+        out: &mut [f32],
+        written: &mut Vec<usize>,
+    ) {
+        let _ = support;
+        self.input_transpose_host(t, x, p, out);
+        written.clear();
+        written.extend(0..out.len());
+    }
+
     /// B(t, x)ᵀ p as standard operators ([`lowering`]), for exporting the feedback law:
     /// `t` `[n, 1]`, `x` and `p` `[n, d]` → `[n, c]`. `None` for a system without that form,
     /// which then cannot be exported.
@@ -111,6 +133,28 @@ pub trait ControlAffine: Send + Sync + std::fmt::Debug {
     /// The names of the state's and of the control's entries, when the system knows them.
     fn entry_names(&self) -> Option<(Vec<String>, Vec<String>)> {
         None
+    }
+}
+
+/// Calls `block(a)` for each agent block a that `support` (ascending indices into `[d]`)
+/// touches, ascending and once each, for a system of `s` state entries and `c` controls per
+/// agent, and lists those blocks' controls in `written` (cleared first): the
+/// [`ControlAffine::input_transpose_host_sparse`] of the block-diagonal systems.
+fn for_touched_blocks(
+    support: &[usize],
+    (s, c): (usize, usize),
+    written: &mut Vec<usize>,
+    mut block: impl FnMut(usize),
+) {
+    written.clear();
+    let mut last = None;
+    for &k in support {
+        let a = k / s.max(1);
+        if last != Some(a) {
+            last = Some(a);
+            written.extend(a * c..(a + 1) * c);
+            block(a);
+        }
     }
 }
 

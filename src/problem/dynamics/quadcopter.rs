@@ -69,6 +69,13 @@ impl Quadcopter {
         [sp * sf + cp * st * cf, -cp * sf + sp * st * cf, ct * cf]
     }
 
+    /// One quadcopter's B(x)ᵀ p: `xi`, `pi` `[12]` → `oi` `[4]`.
+    fn agent_input_transpose(&self, xi: &[f32], pi: &[f32], oi: &mut [f32]) {
+        let axis = Self::thrust_axis(&xi[3..6]);
+        oi[0] = (axis[0] * pi[6] + axis[1] * pi[7] + axis[2] * pi[8]) / self.mass;
+        oi[1..].copy_from_slice(&pi[9..12]);
+    }
+
     /// The thrust axes of a batch.
     ///
     /// # Shapes
@@ -176,10 +183,24 @@ impl ControlAffine for Quadcopter {
             .zip(p.chunks_exact(QUAD_STATE_DIM))
             .zip(out.chunks_exact_mut(QUAD_CONTROL_DIM))
         {
-            let axis = Self::thrust_axis(&xi[3..6]);
-            oi[0] = (axis[0] * pi[6] + axis[1] * pi[7] + axis[2] * pi[8]) / self.mass;
-            oi[1..].copy_from_slice(&pi[9..12]);
+            self.agent_input_transpose(xi, pi, oi);
         }
+    }
+
+    fn input_transpose_host_sparse(
+        &self,
+        _t: f32,
+        x: &[f32],
+        p: &[f32],
+        support: &[usize],
+        out: &mut [f32],
+        written: &mut Vec<usize>,
+    ) {
+        let (s, c) = (QUAD_STATE_DIM, QUAD_CONTROL_DIM);
+        super::for_touched_blocks(support, (s, c), written, |a| {
+            let (xi, pi) = (&x[a * s..(a + 1) * s], &p[a * s..(a + 1) * s]);
+            self.agent_input_transpose(xi, pi, &mut out[a * c..(a + 1) * c]);
+        });
     }
 
     /// Bᵀp as [`Self::input_transpose_host`] computes it, on the columns of all quadcopters at

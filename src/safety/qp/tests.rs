@@ -111,6 +111,33 @@ fn leaves_a_feasible_control_alone() {
     assert_eq!((out.status, out.steps), (Status::Solved, 0));
 }
 
+/// A row given by its entries is the dense row with those entries, zeros left out.
+#[test]
+fn a_row_from_its_entries_is_the_dense_row() {
+    let mut hs = HalfSpaces::new(5);
+    hs.push_entries([(0, 0.0), (1, 2.0), (4, -3.0)], 1.5);
+    hs.push_entries([], -1.0);
+    assert_eq!(hs.len(), 2);
+    assert_eq!(hs.dense_row(0), [0.0, 2.0, 0.0, 0.0, -3.0]);
+    assert_eq!(hs.dense_row(1), [0.0; 5]);
+    assert_eq!(
+        (hs.support(0), hs.entries(0)),
+        (&[1, 4][..], &[2.0, -3.0][..])
+    );
+}
+
+#[test]
+#[should_panic(expected = "ascend below c")]
+fn a_row_whose_indices_do_not_ascend_is_refused() {
+    HalfSpaces::new(5).push_entries([(3, 1.0), (1, 1.0)], 0.0);
+}
+
+#[test]
+#[should_panic(expected = "ascend below c")]
+fn a_row_with_an_index_past_c_is_refused() {
+    HalfSpaces::new(5).push_entries([(5, 1.0)], 0.0);
+}
+
 #[test]
 fn one_half_space_is_the_textbook_projection() {
     // u₀ = 0 onto {u₁ + u₂ ≥ 2}: (1, 1).

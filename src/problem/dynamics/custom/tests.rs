@@ -82,7 +82,72 @@ fn assert_same_system(a: &dyn ControlAffine, b: &dyn ControlAffine, what: &str) 
         let ((fa, ba), (fb, bb)) = (host(a), host(b));
         assert_close(&fa, &fb, &format!("{what}: host f, state {i}"));
         assert_close(&ba, &bb, &format!("{what}: host Bᵀp, state {i}"));
+        for (sys, truth) in [(a, b), (b, a)] {
+            assert_sparse_transpose(sys, truth, t, xi, pi, &format!("{what}, state {i}"));
+        }
     }
+}
+
+/// `sys`'s [`ControlAffine::input_transpose_host_sparse`] against `truth`'s dense Bᵀp, for p
+/// the entries of `p` on supports of the first two entries, of those and the last two (the
+/// first and last agents', a safety filter's pair row) and of every entry from the third: the entries it writes are the truth's
+/// there, ascending, and the truth is zero at those it leaves.
+fn assert_sparse_transpose(
+    sys: &dyn ControlAffine,
+    truth: &dyn ControlAffine,
+    t: f32,
+    x: &[f32],
+    p: &[f32],
+    what: &str,
+) {
+    let (d, c) = (sys.state_dim(), sys.control_dim());
+    assert!(d >= 4, "{what}: a state of 4 entries or more");
+    for support in [vec![0, 1], vec![0, 1, d - 2, d - 1], (2..d).collect()] {
+        let mut support: Vec<usize> = support;
+        support.dedup();
+        let mut ps = vec![0.0; d];
+        for &k in &support {
+            ps[k] = p[k];
+        }
+        let mut want = vec![0.0; c];
+        truth.input_transpose_host(t, x, &ps, &mut want);
+        let mut got = vec![f32::NAN; c];
+        let mut written = vec![7];
+        sys.input_transpose_host_sparse(t, x, &ps, &support, &mut got, &mut written);
+        assert!(
+            written.windows(2).all(|w| w[0] < w[1]) && written.iter().all(|&e| e < c),
+            "{what}: written {written:?} ascends below c = {c}"
+        );
+        let picked: Vec<f32> = written.iter().map(|&e| got[e]).collect();
+        let truth_there: Vec<f32> = written.iter().map(|&e| want[e]).collect();
+        assert_close(
+            &picked,
+            &truth_there,
+            &format!("{what}: sparse Bᵀp on {support:?}"),
+        );
+        for (e, &w) in want.iter().enumerate() {
+            assert!(
+                written.contains(&e) || w == 0.0,
+                "{what}: Bᵀp[{e}] = {w} on {support:?} is not among those written"
+            );
+        }
+    }
+}
+
+/// ẋ = u's sparse Bᵀp is p on the support: the truth written out.
+#[test]
+fn the_integrators_sparse_input_transpose_is_p_on_its_support() {
+    let sys = crate::problem::dynamics::Integrator::new(6);
+    let p = [0.5, -1.0, 2.0, 3.0, -4.0, 0.25];
+    let mut out = [f32::NAN; 6];
+    let mut written = vec![3];
+    sys.input_transpose_host_sparse(0.0, &[0.0; 6], &p, &[1, 4, 5], &mut out, &mut written);
+    assert_eq!(written, [1, 4, 5]);
+    assert_eq!([out[1], out[4], out[5]], [-1.0, -4.0, 0.25]);
+    assert!(
+        out[0].is_nan() && out[2].is_nan() && out[3].is_nan(),
+        "others untouched"
+    );
 }
 
 #[test]
