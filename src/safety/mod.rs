@@ -967,14 +967,17 @@ impl SafetyFilter {
             });
             let candidates = &mut self.candidates;
             candidates.clear();
-            self.grid
-                .candidates(|i, j| candidates.push(((i as u64) << 32) | j as u64));
+            // The candidates inside the limit, then in the order of a loop over i < j (the
+            // grid's come cell by cell, most of them farther: only those inside are sorted).
+            self.grid.candidates(|i, j| {
+                if pair(i, j).h < limit {
+                    candidates.push(((i as u64) << 32) | j as u64);
+                }
+            });
             candidates.sort_unstable();
             for &c in candidates.iter() {
-                let bar = pair((c >> 32) as usize, (c & 0xffff_ffff) as usize);
-                if bar.h < limit {
-                    self.barriers.push(bar);
-                }
+                self.barriers
+                    .push(pair((c >> 32) as usize, (c & 0xffff_ffff) as usize));
             }
         } else if radius > 0.0 || radius.is_nan() {
             for i in 0..lay.count {
