@@ -296,6 +296,93 @@ targets = [{s}]
     ))
 }
 
+/// The point agents of [`cloud_problem`] with ẋ = u written as expressions
+/// (`[problem.dynamics]`): B's rows then come through the expression system's agent blocks,
+/// the built-in agents' through the identity.
+fn expression_cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
+    let names = ["px", "py", "pz"];
+    let controls = ["ux", "uy", "uz"];
+    let quoted = |v: &[&str]| {
+        v[..dim]
+            .iter()
+            .map(|n| format!("\"{n}\""))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    let input: Vec<String> = (0..dim)
+        .map(|r| {
+            let row: Vec<&str> = (0..dim).map(|c| if r == c { "1" } else { "0" }).collect();
+            format!("[{}]", row.join(", "))
+        })
+        .collect();
+    let starts: Vec<String> = (0..count)
+        .map(|i| {
+            let c: Vec<String> = (0..dim).map(|k| format!("{}.0", i * 3 + k)).collect();
+            format!("[{}]", c.join(", "))
+        })
+        .collect();
+    problem_from(&format!(
+        r#"
+[problem]
+name = "cloud"
+agent_dim = {dim}
+radius = 0.5
+initial_std = 0.1
+alpha = [100.0, 1e4, 0.0]
+beta = [1.0, 1.0, 1.0]
+[problem.agents]
+starts = [{s}]
+targets = [{s}]
+[problem.dynamics]
+state = [{state}]
+control = [{control}]
+drift = [{drift}]
+input = [{input}]
+control_weight = [{weights}]
+{obstacle}"#,
+        s = starts.join(", "),
+        state = quoted(&names),
+        control = quoted(&controls),
+        drift = vec!["\"0\""; dim].join(", "),
+        input = input.join(", "),
+        weights = vec!["1.0"; dim].join(", "),
+        obstacle = ball_toml(dim, ball),
+    ))
+}
+
+/// The filter's rows come from the agents each barrier touches
+/// ([`ControlAffine::input_transpose_host_sparse`]): the same agents as built-in point agents
+/// (the support itself) and as expressions (agent blocks) give the same filtered control, bit
+/// for bit, on crowded, sparse, fast and coincident clouds with and without a hard ball.
+#[test]
+fn point_agents_as_expressions_are_filtered_as_the_built_in_ones() {
+    for (count, dim) in [(40, 2), (70, 3)] {
+        for ball in [false, true] {
+            let built_in = cloud_problem(count, dim, ball);
+            let expressions = expression_cloud_problem(count, dim, ball);
+            let mut fa =
+                SafetyFilter::new(built_in.as_ref(), FilterOptions::default()).expect("filter");
+            let mut fb =
+                SafetyFilter::new(expressions.as_ref(), FilterOptions::default()).expect("filter");
+            let mut corrected = 0;
+            for (name, x, u) in clouds(count, dim, 11 + count as u64) {
+                let (mut ua, mut ub) = (u.clone(), u.clone());
+                let ia = fa.filter(0.0, &x, &mut ua);
+                let ib = fb.filter(0.0, &x, &mut ub);
+                let what = format!("{count} agents in {dim}D, ball {ball}, {name}");
+                assert_eq!(ia.status, ib.status, "{what}: status");
+                assert_eq!(ia.barriers, ib.barriers, "{what}: rows");
+                assert_eq!(ua, ub, "{what}: filtered control");
+                corrected += usize::from(ia.correction > 0.0);
+            }
+            assert!(
+                corrected >= 2,
+                "{count} agents in {dim}D: the filter acted ({corrected})"
+            );
+        }
+    }
+}
+
 /// A small deterministic generator (the tests must not depend on a crate's stream).
 struct Lcg(u64);
 
