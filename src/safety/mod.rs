@@ -989,8 +989,14 @@ impl SafetyFilter {
                 }
             }
         }
+        // An agent surely farther from a region than the margin and the limit has h ≥ limit
+        // there (with a margin far above the rounding of its signed distance).
+        let reach = (margin + limit) * (1.0 + 1e-9);
         for i in 0..lay.count {
             for (r, region) in self.geometry.hard.iter().enumerate() {
+                if surely_farther(region, p(i), reach) {
+                    continue;
+                }
                 if let Some((sd, normal)) = signed_distance(region, p(i)) {
                     let h = region_h(sd, margin);
                     if h < limit {
@@ -1051,6 +1057,34 @@ fn unit(v: &mut [f64; 3], len: f64) {
         v.iter_mut().for_each(|x| *x /= len);
     } else {
         *v = [1.0, 0.0, 0.0];
+    }
+}
+
+/// Whether `p` (length 2 or 3) lies outside `region` farther than `reach` ≥ 0, told from the
+/// squared distance alone (no square root, no normal): false where that is not sure, NaN
+/// included, so that [`signed_distance`] decides.
+fn surely_farther(region: &HardRegion, p: &[f64], reach: f64) -> bool {
+    match region {
+        HardRegion::Ball(b) => {
+            let dist2: f64 = p
+                .iter()
+                .zip(&b.centre)
+                .map(|(&pk, &c)| (pk - c as f64) * (pk - c as f64))
+                .sum();
+            let far = (reach + b.radius as f64) * (1.0 + 1e-9);
+            dist2 > far * far
+        }
+        HardRegion::Box(b) => {
+            let out2: f64 = p
+                .iter()
+                .enumerate()
+                .map(|(k, &pk)| {
+                    let gap = pk - pk.clamp(b.lo[k] as f64, b.hi[k] as f64);
+                    gap * gap
+                })
+                .sum();
+            out2 > reach * reach
+        }
     }
 }
 

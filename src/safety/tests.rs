@@ -1083,3 +1083,54 @@ fn least_h_bounds_every_barrier_and_cannot_break_is_never_wrong() {
     // Both branches were met: searches spared, and steps that do break a barrier.
     assert!(spared > 0 && broken > 0, "spared {spared}, broken {broken}");
 }
+
+/// The obstacles' pre-test: where it says an agent is farther than `reach`, the signed distance
+/// is at least `reach` (so the barrier it skips would have been left out: h ≥ limit), on points
+/// drawn around a ball and a box unbounded along one axis, those exactly at `reach` included;
+/// and it does skip the points well beyond.
+#[test]
+fn the_obstacles_pre_test_skips_only_agents_beyond_the_reach() {
+    use crate::problem::geometry::{AxisBox, Ball};
+    let regions = [
+        HardRegion::Ball(Ball {
+            centre: vec![0.5, -1.0, 2.0],
+            radius: 1.5,
+        }),
+        HardRegion::Box(AxisBox {
+            lo: [-1.0, f32::NEG_INFINITY, 0.0],
+            hi: [1.0, f32::INFINITY, 0.5],
+        }),
+    ];
+    let mut rng = Lcg(5);
+    let (mut skipped, mut far_kept) = (0, 0);
+    for region in &regions {
+        for reach in [0.0, 0.05, 0.3, 2.0] {
+            for n in 0..4000 {
+                let p: Vec<f64> = (0..3).map(|_| 8.0 * (rng.next() as f64 - 0.5)).collect();
+                // Every fourth point exactly at `reach` from a face or the sphere, along an axis.
+                let p = if n % 4 == 0 {
+                    match region {
+                        HardRegion::Ball(b) => {
+                            vec![b.centre[0] as f64 + b.radius as f64 + reach, -1.0, 2.0]
+                        }
+                        HardRegion::Box(b) => vec![b.hi[0] as f64 + reach, p[1], 0.25],
+                    }
+                } else {
+                    p
+                };
+                let (sd, _) = signed_distance(region, &p).expect("finite faces");
+                if surely_farther(region, &p, reach) {
+                    skipped += 1;
+                    assert!(sd >= reach, "{region:?} at {p:?}: sd {sd} < reach {reach}");
+                } else if sd > 2.0 * reach + 1e-6 {
+                    far_kept += 1;
+                }
+            }
+        }
+    }
+    assert!(skipped > 10_000, "the pre-test skipped {skipped}");
+    assert_eq!(
+        far_kept, 0,
+        "points beyond twice the reach left to the exact test"
+    );
+}
