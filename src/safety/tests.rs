@@ -272,6 +272,12 @@ fn ball_toml(dim: usize, ball: bool) -> String {
 /// `count` point agents (radius 0.5) in the plane or in space, with a hard ball at
 /// (−1, −1(, −1)) when `ball`.
 fn cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
+    cloud_problem_with(count, dim, ball, "")
+}
+
+/// [`cloud_problem`] with `dynamics` (a `[problem.dynamics]` table, or nothing) after the
+/// agents.
+fn cloud_problem_with(count: usize, dim: usize, ball: bool, dynamics: &str) -> Box<dyn Problem> {
     let starts: Vec<String> = (0..count)
         .map(|i| {
             let c: Vec<String> = (0..dim).map(|k| format!("{}.0", i * 3 + k)).collect();
@@ -291,6 +297,7 @@ beta = [1.0, 1.0, 1.0]
 [problem.agents]
 starts = [{s}]
 targets = [{s}]
+{dynamics}
 {obstacle}"#,
         s = starts.join(", "),
     ))
@@ -300,8 +307,6 @@ targets = [{s}]
 /// (`[problem.dynamics]`): B's rows then come through the expression system's agent blocks,
 /// the built-in agents' through the identity.
 fn expression_cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Problem> {
-    let names = ["px", "py", "pz"];
-    let controls = ["ux", "uy", "uz"];
     let quoted = |v: &[&str]| {
         v[..dim]
             .iter()
@@ -315,39 +320,16 @@ fn expression_cloud_problem(count: usize, dim: usize, ball: bool) -> Box<dyn Pro
             format!("[{}]", row.join(", "))
         })
         .collect();
-    let starts: Vec<String> = (0..count)
-        .map(|i| {
-            let c: Vec<String> = (0..dim).map(|k| format!("{}.0", i * 3 + k)).collect();
-            format!("[{}]", c.join(", "))
-        })
-        .collect();
-    problem_from(&format!(
-        r#"
-[problem]
-name = "cloud"
-agent_dim = {dim}
-radius = 0.5
-initial_std = 0.1
-alpha = [100.0, 1e4, 0.0]
-beta = [1.0, 1.0, 1.0]
-[problem.agents]
-starts = [{s}]
-targets = [{s}]
-[problem.dynamics]
-state = [{state}]
-control = [{control}]
-drift = [{drift}]
-input = [{input}]
-control_weight = [{weights}]
-{obstacle}"#,
-        s = starts.join(", "),
-        state = quoted(&names),
-        control = quoted(&controls),
-        drift = vec!["\"0\""; dim].join(", "),
-        input = input.join(", "),
-        weights = vec!["1.0"; dim].join(", "),
-        obstacle = ball_toml(dim, ball),
-    ))
+    let dynamics = format!(
+        "[problem.dynamics]\nstate = [{}]\ncontrol = [{}]\ndrift = [{}]\ninput = [{}]\n\
+         control_weight = [{}]\n",
+        quoted(&["px", "py", "pz"]),
+        quoted(&["ux", "uy", "uz"]),
+        vec!["\"0\""; dim].join(", "),
+        input.join(", "),
+        vec!["1.0"; dim].join(", "),
+    );
+    cloud_problem_with(count, dim, ball, &dynamics)
 }
 
 /// The filter's rows come from the agents each barrier touches
