@@ -90,8 +90,9 @@ fn assert_same_system(a: &dyn ControlAffine, b: &dyn ControlAffine, what: &str) 
 
 /// `sys`'s [`ControlAffine::input_transpose_host_sparse`] against `truth`'s dense Bᵀp, for p
 /// the entries of `p` on supports of the first two entries, of those and the last two (the
-/// first and last agents', a safety filter's pair row) and of every entry from the third: the entries it writes are the truth's
-/// there, ascending, and the truth is zero at those it leaves.
+/// first and last agents', a safety filter's pair row) and of every entry from the third:
+/// the entries it writes are the truth's there, ascending, and the truth is zero at those it
+/// leaves.
 fn assert_sparse_transpose(
     sys: &dyn ControlAffine,
     truth: &dyn ControlAffine,
