@@ -259,22 +259,22 @@ impl FilterStats {
     /// I infeasible, S steps split", ", U unfinished …" where U > 0 and ", B steps kept
     /// breaking a barrier" where B > 0.
     pub fn summary(&self) -> String {
-        let unfinished = if self.unfinished > 0 {
-            format!(
-                ", {} unfinished (the program's work bound: the last iterate used)",
-                self.unfinished
-            )
-        } else {
-            String::new()
+        // ", N what" where N > 0, else nothing.
+        let counted = |n: u64, what: &str| {
+            if n > 0 {
+                format!(", {n} {what}")
+            } else {
+                String::new()
+            }
         };
-        let broken = if self.broken_steps > 0 {
-            format!(
-                ", {} steps kept breaking a barrier after the halvings",
-                self.broken_steps
-            )
-        } else {
-            String::new()
-        };
+        let unfinished = counted(
+            self.unfinished,
+            "unfinished (the program's work bound: the last iterate used)",
+        );
+        let broken = counted(
+            self.broken_steps,
+            "steps kept breaking a barrier after the halvings",
+        );
         format!(
             "changed {} of {} controls (max |u − u*| {:.4}, mean {:.4} where changed), {} \
              infeasible{unfinished}, {} steps split{broken}",

@@ -489,10 +489,9 @@ impl ControlAffine for Custom {
         out: &mut [f32],
         written: &mut Vec<usize>,
     ) {
-        let (s, c) = (self.s(), self.c());
-        super::for_touched_blocks(support, (s, c), written, |a| {
-            let (xi, pi) = (&x[a * s..(a + 1) * s], &p[a * s..(a + 1) * s]);
-            self.agent_input_transpose(t, xi, pi, &mut out[a * c..(a + 1) * c]);
+        let sizes = (self.s(), self.c());
+        super::for_touched_blocks(support, sizes, (x, p), out, written, |xi, pi, oi| {
+            self.agent_input_transpose(t, xi, pi, oi)
         });
     }
 

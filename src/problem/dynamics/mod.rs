@@ -136,15 +136,17 @@ pub trait ControlAffine: Send + Sync + std::fmt::Debug {
     }
 }
 
-/// Calls `block(a)` for each agent block a that `support` (ascending indices into `[d]`)
-/// touches, ascending and once each, for a system of `s` state entries and `c` controls per
-/// agent, and lists those blocks' controls in `written` (cleared first): the
+/// Calls `block(x_a, p_a, out_a)` for each agent block a that `support` (ascending indices
+/// into `[d]`) touches, ascending and once each, with agent a's `s` entries of `x` and `p` and
+/// its `c` entries of `out`, and lists those blocks' controls in `written` (cleared first): the
 /// [`ControlAffine::input_transpose_host_sparse`] of the block-diagonal systems.
 fn for_touched_blocks(
     support: &[usize],
     (s, c): (usize, usize),
+    (x, p): (&[f32], &[f32]),
+    out: &mut [f32],
     written: &mut Vec<usize>,
-    mut block: impl FnMut(usize),
+    mut block: impl FnMut(&[f32], &[f32], &mut [f32]),
 ) {
     written.clear();
     let mut last = None;
@@ -153,7 +155,8 @@ fn for_touched_blocks(
         if last != Some(a) {
             last = Some(a);
             written.extend(a * c..(a + 1) * c);
-            block(a);
+            let states = a * s..(a + 1) * s;
+            block(&x[states.clone()], &p[states], &mut out[a * c..(a + 1) * c]);
         }
     }
 }

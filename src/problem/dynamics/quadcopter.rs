@@ -196,10 +196,9 @@ impl ControlAffine for Quadcopter {
         out: &mut [f32],
         written: &mut Vec<usize>,
     ) {
-        let (s, c) = (QUAD_STATE_DIM, QUAD_CONTROL_DIM);
-        super::for_touched_blocks(support, (s, c), written, |a| {
-            let (xi, pi) = (&x[a * s..(a + 1) * s], &p[a * s..(a + 1) * s]);
-            self.agent_input_transpose(xi, pi, &mut out[a * c..(a + 1) * c]);
+        let sizes = (QUAD_STATE_DIM, QUAD_CONTROL_DIM);
+        super::for_touched_blocks(support, sizes, (x, p), out, written, |xi, pi, oi| {
+            self.agent_input_transpose(xi, pi, oi)
         });
     }
 
