@@ -23,14 +23,19 @@
 //! never cost a solve and no barrier is left broken because it was not looked at. Where
 //! nothing is near, u = u* exactly.
 //!
-//! Only barriers that can be taken are looked at. A pair's ḣ = n · (v_i − v_j) is at least
-//! −2 v_max (v_max the fastest agent's speed), so a pair with h ≥ max(reach, 2 v_max / γ) is
-//! neither within reach nor broken at that velocity: the pairs closer than the search radius
-//! 2r(1 + margin) + max(reach, 2 v_max / γ) are all that can enter the program. From
-//! [`GRID_FROM`] agents a cell grid of that side lists them in O(N) at bounded density
-//! ([`PairSearch`]); the radius is recomputed from the filtered control's velocities before each
-//! check, and the search widened when they are faster. The barriers found are those of the
-//! loop over every pair, in its order, so the filtered control is the same bit for bit.
+//! Only barriers that can be taken are looked at. A pair's ḣ = n · (v_i − v_j) depends on the
+//! two agents' relative velocity alone, which is at most 2S for S the spread of the agents'
+//! velocities (the largest distance of one from the centre of their bounding box, or the
+//! fastest agent's speed V where that is less), so a pair with h ≥ max(reach, 2S / γ) is
+//! neither within reach nor broken at those velocities; an
+//! agent–region barrier's ḣ = n · v_i is at least −V (V the fastest agent's speed), so one
+//! with h ≥ max(reach, V / γ) is not either. A swarm that moves as one has a small spread
+//! however fast it goes: the pairs closer than the search radius 2r(1 + margin) +
+//! max(reach, 2S / γ) are all that can enter the program. From [`GRID_FROM`] agents a cell grid
+//! of that side lists them in O(N) at bounded density ([`PairSearch`]); the limits are
+//! recomputed from the filtered control's velocities before each check, and the search
+//! widened where they grew. The barriers found are those of the loop over every pair, in its
+//! order, so the filtered control is the same bit for bit.
 //!
 //! The condition involves u where the control moves the positions directly (relative degree
 //! one: point agents ż = u). Where it moves none of them (double integrators, unicycles,
@@ -41,9 +46,11 @@
 //! quadcopter's barrier whose normal is across its thrust axis) that the state breaks makes
 //! the program infeasible: the least-violating control, [`qp::Status::Infeasible`]. There the
 //! search radius bounds ψ̇₁ + γ₂ψ₁ = gᵀp̈ + ṗᵀHṗ + (γ₁ + γ₂)gᵀṗ + γ₁γ₂h over the relative motion
-//! (H ⪰ 0 for pairs, balls and boxes from outside) by γ₁γ₂h − 2A − 2(γ₁ + γ₂)V, with V and A the
-//! fastest agent's speed and acceleration p̈ = J_p ẋ + ∂ₜa_p (the terms the condition itself
-//! uses): a barrier with h ≥ max(reach, (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂)) cannot be taken. A system
+//! (H ⪰ 0 for pairs, balls and boxes from outside) by γ₁γ₂h − 2S_A − 2(γ₁ + γ₂)S_V for a pair,
+//! with S_V and S_A the spreads of the agents' velocities and accelerations p̈ = J_p ẋ + ∂ₜa_p
+//! (the terms the condition itself uses), and by γ₁γ₂h − A − (γ₁ + γ₂)V for a region, with V and
+//! A the fastest agent's: a pair with h ≥ max(reach, 2(S_A + (γ₁ + γ₂)S_V)/(γ₁γ₂)) or a region's
+//! barrier with h ≥ max(reach, (A + (γ₁ + γ₂)V)/(γ₁γ₂)) cannot be taken. A system
 //! with control bounds has them as rows of every program that has a barrier (u* itself is
 //! within them).
 //!
@@ -340,7 +347,7 @@ pub struct SafetyFilter {
     // The pair search: the largest h the barriers collected cover, and the previous list
     // with its flags while the search widens.
     search: PairSearch,
-    limit: f64,
+    limit: Limits,
     grid: CellGrid,
     candidates: Vec<u64>,
     previous: Vec<Barrier>,
@@ -434,7 +441,7 @@ impl SafetyFilter {
             taken: Vec::new(),
             in_program: Vec::new(),
             search: PairSearch::Auto,
-            limit: f64::INFINITY,
+            limit: Limits::ALL,
             grid: CellGrid::new(),
             candidates: Vec::new(),
             previous: Vec::new(),
@@ -498,7 +505,7 @@ impl SafetyFilter {
             }
         }
         // The barriers broken at `after` (h < 0), each against its h at `before`.
-        self.collect_barriers(0.0);
+        self.collect_barriers(Limits::BROKEN);
         let two_r = 2.0 * self.geometry.radius as f64;
         let clearance = self.options.margin * two_r;
         let p = |z: &[f32], i: usize| -> [f64; 3] {
@@ -533,10 +540,18 @@ impl SafetyFilter {
     }
 
     /// A lower bound on h of every barrier at the state of the last [`SafetyFilter::filter`]
-    /// call: the least h of the barriers it collected, or its search limit where it collected
-    /// none (those it did not collect have h ≥ that limit). +∞ before the first call.
+    /// call: the least h of the barriers it collected, or its search limits where it collected
+    /// none (the pairs it did not collect have h ≥ the pairs' limit, the agent–region barriers
+    /// h ≥ the regions'). +∞ before the first call.
     pub fn least_h(&self) -> f64 {
-        self.barriers.iter().map(|b| b.h).fold(self.limit, f64::min)
+        let mut bound = f64::INFINITY;
+        if self.geometry.layout.count >= 2 {
+            bound = bound.min(self.limit.pair);
+        }
+        if !self.geometry.hard.is_empty() {
+            bound = bound.min(self.limit.region);
+        }
+        self.barriers.iter().map(|b| b.h).fold(bound, f64::min)
     }
 
     /// Whether no barrier can be broken at `after` (`[d]`) for the agents' displacement from
@@ -574,8 +589,8 @@ impl SafetyFilter {
         sys.drift_host(t, x, &mut self.drift);
         HostClosedLoop::velocity(sys, t, x, u, &mut self.velocity);
         self.prepare_second_order(t, x);
-        let limit = self.pair_limit();
-        self.collect_barriers(limit);
+        let limits = self.search_limits();
+        self.collect_barriers(limits);
         self.push_second_order();
         for (n, &v) in self.nominal.iter_mut().zip(u.iter()) {
             *n = v as f64;
@@ -628,9 +643,9 @@ impl SafetyFilter {
                 *f = v as f32;
             }
             HostClosedLoop::velocity(sys, t, x, &self.filtered_f32, &mut self.velocity);
-            let limit = self.pair_limit();
-            if limit > self.limit {
-                self.widen(limit);
+            let limits = self.search_limits();
+            if !self.limit.covers(limits) {
+                self.widen(self.limit.max(limits));
                 self.push_second_order();
             }
             let mut broken = false;
@@ -874,64 +889,88 @@ impl SafetyFilter {
         }
     }
 
-    /// The h from which no barrier can be taken at the velocities in `self.velocity`:
-    /// max(reach, 2 v_max / γ), at relative degree two max(reach, (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂))
-    /// (module docs), with a margin over the rounding of ḣ (f32 velocity differences); infinite
+    /// The h from which no barrier can be taken at the velocities in `self.velocity` (module
+    /// docs): for the pairs max(reach, 2S/γ) with S the spread of the agents' velocities or
+    /// the fastest speed where that is less ([`Spread::half_difference`]: a pair's ḣ sees only
+    /// the two agents' relative velocity), for
+    /// the agent–region barriers max(reach, V/γ) with V the fastest speed; at relative degree
+    /// two max(reach, 2(S_A + (γ₁ + γ₂)S_V)/(γ₁γ₂)) and max(reach, (A + (γ₁ + γ₂)V)/(γ₁γ₂)) with
+    /// the spreads and largest sizes of the accelerations and velocities. With a margin over
+    /// the rounding of ḣ (f32 velocity differences, and sums of the absolute terms); infinite
     /// when a γ ≤ 0 or a velocity or acceleration is not finite.
-    fn pair_limit(&self) -> f64 {
+    fn search_limits(&self) -> Limits {
         #[cfg(test)]
         if self.unpruned {
-            return f64::INFINITY;
+            return Limits::ALL;
         }
         let lay = self.geometry.layout;
-        let mut fastest = 0.0f64;
-        for i in 0..lay.count {
-            let v2: f64 = lay
-                .position(&self.velocity, i)
-                .iter()
-                .map(|&v| v as f64 * v as f64)
-                .sum();
-            if !v2.is_finite() {
-                return f64::INFINITY;
-            }
-            fastest = fastest.max(v2);
-        }
-        let closing = match &self.second {
+        let velocity = spread_and_fastest(
+            lay.dim,
+            (0..lay.count).map(|i| {
+                let mut v = [0.0f64; 3];
+                for (vk, &x) in v.iter_mut().zip(lay.position(&self.velocity, i)) {
+                    *vk = x as f64;
+                }
+                v
+            }),
+        );
+        // Over the rounding of ḣ: relative to the bound, and to the absolute terms summed.
+        let (relative, absolute) = (1.0 + 1e-6, 1e-9);
+        let (pair, region) = match &self.second {
             None => {
                 let gamma = self.options.gamma;
                 if gamma > 0.0 {
-                    2.0 * fastest.sqrt() * (1.0 + 1e-6) / gamma
+                    let slack = absolute * velocity.fastest;
+                    (
+                        (2.0 * velocity.half_difference() * relative + slack) / gamma,
+                        (velocity.fastest * relative + slack) / gamma,
+                    )
                 } else {
-                    f64::INFINITY
+                    (f64::INFINITY, f64::INFINITY)
                 }
             }
             // ψ̇₁ + γ₂ψ₁ = gᵀ(p̈_i − p̈_j) + ṗᵀHṗ + (γ₁ + γ₂) gᵀṗ + γ₁γ₂h over the relative
             // motion, with H ⪰ 0 (module docs of `second_order`): at least
-            // γ₁γ₂h − 2 A − 2(γ₁ + γ₂) V for the fastest speed V and acceleration A.
+            // γ₁γ₂h − 2 S_A − 2(γ₁ + γ₂) S_V for a pair, γ₁γ₂h − A − (γ₁ + γ₂) V for a region.
             Some(s) => {
                 let (g1, g2) = (s.gamma1, s.gamma2);
-                let accel = s.fastest_acceleration(lay, &self.velocity);
-                if g1 > 0.0 && g2 > 0.0 && accel.is_finite() {
-                    2.0 * (accel + (g1 + g2) * fastest.sqrt()) * (1.0 + 1e-6) / (g1 * g2)
+                let accel = s.acceleration_spread_and_largest(lay, &self.velocity);
+                if g1 > 0.0 && g2 > 0.0 {
+                    let scale = g1 * g2;
+                    let slack = absolute * (accel.fastest + (g1 + g2) * velocity.fastest);
+                    (
+                        (2.0 * (accel.half_difference() + (g1 + g2) * velocity.half_difference())
+                            * relative
+                            + slack)
+                            / scale,
+                        ((accel.fastest + (g1 + g2) * velocity.fastest) * relative + slack) / scale,
+                    )
                 } else {
-                    f64::INFINITY
+                    (f64::INFINITY, f64::INFINITY)
                 }
             }
         };
-        let limit = self.options.reach.max(closing);
-        if limit.is_nan() { f64::INFINITY } else { limit }
+        let limit = |bound: f64| {
+            let l = self.options.reach.max(bound);
+            if l.is_nan() { f64::INFINITY } else { l }
+        };
+        Limits {
+            pair: limit(pair),
+            region: limit(region),
+        }
     }
 
-    /// The pair and agent–region barriers of the state in `self.positions` with h < `limit`,
-    /// in the order of their keys (those with h ≥ `limit` cannot be taken, see
-    /// [`SafetyFilter::pair_limit`]).
-    fn collect_barriers(&mut self, limit: f64) {
+    /// The pair barriers of the state in `self.positions` with h < `limits.pair` and its
+    /// agent–region barriers with h < `limits.region`, in the order of their keys (the others
+    /// cannot be taken, see [`SafetyFilter::search_limits`]).
+    fn collect_barriers(&mut self, limits: Limits) {
         let lay = self.geometry.layout;
         let dim = lay.dim;
         let two_r = 2.0 * self.geometry.radius as f64;
         let margin = self.options.margin * two_r;
         self.barriers.clear();
-        self.limit = limit;
+        self.limit = limits;
+        let limit = limits.pair;
         // Pairs closer than this have h < limit; no pair is when it is ≤ 0.
         let radius = two_r + margin + limit;
         let grid = match self.search {
@@ -991,6 +1030,7 @@ impl SafetyFilter {
         }
         // An agent surely farther from a region than the margin and the limit has h ≥ limit
         // there (with a margin far above the rounding of its signed distance).
+        let limit = limits.region;
         let reach = (margin + limit) * (1.0 + 1e-9);
         for i in 0..lay.count {
             for (r, region) in self.geometry.hard.iter().enumerate() {
@@ -1013,13 +1053,13 @@ impl SafetyFilter {
         }
     }
 
-    /// Collects the barriers again with the larger `limit`, keeping the flags of those
+    /// Collects the barriers again with the larger `limits`, keeping the flags of those
     /// collected before (a subsequence of the new list, in the same order).
-    fn widen(&mut self, limit: f64) {
+    fn widen(&mut self, limits: Limits) {
         std::mem::swap(&mut self.barriers, &mut self.previous);
         std::mem::swap(&mut self.taken, &mut self.previous_taken);
         std::mem::swap(&mut self.in_program, &mut self.previous_in_program);
-        self.collect_barriers(limit);
+        self.collect_barriers(limits);
         self.taken.clear();
         self.in_program.clear();
         let mut old = 0;
@@ -1036,6 +1076,102 @@ impl SafetyFilter {
             self.previous.len(),
             "the wider search keeps every barrier"
         );
+    }
+}
+
+/// The h up to which the pair search collects barriers: those of pairs with h < `pair`, those
+/// of an agent and a region with h < `region` ([`SafetyFilter::search_limits`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Limits {
+    pair: f64,
+    region: f64,
+}
+
+impl Limits {
+    /// Every barrier.
+    const ALL: Limits = Limits {
+        pair: f64::INFINITY,
+        region: f64::INFINITY,
+    };
+    /// The barriers broken (h < 0).
+    const BROKEN: Limits = Limits {
+        pair: 0.0,
+        region: 0.0,
+    };
+
+    /// The same limit for both.
+    #[cfg(test)]
+    fn both(limit: f64) -> Limits {
+        Limits {
+            pair: limit,
+            region: limit,
+        }
+    }
+
+    /// Whether the barriers collected at `self` include those of `other`.
+    fn covers(self, other: Limits) -> bool {
+        other.pair <= self.pair && other.region <= self.region
+    }
+
+    /// The larger of each.
+    fn max(self, other: Limits) -> Limits {
+        Limits {
+            pair: self.pair.max(other.pair),
+            region: self.region.max(other.region),
+        }
+    }
+}
+
+/// The spread and the largest size of a set of vectors: S = max_i |v_i − c| about the centre c
+/// of their bounding box (so |v_i − v_j| ≤ 2S for every two), and max_i |v_i|; both 0 for no
+/// vectors, ∞ where one is not finite.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Spread {
+    pub spread: f64,
+    pub fastest: f64,
+}
+
+impl Spread {
+    /// A bound on |v_i − v_j| / 2 for every two: the spread, or the largest size where that
+    /// is less (|v_i − v_j| ≤ |v_i| + |v_j|).
+    pub fn half_difference(&self) -> f64 {
+        self.spread.min(self.fastest)
+    }
+}
+
+/// [`Spread`] of `vectors`, of which the first `dim` entries count (the iterator is cloned for
+/// a second pass).
+pub(crate) fn spread_and_fastest(
+    dim: usize,
+    vectors: impl Iterator<Item = [f64; 3]> + Clone,
+) -> Spread {
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    let mut fastest = 0.0f64;
+    for v in vectors.clone() {
+        let mut n2 = 0.0;
+        for k in 0..dim {
+            lo[k] = lo[k].min(v[k]);
+            hi[k] = hi[k].max(v[k]);
+            n2 += v[k] * v[k];
+        }
+        if !n2.is_finite() {
+            return Spread {
+                spread: f64::INFINITY,
+                fastest: f64::INFINITY,
+            };
+        }
+        fastest = fastest.max(n2);
+    }
+    let mut spread = 0.0f64;
+    for v in vectors {
+        let d2: f64 = (0..dim)
+            .map(|k| (v[k] - 0.5 * (lo[k] + hi[k])).powi(2))
+            .sum();
+        spread = spread.max(d2);
+    }
+    Spread {
+        spread: spread.sqrt(),
+        fastest: fastest.sqrt(),
     }
 }
 

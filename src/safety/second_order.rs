@@ -23,6 +23,7 @@
 //! 10⁻⁵ relative for a smooth drift, and none for a drift whose position rows are linear in the
 //! state (the double integrator's ṗ = v gives J_p exactly).
 
+use super::{Spread, spread_and_fastest};
 use crate::error::{Error, Result};
 use crate::problem::ControlAffine;
 use crate::problem::geometry::AgentLayout;
@@ -173,31 +174,28 @@ impl SecondOrder {
         self.dt.clear();
     }
 
-    /// max over agents of |p̈_i| = |J_{p_i} ẋ_i + ∂ₜa_{p_i}| for the state velocity `v` (`[d]`),
-    /// the acceleration the barriers' condition sees (after [`SecondOrder::prepare`]); ∞ when
-    /// one is not finite.
-    pub fn fastest_acceleration(&self, layout: AgentLayout, v: &[f32]) -> f64 {
+    /// The spread and the largest size ([`Spread`]) of the agents' accelerations p̈_i =
+    /// J_{p_i} ẋ_i + ∂ₜa_{p_i} for the state velocity `v` (`[d]`), the accelerations the
+    /// barriers' condition sees (after [`SecondOrder::prepare`]); ∞ when one is not finite.
+    pub fn acceleration_spread_and_largest(&self, layout: AgentLayout, v: &[f32]) -> Spread {
         let (dim, stride) = (layout.dim, layout.stride);
-        let mut fastest = 0.0f64;
-        for i in 0..layout.count {
-            let o = layout.offset(i);
-            let mut a2 = 0.0;
-            for k in 0..dim {
-                let row = &self.jac[(i * dim + k) * stride..(i * dim + k + 1) * stride];
-                let a: f64 = row
-                    .iter()
-                    .zip(&v[o..o + stride])
-                    .map(|(j, &x)| j * x as f64)
-                    .sum::<f64>()
-                    + self.pdot_t[i * dim + k];
-                a2 += a * a;
-            }
-            if !a2.is_finite() {
-                return f64::INFINITY;
-            }
-            fastest = fastest.max(a2);
-        }
-        fastest.sqrt()
+        spread_and_fastest(
+            dim,
+            (0..layout.count).map(|i| {
+                let o = layout.offset(i);
+                let mut a = [0.0f64; 3];
+                for (k, ak) in a[..dim].iter_mut().enumerate() {
+                    let row = &self.jac[(i * dim + k) * stride..(i * dim + k + 1) * stride];
+                    *ak = row
+                        .iter()
+                        .zip(&v[o..o + stride])
+                        .map(|(j, &x)| j * x as f64)
+                        .sum::<f64>()
+                        + self.pdot_t[i * dim + k];
+                }
+                a
+            }),
+        )
     }
 
     /// The relative position velocity a_{p_i} − a_{p_j} (a_{p_i} for a region's barrier).

@@ -433,8 +433,8 @@ fn the_grid_finds_the_barriers_of_every_pair() {
             for limit in [0.0, 0.01, 0.5, 3.0, 1e3] {
                 load_positions(&mut grid, &x);
                 load_positions(&mut brute, &x);
-                grid.collect_barriers(limit);
-                brute.collect_barriers(limit);
+                grid.collect_barriers(Limits::both(limit));
+                brute.collect_barriers(Limits::both(limit));
                 assert_eq!(
                     barrier_set(&grid),
                     barrier_set(&brute),
@@ -473,8 +473,8 @@ fn pairs_exactly_at_the_search_radius_are_found_by_both() {
                 .collect();
             load_positions(&mut grid, &x);
             load_positions(&mut brute, &x);
-            grid.collect_barriers(limit);
-            brute.collect_barriers(limit);
+            grid.collect_barriers(Limits::both(limit));
+            brute.collect_barriers(Limits::both(limit));
             assert_eq!(barrier_set(&grid), barrier_set(&brute), "limit {limit}");
         }
     }
@@ -573,7 +573,7 @@ fn second_order_terms(f: &mut SafetyFilter, t: f32, x: &[f32]) -> Vec<(u64, f64,
     let system = Arc::clone(&f.system);
     system.drift_host(t, x, &mut f.drift);
     f.prepare_second_order(t, x);
-    f.collect_barriers(f64::INFINITY);
+    f.collect_barriers(Limits::ALL);
     f.push_second_order();
     let gamma2 = f.second.as_ref().expect("degree two").gamma2;
     let mut out = Vec::new();
@@ -872,8 +872,9 @@ control_weight = [{weights}]
 
 #[test]
 fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
-    // Relative degree two: only pairs with h below (2A + 2(γ₁ + γ₂)V)/(γ₁γ₂) can be taken
-    // (A, V the fastest acceleration and speed). Against the filter that collects every
+    // Relative degree two: only pairs with h below 2(S_A + (γ₁ + γ₂)S_V)/(γ₁γ₂) can be taken
+    // (S_A, S_V the spreads of the accelerations and velocities), and region barriers below
+    // (A + (γ₁ + γ₂)V)/(γ₁γ₂) (A, V the largest). Against the filter that collects every
     // barrier: the same control bit for bit, status and rows, by either search, on clouds whose
     // velocities and nominal accelerations range from slow to fast.
     for (count, dim) in [(2, 2), (20, 2), (70, 2), (64, 3)] {
@@ -887,13 +888,15 @@ fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_give
         // The dense and coincident clouds of more agents make programs of hundreds of rows.
         let states = clouds(count, dim, 3 + count as u64);
         for (name, x, u) in states {
-            for speed in [0.0f32, 1.0, 30.0] {
-                // The state: the cloud's positions and velocities of about `speed`.
+            // Velocities of about `speed`, and the same moving as one at 40 along the first
+            // axis (which the pairs' search limit does not see, the obstacle's does).
+            for (speed, common) in [(0.0f32, 0.0f32), (1.0, 0.0), (30.0, 0.0), (1.0, 40.0)] {
                 let mut state = vec![0.0f32; 2 * dim * count];
                 for i in 0..count {
                     for k in 0..dim {
                         state[2 * dim * i + k] = x[dim * i + k];
-                        state[2 * dim * i + dim + k] = speed * (rng.next() - 0.5);
+                        let along = if k == 0 { common } else { 0.0 };
+                        state[2 * dim * i + dim + k] = along + speed * (rng.next() - 0.5);
                     }
                 }
                 for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
@@ -1034,13 +1037,15 @@ fn least_h_bounds_every_barrier_and_cannot_break_is_never_wrong() {
         // agent into one group of thousands of rows.
         let mut states = lattices(count, dim, 11 + count as u64);
         states.extend(clouds(count, dim, 5 + count as u64));
+        // And the same moving as one (the pairs' limit from the velocities' spread).
+        states.extend(moving_as_one(&states, dim, [40.0, -25.0, 10.0]));
         for (name, x, u) in states {
             let mut filtered = u.clone();
             f.filter(0.0, &x, &mut filtered);
             let least_h = f.least_h();
             // Every barrier, however far: its least h is at least the bound.
             load_positions(&mut brute, &x);
-            brute.collect_barriers(f64::INFINITY);
+            brute.collect_barriers(Limits::ALL);
             let truth = brute
                 .barriers
                 .iter()
@@ -1115,4 +1120,131 @@ fn the_obstacles_pre_test_skips_only_agents_beyond_the_reach() {
         far_kept, 0,
         "points beyond twice the reach left to the exact test"
     );
+}
+
+/// `states` with `common` added to every agent's control (`dim` entries an agent): for point
+/// agents ż = u, the same cloud moving as one at that velocity besides its own.
+fn moving_as_one(
+    states: &[(String, Vec<f32>, Vec<f32>)],
+    dim: usize,
+    common: [f32; 3],
+) -> Vec<(String, Vec<f32>, Vec<f32>)> {
+    states
+        .iter()
+        .map(|(name, x, u)| {
+            let u = u.iter().enumerate().map(|(e, &v)| v + common[e % dim]);
+            (
+                format!("{name} moving at {common:?}"),
+                x.clone(),
+                u.collect(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_swarm_moving_as_one_is_searched_by_its_relative_velocities() {
+    // A common velocity added to every agent changes no pair's ḣ: the pairs' search limit
+    // (from the velocities' spread) is the same whichever fast common velocity the cloud
+    // moves at, while a limit from the fastest agent's speed would take in nearly every pair.
+    // The filtered control is still the one of the filter that collects every barrier, bit
+    // for bit, by every search (the obstacle's barriers do see the common velocity).
+    let (one, other) = ([40.0f32, -25.0, 10.0], [-30.0f32, 45.0, -5.0]);
+    for (count, dim) in [(20, 2), (70, 2), (64, 3)] {
+        let p = cloud_problem(count, dim, true);
+        let base = SafetyFilter::new(p.as_ref(), FilterOptions::default()).expect("filter");
+        let mut everything = base.clone().with_pair_search(PairSearch::AllPairs);
+        everything.unpruned = true;
+        let mut still = lattices(count, dim, 11 + count as u64);
+        still.extend(clouds(count, dim, 5 + count as u64));
+        let (moving, moving_otherwise) = (
+            moving_as_one(&still, dim, one),
+            moving_as_one(&still, dim, other),
+        );
+        for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
+            let mut f = base.clone().with_pair_search(search);
+            let mut g = base.clone().with_pair_search(search);
+            for ((name, x, u), (_, _, u_other)) in moving.iter().zip(&moving_otherwise) {
+                let what = format!("{count} agents, {dim}D, {name}, {search:?}");
+                for control in [u, u_other] {
+                    let (mut a, mut b) = (control.clone(), control.clone());
+                    let ia = f.filter(0.25, x, &mut a);
+                    let ib = everything.filter(0.25, x, &mut b);
+                    assert_eq!(
+                        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                        "{what}"
+                    );
+                    assert_eq!(ia, ib, "{what}");
+                }
+                // The pairs looked at before the program: as many at either velocity.
+                let pairs = |f: &SafetyFilter| f.barriers.iter().filter(|b| b.j.is_some()).count();
+                load_positions(&mut f, x);
+                load_positions(&mut g, x);
+                let system = Arc::clone(&f.system);
+                for (filter, control) in [(&mut f, u), (&mut g, u_other)] {
+                    HostClosedLoop::velocity(
+                        system.as_ref(),
+                        0.25,
+                        x,
+                        control,
+                        &mut filter.velocity,
+                    );
+                    let limits = filter.search_limits();
+                    filter.collect_barriers(limits);
+                }
+                assert_eq!(pairs(&f), pairs(&g), "{what}: the pairs searched");
+                let all = count * (count - 1) / 2;
+                // The lattice's own speeds of about 3 leave most pairs out.
+                if name.starts_with("lattice moving") {
+                    assert!(2 * pairs(&f) < all, "{what}: {} of {all} pairs", pairs(&f));
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn the_spread_bounds_every_difference_and_is_about_the_box_centre() {
+    let mut rng = Lcg(3);
+    for dim in [1, 2, 3] {
+        for n in [1usize, 2, 7, 40] {
+            let shift = [100.0, -50.0, 3.0];
+            let v: Vec<[f64; 3]> = (0..n)
+                .map(|_| {
+                    let mut a = [0.0; 3];
+                    for (k, ak) in a[..dim].iter_mut().enumerate() {
+                        *ak = shift[k] + 4.0 * (rng.next() as f64 - 0.5);
+                    }
+                    a
+                })
+                .collect();
+            let s = spread_and_fastest(dim, v.iter().copied());
+            let mut widest = 0.0f64;
+            for a in &v {
+                for b in &v {
+                    let d: f64 = (0..dim).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt();
+                    widest = widest.max(d);
+                }
+            }
+            // |v_i − v_j| ≤ 2S, and S is no more than the box's half diagonal (< √dim · 2).
+            assert!(
+                widest <= 2.0 * s.half_difference() * (1.0 + 1e-12),
+                "{dim}D, {n}: {widest} > 2 · {s:?}"
+            );
+            assert!(s.spread <= (dim as f64).sqrt() * 2.0, "{dim}D, {n}: {s:?}");
+            let fastest = v
+                .iter()
+                .map(|a| (0..dim).map(|k| a[k] * a[k]).sum::<f64>().sqrt())
+                .fold(0.0, f64::max);
+            assert_eq!(s.fastest, fastest, "{dim}D, {n}");
+            if n == 1 {
+                assert_eq!(s.spread, 0.0);
+            }
+        }
+    }
+    let none = spread_and_fastest(2, std::iter::empty());
+    assert_eq!((none.spread, none.fastest), (0.0, 0.0));
+    let bad = spread_and_fastest(2, [[0.0, 1.0, 0.0], [f64::NAN, 0.0, 0.0]].into_iter());
+    assert_eq!((bad.spread, bad.fastest), (f64::INFINITY, f64::INFINITY));
 }
