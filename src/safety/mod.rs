@@ -27,11 +27,10 @@
 //! two agents' relative velocity alone, which is at most 2S for S the spread of the agents'
 //! velocities (the largest distance of one from the centre of their bounding box, or the
 //! fastest agent's speed V where that is less), so a pair with h ≥ max(reach, 2S / γ) is
-//! neither within reach nor broken at those velocities; an
-//! agent–region barrier's ḣ = n · v_i is at least −V (V the fastest agent's speed), so one
-//! with h ≥ max(reach, V / γ) is not either. A swarm that moves as one has a small spread
-//! however fast it goes: the pairs closer than the search radius 2r(1 + margin) +
-//! max(reach, 2S / γ) are all that can enter the program. From [`GRID_FROM`] agents a cell grid
+//! neither within reach nor broken at those velocities; an agent–region barrier's ḣ = n · v_i
+//! is at least −V, so one with h ≥ max(reach, V / γ) is not either. A swarm that moves as one
+//! has a small spread however fast it goes: the pairs closer than the search radius
+//! 2r(1 + margin) + max(reach, 2S / γ) are all that can enter the program. From [`GRID_FROM`] agents a cell grid
 //! of that side lists them in O(N) at bounded density ([`PairSearch`]); the limits are
 //! recomputed from the filtered control's velocities before each check, and the search
 //! widened where they grew. The barriers found are those of the loop over every pair, in its
@@ -892,9 +891,8 @@ impl SafetyFilter {
     /// The h from which no barrier can be taken at the velocities in `self.velocity` (module
     /// docs): for the pairs max(reach, 2S/γ) with S the spread of the agents' velocities or
     /// the fastest speed where that is less ([`Spread::half_difference`]: a pair's ḣ sees only
-    /// the two agents' relative velocity), for
-    /// the agent–region barriers max(reach, V/γ) with V the fastest speed; at relative degree
-    /// two max(reach, 2(S_A + (γ₁ + γ₂)S_V)/(γ₁γ₂)) and max(reach, (A + (γ₁ + γ₂)V)/(γ₁γ₂)) with
+    /// the two agents' relative velocity), for the agent–region barriers max(reach, V/γ) with
+    /// V the fastest speed; at relative degree two max(reach, 2(S_A + (γ₁ + γ₂)S_V)/(γ₁γ₂)) and max(reach, (A + (γ₁ + γ₂)V)/(γ₁γ₂)) with
     /// the spreads and largest sizes of the accelerations and velocities. With a margin over
     /// the rounding of ḣ (f32 velocity differences, and sums of the absolute terms); infinite
     /// when a γ ≤ 0 or a velocity or acceleration is not finite.
