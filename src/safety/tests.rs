@@ -511,6 +511,28 @@ fn lattices(count: usize, dim: usize, seed: u64) -> Vec<(String, Vec<f32>, Vec<f
     out
 }
 
+/// Filters the nominal control `u` at (0.25, `x`) with `f` and with `everything` (the filter
+/// that collects every barrier): asserts the same control bit for bit and the same
+/// intervention, and returns it.
+fn filters_alike(
+    f: &mut SafetyFilter,
+    everything: &mut SafetyFilter,
+    x: &[f32],
+    u: &[f32],
+    what: &str,
+) -> Intervention {
+    let (mut a, mut b) = (u.to_vec(), u.to_vec());
+    let ia = f.filter(0.25, x, &mut a);
+    let ib = everything.filter(0.25, x, &mut b);
+    assert_eq!(
+        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+        "{what}"
+    );
+    assert_eq!(ia, ib, "{what}");
+    ia
+}
+
 #[test]
 fn the_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
     // Against the filter that collects every barrier (no search radius, as before it): the
@@ -525,15 +547,8 @@ fn the_search_radius_leaves_the_filtered_control_as_every_pair_gives_it() {
         for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
             let mut f = base.clone().with_pair_search(search);
             for (name, x, u) in &states {
-                let (mut a, mut b) = (u.clone(), u.clone());
-                let ia = f.filter(0.25, x, &mut a);
-                let ib = everything.filter(0.25, x, &mut b);
-                assert_eq!(
-                    a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                    b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                    "{count} agents, {dim}D, {name}, {search:?}"
-                );
-                assert_eq!(ia, ib, "{count} agents, {dim}D, {name}, {search:?}");
+                let what = format!("{count} agents, {dim}D, {name}, {search:?}");
+                let ia = filters_alike(&mut f, &mut everything, x, u, &what);
                 if count >= 20 && name.starts_with("lattice") {
                     assert!(ia.barriers > 0, "{name}: the filter acts: {ia:?}");
                 }
@@ -901,16 +916,8 @@ fn the_second_order_search_radius_leaves_the_filtered_control_as_every_pair_give
                 }
                 for search in [PairSearch::AllPairs, PairSearch::Grid, PairSearch::Auto] {
                     let mut f = base.clone().with_pair_search(search);
-                    let (mut a, mut b) = (u.clone(), u.clone());
-                    let ia = f.filter(0.25, &state, &mut a);
-                    let ib = everything.filter(0.25, &state, &mut b);
                     let what = format!("{count} agents, {dim}D, {name}, speed {speed}, {search:?}");
-                    assert_eq!(
-                        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                        "{what}"
-                    );
-                    assert_eq!(ia, ib, "{what}");
+                    filters_alike(&mut f, &mut everything, &state, &u, &what);
                     fewer += usize::from(f.barriers.len() < everything.barriers.len());
                 }
             }
@@ -1167,15 +1174,7 @@ fn a_swarm_moving_as_one_is_searched_by_its_relative_velocities() {
             for ((name, x, u), (_, _, u_other)) in moving.iter().zip(&moving_otherwise) {
                 let what = format!("{count} agents, {dim}D, {name}, {search:?}");
                 for control in [u, u_other] {
-                    let (mut a, mut b) = (control.clone(), control.clone());
-                    let ia = f.filter(0.25, x, &mut a);
-                    let ib = everything.filter(0.25, x, &mut b);
-                    assert_eq!(
-                        a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                        b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
-                        "{what}"
-                    );
-                    assert_eq!(ia, ib, "{what}");
+                    filters_alike(&mut f, &mut everything, x, control, &what);
                 }
                 // The pairs looked at before the program: as many at either velocity.
                 let pairs = |f: &SafetyFilter| f.barriers.iter().filter(|b| b.j.is_some()).count();
